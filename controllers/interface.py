@@ -1,0 +1,90 @@
+"""The one controller interface shared by the lockstep simulation and the real-time CAN loop.
+
+Sign conventions (used by every module of latctl):
+- lateral errors e_y are positive when the vehicle (or its preview point) is LEFT of the path;
+- heading error e_psi = psi_vehicle - psi_path, wrapped to (-pi, pi], positive = pointing left;
+- curvature kappa is positive for a left turn; steering angles are positive to the left;
+- u_ff and u_fb are normalized steering-wheel actions (Eq. 24): delta_t = delta_max*(u_ff + u_fb).
+A controller regulates the error to zero, so with a vehicle left of the path it returns u_fb < 0.
+
+All arrays are batched: shape (N,) for N vehicles (N = 1 in the car), (N, K) for profiles ahead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a feedback controller sees at one control step (batched over N vehicles)."""
+
+    e_y_cog_m: np.ndarray
+    """Signed lateral error of the CoG from its projection on the path [m]."""
+    e_y_preview_m: np.ndarray
+    """Signed lateral error of the preview point P_p = CoG + d_p*(cos psi, sin psi) (y1 of Fig. 2) [m]."""
+    e_psi_rad: np.ndarray
+    """Heading error psi - psi_path at the CoG projection [rad]."""
+    e_y_rate_mps: np.ndarray
+    """Measured d(e_y)/dt at the CoG: v_y*cos(e_psi) + v_x*sin(e_psi) [m/s]."""
+    e_psi_rate_radps: np.ndarray
+    """Measured d(e_psi)/dt: yaw rate - kappa*s_dot [rad/s]."""
+    v_x_mps: np.ndarray
+    """Longitudinal speed [m/s]."""
+    v_y_mps: np.ndarray
+    """Lateral speed at the CoG [m/s] (estimated in the car)."""
+    yaw_rate_radps: np.ndarray
+    """Yaw rate [rad/s]."""
+    kappa_1pm: np.ndarray
+    """Path curvature at the CoG projection [1/m]."""
+    kappa_preview_1pm: np.ndarray
+    """Path curvature at the preview point's projection [1/m]."""
+    kappa_ahead_1pm: np.ndarray
+    """Curvature along the path ahead, shape (N, K): sample k at distance v_x*k*dt_s from the CoG [1/m]."""
+    u_ff: np.ndarray
+    """Feedforward of Eq. 25 applied at this step (normalized)."""
+    dt_s: float
+    """Controller sample time T_s [s] (0.05 at 20 Hz)."""
+
+    @property
+    def n(self) -> int:
+        return int(np.shape(self.e_y_cog_m)[0])
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A batched feedback controller: ``reset()``, then ``step(obs)`` once per sample.
+
+    ``step`` returns the normalized feedback action u_fb of shape (N,) (Eq. 24), already clipped to
+    [-1, 1]. ``diagnostics`` holds per-step internals for logging (e.g. MPC status and iterations),
+    each an array of shape (N,).
+    """
+
+    name: str
+    diagnostics: dict[str, np.ndarray]
+
+    def reset(self) -> None: ...
+
+    def step(self, obs: Observation) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Setup:
+    """A named controller setup (a Table 3 preset or a tuned one)."""
+
+    name: str
+    """Preset name, e.g. ``lqr-1``."""
+    kind: str
+    """Controller family: lqr, mfc, samfc, pid, nlmpc (or p, the foundation's proportional baseline)."""
+    params: dict[str, Any] = field(default_factory=dict)
+    """Controller gains, names as in §4 (q1..q4, n_lqr, kp, kd, ki, n_pid, alpha, alpha0, ...)."""
+    preview_distance_m: float = 0.0
+    """d_p0 of §5.1.1: minimum preview distance [m]."""
+    preview_time_s: float = 0.0
+    """t_p of §5.1.1: preview time, d_p = d_p0 + v_x*t_p [s]."""
+
+    def preview_m(self, v_x_mps: np.ndarray) -> np.ndarray:
+        return self.preview_distance_m + np.asarray(v_x_mps) * self.preview_time_s
