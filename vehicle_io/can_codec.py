@@ -1,0 +1,238 @@
+"""Encode and decode the frames of the latctl CAN contract (dbc/latctl.dbc) with cantools.
+
+cantools packs and unpacks every signal; this module only adds what the contract layers on top:
+the rolling COUNTER and the CHECKSUM (vehicle_io.checksum), a range check, and a decode that never
+raises: a frame that cannot be used comes back with ``reason`` set (see ``REASONS``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import cantools
+from cantools.database.can import Database, Message
+
+from vehicle_io.checksum import frame_checksum
+
+DEFAULT_DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "latctl.dbc"
+COUNTER_SIGNAL = "COUNTER"
+CHECKSUM_SIGNAL = "CHECKSUM"
+
+# Why a frame is unusable, in the order the codec checks (the store adds counter_skip/counter_repeat).
+REASONS = ("not_data", "unknown_id", "length", "checksum", "undecodable", "range")
+
+SignalValue = float | int
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """What the receiver needs to know about one message of the DBC."""
+
+    name: str
+    frame_id: int
+    length_bytes: int
+    cycle_time_s: float
+    """GenMsgCycleTime of the DBC [s]."""
+    senders: tuple[str, ...]
+    receivers: tuple[str, ...]
+    checksum_byte: int
+    """Index of the CHECKSUM byte in the payload."""
+    counter_modulus: int
+    """The COUNTER rolls over at this value (16 for 4 bits)."""
+
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    """Result of decoding one received frame; ``reason is None`` means usable (apart from the counter)."""
+
+    name: str | None
+    """Message name, None for an id the DBC does not define."""
+    frame_id: int
+    signals: dict[str, SignalValue]
+    """Physical values (enumerations as their integer), empty when the payload could not be decoded."""
+    valid_checksum: bool
+    counter: int | None
+    reason: str | None
+    """None, or one of ``REASONS``."""
+    detail: str = ""
+    """Human-readable detail of ``reason`` for logs."""
+
+    @property
+    def valid(self) -> bool:
+        return self.reason is None
+
+
+def _check_signal_bits(msg: Message, name: str, length: int) -> cantools.database.can.Signal:
+    try:
+        sig = msg.get_signal_by_name(name)
+    except KeyError:
+        raise ValueError(f"DBC message {msg.name} has no {name} signal") from None
+    if sig.length != length or sig.byte_order != "little_endian" or sig.is_signed:
+        raise ValueError(f"DBC message {msg.name}: {name} must be unsigned little-endian {length} bits")
+    return sig
+
+
+class CanCodec:
+    """The DBC loaded once; ``encode`` builds frames, ``decode`` checks and unpacks them."""
+
+    def __init__(self, dbc_path: str | Path | None = None) -> None:
+        path = Path(dbc_path) if dbc_path is not None else DEFAULT_DBC_PATH
+        if not path.is_file():
+            raise ValueError(f"DBC file not found: {path}")
+        try:
+            self.db: Database = cantools.database.load_file(path, database_format="dbc", strict=True)
+        except (cantools.database.errors.Error, cantools.database.UnsupportedDatabaseFormatError) as exc:
+            raise ValueError(f"cannot load DBC {path}: {str(exc).splitlines()[0]}") from None
+        self.dbc_path = path
+        self._specs: dict[str, MessageSpec] = {}
+        self._by_id: dict[int, Message] = {}
+        # Per message: (signal name, minimum, maximum, half a resolution step) of range-checked signals.
+        self._ranges: dict[str, list[tuple[str, float, float, float]]] = {}
+        for msg in self.db.messages:
+            if msg.is_extended_frame or msg.is_fd or msg.is_container:
+                raise ValueError(f"DBC message {msg.name}: only classical CAN frames with 11-bit ids")
+            if not msg.cycle_time:
+                raise ValueError(f"DBC message {msg.name} has no GenMsgCycleTime")
+            csum = _check_signal_bits(msg, CHECKSUM_SIGNAL, 8)
+            if csum.start % 8:
+                raise ValueError(f"DBC message {msg.name}: CHECKSUM must fill one whole byte")
+            ctr = _check_signal_bits(msg, COUNTER_SIGNAL, 4)
+            self._specs[msg.name] = MessageSpec(
+                name=msg.name,
+                frame_id=msg.frame_id,
+                length_bytes=msg.length,
+                cycle_time_s=msg.cycle_time / 1000.0,
+                senders=tuple(msg.senders),
+                receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})),
+                checksum_byte=csum.start // 8,
+                counter_modulus=1 << ctr.length,
+            )
+            self._by_id[msg.frame_id] = msg
+            self._ranges[msg.name] = [
+                (s.name, float(s.minimum), float(s.maximum), 0.5 * abs(float(s.scale)))
+                for s in msg.signals
+                if s.minimum is not None and s.maximum is not None
+            ]
+
+    # --- the contract ---------------------------------------------------------------------------
+
+    @property
+    def message_names(self) -> tuple[str, ...]:
+        return tuple(self._specs)
+
+    def spec(self, name: str) -> MessageSpec:
+        try:
+            return self._specs[name]
+        except KeyError:
+            raise ValueError(f"unknown CAN message {name!r} (DBC has {', '.join(self._specs)})") from None
+
+    def received_by(self, node: str) -> tuple[str, ...]:
+        """Names of the messages that ``node`` (a DBC node, e.g. ``STACK``) receives."""
+        return tuple(s.name for s in self._specs.values() if node in s.receivers)
+
+    def sent_by(self, node: str) -> tuple[str, ...]:
+        return tuple(s.name for s in self._specs.values() if node in s.senders)
+
+    def signal_names(self, name: str) -> tuple[str, ...]:
+        """Payload signals of ``name``, without COUNTER and CHECKSUM."""
+        self.spec(name)
+        return tuple(
+            s.name
+            for s in self.db.get_message_by_name(name).signals
+            if s.name not in (COUNTER_SIGNAL, CHECKSUM_SIGNAL)
+        )
+
+    def signal_range(self, name: str, signal: str) -> tuple[float, float]:
+        for sig, lo, hi, _ in self._ranges[self.spec(name).name]:
+            if sig == signal:
+                return lo, hi
+        raise ValueError(f"CAN message {name} has no signal {signal!r}")
+
+    def choices(self, name: str, signal: str) -> dict[int, str]:
+        """The VAL_ table of a signal (value -> label), empty if it has none."""
+        self.spec(name)
+        try:
+            sig = self.db.get_message_by_name(name).get_signal_by_name(signal)
+        except KeyError:
+            raise ValueError(f"CAN message {name} has no signal {signal!r}") from None
+        return {int(k): str(v) for k, v in (sig.choices or {}).items()}
+
+    def value_of(self, name: str, signal: str, label: str) -> int:
+        """Integer value of a VAL_ label, e.g. ``value_of("STEER_STATUS", "MODE", "active") == 2``."""
+        for value, text in self.choices(name, signal).items():
+            if text == label:
+                return value
+        raise ValueError(f"{name}.{signal} has no value named {label!r}")
+
+    # --- encode / decode ------------------------------------------------------------------------
+
+    def encode(
+        self,
+        name: str,
+        signals: Mapping[str, SignalValue | str],
+        counter: int,
+        *,
+        clip: bool = False,
+    ) -> can.Message:
+        """A frame of ``name`` with ``signals`` (physical values or VAL_ labels), COUNTER and CHECKSUM.
+
+        ``counter`` is any integer (e.g. the transmit count); the frame carries it modulo 16.
+        Values outside the DBC range raise ValueError, unless ``clip`` clamps them to the range.
+        """
+        spec = self.spec(name)
+        msg = self.db.get_message_by_name(name)
+        values: dict[str, SignalValue | str] = dict(signals)
+        if clip:
+            for sig, lo, hi, _ in self._ranges[name]:
+                v = values.get(sig)
+                if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
+                    values[sig] = min(max(v, lo), hi)
+        values[COUNTER_SIGNAL] = int(counter) % spec.counter_modulus
+        values[CHECKSUM_SIGNAL] = 0
+        try:
+            for sig, v in values.items():
+                if isinstance(v, float) and not math.isfinite(v):
+                    raise ValueError(f"signal {sig!r} is {v}")
+            data = msg.encode(values, scaling=True, padding=False, strict=True)
+            values[CHECKSUM_SIGNAL] = frame_checksum(spec.frame_id, data, spec.checksum_byte)
+            data = msg.encode(values, scaling=True, padding=False, strict=True)
+        except (cantools.database.errors.EncodeError, ValueError, TypeError, KeyError) as exc:
+            raise ValueError(f"cannot encode CAN message {name}: {exc}") from None
+        return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data)
+
+    def decode(self, frame: can.Message) -> DecodedFrame:
+        """Check and unpack ``frame``; never raises: an unusable frame has ``reason`` set."""
+        fid = int(getattr(frame, "arbitration_id", -1))
+        if frame.is_error_frame or frame.is_remote_frame or frame.is_fd:
+            return DecodedFrame(None, fid, {}, False, None, "not_data", "error, remote or FD frame")
+        msg = None if frame.is_extended_id else self._by_id.get(fid)
+        if msg is None:
+            ext = " (extended)" if frame.is_extended_id else ""
+            return DecodedFrame(None, fid, {}, False, None, "unknown_id", f"id 0x{fid:X}{ext} not in the DBC")
+        spec = self._specs[msg.name]
+        data = bytes(frame.data or b"")
+        if len(data) != spec.length_bytes:
+            return DecodedFrame(
+                msg.name, fid, {}, False, None, "length", f"{len(data)} bytes, expected {spec.length_bytes}"
+            )
+        try:
+            raw = msg.decode(data, decode_choices=False, scaling=True)
+        except Exception as exc:  # noqa: BLE001 - a receiver must survive any payload
+            return DecodedFrame(msg.name, fid, {}, False, None, "undecodable", str(exc))
+        signals: dict[str, SignalValue] = {k: v for k, v in raw.items() if isinstance(v, int | float)}
+        counter = int(signals.pop(COUNTER_SIGNAL))
+        received = int(signals.pop(CHECKSUM_SIGNAL))
+        expected = frame_checksum(fid, data, spec.checksum_byte)
+        if received != expected:
+            why = f"got 0x{received:02X}, expected 0x{expected:02X}"
+            return DecodedFrame(msg.name, fid, signals, False, counter, "checksum", why)
+        for sig, lo, hi, tol in self._ranges[msg.name]:
+            if sig in signals and not lo - tol <= signals[sig] <= hi + tol:
+                why = f"{sig}={signals[sig]} outside [{lo}, {hi}]"
+                return DecodedFrame(msg.name, fid, signals, True, counter, "range", why)
+        return DecodedFrame(msg.name, fid, signals, True, counter, None)
+

@@ -1,0 +1,30 @@
+"""Frame checksum of the latctl CAN contract (dbc/latctl.dbc, dbc/README.md).
+
+CRC-8 SAE J1850: polynomial 0x1D, initial value 0xFF, final XOR 0xFF, no reflection
+(check value 0x4B for ASCII "123456789"), as in the AUTOSAR CRC library (Crc_CalculateCRC8).
+The CRC of a frame runs over the data id (the 11-bit CAN id, low byte first, then high byte)
+followed by every payload byte except the checksum byte, in payload order. Mixing in the id, as
+AUTOSAR E2E profile 1 does, makes a payload that turns up under another id fail its check.
+The arithmetic is crccheck's (a dependency of cantools), not hand-written.
+"""
+
+from __future__ import annotations
+
+from crccheck.crc import Crc8SaeJ1850
+
+
+def crc8_sae_j1850(data: bytes | bytearray | memoryview) -> int:
+    """CRC-8 SAE J1850 of ``data`` (0..255)."""
+    return int(Crc8SaeJ1850.calc(bytes(data)))
+
+
+def frame_checksum(frame_id: int, payload: bytes | bytearray | memoryview, checksum_byte: int) -> int:
+    """Checksum of one frame: CRC-8 SAE J1850 over (id low, id high, payload without ``checksum_byte``).
+
+    ``checksum_byte`` is the index of the checksum in ``payload``; its value does not matter.
+    """
+    data = bytes(payload)
+    if not 0 <= checksum_byte < len(data):
+        raise ValueError(f"checksum byte {checksum_byte} outside a {len(data)}-byte payload")
+    data_id = bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF))
+    return crc8_sae_j1850(data_id + data[:checksum_byte] + data[checksum_byte + 1 :])
