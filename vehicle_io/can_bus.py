@@ -1,0 +1,71 @@
+"""Open a python-can bus the way python-can's own tools do (can.logger, can.viewer).
+
+Interface, channel and bitrate come from the command line (``add_can_args``) or, when left out,
+from python-can's configuration: environment variables CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE,
+then ``~/.canrc``, ``~/.can`` or ``/etc/can.conf`` (and ``can.ini`` on Windows). SocketCAN
+(``-i socketcan -c vcan0`` or ``can0``) is the primary target; ``-i virtual`` connects Bus
+instances inside one process (each instance sees the others' frames, never its own); any other
+python-can interface works unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import can
+import can.cli
+
+# Namespace attributes that can.cli.add_bus_arguments may set (absent when not given).
+_CLI_KEYS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing", "can_filters")
+
+
+def add_can_args(parser: argparse.ArgumentParser) -> None:
+    """Add python-can's bus options: -i/--interface, -c/--channel, -b/--bitrate, --fd, --timing, ..."""
+    can.cli.add_bus_arguments(parser)
+
+
+def open_bus(
+    interface: str | None = None,
+    channel: str | int | None = None,
+    bitrate: int | None = None,
+    **kw: Any,
+) -> can.BusABC:
+    """A python-can bus; arguments left None come from python-can's config file / environment.
+
+    Frames this bus sends are never delivered back to it (``receive_own_messages=False``).
+    Raises ValueError with a one-line message if the interface is unknown or the channel unusable.
+    """
+    config: dict[str, Any] = {k: v for k, v in kw.items() if v is not None}
+    if interface is not None:
+        config["interface"] = interface
+    if channel is not None:
+        config["channel"] = channel
+    if bitrate is not None:
+        config["bitrate"] = int(bitrate)
+    config["receive_own_messages"] = False
+    try:
+        return can.Bus(**config)
+    except can.CanInterfaceNotImplementedError as exc:
+        if interface is None and "None" in str(exc):
+            raise ValueError(
+                "no CAN interface given: use -i/--interface, CAN_INTERFACE or ~/.canrc (python-can config)"
+            ) from None
+        raise ValueError(f"CAN interface unavailable: {_first_line(exc)}") from None
+    except (can.CanError, OSError, ValueError, TypeError, ImportError, NotImplementedError) as exc:
+        where = f"interface {interface or '(configured)'} channel {channel or '(configured)'}"
+        raise ValueError(f"cannot open CAN bus ({where}): {_first_line(exc)}") from None
+
+
+def open_bus_from_args(args: argparse.Namespace, **kw: Any) -> can.BusABC:
+    """``open_bus`` with the options ``add_can_args`` put into ``args``."""
+    given = {k: getattr(args, k) for k in _CLI_KEYS if getattr(args, k, None) is not None}
+    given.update(getattr(args, "bus_kwargs", None) or {})
+    given.update(kw)
+    interface, channel, bitrate = (given.pop(k, None) for k in ("interface", "channel", "bitrate"))
+    return open_bus(interface, channel, bitrate, **given)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip() or type(exc).__name__
+    return text.splitlines()[0]
