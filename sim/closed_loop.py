@@ -1,0 +1,278 @@
+"""Closed-loop simulation without I/O: controllers at 20 Hz (zero-order hold) on the batched vehicle.
+
+Each control period (``dt_s`` = T_s = 0.05 s): sensors are sampled, the pose is estimated from the
+latest (delayed) GNSS solution predicted to "now" with wheel speed and yaw rate, errors and the
+feedforward come from the shared geometry (controllers.geometry), each controller computes u_fb
+for its own vehicles, delta_t of Eq. 24 goes through the shared command limits, a speed controller
+tracks the planned profile, and the vehicle is integrated over the period in 5 ms substeps (see
+sim.vehicle for why that step).
+
+Several setups can share one vehicle batch (``simulate_groups``): each controller owns a slice of
+the batch. That is how campaigns run many setups x variants in one set of numpy calls.
+
+Success (§5.3): the end of the trajectory is reached and |e_y| at the CoG stays below 3 m
+throughout. A vehicle that fails or finishes stops being recorded (its samples are masked out).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controllers.command_limits import limit_command
+from controllers.geometry import feedforward, tracking_errors, wrap_angle
+from controllers.interface import Controller, Observation, Setup
+from controllers.registry import make_controller
+from controllers.speed_control import SpeedController
+from controllers.state_estimate import lateral_speed_estimate
+from controllers.vehicle_params import VehicleParams, default_vehicle
+from sim.sensors import SensorConfig, SensorModel
+from sim.trajectories import Trajectory
+from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants
+
+CONTROL_PERIOD_S = 0.05  # 20 Hz, §5.1.3 / §6.1
+FAIL_LATERAL_ERROR_M = 3.0  # §5.3
+END_TOLERANCE_M = 1.0
+"""The car stops at the path's end: reaching within 1 m of it counts as the end reached."""
+AHEAD_SAMPLES = 32  # curvature samples ahead in the Observation (>= the longest MPC horizon, 21)
+
+
+@dataclass
+class Group:
+    """One setup driving a slice of the vehicle batch."""
+
+    setup: Setup
+    variants: VehicleVariants
+    controller: Controller | None = None
+
+
+@dataclass
+class SimResult:
+    """Time series of a closed-loop run, (T,) or (T, N); ``active`` masks the samples that count."""
+
+    trajectory: str
+    setups: list[str]
+    """Setup name of each vehicle (N,)."""
+    t_s: np.ndarray
+    s_m: np.ndarray
+    e_y_cog_m: np.ndarray
+    e_y_preview_m: np.ndarray
+    e_psi_rad: np.ndarray
+    kappa_1pm: np.ndarray
+    u_ff: np.ndarray
+    u_fb: np.ndarray
+    sw_angle_ref_rad: np.ndarray
+    sw_angle_rad: np.ndarray
+    v_mps: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    active: np.ndarray
+    straight: np.ndarray
+    """Sample lies on a planned straight section that counts for M_eps/M_zeta (§5.1.3)."""
+    end_reached: np.ndarray
+    max_abs_e_y_m: np.ndarray
+    duration_s: np.ndarray
+    step_time_s: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per-step controller compute time of each setup [s]."""
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def success(self) -> np.ndarray:
+        return self.end_reached & (self.max_abs_e_y_m < FAIL_LATERAL_ERROR_M)
+
+    @property
+    def n(self) -> int:
+        return len(self.setups)
+
+    def series(self, name: str, i: int) -> np.ndarray:
+        """The active samples of one vehicle's series."""
+        return getattr(self, name)[self.active[:, i], i]
+
+    def metrics(self) -> list[dict]:
+        """Per-vehicle IAE, MLE (CoG lateral error), M_eps, M_zeta, duration and success."""
+        from sim.metrics import evaluate
+
+        out = []
+        for i in range(self.n):
+            m = self.active[:, i]
+            row = {"trajectory": self.trajectory, "controller": self.setups[i]}
+            row.update(evaluate(self.t_s[m], self.e_y_cog_m[m, i], self.u_fb[m, i], self.straight[m, i]))
+            row.update(duration_s=float(self.duration_s[i]), success=bool(self.success[i]))
+            out.append(row)
+        return out
+
+
+def _nan(shape):
+    return np.full(shape, np.nan)
+
+
+def simulate(
+    trajectory: Trajectory,
+    setup: Setup,
+    *,
+    vehicle: VehicleParams | None = None,
+    variants: VehicleVariants | None = None,
+    n: int = 1,
+    seed: int | None = 0,
+    sensors: SensorConfig | None = None,
+    initial_offset_m: float = 0.0,
+    substep_s: float = DEFAULT_SUBSTEP_S,
+    t_max_s: float | None = None,
+    record: bool = True,
+) -> SimResult:
+    """Run one setup on ``n`` vehicles (nominal unless ``variants`` are given) over a trajectory."""
+    vehicle = vehicle or default_vehicle()
+    variants = variants or VehicleVariants.nominal(vehicle, n)
+    return simulate_groups(trajectory, [Group(setup, variants)], vehicle=vehicle, seed=seed, sensors=sensors,
+                           initial_offset_m=initial_offset_m, substep_s=substep_s, t_max_s=t_max_s,
+                           record=record)
+
+
+def simulate_groups(
+    trajectory: Trajectory,
+    groups: list[Group],
+    *,
+    vehicle: VehicleParams | None = None,
+    seed: int | None = 0,
+    sensors: SensorConfig | None = None,
+    initial_offset_m: float = 0.0,
+    substep_s: float = DEFAULT_SUBSTEP_S,
+    t_max_s: float | None = None,
+    record: bool = True,
+) -> SimResult:
+    """Run several setups, each on its own slice of one batched vehicle."""
+    p = vehicle or default_vehicle()
+    sensors = sensors if sensors is not None else SensorConfig()
+    dt = CONTROL_PERIOD_S
+    variants = VehicleVariants.concat([g.variants for g in groups])
+    n = variants.n
+    slices, start = [], 0
+    for g in groups:
+        slices.append(slice(start, start + g.variants.n))
+        start += g.variants.n
+        if g.controller is None:
+            g.controller = make_controller(g.setup, p, g.variants.n, dt)
+        g.controller.reset()
+    names = [g.setup.name for g in groups for _ in range(g.variants.n)]
+    d_p0 = np.concatenate([np.full(g.variants.n, g.setup.preview_distance_m) for g in groups])
+    t_p = np.concatenate([np.full(g.variants.n, g.setup.preview_time_s) for g in groups])
+
+    path = trajectory.path
+    car = BatchVehicle(p, variants, substep_s)
+    x0, y0, psi0, _ = path.evaluate(np.zeros(1))
+    st = VehicleState.zeros(n)
+    st.x_m[:] = x0 - initial_offset_m * np.sin(psi0)
+    st.y_m[:] = y0 + initial_offset_m * np.cos(psi0)
+    st.psi_rad[:] = psi0
+    car.reset(st)
+    sens = SensorModel(sensors, n, seed)
+    speed = SpeedController(n)
+
+    v_plan = trajectory.speed_mps
+    a_plan = np.gradient(0.5 * v_plan * v_plan, path.s_m)
+    length = path.length_m
+    t_max = t_max_s if t_max_s is not None else 1.5 * trajectory.duration_s + 30.0
+    n_steps = int(np.ceil(t_max / dt)) + 1
+    rec = ("s_m", "e_y_cog_m", "e_y_preview_m", "e_psi_rad", "kappa_1pm", "u_ff", "u_fb", "sw_angle_ref_rad",
+           "sw_angle_rad", "v_mps", "x_m", "y_m")
+    shape = (n_steps, n) if record else (1, n)
+    buf = {k: _nan(shape) for k in rec}
+    active = np.zeros(shape, dtype=bool)
+    step_time = {g.setup.name: np.zeros(n_steps) for g in groups}
+    diag: dict[str, np.ndarray] = {}
+
+    done = np.zeros(n, dtype=bool)
+    end_reached = np.zeros(n, dtype=bool)
+    max_ey = np.zeros(n)
+    duration = np.full(n, np.nan)
+    s_est = np.zeros(n)
+    sw_cmd_prev = np.zeros(n)
+    k_ahead = np.arange(AHEAD_SAMPLES)
+    k = 0
+    for k in range(n_steps):
+        t = k * dt
+        st = car.state
+        forces = car.last_forces
+        ay = (forces.fy_front_n + forces.fy_rear_n) / variants.mass_kg if forces is not None else np.zeros(n)
+        meas = sens.measure(t, st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.yaw_rate_radps,
+                            st.accel_applied_mps2, ay, st.sw_angle_rad)
+        v_hat, r_hat = meas.speed_mps, meas.yaw_rate_radps
+        # Pose at "now": the delayed GNSS solution dead-reckoned over its age.
+        age = meas.gnss_age_s
+        psi_hat = meas.gnss_psi_rad + r_hat * age
+        psi_mid = meas.gnss_psi_rad + 0.5 * r_hat * age
+        x_hat = meas.gnss_x_m + v_hat * age * np.cos(psi_mid)
+        y_hat = meas.gnss_y_m + v_hat * age * np.sin(psi_mid)
+        preview = d_p0 + v_hat * t_p
+        err = tracking_errors(path, x_hat, y_hat, psi_hat, preview, s_guess=s_est)
+        s_est = err.s_m
+        # Truth for the success criterion and the recorded e_y (the evaluation uses the real error).
+        true_err = path.project(st.x_m, st.y_m, s_est)
+        e_true = true_err.e_y_m
+        u_ff = feedforward(err.kappa_preview_1pm, p.wheelbase_m, p.steering_ratio, p.max_steering_wheel_angle_rad)
+        vy_hat = lateral_speed_estimate(p, v_hat, r_hat)
+        c, s = np.cos(err.e_psi_rad), np.sin(err.e_psi_rad)
+        s_dot = (v_hat * c - vy_hat * s) / np.maximum(1.0 - err.kappa_1pm * err.e_y_cog_m, 0.1)
+        kappa_ahead = path.curvature_at(err.s_m[:, None] + (v_hat * dt)[:, None] * k_ahead[None, :])
+        u_fb = np.zeros(n)
+        for g, sl in zip(groups, slices, strict=True):
+            obs = Observation(
+                e_y_cog_m=err.e_y_cog_m[sl], e_y_preview_m=err.e_y_preview_m[sl], e_psi_rad=err.e_psi_rad[sl],
+                e_y_rate_mps=(vy_hat * c + v_hat * s)[sl], e_psi_rate_radps=(r_hat - err.kappa_1pm * s_dot)[sl],
+                v_x_mps=v_hat[sl], v_y_mps=vy_hat[sl], yaw_rate_radps=r_hat[sl], kappa_1pm=err.kappa_1pm[sl],
+                kappa_preview_1pm=err.kappa_preview_1pm[sl], kappa_ahead_1pm=kappa_ahead[sl], u_ff=u_ff[sl],
+                dt_s=dt,
+            )
+            t0 = time.perf_counter_ns()
+            u_fb[sl] = g.controller.step(obs)
+            step_time[g.setup.name][k] = (time.perf_counter_ns() - t0) * 1e-9
+            for key, val in g.controller.diagnostics.items():
+                if record:
+                    arr = diag.setdefault(key, _nan((n_steps, n)))
+                    arr[k, sl] = val
+        # Eq. 24, then the shared command limits (angle, speed-scheduled rate).
+        sw_cmd = limit_command(p, p.max_steering_wheel_angle_rad * (u_ff + u_fb), sw_cmd_prev, v_hat, dt)
+        sw_cmd_prev = sw_cmd
+        # Speed: track the profile a little ahead so the car leaves standstill; stop at the end.
+        s_look = err.s_m + 1.0 + 0.5 * v_hat
+        v_ref = np.interp(s_look, path.s_m, v_plan)
+        v_ref = np.where(err.s_m < length - END_TOLERANCE_M, np.maximum(v_ref, 1.0), 0.0)
+        a_ff = np.interp(s_look, path.s_m, a_plan)
+        # Braking feedforward only while faster than the reference: otherwise the plan's deceleration
+        # into the final stop parks the car short of the end.
+        a_ff = np.where((a_ff < 0.0) & (v_hat <= v_ref), 0.0, a_ff)
+        a_req = speed.step(v_ref, a_ff, v_hat, dt)
+
+        live = ~done
+        max_ey = np.where(live, np.maximum(max_ey, np.abs(e_true)), max_ey)
+        row = k if record else 0
+        if record:
+            vals = dict(s_m=true_err.s_m, e_y_cog_m=e_true, e_y_preview_m=err.e_y_preview_m,
+                        e_psi_rad=wrap_angle(st.psi_rad - true_err.psi_path_rad), kappa_1pm=true_err.kappa_1pm,
+                        u_ff=u_ff, u_fb=u_fb, sw_angle_ref_rad=sw_cmd, sw_angle_rad=st.sw_angle_rad,
+                        v_mps=st.v_x_mps, x_m=st.x_m, y_m=st.y_m)
+            for key in rec:
+                buf[key][row] = vals[key]
+            active[row] = live
+        reached = live & (true_err.s_m >= length - END_TOLERANCE_M)
+        failed = live & (np.abs(e_true) >= FAIL_LATERAL_ERROR_M)
+        end_reached |= reached
+        finished = reached | failed
+        duration = np.where(finished, t, duration)
+        done |= finished
+        if done.all():
+            break
+        car.step(sw_cmd, a_req, dt)
+
+    duration = np.where(np.isnan(duration), k * dt, duration)
+    t_len = k + 1 if record else 1
+    straight = trajectory.straight_mask(buf["s_m"][:t_len]) if record else np.zeros((1, n), dtype=bool)
+    return SimResult(
+        trajectory=trajectory.name, setups=names, t_s=np.arange(t_len) * dt,
+        **{key: buf[key][:t_len] for key in rec},
+        active=active[:t_len], straight=straight, end_reached=end_reached, max_abs_e_y_m=max_ey,
+        duration_s=duration, step_time_s={key: v[: k + 1] for key, v in step_time.items()},
+        diagnostics={key: v[:t_len] for key, v in diag.items()},
+    )

@@ -1,0 +1,116 @@
+"""Simulated sensors as the real car has them: RTK-GNSS position and heading with cm-level noise and
+a latency, IMU yaw rate and accelerations with noise and bias, wheel speeds, steering-wheel angle.
+
+Reproducible from a seed (one numpy Generator per SensorModel) and switchable off (``enabled=False``
+returns the truth with no latency).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    enabled: bool = True
+    gnss_rate_hz: float = 20.0
+    """Dual-antenna RTK receivers output 10-20 Hz; 20 Hz matches the loop."""
+    gnss_latency_s: float = 0.05
+    """Measurement-to-output delay of an RTK solution (typ. 20-60 ms)."""
+    gnss_position_sigma_m: float = 0.015
+    """RTK fixed horizontal accuracy, 1 sigma: a Gauss-Markov error (multipath and atmosphere wander
+    slowly, so an RTK track is smooth from one epoch to the next) ..."""
+    gnss_position_correlation_s: float = 2.0
+    """... with this correlation time ..."""
+    gnss_position_jitter_m: float = 0.002
+    """... plus white epoch-to-epoch jitter."""
+    gnss_heading_sigma_rad: float = 0.0035
+    """Dual-antenna heading, about 0.2 deg on a 1-2 m baseline (Gauss-Markov, correlation 1 s) ..."""
+    gnss_heading_jitter_rad: float = 0.001
+    """... plus white jitter."""
+    imu_yaw_rate_sigma_radps: float = 0.002
+    imu_yaw_rate_bias_sigma_radps: float = 0.001
+    """Per-run constant bias drawn from N(0, sigma): an automotive MEMS gyro after calibration."""
+    imu_accel_sigma_mps2: float = 0.05
+    wheel_speed_sigma_mps: float = 0.02
+    sw_angle_sigma_rad: float = 0.002
+
+
+@dataclass
+class Measurements:
+    """One sample of every sensor (batched, shape (N,)). ``gnss_new`` flags a new GNSS solution."""
+
+    gnss_x_m: np.ndarray
+    gnss_y_m: np.ndarray
+    gnss_psi_rad: np.ndarray
+    gnss_age_s: float
+    gnss_new: bool
+    yaw_rate_radps: np.ndarray
+    accel_x_mps2: np.ndarray
+    accel_y_mps2: np.ndarray
+    speed_mps: np.ndarray
+    sw_angle_rad: np.ndarray
+
+
+def _gauss_markov(rng: np.random.Generator, e: np.ndarray, sigma: float, tau_s: float, dt_s: float) -> np.ndarray:
+    """Exact first-order Gauss-Markov step with stationary standard deviation sigma."""
+    a = np.exp(-dt_s / tau_s)
+    return a * e + rng.normal(0.0, sigma * np.sqrt(1.0 - a * a), e.shape)
+
+
+class SensorModel:
+    """Samples the sensors from a history of true states kept by the caller."""
+
+    def __init__(self, config: SensorConfig, n: int, seed: int | None = 0) -> None:
+        self.config = config
+        self.n = n
+        self.rng = np.random.default_rng(seed)
+        c = config
+        self.gyro_bias = self.rng.normal(0.0, c.imu_yaw_rate_bias_sigma_radps, n) if c.enabled else np.zeros(n)
+        self._gm_xy = np.zeros((2, n))
+        self._gm_psi = np.zeros(n)
+        if c.enabled:  # start the Gauss-Markov errors in their stationary distribution
+            self._gm_xy = self.rng.normal(0.0, c.gnss_position_sigma_m, (2, n))
+            self._gm_psi = self.rng.normal(0.0, c.gnss_heading_sigma_rad, n)
+        self._history: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._last_gnss_t = -np.inf
+        self._gnss: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._gnss_t = 0.0
+
+    def _noise(self, sigma: float) -> np.ndarray:
+        return self.rng.normal(0.0, sigma, self.n) if self.config.enabled and sigma > 0 else np.zeros(self.n)
+
+    def measure(self, t_s: float, x_m, y_m, psi_rad, v_x_mps, yaw_rate_radps, accel_x_mps2, accel_y_mps2,
+                sw_angle_rad) -> Measurements:
+        c = self.config
+        self._history.append((t_s, np.array(x_m), np.array(y_m), np.array(psi_rad)))
+        latency = c.gnss_latency_s if c.enabled else 0.0
+        # Keep only what the latency needs.
+        while len(self._history) > 2 and self._history[1][0] <= t_s - latency + 1e-9:
+            self._history.pop(0)
+        new = t_s - self._last_gnss_t >= 1.0 / c.gnss_rate_hz - 1e-9 or not c.enabled
+        if new:
+            self._last_gnss_t = t_s
+            th, hx, hy, hpsi = self._history[0]
+            if th > t_s - latency + 1e-9:  # start of the run: nothing that old yet
+                th, hx, hy, hpsi = self._history[0]
+            if c.enabled:
+                dt = 1.0 / c.gnss_rate_hz
+                self._gm_xy = _gauss_markov(self.rng, self._gm_xy, c.gnss_position_sigma_m,
+                                            c.gnss_position_correlation_s, dt)
+                self._gm_psi = _gauss_markov(self.rng, self._gm_psi, c.gnss_heading_sigma_rad, 1.0, dt)
+            self._gnss = (hx + self._gm_xy[0] + self._noise(c.gnss_position_jitter_m),
+                          hy + self._gm_xy[1] + self._noise(c.gnss_position_jitter_m),
+                          hpsi + self._gm_psi + self._noise(c.gnss_heading_jitter_rad))
+            self._gnss_t = th
+        gx, gy, gpsi = self._gnss
+        return Measurements(
+            gnss_x_m=gx, gnss_y_m=gy, gnss_psi_rad=gpsi, gnss_age_s=t_s - self._gnss_t, gnss_new=new,
+            yaw_rate_radps=np.asarray(yaw_rate_radps) + self.gyro_bias + self._noise(c.imu_yaw_rate_sigma_radps),
+            accel_x_mps2=np.asarray(accel_x_mps2) + self._noise(c.imu_accel_sigma_mps2),
+            accel_y_mps2=np.asarray(accel_y_mps2) + self._noise(c.imu_accel_sigma_mps2),
+            speed_mps=np.maximum(np.asarray(v_x_mps) + self._noise(c.wheel_speed_sigma_mps), 0.0),
+            sw_angle_rad=np.asarray(sw_angle_rad) + self._noise(c.sw_angle_sigma_rad),
+        )

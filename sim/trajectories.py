@@ -1,0 +1,304 @@
+"""The six benchmark trajectories of Table 2, their speed profiles, and path CSV files.
+
+The paper's Fig. 3 shapes are not published, so each trajectory is synthesized from straights,
+clothoids and arcs (curvature continuous) with its Table 2 length (to 1e-9 m: the last straight
+absorbs the difference) and a shape that fits its driving purpose. Paths are geo-referenced at an
+origin near the CAR test track in Arganda del Rey, and are saved/loaded as CSV
+(s, x, y, psi, kappa, v, lat, lon) so a recorded path can be brought in and the simulator's GNSS and
+the stack share one path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+
+import numpy as np
+
+from controllers.geometry import Path
+
+ORIGIN_LAT_DEG = 40.3129
+ORIGIN_LON_DEG = -3.4834
+STRAIGHT_KAPPA_1PM = 0.01  # §5.1.3: |kappa| below this is "straight"
+STRAIGHT_MIN_DURATION_S = 5.0  # §5.1.3: ... for more than 5 s of the planned speed profile
+SAMPLE_SPACING_M = 0.25
+
+
+@dataclass(frozen=True)
+class SpeedLimits:
+    """Table 2 limits of a trajectory's speed profile."""
+
+    max_speed_mps: float
+    max_accel_mps2: float
+    max_decel_mps2: float
+    max_lat_accel_mps2: float
+
+
+@dataclass(frozen=True)
+class StraightSection:
+    s_start_m: float
+    s_end_m: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    name: str
+    purpose: str
+    path: Path
+    speed_mps: np.ndarray
+    """Planned speed at each path sample."""
+    limits: SpeedLimits
+    origin_lat_deg: float = ORIGIN_LAT_DEG
+    origin_lon_deg: float = ORIGIN_LON_DEG
+
+    @property
+    def length_m(self) -> float:
+        return self.path.length_m
+
+    def time_s(self) -> np.ndarray:
+        """Planned time at each sample (trapezoid in 1/v; the ends at v = 0 stay finite)."""
+        v = self.speed_mps
+        dt = 2.0 * np.diff(self.path.s_m) / np.maximum(v[1:] + v[:-1], 1e-6)
+        return np.concatenate([[0.0], np.cumsum(dt)])
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.time_s()[-1])
+
+    def speed_at(self, s_m: np.ndarray) -> np.ndarray:
+        return np.interp(s_m, self.path.s_m, self.speed_mps)
+
+    def straight_sections(self) -> list[StraightSection]:
+        """Runs with |kappa| < 0.01 1/m lasting more than 5 s at the planned speed (§5.1.3)."""
+        straight = np.abs(self.path.kappa_1pm) < STRAIGHT_KAPPA_1PM
+        t = self.time_s()
+        out = []
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], straight.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            dur = t[b - 1] - t[a]
+            if dur > STRAIGHT_MIN_DURATION_S:
+                out.append(StraightSection(float(self.path.s_m[a]), float(self.path.s_m[b - 1]), float(dur)))
+        return out
+
+    def straight_mask(self, s_m: np.ndarray) -> np.ndarray:
+        """True where arc lengths s fall in one of the straight sections that count for M_eps/M_zeta."""
+        s_m = np.asarray(s_m)
+        mask = np.zeros(s_m.shape, dtype=bool)
+        for sec in self.straight_sections():
+            mask |= (s_m >= sec.s_start_m) & (s_m <= sec.s_end_m)
+        return mask
+
+    def geodetic(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lat, lon) in degrees of every sample (ENU at the origin, height 0)."""
+        import pymap3d
+
+        lat, lon, _ = pymap3d.enu2geodetic(
+            self.path.x_m, self.path.y_m, np.zeros_like(self.path.x_m), self.origin_lat_deg, self.origin_lon_deg, 0.0
+        )
+        return np.asarray(lat), np.asarray(lon)
+
+    # -- CSV ------------------------------------------------------------------------------------
+
+    def to_csv(self, file: str | FsPath) -> None:
+        lat, lon = self.geodetic()
+        p = self.path
+        lim = self.limits
+        header = (
+            f"# latctl path name={self.name} origin_lat_deg={self.origin_lat_deg!r} "
+            f"origin_lon_deg={self.origin_lon_deg!r} closed={int(p.closed)} "
+            f"max_speed_mps={lim.max_speed_mps!r} max_accel_mps2={lim.max_accel_mps2!r} "
+            f"max_decel_mps2={lim.max_decel_mps2!r} max_lat_accel_mps2={lim.max_lat_accel_mps2!r}\n"
+            "s,x,y,psi,kappa,v,lat,lon\n"
+        )
+        data = np.column_stack([p.s_m, p.x_m, p.y_m, p.psi_rad, p.kappa_1pm, self.speed_mps, lat, lon])
+        with open(file, "w") as f:
+            f.write(header)
+            np.savetxt(f, data, delimiter=",", fmt="%.10f")
+
+    @classmethod
+    def from_csv(cls, file: str | FsPath, name: str | None = None) -> Trajectory:
+        """Load a path CSV (header ``s,x,y,psi,kappa,v[,lat,lon]``; an optional ``# latctl path`` line).
+
+        A recorded path without the comment line gets its origin from its first row's lat/lon (its
+        x, y must then start at 0, 0) and limits derived from its speed column.
+        """
+        file = FsPath(file)
+        meta: dict[str, str] = {}
+        with open(file) as f:
+            lines = f.read().splitlines()
+        body = []
+        for ln in lines:
+            if ln.startswith("#"):
+                for tok in ln[1:].split():
+                    if "=" in tok:
+                        k, v = tok.split("=", 1)
+                        meta[k] = v
+            elif ln.strip():
+                body.append(ln)
+        if not body:
+            raise ValueError(f"{file}: empty path file")
+        cols = [c.strip() for c in body[0].split(",")]
+        need = ["s", "x", "y", "psi", "kappa", "v"]
+        if any(c not in cols for c in need):
+            raise ValueError(f"{file}: header must name columns {','.join(need)}[,lat,lon], got {body[0]!r}")
+        try:
+            data = np.array([[float(v) for v in row.split(",")] for row in body[1:]], dtype=float)
+        except ValueError as exc:
+            raise ValueError(f"{file}: not a numeric CSV ({exc})") from None
+        if data.ndim != 2 or data.shape[0] < 2 or data.shape[1] != len(cols):
+            raise ValueError(f"{file}: needs at least 2 rows of {len(cols)} values")
+        c = {k: data[:, cols.index(k)] for k in cols}
+        if np.any(c["v"] < 0) or not np.all(np.isfinite(data)):
+            raise ValueError(f"{file}: speeds must be finite and >= 0")
+        path = Path(c["s"], c["x"], c["y"], c["psi"], c["kappa"], closed=meta.get("closed", "0") == "1")
+        try:
+            if "origin_lat_deg" in meta:
+                lat0, lon0 = float(meta["origin_lat_deg"]), float(meta["origin_lon_deg"])
+            elif "lat" in c:
+                if abs(c["x"][0]) > 1e-3 or abs(c["y"][0]) > 1e-3:
+                    raise ValueError(f"{file}: without an origin line, x and y must start at 0")
+                lat0, lon0 = float(c["lat"][0]), float(c["lon"][0])
+            else:
+                lat0, lon0 = ORIGIN_LAT_DEG, ORIGIN_LON_DEG
+            limits = SpeedLimits(
+                float(meta.get("max_speed_mps", c["v"].max())),
+                float(meta.get("max_accel_mps2", 2.0)),
+                float(meta.get("max_decel_mps2", 2.0)),
+                float(meta.get("max_lat_accel_mps2", 4.0)),
+            )
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"{file}: bad origin or limits in the header ({exc})") from None
+        return cls(meta.get("name", name or file.stem), "recorded", path, c["v"], limits, lat0, lon0)
+
+
+# -- synthesis --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Straight:
+    length_m: float
+
+
+@dataclass(frozen=True)
+class Turn:
+    """Clothoid in, arc, clothoid out. angle_deg > 0 turns left."""
+
+    angle_deg: float
+    radius_m: float
+    clothoid_m: float
+
+
+def _curvature_knots(segments: list[Straight | Turn]) -> tuple[np.ndarray, np.ndarray]:
+    """Knots (s, kappa) of the piecewise-linear curvature."""
+    s, k = [0.0], [0.0]
+    for seg in segments:
+        if isinstance(seg, Straight):
+            s.append(s[-1] + seg.length_m)
+            k.append(0.0)
+            continue
+        kap = math.copysign(1.0 / seg.radius_m, seg.angle_deg)
+        total = math.radians(abs(seg.angle_deg))
+        arc = total * seg.radius_m - seg.clothoid_m  # two clothoids turn L_c/R in all
+        if arc < 0:
+            raise ValueError("turn too small for its clothoids")
+        s0 = s[-1]
+        s += [s0 + seg.clothoid_m, s0 + seg.clothoid_m + arc, s0 + 2 * seg.clothoid_m + arc]
+        k += [kap, kap, 0.0]
+    return np.array(s), np.array(k)
+
+
+def build_path(segments: list[Straight | Turn], length_m: float, spacing_m: float = SAMPLE_SPACING_M) -> Path:
+    """Integrate a segment list into a sampled Path; the last (straight) segment fits length_m."""
+    if not isinstance(segments[-1], Straight):
+        raise ValueError("the last segment must be a straight")
+    knots_s, _ = _curvature_knots(segments[:-1])
+    rest = length_m - knots_s[-1]
+    if rest <= 0:
+        raise ValueError("segments longer than the target length")
+    knots_s, knots_k = _curvature_knots([*segments[:-1], Straight(rest)])
+    # Samples every spacing_m plus every knot, so kappa is exactly linear between samples.
+    s = np.union1d(np.arange(0.0, length_m, spacing_m), knots_s)
+    s = s[np.concatenate([[True], np.diff(s) > 1e-6])]
+    s[-1] = length_m
+    kappa = np.interp(s, knots_s, knots_k)
+    ds = np.diff(s)
+    dk = np.diff(kappa) / ds
+    psi = np.concatenate([[0.0], np.cumsum(kappa[:-1] * ds + 0.5 * dk * ds * ds)])
+    # Exact clothoid steps (5-point Gauss-Legendre; the same rule as controllers.geometry).
+    gx, gw = np.polynomial.legendre.leggauss(5)
+    gx, gw = 0.5 * (gx + 1.0), 0.5 * gw
+    tau = ds[:, None] * gx
+    ang = psi[:-1, None] + kappa[:-1, None] * tau + 0.5 * dk[:, None] * tau * tau
+    x = np.concatenate([[0.0], np.cumsum(ds * (np.cos(ang) @ gw))])
+    y = np.concatenate([[0.0], np.cumsum(ds * (np.sin(ang) @ gw))])
+    return Path(s, x, y, psi, kappa)
+
+
+def speed_profile(path: Path, limits: SpeedLimits, v_start_mps: float = 0.0, v_end_mps: float = 0.0) -> np.ndarray:
+    """Acceleration-limited profile: v <= v_max, v <= sqrt(a_y,max/|kappa|), forward and backward passes.
+
+    A discrete pass v_{i+1}^2 <= v_i^2 + 2*a*ds keeps the constant-acceleration kinematics between
+    samples within the limit exactly.
+    """
+    k = np.abs(path.kappa_1pm)
+    v = np.minimum(limits.max_speed_mps, np.sqrt(limits.max_lat_accel_mps2 / np.maximum(k, 1e-9)))
+    v[0] = min(v[0], v_start_mps)
+    v[-1] = min(v[-1], v_end_mps)
+    ds = np.diff(path.s_m)
+    for i in range(len(ds)):  # forward: acceleration
+        v[i + 1] = min(v[i + 1], math.sqrt(v[i] ** 2 + 2.0 * limits.max_accel_mps2 * ds[i]))
+    for i in range(len(ds) - 1, -1, -1):  # backward: deceleration
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * limits.max_decel_mps2 * ds[i]))
+    return v
+
+
+def _kmh(v: float) -> float:
+    return v / 3.6
+
+
+# Table 2: max speed km/h, max accel, max decel, max lateral accel, length m, purpose; shapes ours.
+_SPECS: dict[str, tuple[SpeedLimits, float, str, list[Straight | Turn]]] = {
+    "T1": (
+        SpeedLimits(_kmh(35), 0.4, 0.7, 1.0), 471.0, "quiet",
+        [Straight(130), Turn(90, 30, 15), Straight(90), Turn(-90, 35, 15), Straight(0)],
+    ),
+    "T2": (
+        SpeedLimits(_kmh(71), 1.0, 2.0, 2.0), 1391.8, "moderate",
+        [Straight(250), Turn(90, 80, 35), Straight(220), Turn(-110, 60, 30), Straight(200),
+         Turn(70, 90, 35), Straight(0)],
+    ),
+    "T3": (
+        SpeedLimits(_kmh(66), 2.2, 3.0, 4.0), 354.3, "aggressive, medium speed",
+        [Straight(75), Turn(60, 45, 15), Straight(105), Turn(-100, 28, 8), Straight(0)],
+    ),
+    "T4": (
+        SpeedLimits(_kmh(120), 2.5, 3.5, 4.0), 500.0, "high speed",
+        [Straight(140), Turn(6, 500, 20), Turn(-6, 500, 20), Straight(0)],
+    ),
+    "T5": (
+        SpeedLimits(_kmh(100), 1.5, 2.0, 4.0), 2119.6, "aggressive, high speed",
+        [Straight(300), Turn(90, 120, 40), Straight(250), Turn(-75, 90, 35), Straight(220),
+         Turn(120, 60, 30), Straight(260), Turn(-90, 80, 40), Straight(0)],
+    ),
+    "T6": (
+        SpeedLimits(_kmh(70), 2.0, 2.0, 2.0), 1959.3, "moderate",
+        [Straight(250), Turn(90, 70, 35), Straight(320), Turn(90, 90, 35), Straight(280),
+         Turn(-60, 85, 35), Straight(0)],
+    ),
+}
+
+TRAJECTORY_NAMES = tuple(_SPECS)
+
+
+def get_trajectory(name: str) -> Trajectory:
+    """A benchmark trajectory (T1..T6) by name, or a path CSV by file name."""
+    key = name.upper()
+    if key in _SPECS:
+        limits, length, purpose, segments = _SPECS[key]
+        path = build_path(segments, length)
+        return Trajectory(key, purpose, path, speed_profile(path, limits), limits)
+    if name.lower().endswith(".csv"):
+        return Trajectory.from_csv(name)
+    raise ValueError(f"unknown trajectory {name!r}; use one of {', '.join(TRAJECTORY_NAMES)} or a path .csv")
