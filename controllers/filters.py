@@ -14,6 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from controllers.command_limits import limit_command, max_rate_radps
+from controllers.vehicle_params import VehicleParams
+
 
 class FilteredDerivative:
     """Filtered derivative of Eq. 15, D(z) = (1/T_s) (1 - z^-1) / (C + (1 - C) z^-1).
@@ -159,3 +162,32 @@ class DiscretePID:
             self.integral += tmp
         np.copyto(self._e_prev, e)
         return u
+
+
+class AppliedCommand:
+    """Mirror of the shared command limits (controllers.command_limits) to know the applied action.
+
+    The loop applies delta_t = limit(delta_max (u_ff + u_fb)) (angle, then speed-scheduled rate),
+    starting from a centred wheel after reset. Controllers whose law uses the previous applied
+    input (the MFC's F-hat of Eq. 14, the MPC's first move) track it here, normalized by delta_max.
+    """
+
+    def __init__(self, vehicle: VehicleParams, dt_s: float, shape: int | tuple[int, ...] = 1) -> None:
+        self.vehicle = vehicle
+        self.dt_s = float(dt_s)
+        self._scale = vehicle.max_steering_wheel_angle_rad
+        self.total = np.zeros(shape)
+        """Previous applied u_ff + u_fb (normalized)."""
+
+    def reset(self) -> None:
+        self.total.fill(0.0)
+
+    def max_step(self, v_x_mps: np.ndarray) -> np.ndarray:
+        """Largest change of the normalized total command in one sample at speed v_x."""
+        return max_rate_radps(self.vehicle, v_x_mps) * (self.dt_s / self._scale)
+
+    def apply(self, u_ff: np.ndarray, u_fb: np.ndarray, v_x_mps: np.ndarray) -> np.ndarray:
+        """Record one sample; returns the applied normalized total command."""
+        s = self._scale
+        self.total = limit_command(self.vehicle, s * (u_ff + u_fb), s * self.total, v_x_mps, self.dt_s) / s
+        return self.total
