@@ -1,0 +1,462 @@
+"""Localization: RTK-GNSS fused with wheel speed and IMU yaw rate into a pose at the loop's own time.
+
+§6.1: "The localization of the vehicle relies on a RTK-GNSS receiver and on-board sensors to measure
+vehicle speed, accelerations and yaw rate", and the controllers run at 20 Hz on the pose it gives.
+
+Frame: local ENU at the path's origin (``LocalFrame``): x East, y North [m]; psi from East,
+counter-clockwise [rad]. All times are on one monotonic clock (the loop's; the GNSS reader stamps
+its rx times with it).
+
+Filter: an error-state Kalman filter on [x, y, psi] over a kinematic dead reckoning
+(x' = v cos psi, y' = v sin psi, psi' = r, v from the wheel speeds, r from the IMU). The dead
+reckoning is integrated once, in its own "raw" frame, as odometry arrives; the estimate is a rigid
+transform (rotation theta, translation b) of it, valid from the last GNSS update on. Because the
+kinematic trajectory from a given instant depends on the initial pose only through a rigid motion,
+correcting the pose at a past instant t_m is *exact* by changing that transform -- so a GNSS fix
+stamped at its measurement time t_m = rx time - latency is fused at t_m, and the pose at the loop
+time costs one extrapolation and one transform (O(1), no re-integration).
+
+Gates: only accepted fix qualities (RTK fixed by default) are fused; a fix whose position jumps more
+than ``gate_m`` from the prediction is rejected and counted; after ``reinit_after_rejections``
+consecutive rejections, or an outage longer than ``reinit_after_outage_s``, the next fix
+re-initialises the position. Dead reckoning bridges outages up to ``max_dead_reckoning_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+import pymap3d
+
+from vehicle_io.nmea import (
+    FixQuality,
+    GnssAccuracy,
+    GnssFix,
+    GnssHeading,
+    GnssVelocity,
+    enu_yaw_from_true_heading,
+    wrap_pi,
+)
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """The path's local ENU frame: tangent plane at (lat0, lon0, h0) on the WGS84 ellipsoid."""
+
+    lat0_deg: float
+    lon0_deg: float
+    h0_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (abs(self.lat0_deg) < 90.0 and abs(self.lon0_deg) <= 180.0):
+            raise ValueError(f"origin ({self.lat0_deg}, {self.lon0_deg}) is not a valid lat/lon")
+
+    def to_enu(self, lat_deg, lon_deg, h_m=0.0):
+        """Geodetic (deg, deg, m above the ellipsoid) -> (x East, y North, z Up) [m]; arrays broadcast."""
+        return pymap3d.geodetic2enu(lat_deg, lon_deg, h_m, self.lat0_deg, self.lon0_deg, self.h0_m)
+
+    def to_geodetic(self, x_m, y_m, z_m=0.0):
+        """(x East, y North, z Up) [m] -> (lat deg, lon deg, h m above the ellipsoid)."""
+        return pymap3d.enu2geodetic(x_m, y_m, z_m, self.lat0_deg, self.lon0_deg, self.h0_m)
+
+
+class Reason(StrEnum):
+    """Why a pose is (in)valid for control."""
+
+    OK = "ok"
+    NOT_INITIALISED = "not_initialised"
+    """No accepted GNSS fix (with a heading) and odometry yet."""
+    ODOMETRY_TIMEOUT = "odometry_timeout"
+    """Wheel speed / yaw rate older than max_odometry_age_s."""
+    FIX_QUALITY = "fix_quality"
+    """The latest fix has a quality outside the accepted set (e.g. 5 = RTK float); see Pose.fix_quality."""
+    GNSS_TIMEOUT = "gnss_timeout"
+    """Dead reckoning for longer than max_dead_reckoning_s since the last accepted fix."""
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """The vehicle's CoG pose in the local ENU frame at the time asked for."""
+
+    t_s: float
+    """Time of the pose (the loop's monotonic clock) [s]."""
+    x_m: float
+    """East [m]."""
+    y_m: float
+    """North [m]."""
+    psi_rad: float
+    """Yaw from East, counter-clockwise, in (-pi, pi] [rad]."""
+    v_mps: float
+    """Speed from the wheel speeds [m/s]."""
+    yaw_rate_radps: float
+    """Yaw rate from the IMU [rad/s]."""
+    valid: bool
+    """True if the pose may be used for control."""
+    reason: str
+    """A Reason value; "ok" when valid."""
+    fix_quality: int
+    """Quality of the latest GNSS fix received (-1 before any)."""
+    age_s: float
+    """Time since the measurement time of the last fused GNSS fix [s] (inf before any)."""
+
+
+@dataclass(frozen=True)
+class LocalizationConfig:
+    gnss_latency_s: float = 0.05
+    """Receiver latency: a fix's measurement time = its rx time - this [s]."""
+    accepted_fix_qualities: frozenset[int] = frozenset({int(FixQuality.RTK_FIXED)})
+    """Fix qualities fused and valid for control (4 = RTK fixed)."""
+    max_dead_reckoning_s: float = 1.0
+    """Longest bridge of a GNSS outage by dead reckoning before the pose is invalid [s]."""
+    max_odometry_age_s: float = 0.2
+    """Odometry older than this at the pose time makes the pose invalid [s]."""
+    gate_m: float = 1.0
+    """A fix farther than this from the predicted antenna position is rejected [m]."""
+    gate_heading_rad: float = math.radians(10.0)
+    """An HDT heading farther than this from the prediction is rejected [rad]."""
+    reinit_after_rejections: int = 5
+    """After this many consecutive rejected fixes the next one re-initialises the position."""
+    reinit_after_outage_s: float = 1.0
+    """After an outage this long (no fix fused) the next fix re-initialises the position [s]."""
+    antenna_forward_m: float = 0.0
+    """Lever arm of the GNSS antenna from the CoG, forward [m] (0: antenna at the CoG)."""
+    antenna_left_m: float = 0.0
+    """Lever arm of the GNSS antenna from the CoG, to the left [m]."""
+    pos_std_m: float = 0.02
+    """1-sigma fix error used when no matching GST is given [m]."""
+    min_pos_std_m: float = 0.005
+    """Floor on the GST std devs (receivers are optimistic) [m]."""
+    heading_std_rad: float = math.radians(0.3)
+    """1-sigma HDT error [rad]."""
+    course_init_std_rad: float = math.radians(5.0)
+    """1-sigma of a heading initialised from the course over ground (no HDT) [rad]."""
+    course_init_min_speed_mps: float = 2.0
+    """Minimum speed for initialising the heading from the course over ground [m/s]."""
+    pairing_window_s: float = 0.05
+    """HDT/GST whose rx time is this close to the fix's belong to the same epoch [s]."""
+    pos_noise_m2ps: float = 1e-4
+    """Position random walk of the dead reckoning (tyre slip, road unevenness) [m^2/s]."""
+    speed_scale_std: float = 0.005
+    """Relative wheel-speed error (tyre radius): along-track error per metre travelled [-]."""
+    yaw_noise_rad2ps: float = 2e-5
+    """Heading random walk of the integrated gyro [rad^2/s]."""
+    history_s: float = 2.0
+    """Dead-reckoning history kept for fusing late fixes [s]."""
+
+    def __post_init__(self) -> None:
+        if self.gnss_latency_s < 0 or self.max_dead_reckoning_s <= 0 or self.gate_m <= 0:
+            raise ValueError("gnss_latency_s >= 0, max_dead_reckoning_s > 0 and gate_m > 0 are required")
+        if self.history_s < self.gnss_latency_s + 0.2:
+            raise ValueError("history_s must cover the GNSS latency plus one GNSS period")
+
+
+@dataclass
+class LocalizationStats:
+    fixes_received: int = 0
+    fixes_fused: int = 0
+    headings_fused: int = 0
+    rejected_quality: int = 0
+    """Fixes not fused because of their quality (or no position)."""
+    rejected_jump: int = 0
+    """Fixes rejected by the innovation gate."""
+    rejected_heading: int = 0
+    rejected_stale: int = 0
+    """Measurements older than the last update or than the odometry history."""
+    waiting_heading: int = 0
+    """Fixes not used for the first initialisation for lack of a heading (no HDT, no usable course)."""
+    reinitialisations: int = 0
+    reinit_reasons: dict[str, int] = field(default_factory=dict)
+
+
+def _rot(theta: float, x: float, y: float) -> tuple[float, float]:
+    c, s = math.cos(theta), math.sin(theta)
+    return c * x - s * y, s * x + c * y
+
+
+class Localization:
+    """GNSS + odometry fusion; one instance per vehicle, called from one thread (the loop)."""
+
+    def __init__(self, frame: LocalFrame, config: LocalizationConfig | None = None) -> None:
+        self.frame = frame
+        self.cfg = config or LocalizationConfig()
+        self.stats = LocalizationStats()
+        # raw dead reckoning: latest state and inputs, and its history (t, x, y, psi), psi unwrapped
+        self._odo_t: float | None = None
+        self._raw = (0.0, 0.0, 0.0)
+        self._v = 0.0
+        self._r = 0.0
+        self._hist: deque[tuple[float, float, float, float]] = deque()
+        # raw -> estimate transform, and the filter at the last update
+        self._theta = 0.0
+        self._bx = 0.0
+        self._by = 0.0
+        self._initialised = False
+        self._t_k = -math.inf
+        self._p_k = (0.0, 0.0)
+        self._P = np.zeros((3, 3))
+        self._consecutive_rejections = 0
+        self._last_fix_rx = -math.inf
+        self._last_heading_rx = -math.inf
+        self._latest_quality = -1
+        self._latest_quality_t = -math.inf
+        self._arm = (self.cfg.antenna_forward_m, self.cfg.antenna_left_m)
+
+    # ---------------------------------------------------------------- odometry
+    def update_odometry(self, t_s: float, v_mps: float, yaw_rate_radps: float) -> None:
+        """Wheel speed and IMU yaw rate sampled at t_s; integrates the dead reckoning (trapezoidal)."""
+        t_s, v_mps, yaw_rate_radps = float(t_s), float(v_mps), float(yaw_rate_radps)
+        if self._odo_t is None:
+            self._odo_t, self._v, self._r = t_s, v_mps, yaw_rate_radps
+            self._hist.append((t_s, 0.0, 0.0, 0.0))
+            return
+        dt = t_s - self._odo_t
+        if dt <= 0.0:  # duplicate or out of order: keep the newest inputs only
+            self._v, self._r = v_mps, yaw_rate_radps
+            return
+        x, y, psi = self._raw
+        v_avg = 0.5 * (self._v + v_mps)
+        dpsi = 0.5 * (self._r + yaw_rate_radps) * dt
+        psi_mid = psi + 0.5 * dpsi
+        x += v_avg * dt * math.cos(psi_mid)
+        y += v_avg * dt * math.sin(psi_mid)
+        psi += dpsi
+        self._raw = (x, y, psi)
+        self._odo_t, self._v, self._r = t_s, v_mps, yaw_rate_radps
+        hist = self._hist
+        hist.append((t_s, x, y, psi))
+        horizon = t_s - self.cfg.history_s
+        while len(hist) > 2 and hist[1][0] < horizon:
+            hist.popleft()
+
+    def update_speed(self, t_s: float, v_mps: float) -> None:
+        """Wheel speed alone (yaw rate held at its last value)."""
+        self.update_odometry(t_s, v_mps, self._r)
+
+    def update_yaw_rate(self, t_s: float, yaw_rate_radps: float) -> None:
+        """IMU yaw rate alone (speed held at its last value)."""
+        self.update_odometry(t_s, self._v, yaw_rate_radps)
+
+    def _raw_at(self, t: float) -> tuple[float, float, float] | None:
+        """The raw dead-reckoned pose at t: interpolated in the history, extrapolated past its end."""
+        if self._odo_t is None:
+            return None
+        if t >= self._odo_t:
+            x, y, psi = self._raw
+            dt = t - self._odo_t
+            psi_mid = psi + 0.5 * self._r * dt
+            return (x + self._v * dt * math.cos(psi_mid), y + self._v * dt * math.sin(psi_mid),
+                    psi + self._r * dt)
+        hist = self._hist
+        if t < hist[0][0]:
+            return None
+        i = len(hist) - 2
+        while hist[i][0] > t:  # late fixes are recent: scan from the newest end
+            i -= 1
+        t0, x0, y0, p0 = hist[i]
+        t1, x1, y1, p1 = hist[i + 1]
+        a = (t - t0) / (t1 - t0)
+        return x0 + a * (x1 - x0), y0 + a * (y1 - y0), p0 + a * (p1 - p0)
+
+    def _estimate_from_raw(self, raw: tuple[float, float, float]) -> tuple[float, float, float]:
+        x, y = _rot(self._theta, raw[0], raw[1])
+        return x + self._bx, y + self._by, raw[2] + self._theta
+
+    def _anchor(self, t: float, raw: tuple[float, float, float], est: tuple[float, float, float],
+                P: np.ndarray) -> None:
+        """Make ``est`` the estimate at t: new raw -> estimate transform, new filter anchor."""
+        raw = (float(raw[0]), float(raw[1]), float(raw[2]))
+        ex, ey, epsi = float(est[0]), float(est[1]), float(est[2])
+        self._theta = epsi - raw[2]
+        rx, ry = _rot(self._theta, raw[0], raw[1])
+        self._bx, self._by = ex - rx, ey - ry
+        self._t_k, self._p_k, self._P = float(t), (ex, ey), P
+
+    # ---------------------------------------------------------------- GNSS
+    def update_gnss(self, fix: GnssFix | None, heading: GnssHeading | None = None,
+                    accuracy: GnssAccuracy | None = None, velocity: GnssVelocity | None = None) -> bool:
+        """Fuse the latest GNSS solution; returns True if a fix was fused.
+
+        Records already seen (same rx time) are ignored, so the loop may pass the reader's latest
+        solution every cycle. ``heading``/``accuracy`` are used with the fix when their rx times are
+        within ``pairing_window_s`` of it; a newer HDT alone is fused at its own measurement time.
+        ``velocity`` (course over ground) only serves to initialise the heading without HDT.
+        """
+        fused = False
+        if fix is not None and fix.rx_time_s > self._last_fix_rx:
+            self._last_fix_rx = fix.rx_time_s
+            self.stats.fixes_received += 1
+            fused = self._on_fix(fix, heading, accuracy, velocity)
+        if heading is not None and heading.rx_time_s > self._last_heading_rx:
+            if self._initialised:
+                self._last_heading_rx = heading.rx_time_s
+                self._fuse_heading(heading.rx_time_s - self.cfg.gnss_latency_s, heading.psi_rad)
+            elif fix is not None and abs(heading.rx_time_s - fix.rx_time_s) <= self.cfg.pairing_window_s:
+                # the fix came a cycle before its epoch's HDT: start from both now
+                self._last_heading_rx = heading.rx_time_s
+                fused = self._on_fix(fix, heading, accuracy, velocity)
+        return fused
+
+    def _on_fix(self, fix: GnssFix, heading: GnssHeading | None, accuracy: GnssAccuracy | None,
+                velocity: GnssVelocity | None) -> bool:
+        cfg, st = self.cfg, self.stats
+        t_m = float(fix.rx_time_s) - cfg.gnss_latency_s
+        self._latest_quality, self._latest_quality_t = fix.quality, t_m
+        if fix.quality not in cfg.accepted_fix_qualities or not fix.has_position:
+            st.rejected_quality += 1
+            return False
+        raw = self._raw_at(t_m)
+        if raw is None or t_m <= self._t_k:
+            st.rejected_stale += 1
+            return False
+        zx, zy, _ = self.frame.to_enu(fix.lat_deg, fix.lon_deg, fix.height_m)
+        std = cfg.pos_std_m
+        std_e = std_n = std
+        if accuracy is not None and abs(accuracy.rx_time_s - fix.rx_time_s) <= cfg.pairing_window_s:
+            std_e = max(accuracy.std_lon_m, cfg.min_pos_std_m) if math.isfinite(accuracy.std_lon_m) else std
+            std_n = max(accuracy.std_lat_m, cfg.min_pos_std_m) if math.isfinite(accuracy.std_lat_m) else std
+        hdg_psi = None
+        if heading is not None and abs(heading.rx_time_s - fix.rx_time_s) <= cfg.pairing_window_s:
+            hdg_psi = heading.psi_rad
+            self._last_heading_rx = max(self._last_heading_rx, heading.rx_time_s)
+
+        reinit = None
+        if not self._initialised:
+            reinit = "init"
+        elif t_m - self._t_k > cfg.reinit_after_outage_s:
+            reinit = "outage"
+        elif self._consecutive_rejections >= cfg.reinit_after_rejections:
+            reinit = "rejections"
+        if reinit is not None:
+            return self._initialise(t_m, raw, float(zx), float(zy), std_e, std_n, hdg_psi, velocity, reinit)
+
+        # predict the estimate and its covariance to t_m
+        est = self._estimate_from_raw(raw)
+        P = self._propagate(t_m, est)
+        px, py, psi = est
+        lf, ll = self._arm
+        c, s = math.cos(psi), math.sin(psi)
+        hx, hy = px + c * lf - s * ll, py + s * lf + c * ll
+        nu = (float(zx) - hx, float(zy) - hy)
+        if math.hypot(nu[0], nu[1]) > cfg.gate_m:
+            st.rejected_jump += 1
+            self._consecutive_rejections += 1
+            return False
+        self._consecutive_rejections = 0
+        rows = [[1.0, 0.0, -s * lf - c * ll], [0.0, 1.0, c * lf - s * ll]]
+        innov, var = [float(nu[0]), float(nu[1])], [std_e**2, std_n**2]
+        if hdg_psi is not None:  # the epoch's HDT in the same update
+            nu_psi = wrap_pi(hdg_psi - psi)
+            if abs(nu_psi) <= cfg.gate_heading_rad:
+                rows.append([0.0, 0.0, 1.0])
+                innov.append(nu_psi)
+                var.append(cfg.heading_std_rad**2)
+                st.headings_fused += 1
+            else:
+                st.rejected_heading += 1
+        x, P = _kalman(np.array(est), P, np.array(innov), np.array(rows), np.diag(var))
+        self._anchor(t_m, raw, (x[0], x[1], x[2]), P)
+        st.fixes_fused += 1
+        return True
+
+    def _propagate(self, t_m: float, est: tuple[float, float, float]) -> np.ndarray:
+        """Covariance of the estimate at t_m from the one at the last update (closed-form over the gap)."""
+        cfg = self.cfg
+        dt = t_m - self._t_k
+        dx, dy = est[0] - self._p_k[0], est[1] - self._p_k[1]
+        # a heading error at t_k displaces the pose at t_m by the travelled vector turned by 90 deg
+        F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
+        q_pos = cfg.pos_noise_m2ps * dt + (cfg.speed_scale_std**2) * (dx * dx + dy * dy)
+        Q = np.diag([q_pos, q_pos, cfg.yaw_noise_rad2ps * dt])
+        return F @ self._P @ F.T + Q
+
+    def _fuse_heading(self, t_m: float, psi_meas: float) -> None:
+        cfg = self.cfg
+        if t_m < self._t_k - cfg.pairing_window_s:
+            self.stats.rejected_stale += 1
+            return
+        t_m = max(t_m, self._t_k)
+        raw = self._raw_at(t_m)
+        if raw is None:
+            self.stats.rejected_stale += 1
+            return
+        est = self._estimate_from_raw(raw)
+        P = self._propagate(t_m, est) if t_m > self._t_k else self._P
+        nu = wrap_pi(psi_meas - est[2])
+        if abs(nu) > cfg.gate_heading_rad:
+            self.stats.rejected_heading += 1
+            return
+        H = np.array([[0.0, 0.0, 1.0]])
+        x, P = _kalman(np.array(est), P, np.array([nu]), H, np.array([[cfg.heading_std_rad**2]]))
+        self._anchor(t_m, raw, (x[0], x[1], x[2]), P)
+        self.stats.headings_fused += 1
+
+    def _initialise(self, t_m: float, raw: tuple[float, float, float], zx: float, zy: float,
+                    std_e: float, std_n: float, hdg_psi: float | None, velocity: GnssVelocity | None,
+                    why: str) -> bool:
+        cfg = self.cfg
+        if hdg_psi is not None:
+            psi, psi_var = hdg_psi, cfg.heading_std_rad**2
+        elif (velocity is not None and velocity.valid and velocity.speed_mps >= cfg.course_init_min_speed_mps
+              and math.isfinite(velocity.course_deg)
+              and abs(velocity.rx_time_s - self._last_fix_rx) <= cfg.pairing_window_s):
+            psi, psi_var = enu_yaw_from_true_heading(velocity.course_deg), cfg.course_init_std_rad**2
+        elif self._initialised:  # re-initialisation: keep the dead-reckoned heading
+            est = self._estimate_from_raw(raw)
+            psi, psi_var = est[2], float(self._propagate(t_m, est)[2, 2])
+        else:
+            self.stats.waiting_heading += 1  # no heading to start from yet: wait for HDT or motion
+            return False
+        lf, ll = self._arm
+        c, s = math.cos(psi), math.sin(psi)
+        est = (zx - (c * lf - s * ll), zy - (s * lf + c * ll), psi)
+        self._anchor(t_m, raw, est, np.diag([std_e**2, std_n**2, psi_var]))
+        self._initialised = True
+        self._consecutive_rejections = 0
+        st = self.stats
+        st.fixes_fused += 1
+        if why != "init":
+            st.reinitialisations += 1
+            st.reinit_reasons[why] = st.reinit_reasons.get(why, 0) + 1
+        return True
+
+    # ---------------------------------------------------------------- output
+    def pose(self, t_s: float) -> Pose:
+        """The pose predicted to t_s (the loop's time), with its validity for control."""
+        cfg = self.cfg
+        t_s = float(t_s)
+        raw = self._raw_at(t_s)
+        if not self._initialised or raw is None:
+            return Pose(t_s, math.nan, math.nan, math.nan, self._v, self._r, False,
+                        Reason.NOT_INITIALISED.value, self._latest_quality, math.inf)
+        x, y, psi = self._estimate_from_raw(raw)
+        age = t_s - self._t_k
+        if t_s - self._odo_t > cfg.max_odometry_age_s:
+            reason = Reason.ODOMETRY_TIMEOUT
+        elif (self._latest_quality not in cfg.accepted_fix_qualities
+              and t_s - self._latest_quality_t <= cfg.max_dead_reckoning_s):
+            reason = Reason.FIX_QUALITY
+        elif age > cfg.max_dead_reckoning_s:
+            reason = Reason.GNSS_TIMEOUT
+        else:
+            reason = Reason.OK
+        return Pose(t_s, x, y, wrap_pi(psi), self._v, self._r, reason is Reason.OK, reason.value,
+                    self._latest_quality, age)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Covariance of [x, y, psi] at the last GNSS update (m^2, m rad, rad^2)."""
+        return self._P.copy()
+
+
+def _kalman(x: np.ndarray, P: np.ndarray, nu: np.ndarray, H: np.ndarray,
+            R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman measurement update with innovation nu (optimal gain; P symmetrised)."""
+    PHt = P @ H.T
+    S = H @ PHt + R
+    K = PHt @ np.linalg.inv(S)
+    P = P - K @ S @ K.T
+    return x + K @ nu, 0.5 * (P + P.T)
