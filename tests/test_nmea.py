@@ -203,3 +203,18 @@ def test_stream_framing_and_resync() -> None:
     assert p.stats.overlong == 1 and len(p._buf) <= p.max_line_bytes
     recs = [r for _, r in p.feed(b"\r\n" + data, 1.0) if r is not None]
     assert recs == whole
+
+
+def test_enu_pose_through_nmea_and_back() -> None:
+    """Simulator pose in the path frame -> GGA/HDT -> parsed -> ENU again: sub-millimetre with hpnmeamode."""
+    from vehicle_io.localization import LocalFrame
+
+    frame = LocalFrame(40.3129, -3.4834)
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        x, y, psi = float(rng.uniform(-3000, 3000)), float(rng.uniform(-3000, 3000)), float(rng.uniform(-4, 4))
+        e = nmea_out.epoch_from_enu(frame, x, y, 0.0, 15.0, psi, datetime(2024, 5, 1, tzinfo=UTC))
+        (fix, hdg), _ = parse_all(nmea_out.sentences(e, which=("GGA", "HDT")))
+        x2, y2, z2 = frame.to_enu(fix.lat_deg, fix.lon_deg, fix.height_m)
+        assert math.hypot(x2 - x, y2 - y) < 2e-4 and abs(z2) < 1e-3
+        assert abs(math.remainder(hdg.psi_rad - psi, 2 * math.pi)) < 1e-5

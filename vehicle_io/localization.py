@@ -142,8 +142,9 @@ class LocalizationConfig:
     """Position random walk of the dead reckoning (tyre slip, road unevenness) [m^2/s]."""
     speed_scale_std: float = 0.005
     """Relative wheel-speed error (tyre radius): along-track error per metre travelled [-]."""
-    yaw_noise_rad2ps: float = 2e-5
-    """Heading random walk of the integrated gyro [rad^2/s]."""
+    yaw_noise_rad2ps: float = 1e-5
+    """Heading random walk of the integrated gyro [rad^2/s]; also absorbs a yaw-rate offset of a few
+    mrad/s, which is not estimated (1 mrad per 0.1 s GNSS period is 1 sigma here)."""
     history_s: float = 2.0
     """Dead-reckoning history kept for fusing late fixes [s]."""
 
