@@ -1,0 +1,73 @@
+#!/usr/bin/env python3
+"""IAE, MLE, M_eps and M_zeta (§5.1.3) of a drive, from its log alone (/control/cycle).
+
+Uses t_s, e_y_cog_m, u_fb and the per-cycle straight flag logged by the loop, through
+sim.metrics.evaluate. By default only the span from the first to the last engaged cycle counts
+(--all-cycles: every cycle); cycles are not dropped inside that span, so the spectra see the real
+time series.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import signal  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from sim.metrics import evaluate  # noqa: E402
+from vehicle_io.log_schema import TOPIC_CYCLE  # noqa: E402
+from vehicle_io.mcap_read import DriveLog, LogError  # noqa: E402
+
+if hasattr(signal, "SIGPIPE"):  # piped into head: end quietly like other Unix tools
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, no usage block
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("log", type=Path, help="drive log (.mcap)")
+    ap.add_argument("--all-cycles", action="store_true", help="include cycles outside the engaged span")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    try:
+        log = DriveLog(args.log)
+        c = log.columns(TOPIC_CYCLE)
+        missing = [f for f in ("t_s", "e_y_cog_m", "u_fb", "straight") if f not in c]
+        if missing:
+            raise LogError(f"{args.log}: {TOPIC_CYCLE} lacks {', '.join(missing)}")
+        keep = slice(None)
+        if not args.all_cycles and "engaged" in c:
+            on = np.flatnonzero(c["engaged"].astype(bool))
+            if on.size == 0:
+                raise LogError(f"{args.log}: never engaged (use --all-cycles to evaluate anyway)")
+            keep = slice(on[0], on[-1] + 1)
+        straight = np.asarray([bool(x) for x in c["straight"][keep]])
+        try:
+            m = evaluate(c["t_s"][keep], c["e_y_cog_m"][keep], c["u_fb"][keep], straight)
+        except ValueError as exc:
+            raise LogError(f"{args.log}: {exc}") from None
+    except (LogError, OSError) as exc:
+        print(f"{ap.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    out = {k: float(v) for k, v in m.items()}
+    out["cycles"] = int(np.asarray(c["t_s"][keep]).size)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"IAE {out['iae_m']:.4f} m  MLE {out['mle_m']:.4f} m  M_eps {out['m_eps']:.4f}  "
+              f"M_zeta {out['m_zeta']:.4f}  ({out['cycles']} cycles)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,82 @@
+#!/usr/bin/env python3
+"""Summarize a drive log (MCAP): completeness, duration, run metadata, and per channel the message
+count, rate, longest gap, gaps (> 3 median periods) and drops (missing sequence numbers).
+
+An incomplete file (writer killed: no footer) is reported, not refused; repair it with
+tools/recover.py. --json prints the same as one JSON object.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import signal  # noqa: E402
+
+from vehicle_io.mcap_read import DriveLog, LogError, channel_stats  # noqa: E402
+
+if hasattr(signal, "SIGPIPE"):  # piped into head: end quietly like other Unix tools
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, no usage block
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("log", type=Path, help="drive log (.mcap)")
+    ap.add_argument("--json", action="store_true", help="machine-readable output")
+    args = ap.parse_args(argv)
+    try:
+        log = DriveLog(args.log, allow_truncated=True)
+        stats = channel_stats(log)
+    except (LogError, OSError) as exc:
+        print(f"{ap.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    firsts = [s.first_ns for s in stats if s.first_ns is not None]
+    lasts = [s.last_ns for s in stats if s.last_ns is not None]
+    info = {
+        "path": str(log.path),
+        "size_bytes": log.size_bytes,
+        "complete": log.complete,
+        "truncation": dataclasses.asdict(log.truncation) if log.truncation else None,
+        "messages": sum(s.count for s in stats),
+        "start_ns": min(firsts) if firsts else None,
+        "end_ns": max(lasts) if lasts else None,
+        "duration_s": (max(lasts) - min(firsts)) / 1e9 if firsts else 0.0,
+        "metadata": log.metadata,
+        "attachments": [{"name": a.name, "media_type": a.media_type, "bytes": len(a.data)}
+                        for a in log.attachments],
+        "channels": [{**dataclasses.asdict(s), "duration_s": s.duration_s} for s in stats],
+    }
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    state = "complete" if log.complete else (
+        f"INCOMPLETE ({log.truncation.reason}, {log.truncation.dropped_bytes} trailing bytes unreadable)"
+        " - run tools/recover.py")
+    print(f"{log.path}: {log.size_bytes / 1e6:.2f} MB, {state}")
+    print(f"  {info['messages']} messages over {info['duration_s']:.2f} s")
+    run = log.run_info()
+    for key in ("version", "controller_setup", "trajectory", "command_line"):
+        if key in run:
+            print(f"  {key}: {run[key]}")
+    for a in info["attachments"]:
+        print(f"  attachment {a['name']} ({a['media_type']}, {a['bytes']} bytes)")
+    print(f"  {'topic':34s} {'schema':28s} {'count':>8s} {'rate Hz':>8s} {'max gap s':>9s} {'gaps':>5s} "
+          f"{'drops':>6s}")
+    for s in stats:
+        print(f"  {s.topic:34s} {s.schema_name:28s} {s.count:8d} {s.rate_hz:8.2f} {s.max_gap_s:9.3f} "
+              f"{s.gaps:5d} {s.dropped:6d}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

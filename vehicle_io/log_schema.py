@@ -1,0 +1,268 @@
+"""The drive-log contract: MCAP topic names and the JSON Schemas of their messages.
+
+Every channel carries JSON messages (``message_encoding="json"``) described by a named JSON Schema
+(schema encoding ``jsonschema``). The Foxglove schemas keep Foxglove's names and field layout so
+Foxglove Studio's Map and 3D panels understand them; the ``latctl.*`` schemas are ours and are
+documented in docs/mcap_log.md. Non-finite floats are written as ``null`` (JSON has no NaN).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+TOPIC_CAN_RAW = "/can/raw"
+TOPIC_CAN_DECODED_PREFIX = "/can/decoded/"
+TOPIC_NMEA = "/gnss/nmea"
+TOPIC_FIX = "/gnss/fix"
+TOPIC_POSE = "/pose"
+TOPIC_REFERENCE_PATH = "/path/reference"
+TOPIC_CYCLE = "/control/cycle"
+TOPIC_ENGAGE = "/control/engage"
+TOPIC_EVENTS = "/events"
+
+METADATA_RUN = "latctl.run"
+"""Name of the MCAP Metadata record holding the run description (all values are strings)."""
+DBC_MEDIA_TYPE = "text/x-dbc"
+PROFILE = ""  # no MCAP profile: plain JSON channels
+SCHEMA_ENCODING = "jsonschema"
+MESSAGE_ENCODING = "json"
+
+_NUM = {"type": "number"}
+_INT = {"type": "integer"}
+_BOOL = {"type": "boolean"}
+_STR = {"type": "string"}
+
+
+def _num(description: str) -> dict[str, Any]:
+    # null stands for NaN/inf, which JSON cannot carry
+    return {"type": ["number", "null"], "description": description}
+
+
+_TIME = {
+    "type": "object",
+    "title": "time",
+    "properties": {"sec": {**_INT, "minimum": 0}, "nsec": {**_INT, "minimum": 0, "maximum": 999_999_999}},
+}
+
+CAN_FRAME = {
+    "title": "latctl.CanFrame",
+    "description": "One raw classic-CAN frame received (rx) or sent (tx) by latctl.",
+    "type": "object",
+    "properties": {
+        "timestamp_ns": {**_INT, "description": "Reception/transmission time [ns since the Unix epoch]"},
+        "bus": {**_STR, "description": "CAN channel name, e.g. can0 or vcan0"},
+        "id": {**_INT, "description": "Arbitration id (11 or 29 bit)"},
+        "is_extended": {**_BOOL, "description": "29-bit identifier"},
+        "direction": {"type": "string", "enum": ["rx", "tx"]},
+        "dlc": {**_INT, "minimum": 0, "maximum": 15, "description": "Data length code"},
+        "data": {**_STR, "description": "Payload as lowercase hex, two digits per byte, no separator"},
+        "is_remote_frame": {**_BOOL, "description": "Present (true) only for remote frames"},
+        "is_error_frame": {**_BOOL, "description": "Present (true) only for error frames"},
+    },
+    "required": ["timestamp_ns", "bus", "id", "is_extended", "direction", "dlc", "data"],
+}
+
+NMEA_SENTENCE = {
+    "title": "latctl.NmeaSentence",
+    "description": "One raw NMEA 0183 sentence from the GNSS receiver, without the trailing CR LF.",
+    "type": "object",
+    "properties": {
+        "timestamp_ns": {**_INT, "description": "Reception time [ns since the Unix epoch]"},
+        "sentence": {**_STR, "description": "The sentence, e.g. $GNGGA,...*5C"},
+    },
+    "required": ["timestamp_ns", "sentence"],
+}
+
+LOCATION_FIX = {
+    "title": "foxglove.LocationFix",
+    "description": "A navigation satellite fix (Foxglove schema, shown by the Map panel)",
+    "type": "object",
+    "properties": {
+        "timestamp": {**_TIME, "description": "Time of the fix"},
+        "frame_id": {**_STR, "description": "Frame of the sensor"},
+        "latitude": {**_NUM, "description": "Latitude [deg]"},
+        "longitude": {**_NUM, "description": "Longitude [deg]"},
+        "altitude": {**_NUM, "description": "Altitude [m]"},
+        "position_covariance": {
+            "type": "array",
+            "items": _NUM,
+            "minItems": 9,
+            "maxItems": 9,
+            "description": "Position covariance [m^2] in a local ENU tangent plane, row-major",
+        },
+        "position_covariance_type": {
+            "title": "foxglove.PositionCovarianceType",
+            "description": "0 UNKNOWN, 1 APPROXIMATED, 2 DIAGONAL_KNOWN, 3 KNOWN",
+            "oneOf": [
+                {"title": "UNKNOWN", "const": 0},
+                {"title": "APPROXIMATED", "const": 1},
+                {"title": "DIAGONAL_KNOWN", "const": 2},
+                {"title": "KNOWN", "const": 3},
+            ],
+        },
+    },
+    "required": [
+        "timestamp",
+        "frame_id",
+        "latitude",
+        "longitude",
+        "altitude",
+        "position_covariance",
+        "position_covariance_type",
+    ],
+}
+
+_VEC3 = {
+    "title": "foxglove.Vector3",
+    "type": "object",
+    "properties": {"x": _NUM, "y": _NUM, "z": _NUM},
+    "required": ["x", "y", "z"],
+}
+_QUAT = {
+    "title": "foxglove.Quaternion",
+    "type": "object",
+    "properties": {"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM},
+    "required": ["x", "y", "z", "w"],
+}
+
+POSE_IN_FRAME = {
+    "title": "foxglove.PoseInFrame",
+    "description": "Vehicle CoG pose in the local ENU frame (x east, y north [m]; yaw from east, CCW)",
+    "type": "object",
+    "properties": {
+        "timestamp": {**_TIME, "description": "Time of the pose"},
+        "frame_id": {**_STR, "description": "Reference frame, 'enu' for the local tangent plane"},
+        "pose": {
+            "title": "foxglove.Pose",
+            "type": "object",
+            "properties": {"position": _VEC3, "orientation": _QUAT},
+            "required": ["position", "orientation"],
+        },
+    },
+    "required": ["timestamp", "frame_id", "pose"],
+}
+
+GEOJSON = {
+    "title": "foxglove.GeoJSON",
+    "description": "GeoJSON for the Map panel; the reference path as a LineString Feature",
+    "type": "object",
+    "properties": {"geojson": {**_STR, "description": "GeoJSON document as a UTF-8 string"}},
+    "required": ["geojson"],
+}
+
+CONTROL_CYCLE = {
+    "title": "latctl.ControlCycle",
+    "description": "Inputs, internals and outputs of one control cycle (20 Hz). Extra keys are allowed: "
+    "controller diagnostics and anything the loop adds.",
+    "type": "object",
+    "properties": {
+        "t_s": _num("Control time since the start of the run [s]"),
+        "s_m": _num("Arc length of the CoG projection on the path [m]"),
+        "e_y_cog_m": _num("Lateral error of the CoG, positive left of the path [m]"),
+        "e_y_preview_m": _num("Lateral error of the preview point [m]"),
+        "e_psi_rad": _num("Heading error psi - psi_path [rad]"),
+        "kappa_1pm": _num("Path curvature at the CoG projection [1/m]"),
+        "u_ff": _num("Feedforward of Eq. 25, normalized"),
+        "u_fb": _num("Feedback action, normalized (Eq. 24)"),
+        "delta_ref_rad": _num("Steering-wheel angle reference sent [rad]"),
+        "delta_meas_rad": _num("Steering-wheel angle measured [rad]"),
+        "v_mps": _num("Longitudinal speed [m/s]"),
+        "mpc_status": {"type": ["string", "integer", "null"], "description": "Solver status (MPC only)"},
+        "mpc_iterations": {"type": ["integer", "null"], "description": "Solver iterations (MPC only)"},
+        "compute_ms": _num("Time spent computing this cycle [ms]"),
+        "jitter_ms": _num("Cycle start minus its scheduled time [ms]"),
+        "deadline_miss": {**_BOOL, "description": "The cycle overran its 50 ms period"},
+        "engaged": {**_BOOL, "description": "Steering commands were sent this cycle"},
+        "straight": {**_BOOL, "description": "In a straight section used by M_eps (§5.1.3)"},
+    },
+    "required": ["t_s"],
+    "additionalProperties": True,
+}
+
+ENGAGE_TRANSITION = {
+    "title": "latctl.EngageTransition",
+    "description": "A transition of the engage state machine.",
+    "type": "object",
+    "properties": {
+        "t_s": _num("Control time of the transition [s]"),
+        "from": {**_STR, "description": "State left"},
+        "to": {**_STR, "description": "State entered"},
+        "reason": {**_STR, "description": "Why (driver request, fault, timeout, ...)"},
+    },
+    "required": ["t_s", "from", "to", "reason"],
+}
+
+EVENT = {
+    "title": "latctl.Event",
+    "description": "A notable event or fault. Extra keys carry event-specific details.",
+    "type": "object",
+    "properties": {
+        "t_s": _num("Control time of the event [s], null when not known"),
+        "kind": {**_STR, "description": "Short machine-readable name, e.g. can_timeout"},
+        "severity": {"type": "string", "enum": ["info", "warning", "error", "fault"]},
+        "message": {**_STR, "description": "Human-readable description"},
+    },
+    "required": ["kind", "severity", "message"],
+    "additionalProperties": True,
+}
+
+FIXED_TOPICS: dict[str, dict[str, Any]] = {
+    TOPIC_CAN_RAW: CAN_FRAME,
+    TOPIC_NMEA: NMEA_SENTENCE,
+    TOPIC_FIX: LOCATION_FIX,
+    TOPIC_POSE: POSE_IN_FRAME,
+    TOPIC_REFERENCE_PATH: GEOJSON,
+    TOPIC_CYCLE: CONTROL_CYCLE,
+    TOPIC_ENGAGE: ENGAGE_TRANSITION,
+    TOPIC_EVENTS: EVENT,
+}
+"""Topic -> JSON Schema (its ``title`` is the MCAP schema name)."""
+
+
+def decoded_topic(message_name: str) -> str:
+    return TOPIC_CAN_DECODED_PREFIX + message_name
+
+
+def can_message_schema(message: Any) -> dict[str, Any]:
+    """JSON Schema of ``/can/decoded/<NAME>`` for one cantools ``Message`` (physical values)."""
+    props: dict[str, Any] = {
+        "timestamp_ns": {**_INT, "description": "Time of the raw frame [ns since the Unix epoch]"},
+        "bus": _STR,
+        "direction": {"type": "string", "enum": ["rx", "tx"]},
+    }
+    for sig in message.signals:
+        parts = [f"unit: {sig.unit}" if sig.unit else "unit: -"]
+        if sig.comment:
+            parts.append(str(sig.comment))
+        if sig.choices:
+            parts.append("choices: " + ", ".join(f"{int(k)}={v}" for k, v in sig.choices.items()))
+        props[sig.name] = {"type": "number", "description": "; ".join(parts)}
+    return {
+        "title": f"latctl.can.{message.name}",
+        "description": f"Signals of CAN message {message.name} (0x{message.frame_id:X}) decoded by the DBC",
+        "type": "object",
+        "properties": props,
+        "required": ["timestamp_ns", "bus", "direction"],
+    }
+
+
+def schema_bytes(schema: dict[str, Any]) -> bytes:
+    return json.dumps(schema, separators=(",", ":")).encode()
+
+
+def schema_field_types(schema: dict[str, Any] | None) -> dict[str, str]:
+    """Top-level property -> 'number' | 'integer' | 'boolean' | 'string' | 'other' from a JSON Schema."""
+    out: dict[str, str] = {}
+    if not schema:
+        return out
+    for name, prop in schema.get("properties", {}).items():
+        t = prop.get("type")
+        if t is None:
+            continue  # e.g. an enum given by oneOf: let the reader infer
+        types = [t] if isinstance(t, str) else [x for x in (t or []) if x != "null"]
+        if len(types) == 1 and types[0] in ("number", "integer", "boolean", "string"):
+            out[name] = types[0]
+        else:
+            out[name] = "number" if set(types) == {"number", "integer"} else "other"
+    return out

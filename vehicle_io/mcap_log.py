@@ -1,0 +1,648 @@
+"""One MCAP file per drive, written by a background thread so logging never delays the control cycle.
+
+Every public ``log_*`` call only snapshots its arguments and ``put_nowait``s them into a bounded
+queue: when the queue is full the message is dropped and counted, the caller never blocks. A writer
+thread serializes (JSON), decodes raw CAN frames with the DBC, and writes zstd chunks. Each channel
+numbers its messages (MCAP ``sequence``) when they are *offered*, so a dropped message leaves a gap
+that ``tools/mcap_info.py`` reports.
+
+Crash safety: the writer closes the current chunk and flushes the file about every
+``flush_interval_s`` (1 s), so a process killed with SIGKILL loses at most about that much; run
+``tools/recover.py`` on such a file. A write error (full disk, ...) stops writing, keeps the caller
+running, and is reported by :meth:`DriveLogger.status`.
+
+Clean shutdown: :meth:`DriveLogger.close` or the context manager finishes the file (summary,
+indexes, footer). The writer thread is a daemon and an ``atexit`` hook closes the logger, so any
+normal interpreter exit (including ``SystemExit`` and ``KeyboardInterrupt`` after SIGINT) still
+yields a complete file. The CLI calls :func:`install_signal_handlers` so that SIGTERM does too.
+
+The file layout (topics, schemas, metadata) is documented in docs/mcap_log.md.
+"""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import datetime as _dt
+import itertools
+import json
+import math
+import os
+import queue
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import can
+import numpy as np
+from mcap.writer import CompressionType, IndexType, Writer
+
+from vehicle_io import log_schema as ls
+
+_STOP = object()
+_CAN = object()  # builder marker: /can/raw items are written (and decoded) specially
+_REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclasses.dataclass(frozen=True)
+class LoggerStatus:
+    """Health of a :class:`DriveLogger` (a snapshot)."""
+
+    path: str | None
+    running: bool
+    """The writer thread is alive and writing."""
+    closed: bool
+    """The file was finished cleanly (summary + footer written)."""
+    error: str | None
+    """First write error (writing stopped), e.g. ``OSError: [Errno 28] No space left on device``."""
+    dropped_total: int
+    dropped_by_topic: dict[str, int]
+    """Messages not logged: queue full, after a write error, or after close."""
+    written_messages: int
+    encode_errors: int
+    """Messages skipped because they could not be serialized (first reason in ``encode_error``)."""
+    encode_error: str | None
+    decode_errors: int
+    """Raw CAN frames of a DBC message that did not decode (raw frame still logged)."""
+    queue_depth: int
+    bytes_written: int
+
+
+def _np_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.item() if obj.size == 1 else obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (set, frozenset, tuple)):
+        return list(obj)
+    raise TypeError(f"cannot log a value of type {type(obj).__name__}")
+
+
+def _sanitize(obj: Any) -> Any:
+    """Replace non-finite floats with None (JSON has no NaN), converting numpy values on the way."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _sanitize(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_sanitize(v) for v in obj]
+    if isinstance(obj, (np.ndarray, np.generic)):
+        return _sanitize(_np_default(obj))
+    return obj
+
+
+def encode_json(obj: Any) -> bytes:
+    """Compact JSON; floats round-trip exactly (repr), NaN/inf become null, numpy values are unwrapped."""
+    try:
+        text = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_np_default)
+    except ValueError:
+        text = json.dumps(_sanitize(obj), separators=(",", ":"), allow_nan=False, default=_np_default)
+    return text.encode()
+
+
+def _stamp(t_ns: int) -> dict[str, int]:
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def _build_fix(t_ns: int, p: tuple) -> dict[str, Any]:
+    lat, lon, alt, cov, cov_type, frame_id = p
+    return {
+        "timestamp": _stamp(t_ns),
+        "frame_id": frame_id,
+        "latitude": lat,
+        "longitude": lon,
+        "altitude": alt,
+        "position_covariance": cov,
+        "position_covariance_type": cov_type,
+    }
+
+
+def _build_pose(t_ns: int, p: tuple) -> dict[str, Any]:
+    x, y, z, yaw, frame_id = p
+    half = 0.5 * float(yaw)
+    return {
+        "timestamp": _stamp(t_ns),
+        "frame_id": frame_id,
+        "pose": {
+            "position": {"x": x, "y": y, "z": z},
+            "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)},
+        },
+    }
+
+
+def _build_nmea(t_ns: int, sentence: str) -> dict[str, Any]:
+    return {"timestamp_ns": t_ns, "sentence": sentence.rstrip("\r\n")}
+
+
+def git_version() -> str:
+    """``git describe --always --dirty`` of the checkout, or ``unknown``."""
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty"],
+            cwd=_REPO_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
+    return obj
+
+
+def run_metadata(
+    *,
+    setup: Any = None,
+    vehicle: Any = None,
+    trajectory: Any = None,
+    argv: Sequence[str] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, str]:
+    """The ``latctl.run`` metadata record: every value a string (JSON for structured ones).
+
+    ``setup`` is a controllers.interface.Setup, ``vehicle`` a VehicleParams (any dataclass or dict
+    works), ``trajectory`` a name or a description dict; ``argv`` defaults to ``sys.argv``.
+    """
+    meta = {
+        "version": git_version(),
+        "command_line": shlex.join(list(sys.argv if argv is None else argv)),
+        "start_time_utc": _dt.datetime.now(_dt.UTC).isoformat(),
+        "python": sys.version.split()[0],
+    }
+    if setup is not None:
+        s = _jsonable(setup)
+        meta["controller_setup"] = s.get("name", "") if isinstance(s, dict) else str(s)
+        meta["controller"] = json.dumps(s, default=_np_default, sort_keys=True)
+    if vehicle is not None:
+        meta["vehicle"] = json.dumps(_jsonable(vehicle), default=_np_default, sort_keys=True)
+    if trajectory is not None:
+        t = _jsonable(trajectory)
+        meta["trajectory"] = t if isinstance(t, str) else json.dumps(t, default=_np_default, sort_keys=True)
+    for k, v in (extra or {}).items():
+        meta[str(k)] = v if isinstance(v, str) else json.dumps(_jsonable(v), default=_np_default)
+    return meta
+
+
+class CanLogListener(can.Listener):
+    """A python-can listener that logs every received frame (add it to the loop's ``can.Notifier``)."""
+
+    def __init__(self, logger: DriveLogger) -> None:
+        self._logger = logger
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._logger.log_can_rx(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self._logger.log_event("can_rx_error", f"{type(exc).__name__}: {exc}", severity="error")
+
+    def stop(self) -> None:
+        """The logger's owner closes the logger; stopping the Notifier must not."""
+
+
+class DriveLogger:
+    """Writes one drive to one MCAP file (see the module docstring and docs/mcap_log.md).
+
+    ``output`` is a path or a binary file object with ``write``/``tell``/``flush`` (file objects
+    are not closed). ``dbc_path`` enables ``/can/decoded/<MESSAGE>`` channels and is attached to the
+    file. ``metadata`` (see :func:`run_metadata`) becomes the ``latctl.run`` Metadata record.
+    ``clock_ns`` stamps calls made without ``t_ns`` (default: Unix time).
+
+    ``lossless=True`` makes the ``log_*`` calls wait for queue space instead of dropping: for
+    offline producers faster than the disk (the lockstep simulator, benchmarks), never for the
+    real-time loop.
+    """
+
+    def __init__(
+        self,
+        output: str | os.PathLike[str] | IO[bytes],
+        *,
+        dbc_path: str | os.PathLike[str] | None = None,
+        metadata: Mapping[str, str] | None = None,
+        bus_name: str = "can0",
+        queue_size: int = 50_000,
+        flush_interval_s: float = 1.0,
+        fsync: bool = False,
+        chunk_size_bytes: int = 8 * 1024 * 1024,
+        clock_ns: Callable[[], int] = time.time_ns,
+        lossless: bool = False,
+    ) -> None:
+        if flush_interval_s <= 0:
+            raise ValueError("flush_interval_s must be > 0")
+        self._clock_ns = clock_ns
+        self._lossless = lossless
+        self._bus_name = bus_name
+        self._flush_interval_s = float(flush_interval_s)
+        self._fsync = fsync
+        self._chunk_size = int(chunk_size_bytes)
+        self._metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
+
+        self._db = None
+        self._dbc_name = ""
+        self._dbc_bytes = b""
+        if dbc_path is not None:
+            import cantools  # only needed with a DBC
+
+            self._dbc_bytes = Path(dbc_path).read_bytes()
+            self._dbc_name = Path(dbc_path).name
+            self._db = cantools.database.load_file(str(dbc_path))
+
+        # Channel table: index -> (topic, schema). Fixed topics first, then one per DBC message.
+        self._topics: list[str] = list(ls.FIXED_TOPICS)
+        self._schemas: list[dict[str, Any]] = list(ls.FIXED_TOPICS.values())
+        self._idx = {t: i for i, t in enumerate(self._topics)}
+        self._i_cycle = self._idx[ls.TOPIC_CYCLE]
+        self._dbc_index: dict[tuple[int, bool], tuple[int, Any]] = {}
+        if self._db is not None:
+            for m in self._db.messages:
+                self._dbc_index[(m.frame_id, bool(m.is_extended_frame))] = (len(self._topics), m)
+                self._topics.append(ls.decoded_topic(m.name))
+                self._schemas.append(ls.can_message_schema(m))
+        # itertools.count is advanced atomically under the GIL: safe from several producer threads
+        self._seq = [itertools.count() for _ in self._topics]
+
+        self._owns_stream = not hasattr(output, "write")
+        if self._owns_stream:
+            self.path: str | None = os.fspath(output)  # type: ignore[arg-type]
+            self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115  (closed by the writer thread)
+        else:
+            name = getattr(output, "name", None)
+            self.path = name if isinstance(name, str) else None
+            self._stream = output  # type: ignore[assignment]
+
+        self._q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._drop_lock = threading.Lock()
+        self._dropped: Counter[str] = Counter()
+        self._failed = False
+        self._accepting = True
+        self._error: str | None = None
+        self._closed_ok = False
+        self._written = 0
+        self._encode_errors = 0
+        self._encode_error: str | None = None
+        self._decode_errors = 0
+        self._bytes = 0
+        self._close_lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, name="mcap-log-writer", daemon=True)
+        self._thread.start()
+        atexit.register(self.close)
+
+    # ------------------------------------------------------------------ producer side (hot path)
+
+    def _offer(self, idx: int, t_ns: int | None, payload: Any, builder: Callable | None) -> None:
+        seq = next(self._seq[idx])
+        if not self._accepting:
+            self._drop(idx)
+            return
+        item = (builder, idx, seq, self._clock_ns() if t_ns is None else int(t_ns), payload)
+        try:
+            if self._lossless:
+                while self._accepting:  # re-check: a writer failure must not block the producer forever
+                    try:
+                        self._q.put(item, timeout=0.5)
+                        return
+                    except queue.Full:
+                        continue
+                self._drop(idx)
+            else:
+                self._q.put_nowait(item)
+        except queue.Full:
+            self._drop(idx)
+
+    def _drop(self, idx: int) -> None:
+        with self._drop_lock:
+            self._dropped[self._topics[idx]] += 1
+
+    def log_cycle(self, fields: Mapping[str, Any], t_ns: int | None = None) -> None:
+        """One control cycle (``/control/cycle``): t_s, s_m, e_y_cog_m, ..., plus any extra keys.
+
+        Values may be Python or numpy scalars or small arrays (shape (1,) is logged as a scalar);
+        arrays are copied here so the caller may reuse them.
+        """
+        snap = {k: (v.copy() if type(v) is np.ndarray else v) for k, v in fields.items()}
+        self._offer(self._i_cycle, t_ns, snap, None)
+
+    def log_can_rx(self, msg: can.Message) -> None:
+        self._log_can(msg, "rx")
+
+    def log_can_tx(self, msg: can.Message) -> None:
+        """A frame latctl sent (call it right after ``bus.send``)."""
+        self._log_can(msg, "tx")
+
+    def _log_can(self, msg: can.Message, direction: str) -> None:
+        ts = msg.timestamp
+        t_ns = int(round(ts * 1e9)) if ts else self._clock_ns()
+        ch = msg.channel
+        bus = ch if isinstance(ch, str) else (f"can{ch}" if isinstance(ch, int) else self._bus_name)
+        ext = bool(msg.is_extended_id)
+        key = (msg.arbitration_id, ext)
+        dec = self._dbc_index.get(key)
+        dec_seq = next(self._seq[dec[0]]) if dec is not None else -1
+        frame = (msg.arbitration_id, ext, msg.dlc, bytes(msg.data), bus, direction,
+                 msg.is_remote_frame, msg.is_error_frame, dec, dec_seq)
+        self._offer(0, t_ns, frame, _CAN)
+
+    def as_listener(self) -> CanLogListener:
+        """A ``can.Listener`` logging received frames, for the loop's ``can.Notifier``."""
+        return CanLogListener(self)
+
+    def log_nmea(self, sentence: str, t_ns: int | None = None) -> None:
+        self._offer(self._idx[ls.TOPIC_NMEA], t_ns, sentence, _build_nmea)
+
+    def log_fix(
+        self,
+        latitude_deg: float,
+        longitude_deg: float,
+        altitude_m: float = 0.0,
+        covariance_m2: Sequence[float] | np.ndarray | None = None,
+        covariance_type: int | None = None,
+        t_ns: int | None = None,
+        frame_id: str = "gnss",
+    ) -> None:
+        """A GNSS fix as ``foxglove.LocationFix`` on ``/gnss/fix``.
+
+        ``covariance_m2``: None (type UNKNOWN), 3 ENU variances (DIAGONAL_KNOWN) or a 3x3 / 9
+        row-major matrix (KNOWN); ``covariance_type`` overrides the inferred type.
+        """
+        if covariance_m2 is None:
+            cov, ctype = [0.0] * 9, 0
+        else:
+            c = np.asarray(covariance_m2, dtype=float).ravel()
+            if c.size == 3:
+                cov, ctype = np.diag(c).ravel().tolist(), 2
+            elif c.size == 9:
+                cov, ctype = c.tolist(), 3
+            else:
+                raise ValueError("covariance_m2 needs 3 variances or 9 matrix entries")
+        if covariance_type is not None:
+            ctype = int(covariance_type)
+        p = (float(latitude_deg), float(longitude_deg), float(altitude_m), cov, ctype, frame_id)
+        self._offer(self._idx[ls.TOPIC_FIX], t_ns, p, _build_fix)
+
+    def log_pose(
+        self, x_m: float, y_m: float, yaw_rad: float, z_m: float = 0.0,
+        t_ns: int | None = None, frame_id: str = "enu",
+    ) -> None:
+        """CoG pose in the local ENU frame as ``foxglove.PoseInFrame`` on ``/pose``."""
+        self._offer(self._idx[ls.TOPIC_POSE], t_ns,
+                    (float(x_m), float(y_m), float(z_m), float(yaw_rad), frame_id), _build_pose)
+
+    def log_reference_path(
+        self,
+        latitude_deg: Sequence[float] | np.ndarray,
+        longitude_deg: Sequence[float] | np.ndarray,
+        *,
+        enu_origin: tuple[float, float, float] | None = None,
+        name: str = "reference",
+        t_ns: int | None = None,
+    ) -> None:
+        """The reference path, once at start, as a GeoJSON LineString on ``/path/reference``.
+
+        ``enu_origin`` (lat_deg, lon_deg, alt_m) of the local frame used by ``/pose`` is stored in
+        the feature's properties so tools can draw the path in ENU.
+        """
+        lat = np.asarray(latitude_deg, dtype=float).ravel()
+        lon = np.asarray(longitude_deg, dtype=float).ravel()
+        if lat.shape != lon.shape or lat.size < 2:
+            raise ValueError("reference path needs matching latitude/longitude arrays of >= 2 points")
+        props: dict[str, Any] = {"name": name}
+        if enu_origin is not None:
+            props["enu_origin"] = {"latitude": float(enu_origin[0]), "longitude": float(enu_origin[1]),
+                                   "altitude": float(enu_origin[2])}
+        feature = {
+            "type": "Feature",
+            "properties": props,
+            "geometry": {"type": "LineString", "coordinates": np.column_stack([lon, lat]).tolist()},
+        }
+        doc = json.dumps({"type": "FeatureCollection", "features": [feature]}, separators=(",", ":"))
+        self._offer(self._idx[ls.TOPIC_REFERENCE_PATH], t_ns, {"geojson": doc}, None)
+
+    def log_reference_path_enu(
+        self,
+        x_m: Sequence[float] | np.ndarray,
+        y_m: Sequence[float] | np.ndarray,
+        enu_origin: tuple[float, float, float],
+        *,
+        name: str = "reference",
+        t_ns: int | None = None,
+    ) -> None:
+        """Like :meth:`log_reference_path` for a path given in the local ENU frame of ``enu_origin``."""
+        import pymap3d
+
+        x = np.asarray(x_m, dtype=float)
+        lat, lon, _ = pymap3d.enu2geodetic(x, np.asarray(y_m, dtype=float), np.zeros_like(x), *enu_origin)
+        self.log_reference_path(lat, lon, enu_origin=enu_origin, name=name, t_ns=t_ns)
+
+    def log_engage(self, from_state: str, to_state: str, reason: str, t_s: float,
+                   t_ns: int | None = None) -> None:
+        self._offer(self._idx[ls.TOPIC_ENGAGE], t_ns,
+                    {"t_s": t_s, "from": str(from_state), "to": str(to_state), "reason": str(reason)}, None)
+
+    def log_event(self, kind: str, message: str, severity: str = "info", t_s: float | None = None,
+                  t_ns: int | None = None, **details: Any) -> None:
+        """An event or fault on ``/events``; severity is info, warning, error or fault."""
+        self._offer(self._idx[ls.TOPIC_EVENTS], t_ns,
+                    {"t_s": t_s, "kind": kind, "severity": severity, "message": message, **details}, None)
+
+    # ------------------------------------------------------------------ status and shutdown
+
+    def status(self) -> LoggerStatus:
+        with self._drop_lock:
+            dropped = dict(self._dropped)
+        return LoggerStatus(
+            path=self.path,
+            running=self._thread.is_alive() and not self._failed,
+            closed=self._closed_ok,
+            error=self._error,
+            dropped_total=sum(dropped.values()),
+            dropped_by_topic=dropped,
+            written_messages=self._written,
+            encode_errors=self._encode_errors,
+            encode_error=self._encode_error,
+            decode_errors=self._decode_errors,
+            queue_depth=self._q.qsize(),
+            bytes_written=self._bytes,
+        )
+
+    def close(self, timeout_s: float = 30.0) -> LoggerStatus:
+        """Write what is queued, finish the file (summary, footer) and close it. Idempotent."""
+        with self._close_lock:
+            if self._accepting:
+                self._accepting = False
+                try:
+                    self._q.put(_STOP, timeout=timeout_s)
+                except queue.Full:
+                    self._set_error(f"close: writer stalled for {timeout_s} s, file left unfinished")
+            self._thread.join(timeout_s)
+            if self._thread.is_alive() and self._error is None:
+                self._set_error(f"close: writer stalled for {timeout_s} s, file left unfinished")
+            atexit.unregister(self.close)
+        return self.status()
+
+    def __enter__(self) -> DriveLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ writer thread
+
+    def _set_error(self, text: str) -> None:
+        if self._error is None:
+            self._error = text
+
+    def _run(self) -> None:
+        try:
+            writer = self._start_file()
+        except Exception as exc:  # noqa: BLE001  (any failure must stop writing, never the caller)
+            self._fail(exc)
+            return
+        next_flush = time.monotonic() + self._flush_interval_s
+        q = self._q
+        while True:
+            try:
+                item = q.get(timeout=max(0.0, next_flush - time.monotonic()))
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                break
+            try:
+                if item is not None:
+                    self._write_item(writer, item)
+                if time.monotonic() >= next_flush:
+                    self._flush(writer)
+                    next_flush = time.monotonic() + self._flush_interval_s
+            except Exception as exc:  # noqa: BLE001
+                self._fail(exc)
+                return
+        try:
+            writer.finish()
+            self._flush_stream()
+            if self._owns_stream:
+                self._stream.close()
+            self._closed_ok = True
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc)
+
+    def _start_file(self) -> Writer:
+        writer = Writer(
+            self._stream,
+            chunk_size=self._chunk_size,
+            compression=CompressionType.ZSTD,
+            # no per-message indexes: uncompressed 16 B/message, 45 % of a drive log; chunk indexes
+            # (time seeking) stay and readers scan the ~1 s chunks
+            index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA,
+        )
+        writer.start(profile=ls.PROFILE, library=f"latctl {git_version()}")
+        self._chan: list[int] = []
+        schema_ids: dict[str, int] = {}
+        for topic, schema in zip(self._topics, self._schemas, strict=True):
+            name = schema["title"]
+            if name not in schema_ids:
+                schema_ids[name] = writer.register_schema(name, ls.SCHEMA_ENCODING, ls.schema_bytes(schema))
+            self._chan.append(writer.register_channel(topic, ls.MESSAGE_ENCODING, schema_ids[name]))
+        writer.add_metadata(ls.METADATA_RUN, self._metadata)
+        if self._dbc_bytes:
+            now = self._clock_ns()
+            writer.add_attachment(now, now, self._dbc_name, ls.DBC_MEDIA_TYPE, self._dbc_bytes)
+        self._flush(writer)
+        return writer
+
+    def _encode(self, obj: Any) -> bytes | None:
+        try:
+            return encode_json(obj)
+        except (TypeError, ValueError) as exc:
+            self._encode_errors += 1
+            if self._encode_error is None:
+                self._encode_error = f"{type(exc).__name__}: {exc}"
+            return None
+
+    def _write_item(self, writer: Writer, item: tuple) -> None:
+        builder, idx, seq, t_ns, payload = item
+        if builder is _CAN:
+            self._write_can(writer, seq, t_ns, payload)
+            return
+        data = self._encode(builder(t_ns, payload) if builder is not None else payload)
+        if data is not None:
+            writer.add_message(self._chan[idx], t_ns, data, t_ns, seq)
+            self._written += 1
+
+    def _write_can(self, writer: Writer, seq: int, t_ns: int, f: tuple) -> None:
+        can_id, ext, dlc, data, bus, direction, remote, error, dec, dec_seq = f
+        raw = {"timestamp_ns": t_ns, "bus": bus, "id": can_id, "is_extended": ext,
+               "direction": direction, "dlc": dlc, "data": data.hex()}
+        if remote:
+            raw["is_remote_frame"] = True
+        if error:
+            raw["is_error_frame"] = True
+        writer.add_message(self._chan[0], t_ns, encode_json(raw), t_ns, seq)
+        self._written += 1
+        if dec is None or remote or error:
+            return
+        idx, message = dec
+        try:
+            signals = message.decode(data, decode_choices=False)
+        except Exception:  # noqa: BLE001  (cantools raises several types on malformed payloads)
+            self._decode_errors += 1
+            return
+        out = self._encode({"timestamp_ns": t_ns, "bus": bus, "direction": direction, **signals})
+        if out is not None:
+            writer.add_message(self._chan[idx], t_ns, out, t_ns, dec_seq)
+            self._written += 1
+
+    def _flush(self, writer: Writer) -> None:
+        writer.flush()  # closes the open chunk: everything before now survives a SIGKILL
+        self._flush_stream()
+
+    def _flush_stream(self) -> None:
+        self._stream.flush()
+        if self._fsync and self._owns_stream:
+            os.fsync(self._stream.fileno())
+        try:
+            self._bytes = self._stream.tell()
+        except (OSError, ValueError):
+            pass
+
+    def _fail(self, exc: BaseException) -> None:
+        self._set_error(f"{type(exc).__name__}: {exc}")
+        self._failed = True
+        self._accepting = False
+        with self._drop_lock:
+            lost = self._q.qsize()
+            if lost:
+                self._dropped["(queued at failure)"] += lost
+        if self._owns_stream:
+            try:
+                self._stream.close()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def install_signal_handlers(logger: DriveLogger) -> dict[int, Any]:
+    """Make SIGTERM finish ``logger``'s file cleanly (call from the main thread; the CLI does).
+
+    The handler raises ``SystemExit(143)`` in the main thread: the stack unwinds (a ``with
+    DriveLogger(...)`` block or ``finally`` closes the logger, otherwise the logger's ``atexit``
+    hook does). Closing from inside the handler itself could deadlock on a queue lock the
+    interrupted code holds. SIGINT keeps Python's ``KeyboardInterrupt``, which unwinds the same way.
+    Returns the previous handlers so the caller can restore them.
+    """
+
+    def _on_term(signum: int, frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    _on_term.logger = logger  # type: ignore[attr-defined]  (keeps the logger alive with the handler)
+    return {signal.SIGTERM: signal.signal(signal.SIGTERM, _on_term)}
