@@ -52,13 +52,11 @@ class DiscreteModel:
     dt_s: float
 
 
-def continuous_matrices(
-    vehicle: VehicleParams, v_x_mps: np.ndarray | float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A (N, 4, 4), B (N, 4), E (N, 4) of Eq. 7 at speeds v_x (shape (N,), > 0)."""
-    v = np.atleast_1d(np.asarray(v_x_mps, dtype=float))
-    if np.any(v <= 0.0):
-        raise ValueError("Eq. 7 needs v_x > 0 (its entries divide by v_x)")
+def generator_terms(vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speed-independent parts of the ZOH generator [[A, B, E], [0, 0, 0]] (6 x 6) of Eq. 7.
+
+    Every entry is affine in 1/v_x or in v_x^2: generator(v) = g0 + g_inv_v / v + g_v2 * v^2.
+    """
     m = vehicle.mass_kg
     iz = vehicle.yaw_inertia_kgm2
     cf2 = 2.0 * vehicle.cornering_stiffness_front_npr  # axle = 2 tyres
@@ -68,26 +66,40 @@ def continuous_matrices(
     s0 = cf2 + cr2  # N/rad
     s1 = lf * cf2 - lr * cr2  # N m/rad
     s2 = lf * lf * cf2 + lr * lr * cr2  # N m^2/rad
+    g0 = np.zeros((6, 6))
+    g0[0, 1] = 1.0
+    g0[1, 2] = s0 / m
+    g0[2, 3] = 1.0
+    g0[3, 2] = s1 / iz
+    g0[1, 4] = cf2 / m  # B
+    g0[3, 4] = lf * cf2 / iz
+    g0[1, 5] = -s1 / m  # E (plus -v_x^2 below)
+    g0[3, 5] = -s2 / iz
+    g_inv_v = np.zeros((6, 6))
+    g_inv_v[1, 1] = -s0 / m
+    g_inv_v[1, 3] = -s1 / m
+    g_inv_v[3, 1] = -s1 / iz
+    g_inv_v[3, 3] = -s2 / iz
+    g_v2 = np.zeros((6, 6))
+    g_v2[1, 5] = -1.0
+    return g0, g_inv_v, g_v2
 
-    n = v.shape[0]
-    a = np.zeros((n, 4, 4))
-    a[:, 0, 1] = 1.0
-    a[:, 1, 1] = -s0 / (m * v)
-    a[:, 1, 2] = s0 / m
-    a[:, 1, 3] = -s1 / (m * v)
-    a[:, 2, 3] = 1.0
-    a[:, 3, 1] = -s1 / (iz * v)
-    a[:, 3, 2] = s1 / iz
-    a[:, 3, 3] = -s2 / (iz * v)
 
-    b = np.zeros((n, 4))
-    b[:, 1] = cf2 / m
-    b[:, 3] = lf * cf2 / iz
+def generator(vehicle: VehicleParams, v_x_mps: np.ndarray | float, terms=None) -> np.ndarray:
+    """[[A, B, E], [0, 0, 0]] at speeds v_x (shape (N,), > 0): shape (N, 6, 6)."""
+    v = np.atleast_1d(np.asarray(v_x_mps, dtype=float))
+    if np.any(v <= 0.0):
+        raise ValueError("Eq. 7 needs v_x > 0 (its entries divide by v_x)")
+    g0, g_inv_v, g_v2 = terms if terms is not None else generator_terms(vehicle)
+    return g0 + g_inv_v * (1.0 / v)[:, None, None] + g_v2 * (v * v)[:, None, None]
 
-    e = np.zeros((n, 4))
-    e[:, 1] = -s1 / m - v * v
-    e[:, 3] = -s2 / iz
-    return a, b, e
+
+def continuous_matrices(
+    vehicle: VehicleParams, v_x_mps: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A (N, 4, 4), B (N, 4), E (N, 4) of Eq. 7 at speeds v_x (shape (N,), > 0)."""
+    g = generator(vehicle, v_x_mps)
+    return g[:, :4, :4].copy(), g[:, :4, 4].copy(), g[:, :4, 5].copy()
 
 
 def discretize(vehicle: VehicleParams, v_x_mps: np.ndarray | float, dt_s: float = 0.05) -> DiscreteModel:
@@ -95,18 +107,11 @@ def discretize(vehicle: VehicleParams, v_x_mps: np.ndarray | float, dt_s: float 
 
     exp(dt * [[A, B, E], [0, 0, 0]]) = [[Ad, Bd, Ed], [0, I]]: the exact ZOH of both inputs.
     """
-    a, b, e = continuous_matrices(vehicle, v_x_mps)
-    n = a.shape[0]
-    aug = np.zeros((n, 6, 6))
-    aug[:, :4, :4] = a
-    aug[:, :4, 4] = b
-    aug[:, :4, 5] = e
-    phi = scipy.linalg.expm(aug * dt_s)
-    jump = np.zeros((n, 4))
-    jump[:, 3] = -np.atleast_1d(np.asarray(v_x_mps, dtype=float))
-    return DiscreteModel(
-        a=phi[:, :4, :4].copy(), b=phi[:, :4, 4].copy(), e=phi[:, :4, 5].copy(), jump=jump, dt_s=dt_s
-    )
+    v = np.atleast_1d(np.asarray(v_x_mps, dtype=float))
+    phi = scipy.linalg.expm(generator(vehicle, v) * dt_s)
+    jump = np.zeros((v.shape[0], 4))
+    jump[:, 3] = -v
+    return DiscreteModel(a=phi[:, :4, :4].copy(), b=phi[:, :4, 4].copy(), e=phi[:, :4, 5].copy(), jump=jump, dt_s=dt_s)
 
 
 def steady_state_cornering(vehicle: VehicleParams, v_x_mps: float, kappa_1pm: float) -> tuple[float, float]:

@@ -1,0 +1,248 @@
+"""The "NLMPC" of §4.5 as a linear time-varying MPC, condensed and solved by OSQP.
+
+Each step, Eq. 7 (corrected, controllers.linear_model) is discretized by ZOH at T_s at the current
+v_x and used over the whole horizon, as §4.5 describes (the model is LTV in v_x only).
+
+Prediction (i = 0..h_p-1), measured state x0 = [e_y, de_y/dt, e_psi, de_psi/dt] at the CoG from the
+Observation (§4.5: all four states measured, not estimated):
+    x[i+1] = A x[i] + B_n (u_ff[i] + u_fb[i]) + E kappa[i] + g (kappa[i+1] - kappa[i])
+- B_n = B delta_max / R_S: the plant input is the road-wheel angle of Eq. 24's normalized total;
+- u_ff[i] of Eq. 25 at the curvature ahead of the preview point (how the loop computes it:
+  controllers.geometry.feedforward of kappa at P_p), kappa[i] at the CoG's future position
+  (Observation.kappa_ahead_1pm, linear interpolation between its samples); u_ff[0] is the applied one;
+- g = [0, 0, 0, -v_x]: the jump of de_psi/dt at a curvature step (see controllers.linear_model).
+Output y[i] = e_y + d_p e_psi (linearized lateral error at the preview point, Fig. 2; d_p per setup).
+
+Decision variable (condensing): the h_c moves z = u_fb[0..h_c-1] (normalized), held constant after
+h_c (Eq. 20 with the usual control-horizon blocking). Cost (Eqs. 21-23), y_r = 0:
+    J = sum_{i=1}^{h_p} y[i]^2 + w_du sum_{i=0}^{h_c-1} (u_fb[i] - u_fb[i-1])^2,
+u_fb[-1] being the previous step's u_fb (Eq. 23's i = h_c term is zero by the blocking). Table 3's
+weight labelled w_u-double-dot is this rate weight w_du.
+Constraints on the h_c moves (i = 0..h_c-1):
+    angle: |u_ff[i] + u_fb[i]| <= 1 and |u_fb[i]| <= 1;
+    rate:  |(u_ff[i] + u_fb[i]) - (u_ff[i-1] + u_fb[i-1])| <= r(v_x) T_s / delta_max,
+the total at i = -1 being the command actually applied at the previous step (the shared angle and
+speed-scheduled rate limits of controllers.command_limits, mirrored by AppliedCommand) and r the
+same limiter's steering-wheel rate. Both bind the physical steering wheel, hence the total command.
+They are always jointly feasible except when the feedforward alone moves by more than the rate
+allows while the feedback is at its own +-1 bound; moves after h_c are not constrained (they are
+not decisions). The QP has h_c variables and 2 h_c constraints.
+
+Solver: one OSQP instance per vehicle, set up once with a fixed sparsity (P dense upper triangle,
+A = [I; difference matrix], constant); each step updates P, q, l, u and warm-starts from the
+shifted previous plan, with an iteration cap. Fallback when OSQP does not return "solved": apply
+the shifted previous plan. The applied first move is always projected onto its bounds, so the
+constraints hold to machine precision even with an inaccurate or fallback plan.
+Diagnostics: mpc_status (OSQP status_val, 1 = solved), mpc_iterations, mpc_fallback.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
+
+from controllers.filters import AppliedCommand
+from controllers.geometry import feedforward
+from controllers.interface import Observation, Setup
+from controllers.linear_model import generator, generator_terms
+from controllers.vehicle_params import VehicleParams
+
+OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+MIN_MODEL_SPEED_MPS = 1.0
+"""Eq. 7 divides by v_x: below this speed the model of this speed is used."""
+
+DEFAULT_OSQP_SETTINGS = {
+    "max_iter": 200,
+    "eps_abs": 1e-5,
+    "eps_rel": 1e-5,
+    "check_termination": 5,
+    "polishing": False,
+    "warm_starting": True,
+    "verbose": False,
+}
+
+
+class QPData:
+    """The condensed QP of one step, batched over N vehicles: min 0.5 z'Pz + q'z, l <= A z <= u."""
+
+    __slots__ = ("p", "q", "lower", "upper", "y_free", "gamma")
+
+    def __init__(self, p, q, lower, upper, y_free, gamma) -> None:
+        self.p, self.q, self.lower, self.upper, self.y_free, self.gamma = p, q, lower, upper, y_free, gamma
+
+
+class MPCController:
+    """Batched LTV MPC (§4.5). Params: hp (h_p), hc (h_c), w_du (Eq. 23's rate weight)."""
+
+    def __init__(
+        self,
+        setup: Setup,
+        vehicle: VehicleParams,
+        n: int = 1,
+        dt_s: float = 0.05,
+        osqp_settings: dict | None = None,
+    ) -> None:
+        p = setup.params
+        self.name = setup.name
+        self.setup = setup
+        self.vehicle = vehicle
+        self.n = n
+        self.dt_s = float(dt_s)
+        self.hp = int(p["hp"])
+        self.hc = int(p["hc"])
+        self.w_du = float(p["w_du"])
+        if not 1 <= self.hc <= self.hp:
+            raise ValueError(f"setup {setup.name!r}: needs 1 <= hc <= hp (got hc={self.hc}, hp={self.hp})")
+        if self.w_du < 0.0:
+            raise ValueError(f"setup {setup.name!r}: w_du must be >= 0")
+        self.settings = dict(DEFAULT_OSQP_SETTINGS, **(osqp_settings or {}))
+        hp, hc = self.hp, self.hc
+        self._u_scale = vehicle.max_steering_wheel_angle_rad / vehicle.steering_ratio
+        # Lower-triangular Toeplitz index: T[r, j] = a[r - j] for r >= j, else the zero pad a[hp].
+        r, j = np.meshgrid(np.arange(hp), np.arange(hp), indexing="ij")
+        self._toeplitz_idx = np.where(r >= j, r - j, hp)
+        self._blocking = np.zeros((hp, hc))  # u_fb[i] = z[min(i, hc-1)]
+        self._blocking[np.arange(hp), np.minimum(np.arange(hp), hc - 1)] = 1.0
+        self._diff = np.eye(hc) - np.eye(hc, k=-1)
+        self._ddt = 2.0 * self.w_du * (self._diff.T @ self._diff)
+        self._triu = np.triu_indices(hc)
+        order = np.lexsort((self._triu[0], self._triu[1]))  # CSC order: by column, then row
+        self._triu_csc = (self._triu[0][order], self._triu[1][order])
+        self._a_con = sp.csc_matrix(np.vstack([np.eye(hc), self._diff]))
+        self._steps = np.arange(hp)
+        self._gen_terms = generator_terms(vehicle)
+        self._s_rows = np.zeros((n, 1 << int(np.ceil(np.log2(hp + 1))), 4))
+        self._s_rows[:, 0, 0] = 1.0
+        self._cols = np.zeros((n, 4, 3))
+        self._markov = np.zeros((n, hp + 1, 3))
+        self._inputs = np.zeros((n, hp, 3))
+        self._rows = np.arange(n)[:, None]
+        self._solvers = [self._new_solver() for _ in range(n)]
+        self._applied = AppliedCommand(vehicle, dt_s, shape=n)
+        self.plan = np.zeros((n, hc))
+        """Last plan of moves u_fb[0..h_c-1] per vehicle (the solution, or the fallback)."""
+        self._u_prev = np.zeros(n)
+        self.last_qp: QPData | None = None
+        self.diagnostics: dict[str, np.ndarray] = {}
+
+    def _new_solver(self) -> osqp.OSQP:
+        hc = self.hc
+        rows, cols = self._triu_csc
+        indptr = np.concatenate([[0], np.cumsum(np.arange(1, hc + 1))])
+        p0 = sp.csc_matrix((np.where(rows == cols, 1.0, 0.0), rows, indptr), shape=(hc, hc))
+        s = osqp.OSQP()
+        inf = np.full(2 * hc, np.inf)
+        s.setup(p0, np.zeros(hc), self._a_con, -inf, inf, **self.settings)
+        return s
+
+    def reset(self) -> None:
+        self._applied.reset()
+        self.plan.fill(0.0)
+        self._u_prev.fill(0.0)
+        self.diagnostics = {}
+        # fresh solvers: no warm start from a previous run
+        self._solvers = [self._new_solver() for _ in range(self.n)]
+
+    def build_qp(self, obs: Observation) -> QPData:
+        """The condensed QP of Eqs. 20-23 at this step (no solver call)."""
+        hp, hc, n = self.hp, self.hc, self.n
+        v_obs = np.asarray(obs.v_x_mps, dtype=float)
+        v = np.maximum(v_obs, MIN_MODEL_SPEED_MPS)
+        gen = generator(self.vehicle, v, self._gen_terms)
+        gen *= self.dt_s
+        phi = scipy.linalg.expm(gen)  # ZOH of Eq. 7: [[Ad, Bd, Ed], [0, I]]
+        d_p = self.setup.preview_m(v_obs)
+        # rows S[m] = c A^m (c = [1, 0, d_p, 0]), m = 0..hp, by doubling: log2(hp) batched products
+        s_rows = self._s_rows
+        s_rows[:, 0, 2] = d_p
+        a_pow = phi[:, :4, :4]
+        m = 1
+        while m < hp + 1:
+            np.matmul(s_rows[:, :m], a_pow, out=s_rows[:, m : 2 * m])
+            m *= 2
+            if m < hp + 1:
+                a_pow = a_pow @ a_pow
+        cols = self._cols  # [B_n, E, g] per vehicle, (n, 4, 3)
+        np.multiply(phi[:, :4, 4], self._u_scale, out=cols[:, :, 0])
+        cols[:, :, 1] = phi[:, :4, 5]
+        np.negative(v, out=cols[:, 3, 2])
+        markov = self._markov  # c A^m [B_n, E, g]; row hp stays zero (the Toeplitz pad)
+        np.matmul(s_rows[:, :hp], cols, out=markov[:, :hp])
+        toe = markov[:, self._toeplitz_idx]  # (n, hp, hp, 3)
+
+        ka = np.asarray(obs.kappa_ahead_1pm, dtype=float)
+        if ka.shape[1] < hp + 1:  # too short a profile: hold its last sample
+            ka = np.concatenate([ka, np.repeat(ka[:, -1:], hp + 1 - ka.shape[1], axis=1)], axis=1)
+        kappa = ka[:, : hp + 1]
+        shift = d_p / (v * self.dt_s)  # samples between the CoG and the preview point
+        kappa_pp = self._ahead(ka, shift, hp)
+        p = self.vehicle
+        u_ff = feedforward(kappa_pp, p.wheelbase_m, p.steering_ratio, p.max_steering_wheel_angle_rad)
+        u_ff[:, 0] = obs.u_ff
+
+        x0 = np.stack([obs.e_y_cog_m, obs.e_y_rate_mps, obs.e_psi_rad, obs.e_psi_rate_radps], axis=-1)
+        inputs = self._inputs  # (n, hp, 3): u_ff, kappa, kappa step
+        inputs[:, :, 0] = u_ff
+        inputs[:, :, 1] = kappa[:, :hp]
+        np.subtract(kappa[:, 1:], kappa[:, :hp], out=inputs[:, :, 2])
+        y_free = np.einsum("nmi,ni->nm", s_rows[:, 1 : hp + 1], x0) + np.einsum("nijk,njk->ni", toe, inputs)
+        gamma = toe[..., 0] @ self._blocking  # (n, hp, hc)
+        gt = np.swapaxes(gamma, 1, 2)
+        p_mat = 2.0 * (gt @ gamma) + self._ddt
+        q = 2.0 * np.einsum("nci,ni->nc", gt, y_free)
+        q[:, 0] -= 2.0 * self.w_du * self._u_prev
+
+        r = self._applied.max_step(v_obs)[:, None]
+        ff = u_ff[:, :hc]
+        # change of u_ff per move; the first is relative to the applied total (its u_fb part is in z)
+        d_ff = np.empty((n, hc))
+        d_ff[:, 0] = ff[:, 0] - self._applied.total
+        d_ff[:, 1:] = np.diff(ff, axis=1)
+        lower = np.concatenate([np.maximum(-1.0 - ff, -1.0), -d_ff - r], axis=1)
+        upper = np.concatenate([np.minimum(1.0 - ff, 1.0), -d_ff + r], axis=1)
+        return QPData(p_mat, q, lower, upper, y_free, gamma)
+
+    def _ahead(self, ka: np.ndarray, shift: np.ndarray, count: int) -> np.ndarray:
+        """kappa at fractional sample indices shift + (0..count-1), clamped to the samples given."""
+        last = ka.shape[1] - 1
+        pos = np.clip(shift[:, None] + self._steps[None, :count], 0.0, last)
+        i0 = np.minimum(pos.astype(np.intp), last - 1)
+        lo = ka[self._rows, i0]
+        return lo + (pos - i0) * (ka[self._rows, i0 + 1] - lo)
+
+    def step(self, obs: Observation) -> np.ndarray:
+        qp = self.build_qp(obs)
+        self.last_qp = qp
+        n, hc = self.n, self.hc
+        status = np.zeros(n, dtype=np.int64)
+        iters = np.zeros(n, dtype=np.int64)
+        fallback = np.zeros(n, dtype=bool)
+        shifted = np.concatenate([self.plan[:, 1:], self.plan[:, -1:]], axis=1)
+        rows, cols = self._triu_csc
+        # scaling the cost leaves the minimiser unchanged and suits ADMM's step better (fewer caps hit)
+        scale = self.hc / np.trace(qp.p, axis1=1, axis2=2)
+        px = qp.p[:, rows, cols] * scale[:, None]
+        q = qp.q * scale[:, None]
+        for i, solver in enumerate(self._solvers):
+            solver.update(Px=px[i], q=q[i], l=qp.lower[i], u=qp.upper[i])
+            solver.warm_start(x=shifted[i])
+            res = solver.solve(raise_error=False)
+            status[i] = res.info.status_val
+            iters[i] = res.info.iter
+            if status[i] == OSQP_SOLVED:
+                self.plan[i] = res.x
+            else:
+                fallback[i] = True
+                self.plan[i] = shifted[i]
+        # project the applied move onto its bounds (angle rows win if the two are disjoint)
+        lo = np.maximum(qp.lower[:, 0], qp.lower[:, hc])
+        hi = np.minimum(qp.upper[:, 0], qp.upper[:, hc])
+        u0 = np.clip(self.plan[:, 0], lo, hi)
+        u0 = np.clip(u0, qp.lower[:, 0], qp.upper[:, 0])
+        self.plan[:, 0] = u0
+        self._u_prev = u0.copy()
+        self._applied.apply(obs.u_ff, u0, obs.v_x_mps)
+        self.diagnostics = {"mpc_status": status, "mpc_iterations": iters, "mpc_fallback": fallback}
+        return u0.copy()
