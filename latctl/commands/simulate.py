@@ -1,0 +1,54 @@
+"""``latctl simulate``: one setup in the lockstep closed-loop simulation (no I/O)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from controllers.registry import get_setup
+from controllers.vehicle_params import VehicleParams, default_vehicle
+from sim.closed_loop import simulate
+from sim.sensors import SensorConfig
+from sim.trajectories import get_trajectory
+from sim.variants import variants_for
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("simulate", help="run a controller setup in the closed-loop simulation")
+    p.add_argument("--trajectory", "-t", default="T1", help="T1..T6 or a path CSV (default T1)")
+    p.add_argument("--controller", default="pid-1", help="setup name, e.g. lqr-1, nlmpc-3 (default pid-1)")
+    p.add_argument("--presets", type=Path, action="append", default=[],
+                   help="extra presets TOML (e.g. written by `latctl select`)")
+    p.add_argument("--variants", type=int, default=1,
+                   help="1: the nominal vehicle; N > 1: N Monte Carlo vehicles of §5.3, run as one batch")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the variants")
+    p.add_argument("--no-noise", action="store_true", help="perfect sensors")
+    p.add_argument("--offset", type=float, default=0.0, help="initial lateral offset [m], + = left")
+    p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
+    p.add_argument("--json", action="store_true", help="one JSON object per variant")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.variants < 1:
+        raise ValueError("--variants must be >= 1")
+    vehicle = VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle()
+    setup = get_setup(args.controller, tuple(args.presets))
+    traj = get_trajectory(args.trajectory)
+    res = simulate(traj, setup, vehicle=vehicle, variants=variants_for(vehicle, args.variants, args.seed),
+                   seed=args.seed, sensors=SensorConfig(enabled=not args.no_noise), initial_offset_m=args.offset)
+    rows = res.metrics()
+    for i, row in enumerate(rows):
+        row["variant"] = i
+    if args.json:
+        for row in rows:
+            print(json.dumps(row))
+        return 0
+    print(f"{setup.name} on {traj.name} ({traj.length_m:.1f} m), {len(rows)} vehicle(s), seed {args.seed}")
+    print(f"{'var':>4} {'IAE m':>7} {'MLE m':>7} {'M_eps':>7} {'M_zeta':>7} {'dur s':>7}  success")
+    for r in rows:
+        print(f"{r['variant']:4d} {r['iae_m']:7.3f} {r['mle_m']:7.3f} {r['m_eps']:7.3f} {r['m_zeta']:7.3f} "
+              f"{r['duration_s']:7.2f}  {'yes' if r['success'] else 'NO'}")
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,129 @@
+"""Path geometry on analytic straight, circle and clothoid (independent references: closed forms and
+scipy's Fresnel integrals)."""
+
+import numpy as np
+import pytest
+from scipy.special import fresnel
+
+from controllers.geometry import Path, feedforward, tracking_errors, wrap_angle
+from controllers.vehicle_params import default_vehicle
+
+
+def _circle(radius=25.0, n=300, closed=True):
+    s = np.linspace(0, 2 * np.pi * radius, n)
+    th = s / radius
+    return Path(s, radius * np.sin(th), radius - radius * np.cos(th), wrap_angle(th), np.full(n, 1 / radius), closed)
+
+
+def _clothoid(c=0.002, length=60.0, n=241):
+    s = np.linspace(0, length, n)
+    scale = np.sqrt(np.pi / c)
+    fs, fc = fresnel(s / scale)
+    return Path(s, scale * fc, scale * fs, c * s * s / 2, c * s), c
+
+
+def test_straight_exact():
+    s = np.linspace(0, 100, 101)
+    ang = 0.3
+    p = Path(s, s * np.cos(ang), s * np.sin(ang), np.full(101, ang), np.zeros(101))
+    rng = np.random.default_rng(0)
+    sq, off = rng.uniform(1, 99, 50), rng.uniform(-4, 4, 50)
+    x = sq * np.cos(ang) - off * np.sin(ang)
+    y = sq * np.sin(ang) + off * np.cos(ang)
+    psi = ang + rng.uniform(-0.5, 0.5, 50)
+    e = tracking_errors(p, x, y, psi, np.zeros(50), s_guess=sq + rng.uniform(-3, 3, 50))
+    np.testing.assert_allclose(e.e_y_cog_m, off, atol=1e-9)
+    np.testing.assert_allclose(e.s_m, sq, atol=1e-9)
+    np.testing.assert_allclose(e.e_psi_rad, psi - ang, atol=1e-12)
+    np.testing.assert_allclose(e.kappa_1pm, 0.0, atol=1e-12)
+
+
+def test_circle_exact_errors_and_preview():
+    r = 25.0
+    p = _circle(r)
+    rng = np.random.default_rng(1)
+    th = rng.uniform(0, 2 * np.pi, 80)
+    off = rng.uniform(-3, 3, 80)  # + = left = towards the centre of this left-hand circle
+    rr = r - off
+    x, y = rr * np.sin(th), r - rr * np.cos(th)
+    psi = th + rng.uniform(-0.3, 0.3, 80)
+    dp = rng.uniform(0, 8, 80)
+    e = tracking_errors(p, x, y, psi, dp, s_guess=None)
+    np.testing.assert_allclose(e.e_y_cog_m, off, atol=1e-6)
+    np.testing.assert_allclose(wrap_angle(e.e_psi_rad - (psi - th)), 0.0, atol=1e-6)
+    np.testing.assert_allclose(e.kappa_1pm, 1 / r, atol=1e-9)
+    # Preview point: its lateral error is r - distance from the centre.
+    xp, yp = x + dp * np.cos(psi), y + dp * np.sin(psi)
+    np.testing.assert_allclose(e.e_y_preview_m, r - np.hypot(xp, yp - r), atol=1e-6)
+
+
+def test_clothoid_exact():
+    p, c = _clothoid()
+    rng = np.random.default_rng(2)
+    sq = rng.uniform(2, 58, 60)
+    off = rng.uniform(-3, 3, 60)
+    scale = np.sqrt(np.pi / c)
+    fs, fc = fresnel(sq / scale)
+    psi_path = c * sq * sq / 2
+    x = scale * fc - off * np.sin(psi_path)
+    y = scale * fs + off * np.cos(psi_path)
+    e = tracking_errors(p, x, y, psi_path + 0.1, np.zeros(60), s_guess=sq + 1.0)
+    np.testing.assert_allclose(e.s_m, sq, atol=1e-6)
+    np.testing.assert_allclose(e.e_y_cog_m, off, atol=1e-6)
+    np.testing.assert_allclose(e.e_psi_rad, 0.1, atol=1e-6)
+    np.testing.assert_allclose(e.kappa_1pm, c * sq, atol=1e-6)
+
+
+def test_projection_continuous_across_closed_seam():
+    r = 25.0
+    p = _circle(r)
+    length = p.length_m
+    # Drive round the circle twice, 1 m inside, tracking s with the windowed search.
+    th = np.linspace(0, 4 * np.pi, 2001)
+    x, y = (r - 1) * np.sin(th), r - (r - 1) * np.cos(th)
+    s_prev = np.zeros(1)
+    unwrapped = []
+    for xi, yi in zip(x, y, strict=True):
+        pr = p.project(np.array([xi]), np.array([yi]), s_prev, window_m=10.0)
+        np.testing.assert_allclose(pr.e_y_m, 1.0, atol=1e-6)
+        ds = (pr.s_m - s_prev + length / 2) % length - length / 2
+        unwrapped.append(ds[0])
+        s_prev = pr.s_m
+    steps = np.array(unwrapped[1:])
+    np.testing.assert_allclose(steps, steps.mean(), atol=1e-6)  # no jump at the seam
+    assert steps.mean() > 0
+
+
+def test_window_keeps_the_right_branch_where_a_path_passes_near_itself():
+    # A hairpin: out along y = 0, back along y = 4. A point at y = 1.5 near the start must stay
+    # on the outbound branch when the previous projection was there.
+    s1 = np.linspace(0, 50, 201)
+    th = np.linspace(0, np.pi, 41)
+    out = (s1, np.zeros_like(s1))
+    arc = (50 + 2 * np.sin(th), 2 - 2 * np.cos(th))
+    back = (50 - s1, np.full_like(s1, 4.0))
+    x = np.concatenate([out[0], arc[0][1:], back[0][1:]])
+    y = np.concatenate([out[1], arc[1][1:], back[1][1:]])
+    d = np.hypot(np.diff(x), np.diff(y))
+    s = np.concatenate([[0], np.cumsum(d)])
+    psi = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
+    p = Path(s, x, y, psi, np.gradient(psi, s))
+    pr = p.project(np.array([10.0]), np.array([2.5]), np.array([10.0]), window_m=10.0)
+    assert pr.s_m[0] == pytest.approx(10.0, abs=1e-6)
+    assert pr.e_y_m[0] == pytest.approx(2.5, abs=1e-6)
+
+
+def test_feedforward_eq25():
+    v = default_vehicle()
+    k = np.array([0.0, 0.01, -0.05])
+    expected = v.steering_ratio / v.max_steering_wheel_angle_rad * np.arctan(v.wheelbase_m * k)
+    np.testing.assert_allclose(feedforward(k, v.wheelbase_m, v.steering_ratio, v.max_steering_wheel_angle_rad),
+                               expected, rtol=1e-15)
+    assert feedforward(np.array([10.0]), v.wheelbase_m, v.steering_ratio, v.max_steering_wheel_angle_rad)[0] == 1.0
+
+
+def test_bad_paths_rejected():
+    with pytest.raises(ValueError):
+        Path(np.array([0.0, 0.0]), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
+    with pytest.raises(ValueError):
+        Path(np.array([0.0, 1.0]), np.array([0.0, np.nan]), np.zeros(2), np.zeros(2), np.zeros(2))
