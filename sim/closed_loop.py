@@ -4,7 +4,7 @@ Each control period (``dt_s`` = T_s = 0.05 s): sensors are sampled, the pose is 
 latest (delayed) GNSS solution predicted to "now" with wheel speed and yaw rate, errors and the
 feedforward come from the shared geometry (controllers.geometry), each controller computes u_fb
 for its own vehicles, delta_t of Eq. 24 goes through the shared command limits, a speed controller
-tracks the planned profile, and the vehicle is integrated over the period in 5 ms substeps (see
+tracks the planned profile, and the vehicle is integrated over the period in 10 ms substeps (see
 sim.vehicle for why that step).
 
 Several setups can share one vehicle batch (``simulate_groups``): each controller owns a slice of

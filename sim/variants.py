@@ -33,7 +33,8 @@ def sample_variants(n: int, seed: int | None = 0, spec: VariationSpec = Variatio
         mass_kg=rng.normal(spec.mass_mean_kg, spec.mass_sigma_kg, n),
         yaw_inertia_kgm2=rng.normal(spec.yaw_inertia_mean_kgm2, spec.yaw_inertia_sigma_kgm2, n),
         friction=rng.uniform(spec.friction_low, spec.friction_high, n),
-        peak_cornering_stiffness_npr=np.maximum(rng.normal(spec.a3_mean_npr, spec.a3_sigma_npr, n), 0.2 * spec.a3_mean_npr),
+        peak_cornering_stiffness_npr=np.maximum(rng.normal(spec.a3_mean_npr, spec.a3_sigma_npr, n),
+                                                0.2 * spec.a3_mean_npr),
     )
 
 

@@ -5,7 +5,7 @@ by the low-level PD of §5.1.1.
 One call advances N vehicles with their own mass, I_z, friction mu and Pacejka a3 (the Monte Carlo
 set of §5.3) as numpy arrays: there is no Python loop over vehicles.
 
-Integration: Heun (RK2) for the body states at ``substep_s`` (default 5 ms, see ``DEFAULT_SUBSTEP_S``)
+Integration: Heun (RK2) for the body states at ``substep_s`` (default 10 ms, see ``DEFAULT_SUBSTEP_S``)
 and an exact zero-order-hold solution for the linear steering system (Eq. 6 with the PD), whose
 fast pole (~(K_lld+B_u)/J_s, thousands of 1/s) would otherwise dictate a tiny step. Below
 ``kinematic_blend_low_mps`` the model is kinematic (slip angles are singular at standstill), above
@@ -22,9 +22,11 @@ from scipy.linalg import expm
 from controllers.vehicle_params import GRAVITY_MPS2, VehicleParams
 
 # The fastest body eigenvalue kept by the dynamic model above the blend speed is
-# (2C_f+2C_r)/(m v_x) ~ 106/v_x 1/s, i.e. ~35 1/s at 3 m/s: Heun at 5 ms gives lambda*dt ~ 0.18,
-# well inside its stability region; tests check the result against a 1 ms reference.
-DEFAULT_SUBSTEP_S = 0.005
+# (2C_f+2C_r)/(m v_x) ~ 106/v_x 1/s, i.e. ~35 1/s at 3 m/s: Heun at 10 ms gives lambda*dt ~ 0.35,
+# well inside its stability region (2). Against a 1 ms reference, a 10-s slalom ends 1.6 mm apart
+# laterally and 1.7 mrad in heading (tests/test_vehicle.py), far below the GNSS noise, at half the
+# cost of 5 ms.
+DEFAULT_SUBSTEP_S = 0.01
 
 
 @dataclass

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from controllers.vehicle_params import GRAVITY_MPS2, default_vehicle
-from sim.vehicle import BatchVehicle, VehicleState, VehicleVariants, pacejka_lateral
+from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants, pacejka_lateral
 
 P = default_vehicle()
 
 
-def _car(n=1, v0=0.0, variants=None, substep_s=0.005):
+def _car(n=1, v0=0.0, variants=None, substep_s=DEFAULT_SUBSTEP_S):
     car = BatchVehicle(P, variants if variants is not None else n, substep_s)
     st = VehicleState.zeros(car.n)
     st.v_x_mps[:] = v0
@@ -120,16 +120,16 @@ def test_batched_equals_single_runs():
 
 
 def test_substep_converges_to_fine_reference():
-    """5 ms Heun agrees with a 1 ms run of a slalom to centimetres."""
+    """The default substep agrees with a 1 ms run of a slalom to millimetres laterally."""
     out = []
-    for h in (0.005, 0.001):
+    for h in (DEFAULT_SUBSTEP_S, 0.001):
         car = _car(v0=8.0, substep_s=h)
         for k in range(200):
             car.step(2.0 * np.sin(2 * np.pi * 0.5 * k * 0.05), 1.0 * (15.0 - car.state.v_x_mps), 0.05)
         out.append(car.state)
-    assert abs(out[0].x_m[0] - out[1].x_m[0]) < 0.02
-    assert abs(out[0].y_m[0] - out[1].y_m[0]) < 0.02
-    assert abs(out[0].psi_rad[0] - out[1].psi_rad[0]) < 1e-3
+    assert abs(out[0].x_m[0] - out[1].x_m[0]) < 0.03
+    assert abs(out[0].y_m[0] - out[1].y_m[0]) < 0.005
+    assert abs(out[0].psi_rad[0] - out[1].psi_rad[0]) < 3e-3
 
 
 def test_load_transfer_under_braking():
