@@ -23,6 +23,8 @@ TOPIC_EVENTS = "/events"
 
 METADATA_RUN = "latctl.run"
 """Name of the MCAP Metadata record holding the run description (all values are strings)."""
+METADATA_LOG_STATS = "latctl.log_stats"
+"""Metadata record written at close: offered/dropped messages per topic (JSON objects as strings)."""
 DBC_MEDIA_TYPE = "text/x-dbc"
 PROFILE = ""  # no MCAP profile: plain JSON channels
 SCHEMA_ENCODING = "jsonschema"

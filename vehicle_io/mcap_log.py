@@ -529,6 +529,7 @@ class DriveLogger:
                 self._fail(exc)
                 return
         try:
+            writer.add_metadata(ls.METADATA_LOG_STATS, self._log_stats())
             writer.finish()
             self._flush_stream()
             if self._owns_stream:
@@ -560,6 +561,20 @@ class DriveLogger:
             writer.add_attachment(now, now, self._dbc_name, ls.DBC_MEDIA_TYPE, self._dbc_bytes)
         self._flush(writer)
         return writer
+
+    def _log_stats(self) -> dict[str, str]:
+        """Closing record: what was offered and dropped per topic (drops at the very end leave no
+        sequence gap, so readers need this)."""
+        offered = {t: next(c) for t, c in zip(self._topics, self._seq, strict=True)}
+        with self._drop_lock:
+            dropped = dict(self._dropped)
+        return {
+            "offered_by_topic": json.dumps(offered),
+            "dropped_by_topic": json.dumps(dropped),
+            "dropped_total": str(sum(dropped.values())),
+            "encode_errors": str(self._encode_errors),
+            "decode_errors": str(self._decode_errors),
+        }
 
     def _encode(self, obj: Any) -> bytes | None:
         try:

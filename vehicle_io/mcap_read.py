@@ -34,7 +34,7 @@ from vehicle_io import log_schema as ls
 
 MAGIC = b"\x89MCAP0\r\n"
 _HDR = struct.Struct("<BQ")
-_CID = struct.Struct("<H")
+_HDR_CID = struct.Struct("<BQH")  # record header + the channel id a message record starts with
 _MSG = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
 _MSG_HEAD = 22
 
@@ -123,13 +123,42 @@ class DriveLog:
         self._schemas: dict[int, Schema] = {}
         self._channel_meta: dict[int, dict[str, str]] = {}
         self._scanned = False
-        self._walk(want=set())
+        if not self._open_from_summary():
+            self._walk(want=set())  # no usable summary: one pass collects channels, metadata, truncation
         self._scanned = True
         if self.truncation is not None and not allow_truncated:
             raise TruncatedLogError(
                 f"{self.path}: incomplete MCAP file ({self.truncation.reason}; writer killed?) - "
                 f"run tools/recover.py on it first"
             )
+
+    def _open_from_summary(self) -> bool:
+        """Channels, metadata and attachments of a complete file, from its summary (no data pass)."""
+        from mcap.reader import SeekingReader
+
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(-8, io.SEEK_END)
+                if f.read(8) != MAGIC:
+                    return False
+                f.seek(0)
+                reader = SeekingReader(f)
+                summary = reader.get_summary()
+                if summary is None or summary.statistics is None or (
+                        summary.statistics.channel_count and not summary.channels):
+                    return False
+                metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+                attachments = list(reader.iter_attachments())
+        except (McapError, struct.error, ValueError, EOFError, OSError):
+            return False
+        for sc in summary.schemas.values():
+            self._add_schema(sc)
+        for c in summary.channels.values():
+            self._add_channel(c)
+        self.metadata = metadata
+        self.attachments = attachments
+        self.message_count = summary.statistics.message_count
+        return True
 
     # ------------------------------------------------------------------ properties
 
@@ -240,17 +269,17 @@ class DriveLog:
 
     def _chunk(self, chunk: Chunk, want: set[int] | None, out: RawMessages | None) -> int:
         stream, n = get_chunk_data_stream(chunk, validate_crc=self.validate_crcs)
-        data = stream.read(n)
+        data = stream.read(n) + b"\0\0"  # padding: the header unpack below peeks 2 bytes past a record
         pos, count = 0, 0
-        unpack_hdr, unpack_cid, unpack_msg = _HDR.unpack_from, _CID.unpack_from, _MSG.unpack_from
+        unpack_hdr, unpack_msg = _HDR_CID.unpack_from, _MSG.unpack_from
         append = out is not None
         while pos < n:
-            op, length = unpack_hdr(data, pos)
+            op, length, cid = unpack_hdr(data, pos)  # cid is only meaningful for messages
             start = pos + 9
             pos = start + length
             if op == 5:  # Opcode.MESSAGE, hot path
                 count += 1
-                if append and (want is None or unpack_cid(data, start)[0] in want):
+                if append and (want is None or cid in want):
                     cid, seq, lt, _ = unpack_msg(data, start)
                     out.channel_id.append(cid)
                     out.sequence.append(seq)
@@ -353,7 +382,7 @@ def rows_to_columns(rows: list[dict[str, Any]], types: dict[str, str], fields: S
             _flatten(r, "", o)
             flat.append(o)
         rows = flat
-    names = list(dict.fromkeys(k for r in rows[:1] for k in r))
+    names = list(dict.fromkeys(k for r in rows[:1] for k in r)) if rows else list(types)
     extra = set().union(*rows) - set(names) if rows else set()
     names += sorted(extra)
     if fields is not None:
@@ -381,7 +410,7 @@ class ChannelStats:
     gaps: int
     """Intervals longer than 3 median periods (and longer than 50 ms)."""
     dropped: int
-    """Messages missing from the sequence numbers."""
+    """Messages dropped: the logger's closing count, else the gaps in the sequence numbers."""
 
     @property
     def duration_s(self) -> float:
@@ -391,6 +420,10 @@ class ChannelStats:
 def channel_stats(log: DriveLog) -> list[ChannelStats]:
     raw = RawMessages()
     log._walk(None, _HeadersOnly(raw))
+    try:
+        closing = json.loads(log.metadata.get(ls.METADATA_LOG_STATS, {}).get("dropped_by_topic", "{}"))
+    except ValueError:
+        closing = {}
     cid = np.asarray(raw.channel_id, dtype=np.int64)
     seq = np.asarray(raw.sequence, dtype=np.int64)
     t = np.asarray(raw.log_time_ns, dtype=np.int64)
@@ -399,7 +432,8 @@ def channel_stats(log: DriveLog) -> list[ChannelStats]:
         m = cid == c.id
         n = int(m.sum())
         if n == 0:
-            out.append(ChannelStats(c.topic, c.schema_name, 0, None, None, 0.0, 0.0, 0.0, 0, 0))
+            out.append(ChannelStats(c.topic, c.schema_name, 0, None, None, 0.0, 0.0, 0.0, 0,
+                                    int(closing.get(c.topic, 0))))
             continue
         tc = np.sort(t[m])
         sc = np.unique(seq[m])
@@ -410,7 +444,8 @@ def channel_stats(log: DriveLog) -> list[ChannelStats]:
         out.append(ChannelStats(
             c.topic, c.schema_name, n, int(tc[0]), int(tc[-1]),
             float((n - 1) / dur) if dur > 0 else 0.0, med, float(dt.max()) if dt.size else 0.0, gaps,
-            int(sc[-1] - sc[0] + 1 - sc.size),
+            # the logger's closing count also covers drops at the start and end, which leave no gap
+            max(int(sc[-1] - sc[0] + 1 - sc.size), int(closing.get(c.topic, 0))),
         ))
     return out
 
