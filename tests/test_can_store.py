@@ -47,7 +47,7 @@ def test_in_sequence_frames_are_accepted_with_store_time(codec: CanCodec) -> Non
         clock.t = 100.0 + 0.01 * k
         msg = steer(codec, k, angle=0.01 * k)
         msg.timestamp = 12345.0  # interface time is not the store's
-        assert store.on_message_received(msg) is None
+        assert store.feed(msg) is None  # no ``now``: the store's clock
     latest = store.get("STEER_STATUS")
     assert latest.counter == 19 % 16 and latest.rx_time_s == pytest.approx(100.19)
     assert latest.signals["ANGLE_RAD"] == pytest.approx(0.19, abs=5e-4) and latest.bus_timestamp_s == 12345.0
