@@ -269,3 +269,24 @@ def test_not_initialised_and_odometry_timeout() -> None:
     assert loc.pose(0.05).x_m == pytest.approx(1.0 + 5.0 * 0.04, abs=1e-3)  # extrapolated at 5 m/s East
     p = loc.pose(0.5)
     assert not p.valid and p.reason == "odometry_timeout"
+
+
+@pytest.mark.parametrize("std_m", [None, 0.3])
+def test_gst_std_sets_the_measurement_weight(std_m: float | None) -> None:
+    """Standing still, a fix 5 cm East of the estimate moves it by K*nu, and for the optimal gain
+    K = P+ H^T R^-1 (P+ the posterior covariance): R comes from the epoch's GST, else pos_std_m."""
+    from vehicle_io.nmea import GnssAccuracy
+
+    loc = Localization(FRAME)
+    for i in range(201):
+        loc.update_odometry(i * 0.01, 0.0, 0.0)
+    def fix_at(x: float, rx: float) -> GnssFix:
+        lat, lon, h = FRAME.to_geodetic(x, 0.0, 0.0)
+        return GnssFix(rx, None, "GN", float(lat), float(lon), float(h), 0.0, 4, 18, 0.6, 1.0)
+    assert loc.update_gnss(fix_at(0.0, 0.1), GnssHeading(0.1, "GN", 90.0))
+    acc = None if std_m is None else GnssAccuracy(1.0, None, "GN", 0.3, std_m, std_m, 0.0, std_m, std_m, 0.5)
+    assert loc.update_gnss(fix_at(0.05, 1.0), None, acc)
+    shift = loc.pose(1.5).x_m
+    r_e = (std_m if std_m is not None else loc.cfg.pos_std_m) ** 2
+    assert shift == pytest.approx(loc.covariance[0, 0] * 0.05 / r_e, rel=1e-6)
+    assert (shift < 0.01) if std_m is not None else (shift > 0.02)
