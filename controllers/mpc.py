@@ -223,10 +223,13 @@ class MPCController:
         rows, cols = self._triu_csc
         # scaling the cost leaves the minimiser unchanged and suits ADMM's step better (fewer caps hit)
         scale = self.hc / np.trace(qp.p, axis1=1, axis2=2)
-        px = qp.p[:, rows, cols] * scale[:, None]
-        q = qp.q * scale[:, None]
+        # OSQP's binding reads raw buffers: every row passed must be C-contiguous (fancy indexing
+        # over the last two axes returns a column-major array, whose rows are strided)
+        px = np.ascontiguousarray(qp.p[:, rows, cols] * scale[:, None])
+        q = np.ascontiguousarray(qp.q * scale[:, None])
+        lower, upper = np.ascontiguousarray(qp.lower), np.ascontiguousarray(qp.upper)
         for i, solver in enumerate(self._solvers):
-            solver.update(Px=px[i], q=q[i], l=qp.lower[i], u=qp.upper[i])
+            solver.update(Px=px[i], q=q[i], l=lower[i], u=upper[i])
             solver.warm_start(x=shifted[i])
             res = solver.solve(raise_error=False)
             status[i] = res.info.status_val

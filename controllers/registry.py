@@ -7,14 +7,16 @@ from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 
+from controllers.families import FAMILIES
 from controllers.interface import Controller, Setup
 from controllers.proportional import ProportionalController
 from controllers.vehicle_params import VehicleParams
 
-# kind -> constructor(setup, vehicle, n, dt_s)
+# kind -> constructor(setup, vehicle, n, dt_s): the baseline P and the five families of §4
 Factory = Callable[[Setup, VehicleParams, int, float], Controller]
 _FACTORIES: dict[str, Factory] = {
     "p": lambda setup, vehicle, n, dt: ProportionalController(setup, n),
+    **FAMILIES,
 }
 
 
@@ -60,18 +62,9 @@ def get_setup(name: str, extra_paths: tuple[Path, ...] = ()) -> Setup:
 
 
 def make_controller(setup: Setup, vehicle: VehicleParams, n: int = 1, dt_s: float = 0.05) -> Controller:
-    _load_builtin_factories()
     try:
         factory = _FACTORIES[setup.kind]
     except KeyError:
         raise ValueError(f"setup {setup.name!r}: unknown controller kind {setup.kind!r}") from None
     return factory(setup, vehicle, n, dt_s)
 
-
-def _load_builtin_factories() -> None:
-    """Import the controller families that register themselves (kept lazy: the MPC pulls in osqp)."""
-    try:
-        import controllers.families  # noqa: F401  (registers lqr, mfc, samfc, pid, nlmpc)
-    except ModuleNotFoundError as exc:
-        if exc.name != "controllers.families":
-            raise

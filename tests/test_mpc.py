@@ -181,3 +181,19 @@ def test_sign_left_of_path_steers_right() -> None:
 def test_bad_horizons_are_rejected() -> None:
     with pytest.raises(ValueError, match="hc <= hp"):
         MPCController(Setup("x", "nlmpc", {"hp": 3, "hc": 4, "w_du": 1.0}), VEH)
+
+
+def test_batch_equals_single_vehicle_controllers() -> None:
+    rng = np.random.default_rng(21)
+    setup = Setup("nlmpc-t", "nlmpc", {"hp": 13, "hc": 4, "w_du": 26.08}, 0.234, 0.3)
+    batch = MPCController(setup, VEH, n=3, dt_s=TS)
+    singles = [MPCController(setup, VEH, n=1, dt_s=TS) for _ in range(3)]
+    for _ in range(5):
+        obs = _random_obs(rng, n=3, scale=0.5)
+        u = batch.step(obs)
+        for i, ctl in enumerate(singles):
+            one = Observation(
+                **{k: (v[i : i + 1] if isinstance(v, np.ndarray) else v) for k, v in obs.__dict__.items()}
+            )
+            np.testing.assert_allclose(ctl.step(one), u[i : i + 1], rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(ctl.diagnostics["mpc_iterations"], batch.diagnostics["mpc_iterations"][i])

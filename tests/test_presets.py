@@ -1,0 +1,85 @@
+"""The 15 Table 3 presets: they load, carry the paper's values, construct and step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.interface import Controller, Observation, Setup
+from controllers.registry import get_setup, load_setups, make_controller
+from controllers.vehicle_params import default_vehicle
+
+# Table 3 of the paper (d_p read as d_p0).
+TABLE3 = {
+    "lqr-1": ({"q1": 0.002, "q2": 0.0002, "q3": 0.001, "q4": 0.0002, "n_lqr": 6.158}, 0.0),
+    "lqr-2": ({"q1": 0.002, "q2": 0.0002, "q3": 0.001, "q4": 0.0002, "n_lqr": 9.543}, 0.0),
+    "lqr-3": ({"q1": 0.001, "q2": 0.0002, "q3": 0.001, "q4": 0.0001, "n_lqr": 7.911}, 0.0),
+    "mfc-1": ({"kp": 0.0, "kd": 3.337, "alpha": 373.2}, 1.516),
+    "mfc-2": ({"kp": 0.0, "kd": 3.603, "alpha": 502.4}, 1.149),
+    "mfc-3": ({"kp": 0.0, "kd": 1.810, "alpha": 373.8}, 0.516),
+    "samfc-1": ({"kp": 0.0, "kd": 4.266, "alpha0": 94.4, "vx0_mps": 2.68, "k_alpha": 10.0}, 1.0),
+    "samfc-2": ({"kp": 0.75, "kd": 2.766, "alpha0": 93.6, "vx0_mps": 12.78, "k_alpha": 10.0}, 0.625),
+    "samfc-3": ({"kp": 0.125, "kd": 2.141, "alpha0": 93.0, "vx0_mps": 10.66, "k_alpha": 10.0}, 0.0),
+    "pid-1": ({"kp": 0.160, "kd": 0.030, "ki": 0.0, "n_pid": 8.0}, 1.763),
+    "pid-2": ({"kp": 0.153, "kd": 0.065, "ki": 0.0, "n_pid": 20.0}, 0.059),
+    "pid-3": ({"kp": 0.071, "kd": 0.027, "ki": 0.0, "n_pid": 3.0}, 2.346),
+    "nlmpc-1": ({"hp": 11, "hc": 3, "w_du": 15.00}, 0.0),
+    "nlmpc-2": ({"hp": 13, "hc": 4, "w_du": 26.08}, 0.234),
+    "nlmpc-3": ({"hp": 21, "hc": 3, "w_du": 43.11}, 0.078),
+}
+VEH = default_vehicle()
+
+
+def _obs(n: int, e_y: float) -> Observation:
+    f = lambda x: np.full(n, float(x))  # noqa: E731
+    return Observation(
+        e_y_cog_m=f(e_y), e_y_preview_m=f(e_y), e_psi_rad=f(0.0), e_y_rate_mps=f(0.0), e_psi_rate_radps=f(0.0),
+        v_x_mps=f(12.0), v_y_mps=f(0.0), yaw_rate_radps=f(0.0), kappa_1pm=f(0.0), kappa_preview_1pm=f(0.0),
+        kappa_ahead_1pm=np.zeros((n, 32)), u_ff=f(0.0), dt_s=0.05,
+    )  # fmt: skip
+
+
+def test_all_fifteen_presets_carry_table3() -> None:
+    setups = load_setups()
+    assert set(TABLE3) <= set(setups)
+    t_p = {setups[name].preview_time_s for name in TABLE3}
+    assert len(t_p) == 1  # one preview time for every setup (§5.1.1 read with a single t_p)
+    for name, (params, d_p0) in TABLE3.items():
+        s = setups[name]
+        assert s.kind == name.split("-")[0]
+        assert s.params == pytest.approx(params)
+        assert s.preview_distance_m == d_p0
+
+
+@pytest.mark.parametrize("name", sorted(TABLE3))
+def test_preset_constructs_and_steps(name: str) -> None:
+    ctl = make_controller(get_setup(name), VEH, n=3, dt_s=0.05)
+    assert isinstance(ctl, Controller)
+    ctl.reset()
+    for _ in range(3):
+        u = ctl.step(_obs(3, 0.5))
+        assert u.shape == (3,) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
+        for key, val in ctl.diagnostics.items():
+            assert np.shape(val) == (3,), key
+    if name not in ("mfc-1", "mfc-2", "mfc-3", "samfc-1"):  # pure-derivative iPDs ignore a constant offset
+        assert np.all(u < 0.0)  # left of the path -> steer right
+
+
+@pytest.mark.parametrize(
+    "kind,params,match",
+    [
+        ("pid", {"kp": 0.1, "kd": 0.0}, "missing \\['n_pid'\\]"),
+        ("mfc", {"kp": 0.1, "kd": 0.0, "alpha": 10.0, "gain": 1.0}, "unknown \\['gain'\\]"),
+        ("nlmpc", {"hp": 10.5, "hc": 3, "w_du": 1.0}, "whole number"),
+        ("lqr", {"q1": "x", "q2": 0, "q3": 0, "q4": 0, "n_lqr": 5}, "must be a number"),
+    ],
+)
+def test_bad_params_give_one_line_errors(kind: str, params: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match) as info:
+        make_controller(Setup("bad", kind, params), VEH)
+    assert "\n" not in str(info.value)
+
+
+def test_unknown_kind() -> None:
+    with pytest.raises(ValueError, match="unknown controller kind"):
+        make_controller(Setup("bad", "fuzzy", {}), VEH)
