@@ -1,0 +1,69 @@
+"""Clocks and the absolute-deadline rate keeper of the 20 Hz loop.
+
+``ScaledClock(rate)`` runs ``rate`` times faster than the monotonic clock (rate 1 in the car, > 1
+for accelerated tests and soak runs); the loop and the simulator node share one when they run in
+one process, or each make their own with the same rate when they are separate processes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+
+@dataclass
+class ScaledClock:
+    """Seconds since construction, ``rate`` times faster than ``time.monotonic``."""
+
+    rate: float = 1.0
+    _t0: float = field(default_factory=time.monotonic)
+
+    def __post_init__(self) -> None:
+        if not self.rate > 0:
+            raise ValueError("clock rate must be > 0")
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self.rate
+
+    def sleep_until(self, t_s: float) -> None:
+        """Sleep until this clock reads ``t_s`` (returns at once if that is past)."""
+        while True:
+            remaining = (t_s - self.now()) / self.rate
+            if remaining <= 0:
+                return
+            # Sleep most of the way, then spin briefly: time.sleep overshoots by ~0.1 ms on Linux.
+            time.sleep(remaining - 2e-4 if remaining > 5e-4 else 0)
+
+
+@dataclass
+class RateKeeper:
+    """Absolute deadlines t_k = t_0 + k*period: no drift, late cycles counted, never "caught up" in a burst.
+
+    ``wait()`` sleeps to the next deadline and returns the start jitter (how late it woke) [s]. A
+    cycle that starts after its deadline is over (jitter > period) is a deadline miss; the schedule
+    then skips the missed slots instead of running them back to back.
+    """
+
+    clock: ScaledClock
+    period_s: float
+    start_s: float | None = None
+    k: int = 0
+    misses: int = 0
+
+    def __post_init__(self) -> None:
+        if self.start_s is None:
+            self.start_s = self.clock.now()
+
+    def deadline(self) -> float:
+        return self.start_s + self.k * self.period_s
+
+    def wait(self) -> float:
+        target = self.deadline()
+        self.clock.sleep_until(target)
+        jitter = self.clock.now() - target
+        if jitter > self.period_s:
+            skipped = int(jitter // self.period_s)
+            self.misses += skipped
+            self.k += skipped
+        self.k += 1
+        return jitter
