@@ -20,7 +20,6 @@ import signal  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from sim.metrics import evaluate  # noqa: E402
 from vehicle_io.log_schema import TOPIC_CYCLE  # noqa: E402
 from vehicle_io.mcap_read import DriveLog, LogError  # noqa: E402
 
@@ -51,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
             if on.size == 0:
                 raise LogError(f"{args.log}: never engaged (use --all-cycles to evaluate anyway)")
             keep = slice(on[0], on[-1] + 1)
+        from sim.metrics import evaluate  # scipy: imported once the input is known to be good
+
         straight = np.asarray([bool(x) for x in c["straight"][keep]])
         try:
             m = evaluate(c["t_s"][keep], c["e_y_cog_m"][keep], c["u_fb"][keep], straight)

@@ -13,12 +13,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import argparse  # noqa: E402
 
-import matplotlib  # noqa: E402
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pymap3d  # noqa: E402
-
 from vehicle_io.log_schema import TOPIC_CYCLE  # noqa: E402
 from vehicle_io.mcap_read import DriveLog, LogError, driven_track_enu, reference_path  # noqa: E402
 
@@ -35,7 +29,19 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+def _pyplot():
+    import matplotlib  # slow import: only once the log opened fine
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def plot_map(log: DriveLog, out: Path) -> None:
+    import pymap3d
+
+    plt = _pyplot()
     ref = reference_path(log)
     x, y, origin = driven_track_enu(log, ref.enu_origin if ref else None)
     fig, ax = plt.subplots(figsize=(8, 8))
@@ -53,6 +59,7 @@ def plot_map(log: DriveLog, out: Path) -> None:
 
 
 def plot_signals(log: DriveLog, out: Path) -> None:
+    plt = _pyplot()
     c = log.columns(TOPIC_CYCLE)
     t = c["t_s"] if "t_s" in c else (c["log_time_ns"] - c["log_time_ns"][:1]) / 1e9
     fig, axes = plt.subplots(len(PANELS), 1, sharex=True, figsize=(11, 2.4 * len(PANELS)))
