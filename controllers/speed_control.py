@@ -35,3 +35,34 @@ class SpeedController:
         parked = (np.asarray(v_mps) < 0.3) & (np.asarray(v_ref_mps) > 0.0)
         self.integral = np.where(parked, np.maximum(self.integral, 0.0), self.integral)
         return np.asarray(a_ff_mps2) + self.kp_1ps * err + self.integral
+
+
+@dataclass(frozen=True)
+class SpeedPlan:
+    """A planned speed profile along a path's arc length, and the reference the speed loop tracks."""
+
+    s_m: np.ndarray
+    speed_mps: np.ndarray
+    end_tolerance_m: float = 1.0
+    """Within this distance of the path's end the car is told to stop."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_accel", np.gradient(0.5 * self.speed_mps * self.speed_mps, self.s_m))
+
+    @property
+    def length_m(self) -> float:
+        return float(self.s_m[-1] - self.s_m[0])
+
+    def reference(self, s_m: np.ndarray, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v_ref, a_ff) at arc lengths s for speeds v.
+
+        The profile is read a little ahead (1 m + 0.5 s) so the car leaves standstill, with a 1 m/s
+        creep floor until the end; braking feedforward only while faster than the reference, or the
+        plan's deceleration into the final stop would park the car short of the end.
+        """
+        s_look = s_m + 1.0 + 0.5 * v_mps
+        v_ref = np.interp(s_look, self.s_m, self.speed_mps)
+        v_ref = np.where(s_m < self.s_m[-1] - self.end_tolerance_m, np.maximum(v_ref, 1.0), 0.0)
+        a_ff = np.interp(s_look, self.s_m, self._accel)
+        a_ff = np.where((a_ff < 0.0) & (v_mps <= v_ref), 0.0, a_ff)
+        return v_ref, a_ff

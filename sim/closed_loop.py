@@ -25,7 +25,7 @@ from controllers.command_limits import limit_command
 from controllers.geometry import feedforward, tracking_errors, wrap_angle
 from controllers.interface import Controller, Observation, Setup
 from controllers.registry import make_controller
-from controllers.speed_control import SpeedController
+from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from sim.sensors import SensorConfig, SensorModel
@@ -170,8 +170,7 @@ def simulate_groups(
     sens = SensorModel(sensors, n, seed)
     speed = SpeedController(n)
 
-    v_plan = trajectory.speed_mps
-    a_plan = np.gradient(0.5 * v_plan * v_plan, path.s_m)
+    plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)
     length = path.length_m
     t_max = t_max_s if t_max_s is not None else 1.5 * trajectory.duration_s + 30.0
     n_steps = int(np.ceil(t_max / dt)) + 1
@@ -235,14 +234,7 @@ def simulate_groups(
         # Eq. 24, then the shared command limits (angle, speed-scheduled rate).
         sw_cmd = limit_command(p, p.max_steering_wheel_angle_rad * (u_ff + u_fb), sw_cmd_prev, v_hat, dt)
         sw_cmd_prev = sw_cmd
-        # Speed: track the profile a little ahead so the car leaves standstill; stop at the end.
-        s_look = err.s_m + 1.0 + 0.5 * v_hat
-        v_ref = np.interp(s_look, path.s_m, v_plan)
-        v_ref = np.where(err.s_m < length - END_TOLERANCE_M, np.maximum(v_ref, 1.0), 0.0)
-        a_ff = np.interp(s_look, path.s_m, a_plan)
-        # Braking feedforward only while faster than the reference: otherwise the plan's deceleration
-        # into the final stop parks the car short of the end.
-        a_ff = np.where((a_ff < 0.0) & (v_hat <= v_ref), 0.0, a_ff)
+        v_ref, a_ff = plan.reference(err.s_m, v_hat)
         a_req = speed.step(v_ref, a_ff, v_hat, dt)
 
         live = ~done

@@ -1,0 +1,323 @@
+"""The 20 Hz lateral control loop of Fig. 1, over CAN and GNSS.
+
+Each cycle, on an absolute-deadline schedule: read the latest valid CAN inputs (steering status,
+IMU, wheel speeds) and GNSS solution, localize (pose predicted to the cycle time), compute the
+errors and the feedforward with the shared geometry (controllers.geometry), run the controller
+(any preset: the same objects the lockstep simulation uses), form delta_t of Eq. 24, apply the
+shared command limits (maximum angle, speed-scheduled maximum rate) and send STEER_CMD; a speed
+controller tracks the planned profile through ACCEL_CMD.
+
+While not engaged the steering command follows the measured angle, so engaging causes no step,
+and the controller is reset at the engage transition. The engage state machine disengages within
+the cycle in which any input turns stale or invalid. Compute time, start jitter and deadline
+misses of every cycle are kept; the automatic garbage collector is kept out of the cycle (it runs
+in the slack after the frames are sent); SCHED_FIFO and CPU affinity are requested when permitted
+and silently skipped when not.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import can
+import numpy as np
+
+from controllers.command_limits import limit_command
+from controllers.geometry import Path, feedforward, tracking_errors
+from controllers.interface import Controller, Observation, Setup
+from controllers.speed_control import SpeedController, SpeedPlan
+from controllers.state_estimate import lateral_speed_estimate
+from controllers.vehicle_params import VehicleParams
+from vehicle_io.can_codec import CanCodec
+from vehicle_io.can_store import CanStore
+from vehicle_io.clock import RateKeeper, ScaledClock
+from vehicle_io.engage import EngageMachine, Transition
+from vehicle_io.localization import Localization
+
+STEER_READY_MODES = (1, 2)  # STEER_STATUS.MODE ready, active (DBC VAL_ table)
+STEER_MODE_NAMES = {0: "manual", 1: "ready", 2: "active", 3: "driver_override", 4: "fault"}
+REQUIRED_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS")
+AHEAD_SAMPLES = 32
+
+
+class GnssSource(Protocol):
+    def latest(self) -> Any: ...
+
+
+class DriveLogger(Protocol):
+    """What the loop hands to a drive log (vehicle_io.mcap_log implements it)."""
+
+    def log_cycle(self, record: dict) -> None: ...
+
+    def log_engage(self, t_s: float, from_state: str, to_state: str, reason: str) -> None: ...
+
+    def log_can_tx(self, msg: can.Message) -> None: ...
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    period_s: float = 0.05
+    """T_s: 20 Hz (§5.1.3, §6.1)."""
+    t_max_s: float = 600.0
+    """The drive ends after this long at the latest."""
+    realtime: bool = False
+    """Ask for SCHED_FIFO (priority ``fifo_priority``) and pin to ``cpu`` when permitted."""
+    fifo_priority: int = 10
+    cpu: int | None = None
+    gc_every_cycles: int = 20
+    """A young-generation collection in the slack after every this many cycles."""
+
+
+@dataclass
+class DriveResult:
+    """Per-cycle series of a drive (1-D arrays) and its timing figures."""
+
+    t_s: np.ndarray
+    s_m: np.ndarray
+    e_y_cog_m: np.ndarray
+    e_y_preview_m: np.ndarray
+    e_psi_rad: np.ndarray
+    kappa_1pm: np.ndarray
+    u_ff: np.ndarray
+    u_fb: np.ndarray
+    sw_angle_cmd_rad: np.ndarray
+    sw_angle_meas_rad: np.ndarray
+    v_mps: np.ndarray
+    engaged: np.ndarray
+    pose_valid: np.ndarray
+    compute_ms: np.ndarray
+    jitter_ms: np.ndarray
+    deadline_misses: int
+    transitions: list[Transition]
+    end_reached: bool
+    max_cmd_rate_radps: float = 0.0
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def disengagements(self) -> list[dict]:
+        return [{"t_s": round(tr.t_s, 3), "reason": tr.reason} for tr in self.transitions
+                if tr.to_state == "disengaged"]
+
+    def timing(self) -> dict:
+        def p(a, q):
+            return float(np.percentile(a, q)) if len(a) else math.nan
+        return {"cycles": len(self.t_s), "cycle_compute_p50_ms": p(self.compute_ms, 50),
+                "cycle_compute_p99_ms": p(self.compute_ms, 99),
+                "cycle_compute_max_ms": float(self.compute_ms.max()) if len(self.t_s) else math.nan,
+                "jitter_p50_ms": p(self.jitter_ms, 50), "jitter_p99_ms": p(self.jitter_ms, 99),
+                "deadline_misses": self.deadline_misses}
+
+
+def request_realtime(priority: int, cpu: int | None) -> list[str]:
+    """SCHED_FIFO and CPU affinity for the calling thread where permitted; returns what was granted."""
+    granted = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        granted.append(f"SCHED_FIFO {priority}")
+    except (AttributeError, PermissionError, OSError):
+        pass
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            granted.append(f"cpu {cpu}")
+        except (AttributeError, PermissionError, OSError, ValueError):
+            pass
+    return granted
+
+
+class ControlLoop:
+    """One drive: ``run()`` until the path's end, ``t_max_s`` or ``stop``."""
+
+    def __init__(
+        self,
+        *,
+        bus: can.BusABC,
+        codec: CanCodec,
+        store: CanStore,
+        gnss: GnssSource,
+        localization: Localization,
+        path: Path,
+        plan: SpeedPlan,
+        vehicle: VehicleParams,
+        setup: Setup,
+        controller: Controller,
+        clock: ScaledClock,
+        config: LoopConfig = LoopConfig(),
+        engage: EngageMachine | None = None,
+        logger: DriveLogger | None = None,
+        straight_sections: list[tuple[float, float]] = (),
+    ) -> None:
+        self.bus, self.codec, self.store, self.gnss, self.loc = bus, codec, store, gnss, localization
+        self.path, self.plan, self.p, self.setup, self.ctrl = path, plan, vehicle, setup, controller
+        self.clock, self.cfg = clock, config
+        self.engage = engage or EngageMachine()
+        self.logger = logger
+        self.straight_sections = list(straight_sections)
+        self.speed = SpeedController(1)
+        self._s_est: np.ndarray | None = None
+        self._cmd_prev = 0.0
+        self._tx_count = 0
+        self.stop_event = threading.Event()
+        self.granted: list[str] = []
+
+    # -- one cycle --------------------------------------------------------------------------------
+
+    def _inputs(self, t: float) -> tuple[dict, dict[str, str]]:
+        """Latest CAN inputs and the checks that fail."""
+        failures: dict[str, str] = {}
+        st = self.store
+        if not st.can_valid(t):
+            bad = st.invalid_messages(t)
+            failures["can"] = ", ".join(f"{k} {v}" for k, v in sorted(bad.items())) or "recovering"
+        vals: dict[str, Any] = {}
+        for name in REQUIRED_MESSAGES:
+            latest = st.get(name)
+            vals[name] = latest
+            if latest is None and "can" not in failures:
+                failures["can"] = f"{name} missing"
+        steer = vals["STEER_STATUS"]
+        if steer is not None:
+            mode = int(steer.signals["MODE"])
+            if mode not in STEER_READY_MODES:
+                failures["actuator"] = STEER_MODE_NAMES.get(mode, f"mode {mode}")
+        return vals, failures
+
+    def cycle(self, t: float, jitter_s: float) -> dict:
+        t_start = time.perf_counter()
+        vals, failures = self._inputs(t)
+        imu, ws, steer = vals["IMU"], vals["WHEEL_SPEEDS"], vals["STEER_STATUS"]
+        if imu is not None and ws is not None:
+            sig = ws.signals
+            v = 0.5 * (sig["RL_MPS"] + sig["RR_MPS"])  # rear wheels: free-rolling on a front-wheel-drive car
+            self.loc.update_odometry(max(imu.rx_time_s, ws.rx_time_s), v, imu.signals["YAW_RATE_RADPS"])
+        sol = self.gnss.latest()
+        self.loc.update_gnss(sol.fix, sol.heading, sol.accuracy, sol.velocity)
+        pose = self.loc.pose(t)
+        if not pose.valid:
+            failures["pose"] = pose.reason
+        sw_meas = float(steer.signals["ANGLE_RAD"]) if steer is not None else self._cmd_prev
+        rec: dict[str, Any] = {"t_s": t, "pose_valid": pose.valid, "sw_angle_meas_rad": sw_meas}
+        u_ff = u_fb = 0.0
+        a_req = 0.0
+        if pose.valid:
+            p = self.p
+            v = np.array([max(pose.v_mps, 0.0)])
+            r = np.array([pose.yaw_rate_radps])
+            preview = self.setup.preview_m(v)
+            err = tracking_errors(self.path, pose.x_m, pose.y_m, pose.psi_rad, preview, s_guess=self._s_est)
+            self._s_est = err.s_m
+            uff = feedforward(err.kappa_preview_1pm, p.wheelbase_m, p.steering_ratio, p.max_steering_wheel_angle_rad)
+            vy = lateral_speed_estimate(p, v, r)
+            c, s = np.cos(err.e_psi_rad), np.sin(err.e_psi_rad)
+            s_dot = (v * c - vy * s) / np.maximum(1.0 - err.kappa_1pm * err.e_y_cog_m, 0.1)
+            ahead = self.path.curvature_at(err.s_m[:, None] + (v * self.cfg.period_s)[:, None]
+                                           * np.arange(AHEAD_SAMPLES)[None, :])
+            obs = Observation(
+                e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
+                e_y_rate_mps=vy * c + v * s, e_psi_rate_radps=r - err.kappa_1pm * s_dot, v_x_mps=v, v_y_mps=vy,
+                yaw_rate_radps=r, kappa_1pm=err.kappa_1pm, kappa_preview_1pm=err.kappa_preview_1pm,
+                kappa_ahead_1pm=ahead, u_ff=uff, dt_s=self.cfg.period_s)
+            u_ff = float(uff[0])
+            v_ref, a_ff = self.plan.reference(err.s_m, v)
+            a_req = float(self.speed.step(v_ref, a_ff, v, self.cfg.period_s)[0])
+            rec.update(s_m=float(err.s_m[0]), e_y_cog_m=float(err.e_y_cog_m[0]),
+                       e_y_preview_m=float(err.e_y_preview_m[0]), e_psi_rad=float(err.e_psi_rad[0]),
+                       kappa_1pm=float(err.kappa_1pm[0]), v_mps=float(v[0]))
+        tr = self.engage.update(t, failures)
+        if tr is not None:
+            if tr.to_state == "engaged":
+                self.ctrl.reset()
+                self.speed.reset()
+            if self.logger is not None:
+                self.logger.log_engage(tr.t_s, tr.from_state, tr.to_state, tr.reason)
+        engaged = self.engage.engaged
+        if engaged:
+            u_fb = float(self.ctrl.step(obs)[0])
+            for k, val in self.ctrl.diagnostics.items():
+                rec[k] = float(np.asarray(val)[0])
+            delta_t = self.p.max_steering_wheel_angle_rad * (u_ff + u_fb)  # Eq. 24
+            cmd = float(limit_command(self.p, delta_t, self._cmd_prev, rec.get("v_mps", 0.0), self.cfg.period_s))
+        else:
+            cmd = sw_meas  # follow the wheel: engaging causes no step
+            a_req = 0.0
+        rec["cmd_rate_radps"] = (cmd - self._cmd_prev) / self.cfg.period_s
+        self._cmd_prev = cmd
+        self._send("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": int(engaged)})
+        self._send("ACCEL_CMD", {"ACCEL_REQ_MPS2": a_req, "ENABLE": int(engaged)})
+        self._tx_count += 1
+        rec.update(engaged=engaged, u_ff=u_ff, u_fb=u_fb, sw_angle_cmd_rad=cmd, accel_req_mps2=a_req,
+                   compute_ms=(time.perf_counter() - t_start) * 1e3, jitter_ms=jitter_s * 1e3,
+                   straight=self._straight(rec.get("s_m", math.nan)), failures="; ".join(
+                       f"{k}: {v}" for k, v in sorted(failures.items())))
+        if self.logger is not None:
+            self.logger.log_cycle(rec)
+        return rec
+
+    def _straight(self, s: float) -> bool:
+        return any(a <= s <= b for a, b in self.straight_sections)
+
+    def _send(self, name: str, signals: dict) -> None:
+        msg = self.codec.encode(name, signals, self._tx_count, clip=True)
+        try:
+            self.bus.send(msg, timeout=0.005)
+        except can.CanError:
+            pass  # a full tx queue: the receiver's timeout handles a lost command
+        if self.logger is not None:
+            self.logger.log_can_tx(msg)
+
+    # -- the drive ----------------------------------------------------------------------------------
+
+    def run(self) -> DriveResult:
+        cfg = self.cfg
+        if cfg.realtime:
+            self.granted = request_realtime(cfg.fifo_priority, cfg.cpu)
+        rows: list[dict] = []
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()  # everything alive now is never scanned again
+        gc.disable()
+        keeper = RateKeeper(self.clock, cfg.period_s)
+        end_reached = False
+        try:
+            while not self.stop_event.is_set():
+                jitter = keeper.wait()
+                t = self.clock.now() - jitter  # the cycle's own (scheduled) time
+                rec = self.cycle(t, jitter)
+                rows.append(rec)
+                if len(rows) % cfg.gc_every_cycles == 0:
+                    gc.collect(0)
+                s = rec.get("s_m", math.nan)
+                if s >= self.plan.s_m[-1] - self.plan.end_tolerance_m and rec.get("v_mps", 1.0) < 0.2:
+                    end_reached = True
+                    break
+                if t - keeper.start_s > cfg.t_max_s:
+                    break
+        finally:
+            gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()
+        return self._result(rows, keeper.misses, end_reached)
+
+    def _result(self, rows: list[dict], misses: int, end_reached: bool) -> DriveResult:
+        def col(key, default=math.nan):
+            return np.array([r.get(key, default) for r in rows], dtype=float)
+
+        diag_keys = sorted({k for r in rows for k in r if k.startswith("mpc_")})
+        rates = np.abs(col("cmd_rate_radps", 0.0))
+        eng = col("engaged", 0.0).astype(bool)
+        return DriveResult(
+            t_s=col("t_s"), s_m=col("s_m"), e_y_cog_m=col("e_y_cog_m"), e_y_preview_m=col("e_y_preview_m"),
+            e_psi_rad=col("e_psi_rad"), kappa_1pm=col("kappa_1pm"), u_ff=col("u_ff"), u_fb=col("u_fb"),
+            sw_angle_cmd_rad=col("sw_angle_cmd_rad"), sw_angle_meas_rad=col("sw_angle_meas_rad"),
+            v_mps=col("v_mps"), engaged=eng, pose_valid=col("pose_valid", 0.0).astype(bool),
+            compute_ms=col("compute_ms"), jitter_ms=col("jitter_ms"), deadline_misses=misses,
+            transitions=list(self.engage.transitions), end_reached=end_reached,
+            max_cmd_rate_radps=float(rates[eng].max()) if eng.any() else 0.0,
+            diagnostics={k: col(k) for k in diag_keys},
+        )
