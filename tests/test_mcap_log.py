@@ -22,8 +22,9 @@ import can
 import cantools
 import numpy as np
 import pytest
+import zstandard
 from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
 
 from controllers.vehicle_params import default_vehicle
 from vehicle_io.mcap_log import DriveLogger, run_metadata
@@ -499,3 +500,35 @@ def test_bad_files_raise_one_line_errors(tmp_path, drive):
     assert 0 < half.message_count < DriveLog(drive.path).message_count
     with pytest.raises(LogError, match="no topic"):
         DriveLog(drive.path).columns("/nope")
+
+
+def test_listener_logs_frames_received_through_a_notifier(tmp_path):
+    path = tmp_path / "notifier.mcap"
+    with can.Bus(interface="virtual", channel="vt0") as rx_bus, can.Bus(interface="virtual", channel="vt0") as tx:
+        with DriveLogger(path, dbc_path=DBC) as lg:
+            notifier = can.Notifier(rx_bus, [lg.as_listener()], timeout=0.05)
+            sent = [can.Message(arbitration_id=0x200, data=bytes([k, 0, 0, 0, 0, 0, 0, 0]), is_extended_id=False)
+                    for k in range(20)]
+            for m in sent:
+                tx.send(m)
+            deadline = time.monotonic() + 5.0
+            while lg.status().queue_depth or lg.status().written_messages < 40:  # raw + decoded
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            notifier.stop()
+    fr = can_frames(DriveLog(path))
+    assert fr.data == [bytes(m.data) for m in sent] and set(fr.direction) == {"rx"} and set(fr.bus) == {"vt0"}
+
+
+def test_corrupt_chunk_is_an_error_not_silent_data_loss(drive, tmp_path):
+    with open(drive.path, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[0]
+    data = bytearray(drive.path.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF  # inside the compressed records
+    bad = tmp_path / "corrupt.mcap"
+    bad.write_bytes(bytes(data))
+    # the mcap library's own checks as reference: zstd or the chunk CRC must object
+    with open(bad, "rb") as f, pytest.raises((zstandard.ZstdError, CRCValidationError)):
+        sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages())
+    with pytest.raises(LogError, match="corrupt chunk"):
+        DriveLog(bad, validate_crcs=True).columns("/control/cycle")

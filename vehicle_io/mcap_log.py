@@ -208,6 +208,9 @@ class CanLogListener(can.Listener):
 
     def on_error(self, exc: Exception) -> None:
         self._logger.log_event("can_rx_error", f"{type(exc).__name__}: {exc}", severity="error")
+        # python-can's contract for "not handled here": logging must not make the Notifier swallow
+        # a receive error that the loop's own listeners would otherwise see
+        raise NotImplementedError
 
     def stop(self) -> None:
         """The logger's owner closes the logger; stopping the Notifier must not."""

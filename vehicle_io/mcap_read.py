@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -224,9 +225,10 @@ class DriveLog:
                 if op == Opcode.CHUNK:
                     try:
                         count += self._chunk(_parse(Chunk, body), want, out)
-                    except (McapError, struct.error, ValueError, EOFError) as exc:
-                        if first:
-                            self.truncation = Truncation(pos, self.size_bytes - pos, f"bad chunk: {exc}")
+                    except (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError) as exc:
+                        if not first:  # the opening pass found it sound (or the summary vouched for it)
+                            raise LogError(f"{self.path}: corrupt chunk at byte {pos}: {exc}") from None
+                        self.truncation = Truncation(pos, self.size_bytes - pos, f"bad chunk: {exc}")
                         break
                 elif op == Opcode.MESSAGE:
                     count += self._message(body, want, out)
