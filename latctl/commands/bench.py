@@ -1,0 +1,46 @@
+"""``latctl bench``: every setup in closed loop on T1-T4, Table 4, the paper's figures and a report (§6.2)."""
+
+from __future__ import annotations
+
+import os
+import shlex
+from pathlib import Path
+
+from sim.bench import DEFAULT_TRAJECTORIES, bench
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bench", help="benchmark setups in simulation: Table 4, Figs. 7-14, report (§6.2)")
+    p.add_argument("--setups", default="all",
+                   help="'all' (the 15 Table 3 setups) or comma-separated names, e.g. lqr-1,pid-2")
+    p.add_argument("--trajectories", default=",".join(DEFAULT_TRAJECTORIES),
+                   help="comma-separated T1..T6 or path CSVs (default T1,T2,T3,T4)")
+    p.add_argument("--out", type=Path, default=Path("out/bench"), help="output directory (default out/bench)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+    p.add_argument("--workers", type=int, default=None,
+                   help=f"worker processes (default: all cores, here {os.cpu_count()})")
+    p.add_argument("--no-noise", action="store_true", help="perfect sensors")
+    p.add_argument("--presets", type=Path, action="append", default=[], help="extra presets TOML")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def command_line(args) -> str:
+    """The equivalent ``latctl bench`` command, whatever way this module was called."""
+    parts = ["latctl", "bench", "--setups", args.setups, "--trajectories", args.trajectories, "--out", str(args.out),
+             "--seed", str(args.seed)]
+    parts += ["--workers", str(args.workers)] if args.workers is not None else []
+    parts += ["--no-noise"] if args.no_noise else []
+    for p in args.presets:
+        parts += ["--presets", str(p)]
+    return shlex.join(parts)
+
+
+def run(args) -> int:
+    cmd = command_line(args)
+    result, paths = bench(args.setups, args.trajectories, args.out, seed=args.seed, workers=args.workers,
+                          noise=not args.no_noise, presets=args.presets, command_line=cmd,
+                          progress=not args.quiet)
+    print(f"{len(result.runs)} runs in {result.wall_s:.1f} s; wrote {len(paths)} files to {args.out}")
+    print(f"report: {paths['report.md']}")
+    return 0
