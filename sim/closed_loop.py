@@ -1,7 +1,7 @@
 """Closed-loop simulation without I/O: controllers at 20 Hz (zero-order hold) on the batched vehicle.
 
-Each control period (``dt_s`` = T_s = 0.05 s): sensors are sampled, the pose is estimated from the
-latest (delayed) GNSS solution predicted to "now" with wheel speed and yaw rate, errors and the
+Each control period (``dt_s`` = T_s = 0.05 s): sensors are sampled, the pose is dead-reckoned with
+wheel speed and yaw rate and corrected by the delayed GNSS solution (sim.pose_filter), errors and the
 feedforward come from the shared geometry (controllers.geometry), each controller computes u_fb
 for its own vehicles, delta_t of Eq. 24 goes through the shared command limits, a speed controller
 tracks the planned profile, and the vehicle is integrated over the period in 10 ms substeps (see
@@ -28,6 +28,7 @@ from controllers.registry import make_controller
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import VehicleParams, default_vehicle
+from sim.pose_filter import BatchPoseFilter
 from sim.sensors import SensorConfig, SensorModel
 from sim.trajectories import Trajectory
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants
@@ -168,6 +169,7 @@ def simulate_groups(
     st.psi_rad[:] = psi0
     car.reset(st)
     sens = SensorModel(sensors, n, seed)
+    pose = BatchPoseFilter(n)
     speed = SpeedController(n)
 
     plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)
@@ -198,12 +200,12 @@ def simulate_groups(
         meas = sens.measure(t, st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.yaw_rate_radps,
                             st.accel_applied_mps2, ay, st.sw_angle_rad)
         v_hat, r_hat = meas.speed_mps, meas.yaw_rate_radps
-        # Pose at "now": the delayed GNSS solution dead-reckoned over its age.
-        age = meas.gnss_age_s
-        psi_hat = meas.gnss_psi_rad + r_hat * age
-        psi_mid = meas.gnss_psi_rad + 0.5 * r_hat * age
-        x_hat = meas.gnss_x_m + v_hat * age * np.cos(psi_mid)
-        y_hat = meas.gnss_y_m + v_hat * age * np.sin(psi_mid)
+        # Pose at "now": dead reckoning corrected by the delayed GNSS solution (sim.pose_filter).
+        if k > 0:
+            pose.predict(v_hat, r_hat, dt)
+        if meas.gnss_new or not pose.initialised:
+            pose.correct(meas.gnss_x_m, meas.gnss_y_m, meas.gnss_psi_rad, meas.gnss_age_s, v_hat, r_hat)
+        x_hat, y_hat, psi_hat = pose.x, pose.y, pose.psi
         preview = d_p0 + v_hat * t_p
         err = tracking_errors(path, x_hat, y_hat, psi_hat, preview, s_guess=s_est)
         s_est = err.s_m
