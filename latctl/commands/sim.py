@@ -1,0 +1,122 @@
+"""``latctl sim``: the simulated car on a CAN bus and a GNSS pseudo-terminal, in real time.
+
+The first line on stdout is ``GNSS pty: /dev/pts/N`` (flushed at once) so a script can hand the
+port to the stack. Runs until the car has stopped at the trajectory's end (plus 1 s), ``--max-time``,
+SIGINT (exit 130) or SIGTERM (a supervisor's normal stop: exit 0), then prints a summary.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from sim.metrics import iae_m, mle_m
+from sim.pty_port import PtyPort
+from sim.sensors import SensorConfig
+from sim.sim_node import SimulatorNode, TickStats, TruthSeries
+from sim.steering_ecu import SteerMode
+from sim.trajectories import get_trajectory
+from vehicle_io.can_bus import add_can_args, open_bus_from_args
+from vehicle_io.clock import ScaledClock
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("sim", help="simulated vehicle on CAN (DBC) and a GNSS pty, in real time")
+    add_can_args(p)
+    p.add_argument("--trajectory", "-t", default="T1", help="T1..T6 or a path CSV (default T1)")
+    p.add_argument("--rate", type=float, default=1.0, help="clock rate: > 1 runs faster than real time")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    p.add_argument("--no-noise", action="store_true", help="perfect sensors, no GNSS latency")
+    p.add_argument("--gnss-link", type=Path, help="also make this symlink to the GNSS pty (e.g. /tmp/gnss0)")
+    p.add_argument("--max-time", type=float, help="stop after this many seconds of simulated time")
+    p.set_defaults(func=run)
+
+
+def _make_link(link: Path, target: str) -> None:
+    if link.is_symlink():
+        link.unlink()
+    elif link.exists():
+        raise ValueError(f"--gnss-link {link} exists and is not a symlink: not replacing it")
+    try:
+        link.symlink_to(target)
+    except OSError as exc:
+        raise ValueError(f"--gnss-link {link}: {exc.strerror}") from None
+
+
+def _remove_link(link: Path, target: str) -> None:
+    try:
+        if link.is_symlink() and os.readlink(link) == target:
+            link.unlink()
+    except OSError:
+        pass
+
+
+def summary(traj_name: str, length_m: float, truth: TruthSeries, stats: TickStats, end_t: float | None) -> str:
+    """Text summary: truth IAE/MLE while engaged (first ACTIVE sample to the end), timing, I/O."""
+    lines = []
+    if len(truth) == 0:
+        return f"{traj_name}: no tick ran"
+    active = np.flatnonzero(truth.steer_mode == SteerMode.ACTIVE)
+    t_stop = end_t if end_t is not None else truth.t_s[-1]
+    where = f"end reached at t={end_t:.2f} s" if end_t is not None else f"stopped at s={truth.s_m[-1]:.1f} m"
+    lines.append(f"{traj_name} ({length_m:.1f} m): {where}, {truth.t_s[-1] - truth.t_s[0]:.2f} s simulated")
+    if active.size:
+        sel = (truth.t_s >= truth.t_s[active[0]]) & (truth.t_s <= t_stop)
+        if sel.sum() >= 2:
+            dur = truth.t_s[sel][-1] - truth.t_s[sel][0]
+            lines.append(f"truth e_y at the CoG from engagement: IAE {iae_m(truth.e_y_m[sel], truth.t_s[sel]):.3f} m, "
+                         f"MLE {mle_m(truth.e_y_m[sel]):.3f} m over {dur:.2f} s "
+                         f"(active {100.0 * np.mean(truth.steer_mode[sel] == SteerMode.ACTIVE):.0f} %)")
+    else:
+        lines.append("the steering was never engaged (no STEER_CMD with ENABLE=1 accepted)")
+    ms = 1e3
+    lines.append(f"ticks {stats.ticks}: wall p50 {stats.p50_s * ms:.2f} ms, p99 {stats.p99_s * ms:.2f} ms, "
+                 f"max {stats.max_s * ms:.2f} ms; cpu p50 {stats.cpu_p50_s * ms:.2f} ms, "
+                 f"p99 {stats.cpu_p99_s * ms:.2f} ms; late {stats.late_ticks}, slips {stats.slips}")
+    lines.append(f"CAN frames sent {stats.frames_sent} (send errors {stats.send_errors}); GNSS epochs "
+                 f"{stats.gnss_epochs} (writes dropped {stats.gnss_writes_dropped})")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        raise ValueError("--rate must be a positive number")
+    if args.max_time is not None and not args.max_time > 0:
+        raise ValueError("--max-time must be > 0")
+    traj = get_trajectory(args.trajectory)
+    bus = open_bus_from_args(args)
+    stop = threading.Event()
+    got: list[int] = []
+
+    def on_signal(signum, _frame) -> None:
+        got.append(signum)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with PtyPort() as pty:
+            if args.gnss_link is not None:
+                _make_link(args.gnss_link, pty.slave_path)
+            try:
+                print(f"GNSS pty: {pty.slave_path}", flush=True)
+                node = SimulatorNode(bus, traj, sensors=SensorConfig(enabled=not args.no_noise), seed=args.seed,
+                                     clock=ScaledClock(args.rate), gnss_port=pty)
+                stats = node.run(stop, args.max_time)
+                print(summary(traj.name, traj.length_m, node.truth(), stats, node.end_time_s), flush=True)
+            finally:
+                if args.gnss_link is not None:
+                    _remove_link(args.gnss_link, pty.slave_path)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        bus.shutdown()
+    if signal.SIGINT in got:
+        print("latctl sim: interrupted", file=sys.stderr)
+        return 130
+    return 0

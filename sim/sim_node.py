@@ -1,0 +1,441 @@
+"""The simulator node: the simulated car in real time behind the CAN contract and a GNSS serial port.
+
+It stands in for the vehicle of §6.1 so the real-time stack runs unchanged against it: the stack
+sends STEER_CMD / ACCEL_CMD at 20 Hz; the node answers as the car's ECUs and sensors would, with the
+frames of dbc/latctl.dbc at their GenMsgCycleTime (STEER_STATUS and IMU 10 ms, WHEEL_SPEEDS and
+POWERTRAIN_STATUS 20 ms, rolling counters and checksums) and NMEA (GGA with RTK fixed, RMC, HDT,
+GST) on a pseudo-terminal at the GNSS rate.
+
+One tick every 10 ms of the node's clock (``ScaledClock``: rate > 1 runs faster than real time), on
+absolute deadlines t_k = k * 10 ms of that clock:
+
+1. fire due scheduled events (driver override, faults);
+2. drain the bus without blocking into a ``CanStore`` that judges the frames the vehicle receives
+   (checksum, counter, range: dbc/README.md); each accepted STEER_CMD / ACCEL_CMD whose message is
+   valid goes to its ECU (sim.steering_ecu), stamped with the tick time;
+3. the ECUs decide the steering-wheel angle reference (tracked by the PD of §5.1.1 inside the
+   vehicle) and the acceleration request;
+4. the sensors (sim.sensors, noise, bias and the GNSS latency) sample the true state at t_k, the
+   due frames and the GNSS sentences go out;
+5. the truth is recorded and the vehicle (sim.vehicle, N = 1) advances one 10 ms substep.
+
+Everything runs in the caller's thread (``run``) or one thread of its own (``start``), so the ECUs
+need no locks. Times (events, truth, the store) are the node clock's seconds; GNSS UTC is
+``utc_start`` + the measurement time on that clock. A tick that starts late is run at once (the
+physics keeps pace with the clock); more than ``MAX_BACKLOG_S`` behind, the schedule is re-anchored
+instead of bursting the backlog onto the bus, and counted as a slip.
+
+Choices where the contract is silent: the steering rate is the true rate (the sensor model has no
+rate sensor noise); all four wheel speeds report the one noisy wheel-speed measurement of the sensor
+model (it has no track width, so no left/right split); ACCEL_ACTUAL is the powertrain's own output
+(noise-free); the RMC speed is the measured speed at output time; GST reports the configured RTK
+sigma (floored at 5 mm, what receivers claim at best, when the noise is off).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+
+import can
+import numpy as np
+
+from controllers.vehicle_params import VehicleParams, default_vehicle
+from sim.closed_loop import END_TOLERANCE_M
+from sim.nmea_out import epoch_from_enu, sentences
+from sim.pty_port import PtyPort
+from sim.sensors import SensorConfig, SensorModel
+from sim.steering_ecu import DEFAULT_COMMAND_TIMEOUT_S, PowertrainEcu, SteeringEcu, SteerMode
+from sim.trajectories import Trajectory
+from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState
+from vehicle_io.can_codec import CanCodec
+from vehicle_io.can_store import CanStore
+from vehicle_io.clock import ScaledClock
+from vehicle_io.localization import LocalFrame
+from vehicle_io.nmea import FixQuality
+
+log = logging.getLogger(__name__)
+
+TICK_S = DEFAULT_SUBSTEP_S
+"""Node period: the sensors' fastest cycle (10 ms) and one vehicle substep."""
+DEFAULT_UTC_START = datetime(2024, 6, 3, 10, 0, 0, tzinfo=UTC)
+END_HOLD_S = 1.0
+"""After the car has stopped at the path's end the node keeps publishing this long, then returns."""
+STOPPED_MPS = 0.05
+MAX_BACKLOG_S = 0.1
+"""A node this far behind its clock re-anchors its schedule (a slip) instead of catching up."""
+PROJECT_EVERY = 10
+"""Ticks between online projections on the path (0.1 s: 3.3 m at 120 km/h, well inside the
+projection's 25 m search window)."""
+MAX_FRAMES_PER_TICK = 1000
+"""Bound on one drain of the bus, so a flood cannot starve the physics."""
+GST_FLOOR_M = 0.005
+
+STEER_CMD, ACCEL_CMD = "STEER_CMD", "ACCEL_CMD"
+SENSOR_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS")
+_SCHEDULE_TOL = 1e-9
+_PROJECT_CHUNK = 4096
+
+
+@dataclass(frozen=True)
+class TruthSeries:
+    """The true state at every tick, (T,) arrays; pose at the CoG in the path's ENU frame."""
+
+    t_s: np.ndarray
+    """Node clock [s]."""
+    x_m: np.ndarray
+    y_m: np.ndarray
+    psi_rad: np.ndarray
+    v_mps: np.ndarray
+    s_m: np.ndarray
+    """Arc length of the CoG's projection on the path."""
+    e_y_m: np.ndarray
+    """Lateral error of the CoG, positive left of the path."""
+    sw_angle_rad: np.ndarray
+    sw_ref_rad: np.ndarray
+    """Reference the EPS angle PD tracks (the request while active, the held angle otherwise)."""
+    accel_req_mps2: np.ndarray
+    steer_mode: np.ndarray
+    """STEER_STATUS.MODE (sim.steering_ecu.SteerMode)."""
+    pt_mode: np.ndarray
+    """POWERTRAIN_STATUS.MODE (sim.steering_ecu.PowertrainMode)."""
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+_TRUTH_FIELDS = tuple(TruthSeries.__dataclass_fields__)
+_RECORDED = tuple(f for f in _TRUTH_FIELDS if f not in ("s_m", "e_y_m"))
+"""Recorded per tick, in this order; s_m and e_y_m are projected afterwards."""
+
+
+@dataclass(frozen=True)
+class TickStats:
+    """Timing of the node's ticks (wall-clock compute time, excluding the sleep) and I/O counts."""
+
+    ticks: int
+    p50_s: float
+    p99_s: float
+    max_s: float
+    cpu_p50_s: float
+    """The same in CPU time of the node's thread: without the preemption a loaded machine adds."""
+    cpu_p99_s: float
+    late_ticks: int
+    """Ticks that started more than one period (node clock) after their deadline."""
+    slips: int
+    """Times the schedule was re-anchored because the node fell ``MAX_BACKLOG_S`` behind."""
+    send_errors: int
+    frames_sent: int
+    gnss_epochs: int
+    gnss_writes_dropped: int
+
+
+class SimulatorNode:
+    """The simulated car on a CAN bus and a GNSS pty; see the module docstring."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        trajectory: Trajectory,
+        *,
+        vehicle: VehicleParams | None = None,
+        sensors: SensorConfig | None = None,
+        seed: int | None = 0,
+        clock: ScaledClock,
+        gnss_port: PtyPort | None = None,
+        codec: CanCodec | None = None,
+        utc_start: datetime = DEFAULT_UTC_START,
+        command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S,
+    ) -> None:
+        self.bus = bus
+        self.trajectory = trajectory
+        self.params = vehicle or default_vehicle()
+        self.sensor_config = sensors if sensors is not None else SensorConfig()
+        self.clock = clock
+        self.gnss_port = gnss_port
+        self.codec = codec or CanCodec()
+        self.utc_start = utc_start if utc_start.tzinfo else utc_start.replace(tzinfo=UTC)
+        self.frame = LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg)
+
+        self.store = CanStore(self.codec, node="EPS", required=(STEER_CMD, ACCEL_CMD), clock=clock.now)
+        self.eps = SteeringEcu(command_timeout_s)
+        self.pt = PowertrainEcu(command_timeout_s)
+        self.car = BatchVehicle(self.params, 1, TICK_S)
+        x0, y0, psi0, _ = trajectory.path.evaluate(np.zeros(1))
+        st = VehicleState.zeros(1)
+        st.x_m[:], st.y_m[:], st.psi_rad[:] = x0, y0, psi0
+        self.car.reset(st)
+        self.sensors = SensorModel(self.sensor_config, 1, seed)
+
+        self._rx_names = {self.codec.spec(n).frame_id: n for n in (STEER_CMD, ACCEL_CMD)}
+        # Transmit schedule: every `every` ticks at phase `phase` (20 ms messages on alternate ticks).
+        self._tx: list[tuple[str, int, int]] = []
+        for i, name in enumerate(SENSOR_MESSAGES):
+            every = round(self.codec.spec(name).cycle_time_s / TICK_S)
+            if every < 1 or abs(every * TICK_S - self.codec.spec(name).cycle_time_s) > 1e-9:
+                raise ValueError(f"{name}: cycle time is not a multiple of the {TICK_S * 1e3:.0f} ms tick")
+            self._tx.append((name, every, i % every))
+        self._tx_count = dict.fromkeys(SENSOR_MESSAGES, 0)
+        c = self.sensor_config
+        sigma = math.hypot(c.gnss_position_sigma_m, c.gnss_position_jitter_m) if c.enabled else 0.0
+        self._gst_sigma_m = max(sigma, GST_FLOOR_M)
+
+        self._events: list[tuple[float, str, float, str]] = []
+        self._events_lock = threading.Lock()
+        self._rows: list[tuple] = []
+        self._tick_times: list[tuple[float, float]] = []
+        self._s_guess: np.ndarray | None = None
+        self._s_track: list[tuple[float, float]] = []
+        self._truth_cache: dict[str, np.ndarray] = {}
+        self._end_t: float | None = None
+        self.late_ticks = 0
+        self.slips = 0
+        self.send_errors = 0
+        self.frames_sent = 0
+        self.gnss_epochs = 0
+        self.error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        self._ran = False
+
+    # --- scheduled events (any thread) ----------------------------------------------------------
+
+    def trigger_driver_override(self, at_s: float, duration_s: float) -> None:
+        """The driver takes the wheel at node time ``at_s`` for ``duration_s`` (sim.steering_ecu rules)."""
+        if not duration_s >= 0 or not math.isfinite(at_s):
+            raise ValueError("driver override: at_s finite, duration_s >= 0")
+        self._schedule(at_s, "override", duration_s, "steering")
+
+    def inject_fault(self, at_s: float, duration_s: float = math.inf, *, ecu: str = "steering") -> None:
+        """A fault of ``ecu`` (``steering``, ``powertrain`` or ``both``) from ``at_s`` for ``duration_s``."""
+        if ecu not in ("steering", "powertrain", "both"):
+            raise ValueError(f"inject_fault: ecu must be steering, powertrain or both, not {ecu!r}")
+        if not duration_s > 0 or not math.isfinite(at_s):
+            raise ValueError("inject_fault: at_s finite, duration_s > 0")
+        self._schedule(at_s, "fault", 1.0, ecu)
+        if math.isfinite(duration_s):
+            self._schedule(at_s + duration_s, "fault", 0.0, ecu)
+
+    def _schedule(self, at_s: float, kind: str, value: float, ecu: str) -> None:
+        with self._events_lock:
+            self._events.append((float(at_s), kind, float(value), ecu))
+            self._events.sort(key=lambda e: e[0])
+
+    def _fire_events(self, t: float) -> None:
+        with self._events_lock:
+            due = [e for e in self._events if e[0] <= t + _SCHEDULE_TOL]
+            if not due:
+                return
+            self._events = self._events[len(due):]
+        for _, kind, value, ecu in due:
+            if kind == "override":
+                self.eps.trigger_driver_override(value, t)
+            else:
+                for target in (self.eps, self.pt) if ecu == "both" else (self.eps if ecu == "steering" else self.pt,):
+                    target.inject_fault(bool(value))
+            log.info("t=%.2f s: %s %s %s", t, kind, ecu, value)
+
+    # --- one tick -------------------------------------------------------------------------------
+
+    def _receive(self, t: float) -> None:
+        for _ in range(MAX_FRAMES_PER_TICK):
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                return
+            if self.store.feed(msg, now=t) is not None:
+                continue
+            name = self._rx_names.get(msg.arbitration_id)
+            if name is None or not self.store.valid(name, t):
+                continue
+            sig = self.store.get(name).signals
+            if name == STEER_CMD:
+                self.eps.on_command(t, sig["ANGLE_REQ_RAD"], sig["ENABLE"] == 1)
+            else:
+                self.pt.on_command(t, sig["ACCEL_REQ_MPS2"], sig["ENABLE"] == 1)
+
+    def _send(self, name: str, signals: dict[str, float]) -> None:
+        n = self._tx_count[name]
+        self._tx_count[name] = n + 1
+        msg = self.codec.encode(name, signals, n, clip=True)
+        try:
+            self.bus.send(msg)
+            self.frames_sent += 1
+        except can.CanError as exc:  # a full tx queue or a bus-off must not stop the physics
+            self.send_errors += 1
+            if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                log.warning("CAN send failed (%d so far): %s", self.send_errors, exc)
+
+    def _tick(self, k: int) -> None:
+        t = k * TICK_S
+        self._fire_events(t)
+        self._receive(t)
+        p = self.params
+        st = self.car.state
+        sw, sw_rate, v = float(st.sw_angle_rad[0]), float(st.sw_rate_radps[0]), float(st.v_x_mps[0])
+        sw_ref = self.eps.update(t, sw)
+        a_req = self.pt.update(t, v)
+        forces = self.car.last_forces
+        a_y = (forces.fy_front_n + forces.fy_rear_n) / p.mass_kg if forces is not None else np.zeros(1)
+        meas = self.sensors.measure(t, st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.yaw_rate_radps,
+                                    st.accel_applied_mps2, a_y, st.sw_angle_rad)
+        speed = float(meas.speed_mps[0])
+        for name, every, phase in self._tx:
+            if k % every != phase:
+                continue
+            if name == "STEER_STATUS":
+                torque = p.pd_kp_nm_per_rad * (sw_ref - sw) - p.pd_kd_nms_per_rad * sw_rate  # the PD's T_c
+                self._send(name, {"ANGLE_RAD": float(meas.sw_angle_rad[0]), "RATE_RADPS": sw_rate,
+                                  "TORQUE_NM": torque, "MODE": int(self.eps.mode)})
+            elif name == "IMU":
+                self._send(name, {"YAW_RATE_RADPS": float(meas.yaw_rate_radps[0]),
+                                  "ACCEL_LONG_MPS2": float(meas.accel_x_mps2[0]),
+                                  "ACCEL_LAT_MPS2": float(meas.accel_y_mps2[0])})
+            elif name == "WHEEL_SPEEDS":
+                self._send(name, dict.fromkeys(("FL_MPS", "FR_MPS", "RL_MPS", "RR_MPS"), speed))
+            else:
+                self._send(name, {"ACCEL_ACTUAL_MPS2": float(st.accel_applied_mps2[0]), "SPEED_MPS": speed,
+                                  "MODE": int(self.pt.mode)})
+        if meas.gnss_new and self.gnss_port is not None:
+            self._send_gnss(t, meas, speed)
+        if k % PROJECT_EVERY == 0 or self._s_guess is None:
+            # Progress along the path for the end check; the truth's s and e_y per tick are projected
+            # in one vectorized batch in truth() (projecting every tick costs more than the physics).
+            proj = self.trajectory.path.project(st.x_m, st.y_m, self._s_guess)
+            self._s_guess = proj.s_m
+            self._s_track.append((t, float(proj.s_m[0])))
+            s_now = float(proj.s_m[0])
+            if (self._end_t is None and s_now >= self.trajectory.length_m - END_TOLERANCE_M
+                    and v < STOPPED_MPS):
+                self._end_t = t
+                log.info("t=%.2f s: trajectory end reached, stopped", t)
+        self._rows.append((t, float(st.x_m[0]), float(st.y_m[0]), float(st.psi_rad[0]), v,
+                           sw, sw_ref, a_req, int(self.eps.mode), int(self.pt.mode)))
+        self.car.step(sw_ref, a_req, TICK_S)
+
+    def _send_gnss(self, t: float, meas, speed: float) -> None:
+        t_meas = t - meas.gnss_age_s
+        epoch = epoch_from_enu(
+            self.frame, float(meas.gnss_x_m[0]), float(meas.gnss_y_m[0]), 0.0, speed,
+            float(meas.gnss_psi_rad[0]), self.utc_start + timedelta(seconds=t_meas),
+            fix_quality=FixQuality.RTK_FIXED, std_lat_m=self._gst_sigma_m, std_lon_m=self._gst_sigma_m,
+            std_alt_m=2.0 * self._gst_sigma_m,
+        )
+        self.gnss_port.write(sentences(epoch))
+        self.gnss_epochs += 1
+
+    # --- running --------------------------------------------------------------------------------
+
+    @property
+    def end_reached(self) -> bool:
+        """The car has stopped within END_TOLERANCE_M of the path's end."""
+        return self._end_t is not None
+
+    @property
+    def end_time_s(self) -> float | None:
+        return self._end_t
+
+    def run(self, stop_event: threading.Event | None = None, max_duration_s: float | None = None) -> TickStats:
+        """Tick until ``stop_event`` is set, ``max_duration_s`` of node time has passed, or the car
+        has stopped at the path's end (then ``END_HOLD_S`` more). A tick's exception is logged,
+        kept in ``error`` and re-raised here. One run per node."""
+        if self._ran:
+            raise RuntimeError("SimulatorNode.run: a node runs once (make a new one)")
+        self._ran = True
+        stop = stop_event or threading.Event()
+        k = math.ceil(self.clock.now() / TICK_S - _SCHEDULE_TOL)
+        k_last = None if max_duration_s is None else k + round(max_duration_s / TICK_S)
+        offset = 0.0  # clock time minus tick time, grows by each slip
+        try:
+            while not stop.is_set():
+                deadline = k * TICK_S + offset
+                self.clock.sleep_until(deadline)
+                behind = self.clock.now() - deadline
+                if behind > MAX_BACKLOG_S:
+                    self.slips += 1
+                    offset += behind
+                elif behind > TICK_S:
+                    self.late_ticks += 1
+                w0, c0 = time.perf_counter(), time.thread_time()
+                self._tick(k)
+                self._tick_times.append((time.perf_counter() - w0, time.thread_time() - c0))
+                k += 1
+                if self._end_t is not None and k * TICK_S >= self._end_t + END_HOLD_S - _SCHEDULE_TOL:
+                    break
+                if k_last is not None and k >= k_last:
+                    break
+        except Exception as exc:
+            log.exception("simulator node: tick %d failed", k)
+            self.error = exc
+            raise
+        return self.stats()
+
+    def start(self, stop_event: threading.Event, max_duration_s: float | None = None) -> threading.Thread:
+        """``run`` in a daemon thread; ``join`` waits for it and re-raises a tick's error."""
+        def target() -> None:
+            try:
+                self.run(stop_event, max_duration_s)
+            except Exception:  # noqa: BLE001 - kept in self.error, re-raised by join()
+                pass
+
+        self._thread = threading.Thread(target=target, name="sim-node", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def join(self, timeout_s: float | None = None) -> TickStats:
+        """Wait for the thread of ``start``; re-raise its error; TimeoutError if it is still running."""
+        if self._thread is None:
+            raise RuntimeError("SimulatorNode.join: not started")
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            raise TimeoutError("simulator node still running")
+        if self.error is not None:
+            raise self.error
+        return self.stats()
+
+    # --- results --------------------------------------------------------------------------------
+
+    def truth(self) -> TruthSeries:
+        """The truth recorded so far (safe to call while running)."""
+        rows = list(self._rows)
+        n = len(rows)
+        cache = self._truth_cache
+        done = len(cache.get("t_s", ()))
+        if n > done:
+            cols = np.array(rows[done:], dtype=float).reshape(-1, len(_RECORDED)).T
+            new = {f: cols[i] for i, f in enumerate(_RECORDED)}
+            # s_guess from the online projections, interpolated to every tick (sparse and monotone).
+            track = np.array(list(self._s_track), dtype=float).reshape(-1, 2)
+            guess = np.interp(new["t_s"], track[:, 0], track[:, 1])
+            s_m, e_y = np.empty(len(guess)), np.empty(len(guess))
+            for a in range(0, len(guess), _PROJECT_CHUNK):  # bounded memory (chunk x search window)
+                sl = slice(a, a + _PROJECT_CHUNK)
+                proj = self.trajectory.path.project(new["x_m"][sl], new["y_m"][sl], guess[sl])
+                s_m[sl], e_y[sl] = proj.s_m, proj.e_y_m
+            new["s_m"], new["e_y_m"] = s_m, e_y
+            for f in _TRUTH_FIELDS:
+                cache[f] = np.concatenate([cache[f], new[f]]) if f in cache else new[f]
+        if not cache:
+            return TruthSeries(**{f: np.zeros(0) for f in _TRUTH_FIELDS})
+        out = {f: cache[f][:n] for f in _TRUTH_FIELDS}
+        out["steer_mode"] = out["steer_mode"].astype(np.int8)
+        out["pt_mode"] = out["pt_mode"].astype(np.int8)
+        return TruthSeries(**out)
+
+    def stats(self) -> TickStats:
+        times = np.array(self._tick_times, dtype=float).reshape(-1, 2)
+        n = len(times)
+        wall = np.percentile(times[:, 0], [50, 99, 100]) if n else np.full(3, math.nan)
+        cpu = np.percentile(times[:, 1], [50, 99]) if n else np.full(2, math.nan)
+        return TickStats(
+            ticks=n, p50_s=float(wall[0]), p99_s=float(wall[1]), max_s=float(wall[2]),
+            cpu_p50_s=float(cpu[0]), cpu_p99_s=float(cpu[1]), late_ticks=self.late_ticks, slips=self.slips,
+            send_errors=self.send_errors, frames_sent=self.frames_sent, gnss_epochs=self.gnss_epochs,
+            gnss_writes_dropped=self.gnss_port.writes_dropped if self.gnss_port is not None else 0,
+        )
+
+    @property
+    def steer_mode(self) -> SteerMode:
+        return self.eps.mode
