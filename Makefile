@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/latctl simulate --trajectory T1 --controller pid-1
+	$(BIN)/latctl demo --trajectory T1 --controller nlmpc-1
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not socketcan"

@@ -12,7 +12,7 @@ import importlib
 import sys
 
 # Subcommand modules, in --help order.
-COMMANDS = ("trajectories", "simulate")
+COMMANDS = ("trajectories", "simulate", "demo")
 
 
 class UsageError(Exception):

@@ -55,7 +55,7 @@ class DriveLogger(Protocol):
 
     def log_cycle(self, record: dict) -> None: ...
 
-    def log_engage(self, t_s: float, from_state: str, to_state: str, reason: str) -> None: ...
+    def log_engage(self, from_state: str, to_state: str, reason: str, t_s: float) -> None: ...
 
     def log_can_tx(self, msg: can.Message) -> None: ...
 
@@ -235,7 +235,7 @@ class ControlLoop:
                 self.ctrl.reset()
                 self.speed.reset()
             if self.logger is not None:
-                self.logger.log_engage(tr.t_s, tr.from_state, tr.to_state, tr.reason)
+                self.logger.log_engage(tr.from_state, tr.to_state, tr.reason, t_s=tr.t_s)
         engaged = self.engage.engaged
         if engaged:
             u_fb = float(self.ctrl.step(obs)[0])

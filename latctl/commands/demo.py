@@ -1,0 +1,129 @@
+"""``latctl demo``: the real-time stack and the simulator node together.
+
+By default in one process over python-can's ``virtual`` interface (the node in a thread, GNSS on a
+pseudo-terminal); given a SocketCAN channel (``-i socketcan -c vcan0``) as two processes: a
+``latctl sim`` child and this process driving.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import uuid
+
+import numpy as np
+
+from latctl.commands.common import add_controller_args, add_log_args, log_path, setup_and_vehicle
+from sim.sensors import SensorConfig
+from sim.trajectories import get_trajectory
+from vehicle_io.can_bus import add_can_args, open_bus, open_bus_from_args
+from vehicle_io.clock import ScaledClock
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("demo", help="drive a simulated car over CAN in real time (stack + simulator)")
+    add_controller_args(p)
+    add_can_args(p)
+    add_log_args(p)
+    p.add_argument("--speedup", type=float, default=1.0, help="run the one-process demo K times faster than real time")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensor noise")
+    p.add_argument("--no-noise", action="store_true", help="perfect simulated sensors")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if not args.speedup > 0:
+        raise ValueError("--speedup must be > 0")
+    setup, vehicle = setup_and_vehicle(args)
+    traj = get_trajectory(args.trajectory)
+    interface = getattr(args, "interface", None)
+    two_process = interface not in (None, "virtual")
+    if two_process:
+        return _two_process(args, setup, vehicle, traj)
+    from latctl.stack import build_stack, drive_summary, print_summary
+    from sim.pty_port import PtyPort
+    from sim.sim_node import SimulatorNode
+
+    channel = getattr(args, "channel", None) or f"latctl-demo-{uuid.uuid4().hex[:8]}"
+    clock = ScaledClock(args.speedup)
+    node_bus = open_bus("virtual", channel)
+    stack_bus = open_bus("virtual", channel)
+    port = PtyPort()
+    node = SimulatorNode(node_bus, traj, vehicle=vehicle, sensors=SensorConfig(enabled=not args.no_noise),
+                         seed=args.seed, clock=clock, gnss_port=port)
+    stop = threading.Event()
+    stack = None
+    try:
+        node.start(stop)
+        stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=traj, setup=setup,
+                            vehicle=vehicle, clock=clock, log_path=log_path(args, "demo"), argv=sys.argv)
+        res = stack.loop.run()
+    finally:
+        stop.set()
+        if stack is not None:
+            stack.close()
+        try:
+            node.join(5.0)
+        finally:
+            port.close()
+            node_bus.shutdown()
+            stack_bus.shutdown()
+    row = drive_summary(res, traj, setup)
+    truth = node.truth()
+    e = truth.e_y_m[np.isfinite(truth.e_y_m)]
+    row["iae_truth_m"] = float(np.mean(np.abs(e))) if len(e) else float("nan")
+    row["mle_truth_m"] = float(np.max(np.abs(e))) if len(e) else float("nan")
+    row["speedup"] = args.speedup
+    if stack is not None and stack.logger is not None:
+        row["log"] = str(stack.logger.path)
+    if args.json:
+        print(json.dumps(row))
+    else:
+        print_summary(row)
+        print(f"  truth (simulator): IAE {row['iae_truth_m']:.3f} m  MLE {row['mle_truth_m']:.3f} m")
+        if "log" in row:
+            print(f"  log: {row['log']}")
+    return 0
+
+
+def _two_process(args, setup, vehicle, traj) -> int:
+    """``latctl sim`` as a child process on the same channel, this process drives."""
+    from latctl.stack import build_stack, drive_summary, print_summary
+
+    channel = str(getattr(args, "channel", None) or "vcan0")
+    cmd = [sys.executable, "-m", "latctl.cli", "sim", "-i", args.interface, "-c", channel,
+           "--trajectory", args.trajectory, "--seed", str(args.seed)]
+    if args.no_noise:
+        cmd.append("--no-noise")
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
+    try:
+        first = child.stdout.readline().strip()
+        if not first.startswith("GNSS pty:"):
+            raise ValueError(f"latctl sim did not start: {first or 'no output'}")
+        gnss = first.split(":", 1)[1].strip()
+        bus = open_bus_from_args(args)
+        stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
+                            clock=ScaledClock(1.0), log_path=log_path(args, "demo"), argv=sys.argv, realtime=True)
+        try:
+            res = stack.loop.run()
+        finally:
+            stack.close()
+            bus.shutdown()
+    finally:
+        if child.poll() is None:
+            child.send_signal(signal.SIGINT)
+            try:
+                child.wait(10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+    row = drive_summary(res, traj, setup)
+    if args.json:
+        print(json.dumps(row))
+    else:
+        print_summary(row)
+    return 0

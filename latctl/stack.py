@@ -1,0 +1,126 @@
+"""Assembly of the real-time stack from its parts (shared by ``latctl drive`` and ``latctl demo``)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+
+from controllers.interface import Setup
+from controllers.registry import make_controller
+from controllers.speed_control import SpeedPlan
+from controllers.vehicle_params import VehicleParams
+from sim.metrics import evaluate
+from sim.trajectories import Trajectory
+from vehicle_io.can_codec import CanCodec
+from vehicle_io.can_store import CanStore, start_notifier
+from vehicle_io.clock import ScaledClock
+from vehicle_io.engage import EngageMachine
+from vehicle_io.gnss_serial import GnssSerialReader
+from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
+from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, LoopConfig
+from vehicle_io.mcap_log import DriveLogger, run_metadata
+
+
+def default_log_path(kind: str) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("logs") / f"{kind}-{stamp}.mcap"
+
+
+@dataclass
+class Stack:
+    loop: ControlLoop
+    store: CanStore
+    notifier: can.Notifier
+    gnss: GnssSerialReader
+    logger: DriveLogger | None
+
+    def close(self) -> None:
+        self.gnss.stop()
+        self.notifier.stop()
+        if self.logger is not None:
+            self.logger.close()
+
+
+def build_stack(
+    *,
+    bus: can.BusABC,
+    gnss_port: str,
+    trajectory: Trajectory,
+    setup: Setup,
+    vehicle: VehicleParams,
+    clock: ScaledClock,
+    log_path: Path | None,
+    argv: list[str] | None = None,
+    gnss_latency_s: float = 0.05,
+    realtime: bool = False,
+    t_max_s: float | None = None,
+) -> Stack:
+    codec = CanCodec()
+    logger = None
+    if log_path is not None:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        logger = DriveLogger(log_path, dbc_path=codec.dbc_path, metadata=run_metadata(
+            setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv))
+        lat, lon = trajectory.geodetic()
+        logger.log_reference_path(lat, lon)
+    store = CanStore(codec, node="STACK", required=REQUIRED_MESSAGES, clock=clock.now)
+    notifier = start_notifier(bus, store, listeners=[logger.as_listener()] if logger else ())
+    gnss = GnssSerialReader(gnss_port, clock=clock.now,
+                            on_sentence=(lambda rx, line: logger.log_nmea(line.decode("ascii", "replace").strip()))
+                            if logger else None)
+    gnss.start()
+    loc = Localization(LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg),
+                       LocalizationConfig(gnss_latency_s=gnss_latency_s))
+    t_max = t_max_s if t_max_s is not None else 2.0 * trajectory.duration_s + 30.0
+    loop = ControlLoop(
+        bus=bus, codec=codec, store=store, gnss=gnss, localization=loc, path=trajectory.path,
+        plan=SpeedPlan(trajectory.path.s_m, trajectory.speed_mps), vehicle=vehicle, setup=setup,
+        controller=make_controller(setup, vehicle, 1, 0.05), clock=clock,
+        config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(), logger=logger,
+        straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],
+    )
+    return Stack(loop, store, notifier, gnss, logger)
+
+
+def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dict:
+    """The keys of ``latctl simulate --json`` plus the loop's timing figures and disengagements.
+
+    The metrics use the stack's own (localized) lateral error over the engaged cycles, as a real
+    car's log would give them.
+    """
+    m = res.engaged & np.isfinite(res.e_y_cog_m)
+    straight = m & np.array([any(a <= s <= b for a, b in ((x.s_start_m, x.s_end_m)
+                                                           for x in trajectory.straight_sections()))
+                             for s in res.s_m])
+    if m.sum() >= 2:
+        met = evaluate(res.t_s[m], res.e_y_cog_m[m], res.u_fb[m], straight[m])
+    else:
+        met = {"iae_m": math.nan, "mle_m": math.nan, "m_eps": math.nan, "m_zeta": math.nan}
+    t = res.timing()
+    mle = met["mle_m"]
+    return {
+        "trajectory": trajectory.name, "controller": setup.name, **met,
+        "duration_s": float(res.t_s[-1] - res.t_s[0]) if len(res.t_s) else 0.0,
+        "success": bool(res.end_reached and np.isfinite(mle) and mle < 3.0),
+        "cycle_compute_p50_ms": t["cycle_compute_p50_ms"], "cycle_compute_p99_ms": t["cycle_compute_p99_ms"],
+        "cycle_compute_max_ms": t["cycle_compute_max_ms"], "jitter_p50_ms": t["jitter_p50_ms"],
+        "jitter_p99_ms": t["jitter_p99_ms"], "deadline_misses": t["deadline_misses"], "cycles": t["cycles"],
+        "engaged_fraction": float(res.engaged.mean()) if len(res.engaged) else 0.0,
+        "max_cmd_rate_radps": res.max_cmd_rate_radps, "disengagements": res.disengagements,
+    }
+
+
+def print_summary(row: dict) -> None:
+    print(f"{row['controller']} on {row['trajectory']}: {'end reached' if row['success'] else 'NOT successful'} "
+          f"in {row['duration_s']:.1f} s, engaged {100 * row['engaged_fraction']:.0f} % of {row['cycles']} cycles")
+    print(f"  IAE {row['iae_m']:.3f} m  MLE {row['mle_m']:.3f} m  M_eps {row['m_eps']:.3f}  M_zeta {row['m_zeta']:.3f}")
+    print(f"  cycle compute p50 {row['cycle_compute_p50_ms']:.2f} ms, p99 {row['cycle_compute_p99_ms']:.2f} ms, "
+          f"max {row['cycle_compute_max_ms']:.2f} ms; start jitter p99 {row['jitter_p99_ms']:.2f} ms; "
+          f"deadline misses {row['deadline_misses']}")
+    dis = row["disengagements"]
+    print(f"  disengagements: {len(dis)}" + "".join(f"\n    t={d['t_s']:.2f} s: {d['reason']}" for d in dis))
