@@ -66,7 +66,8 @@ class Drive:
         self.poses: list[tuple[float, float, float]] = []
         self.path_xy = (np.linspace(0.0, 600.0, 61), 5.0 * np.sin(np.linspace(0.0, 3.0, 61)))
         self.meta = run_metadata(vehicle=default_vehicle(), trajectory="T1", argv=["latctl", "drive", "-x"])
-        with DriveLogger(path, dbc_path=DBC, metadata=self.meta, lossless=True) as lg:
+        # chunks of 256 kB: written faster than real time, the 1 s timer alone would make few chunks
+        with DriveLogger(path, dbc_path=DBC, metadata=self.meta, lossless=True, chunk_size_bytes=256_000) as lg:
             lg.log_reference_path_enu(*self.path_xy, ORIGIN, t_ns=T0_NS)
             lg.log_engage("ready", "engaged", "driver request", 0.0, t_ns=T0_NS)
             for k in range(SECONDS * 100):

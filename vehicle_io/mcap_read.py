@@ -114,8 +114,11 @@ class DriveLog:
             raise LogError(f"{self.path}: not a regular file")
         self.size_bytes = self.path.stat().st_size
         with open(self.path, "rb") as f:
-            if f.read(8) != MAGIC:
-                raise LogError(f"{self.path}: not an MCAP file (bad magic)")
+            head = f.read(8)
+        if not head:
+            raise LogError(f"{self.path}: empty file (writer killed before its first write?)")
+        if head != MAGIC:
+            raise LogError(f"{self.path}: not an MCAP file (bad magic)")
         self.channels: dict[int, ChannelInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: list[Attachment] = []
