@@ -21,9 +21,11 @@ absolute deadlines t_k = k * 10 ms of that clock:
 
 Everything runs in the caller's thread (``run``) or one thread of its own (``start``), so the ECUs
 need no locks. Times (events, truth, the store) are the node clock's seconds; GNSS UTC is
-``utc_start`` + the measurement time on that clock. A tick that starts late is run at once (the
-physics keeps pace with the clock); more than ``MAX_BACKLOG_S`` behind, the schedule is re-anchored
-instead of bursting the backlog onto the bus, and counted as a slip.
+``utc_start`` + the measurement time on that clock. The physics never leaves the clock: a tick that
+starts late runs at once; more than ``MAX_BACKLOG_S`` behind (an overloaded machine), ticks run
+*unpublished* (bus drained, ECUs, sensors sampled, physics stepped, but no frames or NMEA sent) until
+the node has caught up, so a backlog never bursts onto the bus and the car never slows down in time;
+the stack sees what an overloaded ECU would give it: frames missing, counters still continuous.
 
 Choices where the contract is silent: the steering rate is the true rate (the sensor model has no
 rate sensor noise); all four wheel speeds report the one noisy wheel-speed measurement of the sensor
@@ -66,8 +68,8 @@ DEFAULT_UTC_START = datetime(2024, 6, 3, 10, 0, 0, tzinfo=UTC)
 END_HOLD_S = 1.0
 """After the car has stopped at the path's end the node keeps publishing this long, then returns."""
 STOPPED_MPS = 0.05
-MAX_BACKLOG_S = 0.1
-"""A node this far behind its clock re-anchors its schedule (a slip) instead of catching up."""
+MAX_BACKLOG_S = 0.05
+"""A tick this late (node clock) runs unpublished, to catch up without a burst of stale frames."""
 PROJECT_EVERY = 10
 """Ticks between online projections on the path (0.1 s: 3.3 m at 120 km/h, well inside the
 projection's 25 m search window)."""
@@ -115,7 +117,7 @@ _RECORDED = tuple(f for f in _TRUTH_FIELDS if f not in ("s_m", "e_y_m"))
 
 @dataclass(frozen=True)
 class TickStats:
-    """Timing of the node's ticks (wall-clock compute time, excluding the sleep) and I/O counts."""
+    """Timing of the node's published ticks (compute time, excluding the sleep) and I/O counts."""
 
     ticks: int
     p50_s: float
@@ -126,8 +128,8 @@ class TickStats:
     cpu_p99_s: float
     late_ticks: int
     """Ticks that started more than one period (node clock) after their deadline."""
-    slips: int
-    """Times the schedule was re-anchored because the node fell ``MAX_BACKLOG_S`` behind."""
+    unpublished_ticks: int
+    """Ticks run without sending (more than ``MAX_BACKLOG_S`` late): the machine could not keep up."""
     send_errors: int
     frames_sent: int
     gnss_epochs: int
@@ -193,7 +195,7 @@ class SimulatorNode:
         self._truth_cache: dict[str, np.ndarray] = {}
         self._end_t: float | None = None
         self.late_ticks = 0
-        self.slips = 0
+        self.unpublished_ticks = 0
         self.send_errors = 0
         self.frames_sent = 0
         self.gnss_epochs = 0
@@ -268,7 +270,7 @@ class SimulatorNode:
             if self.send_errors == 1 or self.send_errors % 1000 == 0:
                 log.warning("CAN send failed (%d so far): %s", self.send_errors, exc)
 
-    def _tick(self, k: int) -> None:
+    def _tick(self, k: int, publish: bool = True) -> None:
         t = k * TICK_S
         self._fire_events(t)
         self._receive(t)
@@ -282,7 +284,7 @@ class SimulatorNode:
         meas = self.sensors.measure(t, st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.yaw_rate_radps,
                                     st.accel_applied_mps2, a_y, st.sw_angle_rad)
         speed = float(meas.speed_mps[0])
-        for name, every, phase in self._tx:
+        for name, every, phase in self._tx if publish else ():
             if k % every != phase:
                 continue
             if name == "STEER_STATUS":
@@ -298,7 +300,7 @@ class SimulatorNode:
             else:
                 self._send(name, {"ACCEL_ACTUAL_MPS2": float(st.accel_applied_mps2[0]), "SPEED_MPS": speed,
                                   "MODE": int(self.pt.mode)})
-        if meas.gnss_new and self.gnss_port is not None:
+        if meas.gnss_new and self.gnss_port is not None and publish:
             self._send_gnss(t, meas, speed)
         if k % PROJECT_EVERY == 0 or self._s_guess is None:
             # Progress along the path for the end check; the truth's s and e_y per tick are projected
@@ -347,20 +349,20 @@ class SimulatorNode:
         stop = stop_event or threading.Event()
         k = math.ceil(self.clock.now() / TICK_S - _SCHEDULE_TOL)
         k_last = None if max_duration_s is None else k + round(max_duration_s / TICK_S)
-        offset = 0.0  # clock time minus tick time, grows by each slip
         try:
             while not stop.is_set():
-                deadline = k * TICK_S + offset
+                deadline = k * TICK_S
                 self.clock.sleep_until(deadline)
                 behind = self.clock.now() - deadline
-                if behind > MAX_BACKLOG_S:
-                    self.slips += 1
-                    offset += behind
-                elif behind > TICK_S:
+                publish = behind <= MAX_BACKLOG_S
+                if not publish:
+                    self.unpublished_ticks += 1
+                if behind > TICK_S:
                     self.late_ticks += 1
                 w0, c0 = time.perf_counter(), time.thread_time()
-                self._tick(k)
-                self._tick_times.append((time.perf_counter() - w0, time.thread_time() - c0))
+                self._tick(k, publish)
+                if publish:  # the representative cost; catch-up ticks skip the I/O
+                    self._tick_times.append((time.perf_counter() - w0, time.thread_time() - c0))
                 k += 1
                 if self._end_t is not None and k * TICK_S >= self._end_t + END_HOLD_S - _SCHEDULE_TOL:
                     break
@@ -431,7 +433,8 @@ class SimulatorNode:
         cpu = np.percentile(times[:, 1], [50, 99]) if n else np.full(2, math.nan)
         return TickStats(
             ticks=n, p50_s=float(wall[0]), p99_s=float(wall[1]), max_s=float(wall[2]),
-            cpu_p50_s=float(cpu[0]), cpu_p99_s=float(cpu[1]), late_ticks=self.late_ticks, slips=self.slips,
+            cpu_p50_s=float(cpu[0]), cpu_p99_s=float(cpu[1]), late_ticks=self.late_ticks,
+            unpublished_ticks=self.unpublished_ticks,
             send_errors=self.send_errors, frames_sent=self.frames_sent, gnss_epochs=self.gnss_epochs,
             gnss_writes_dropped=self.gnss_port.writes_dropped if self.gnss_port is not None else 0,
         )

@@ -78,7 +78,7 @@ def summary(traj_name: str, length_m: float, truth: TruthSeries, stats: TickStat
     ms = 1e3
     lines.append(f"ticks {stats.ticks}: wall p50 {stats.p50_s * ms:.2f} ms, p99 {stats.p99_s * ms:.2f} ms, "
                  f"max {stats.max_s * ms:.2f} ms; cpu p50 {stats.cpu_p50_s * ms:.2f} ms, "
-                 f"p99 {stats.cpu_p99_s * ms:.2f} ms; late {stats.late_ticks}, slips {stats.slips}")
+                 f"p99 {stats.cpu_p99_s * ms:.2f} ms; late {stats.late_ticks}, unpublished {stats.unpublished_ticks}")
     lines.append(f"CAN frames sent {stats.frames_sent} (send errors {stats.send_errors}); GNSS epochs "
                  f"{stats.gnss_epochs} (writes dropped {stats.gnss_writes_dropped})")
     return "\n".join(lines)
