@@ -124,3 +124,69 @@ def print_summary(row: dict) -> None:
           f"deadline misses {row['deadline_misses']}")
     dis = row["disengagements"]
     print(f"  disengagements: {len(dis)}" + "".join(f"\n    t={d['t_s']:.2f} s: {d['reason']}" for d in dis))
+
+
+@dataclass
+class VirtualDemo:
+    """Outcome of ``run_virtual_demo``: the drive, the simulator node (truth, stats) and the stack."""
+
+    result: DriveResult
+    node: object
+    stack: Stack
+
+
+def run_virtual_demo(
+    trajectory: Trajectory,
+    setup: Setup,
+    vehicle: VehicleParams,
+    *,
+    speedup: float = 1.0,
+    seed: int = 0,
+    noise: bool = True,
+    log_path: Path | None = None,
+    argv: list[str] | None = None,
+    t_max_s: float | None = None,
+    channel: str | None = None,
+    prepare=None,
+) -> VirtualDemo:
+    """The stack and the simulator node in one process over python-can's ``virtual`` interface.
+
+    ``prepare(node, node_bus, port)``, if given, runs before the drive starts (tests use it to
+    schedule driver overrides and faults, or to wrap the node's bus and GNSS port).
+    """
+    import uuid
+
+    from sim.pty_port import PtyPort
+    from sim.sensors import SensorConfig
+    from sim.sim_node import SimulatorNode
+    from vehicle_io.can_bus import open_bus
+
+    channel = channel or f"latctl-demo-{uuid.uuid4().hex[:8]}"
+    clock = ScaledClock(speedup)
+    node_bus = open_bus("virtual", channel)
+    stack_bus = open_bus("virtual", channel)
+    port = PtyPort()
+    node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
+                         clock=clock, gnss_port=port)
+    if prepare is not None:
+        prepare(node, node_bus, port)
+    import threading
+
+    stop = threading.Event()
+    stack = None
+    try:
+        node.start(stop)
+        stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=trajectory, setup=setup,
+                            vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s)
+        res = stack.loop.run()
+    finally:
+        stop.set()
+        if stack is not None:
+            stack.close()
+        try:
+            node.join(5.0)
+        finally:
+            port.close()
+            node_bus.shutdown()
+            stack_bus.shutdown()
+    return VirtualDemo(res, node, stack)

@@ -12,15 +12,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-import uuid
 
 import numpy as np
 
 from latctl.commands.common import add_controller_args, add_log_args, log_path, setup_and_vehicle
-from sim.sensors import SensorConfig
 from sim.trajectories import get_trajectory
-from vehicle_io.can_bus import add_can_args, open_bus, open_bus_from_args
+from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
 
 
@@ -45,34 +42,11 @@ def run(args) -> int:
     two_process = interface not in (None, "virtual")
     if two_process:
         return _two_process(args, setup, vehicle, traj)
-    from latctl.stack import build_stack, drive_summary, print_summary
-    from sim.pty_port import PtyPort
-    from sim.sim_node import SimulatorNode
+    from latctl.stack import drive_summary, print_summary, run_virtual_demo
 
-    channel = getattr(args, "channel", None) or f"latctl-demo-{uuid.uuid4().hex[:8]}"
-    clock = ScaledClock(args.speedup)
-    node_bus = open_bus("virtual", channel)
-    stack_bus = open_bus("virtual", channel)
-    port = PtyPort()
-    node = SimulatorNode(node_bus, traj, vehicle=vehicle, sensors=SensorConfig(enabled=not args.no_noise),
-                         seed=args.seed, clock=clock, gnss_port=port)
-    stop = threading.Event()
-    stack = None
-    try:
-        node.start(stop)
-        stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=traj, setup=setup,
-                            vehicle=vehicle, clock=clock, log_path=log_path(args, "demo"), argv=sys.argv)
-        res = stack.loop.run()
-    finally:
-        stop.set()
-        if stack is not None:
-            stack.close()
-        try:
-            node.join(5.0)
-        finally:
-            port.close()
-            node_bus.shutdown()
-            stack_bus.shutdown()
+    demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
+                            log_path=log_path(args, "demo"), argv=sys.argv, channel=getattr(args, "channel", None))
+    res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     truth = node.truth()
     e = truth.e_y_m[np.isfinite(truth.e_y_m)]

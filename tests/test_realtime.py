@@ -1,0 +1,139 @@
+"""The real-time stack against the simulator node over python-can's virtual bus (one process).
+
+Runs on a clock a few times faster than real time; a loaded CI machine may then miss deadlines,
+which the loop counts but which do not change what these tests check.
+"""
+
+import numpy as np
+import pytest
+
+from controllers.command_limits import max_rate_radps
+from controllers.registry import get_setup
+from controllers.vehicle_params import default_vehicle
+from latctl.stack import drive_summary, run_virtual_demo
+from sim.closed_loop import simulate
+from sim.trajectories import get_trajectory
+from vehicle_io.can_codec import CanCodec
+
+P = default_vehicle()
+SPEEDUP = 2.0  # sim-time CAN timeouts (100 ms) shrink with the speedup: keep headroom on a loaded machine
+FAULT_AT_S = 6.0
+
+
+@pytest.fixture(scope="module")
+def t3():
+    return get_trajectory("T3")
+
+
+@pytest.fixture(scope="module")
+def full_drive(t3):
+    return run_virtual_demo(t3, get_setup("pid-1"), P, speedup=SPEEDUP, seed=1)
+
+
+def _disengagements_after(res, t0):
+    return [d for d in res.disengagements if d["t_s"] >= t0 - 1e-9]
+
+
+def test_drive_completes_engaged_without_disengagement(full_drive, t3):
+    res = full_drive.result
+    row = drive_summary(res, t3, get_setup("pid-1"))
+    assert row["success"], row
+    assert res.disengagements == []
+    assert res.engaged.mean() > 0.9
+    # Engaged within a second of the start: CAN valid + GNSS + settle time.
+    assert res.t_s[np.argmax(res.engaged)] < 1.0
+
+
+def test_same_metrics_as_lockstep_within_tolerance(full_drive, t3):
+    """Over CAN the sensors, localization filter and timing differ from the lockstep simulation
+    (Kalman filter vs complementary filter, frame latency, ZOH phase): the tolerance is 0.05 m or
+    30 % on IAE and 0.3 m on MLE of the true CoG error."""
+    lock = simulate(t3, get_setup("pid-1"), seed=1).metrics()[0]
+    truth = full_drive.node.truth()
+    e = truth.e_y_m[np.isfinite(truth.e_y_m)]
+    iae_can, mle_can = np.mean(np.abs(e)), np.max(np.abs(e))
+    assert abs(iae_can - lock["iae_m"]) < max(0.05, 0.3 * lock["iae_m"]), (iae_can, lock)
+    assert abs(mle_can - lock["mle_m"]) < 0.3, (mle_can, lock)
+
+
+def test_command_never_exceeds_angle_and_rate_limits(full_drive):
+    res = full_drive.result
+    eng = res.engaged
+    assert np.all(np.abs(res.sw_angle_cmd_rad) <= P.max_steering_wheel_angle_rad + 1e-9)
+    rate = np.abs(np.diff(res.sw_angle_cmd_rad)) / 0.05
+    both = eng[1:] & eng[:-1]
+    v = np.nan_to_num(res.v_mps[:-1], nan=0.0)
+    assert np.all(rate[both] <= max_rate_radps(P, v[both]) + 1e-6)
+
+
+def _short_drive(t3, prepare, t_max=11.0):
+    return run_virtual_demo(t3, get_setup("pid-1"), P, speedup=SPEEDUP, seed=2, t_max_s=t_max, prepare=prepare).result
+
+
+def _first_disengagement(res, after=FAULT_AT_S - 0.5):
+    dis = _disengagements_after(res, after)
+    assert dis, f"no disengagement: {res.disengagements}"
+    return dis[0]
+
+
+def test_driver_override_disengages_within_one_cycle(t3):
+    res = _short_drive(t3, lambda node, bus, port: node.trigger_driver_override(FAULT_AT_S, 1.0))
+    d = _first_disengagement(res)
+    assert "driver_override" in d["reason"]
+    assert FAULT_AT_S <= d["t_s"] <= FAULT_AT_S + 0.05 + 0.03  # one cycle + a STEER_STATUS period
+    assert res.engaged[res.t_s > FAULT_AT_S + 3.0].all(), "re-engages once the override is over"
+
+
+def test_actuator_fault_disengages(t3):
+    res = _short_drive(t3, lambda node, bus, port: node.inject_fault(FAULT_AT_S, 1.0))
+    d = _first_disengagement(res)
+    assert "fault" in d["reason"]
+    assert d["t_s"] <= FAULT_AT_S + 0.08
+
+
+def test_stale_imu_disengages(t3):
+    imu_id = CanCodec().spec("IMU").frame_id
+
+    def prepare(node, bus, port):
+        send = bus.send
+
+        def dropping(msg, timeout=None):
+            if msg.arbitration_id == imu_id and node.clock.now() >= FAULT_AT_S:
+                return None
+            return send(msg, timeout)
+
+        bus.send = dropping
+
+    res = _short_drive(t3, prepare, t_max=8.0)
+    d = _first_disengagement(res)
+    assert "IMU" in d["reason"]
+    # Timeout after 10 IMU cycles (100 ms), seen by the next loop cycle.
+    assert d["t_s"] <= FAULT_AT_S + 0.1 + 0.05 + 0.01
+    assert not res.engaged[res.t_s > FAULT_AT_S + 0.2].any()
+
+
+def _gnss_outage(duration_s):
+    def prepare(node, bus, port):
+        write = port.write
+
+        def dropping(data):
+            t = node.clock.now()
+            if FAULT_AT_S <= t < FAULT_AT_S + duration_s:
+                return True
+            return write(data)
+
+        port.write = dropping
+    return prepare
+
+
+def test_gnss_outage_over_one_second_disengages(t3):
+    res = _short_drive(t3, _gnss_outage(3.0), t_max=10.0)
+    d = _first_disengagement(res)
+    assert "gnss_timeout" in d["reason"]
+    # The last fix was measured one latency before the outage; dead reckoning covers 1 s.
+    assert FAULT_AT_S + 0.8 <= d["t_s"] <= FAULT_AT_S + 1.15
+
+
+def test_short_gnss_outage_is_bridged(t3):
+    res = _short_drive(t3, _gnss_outage(0.7), t_max=10.0)
+    assert _disengagements_after(res, FAULT_AT_S - 0.5) == []
