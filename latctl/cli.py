@@ -12,7 +12,7 @@ import importlib
 import sys
 
 # Subcommand modules, in --help order.
-COMMANDS = ("trajectories", "simulate", "demo")
+COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo")
 
 
 class UsageError(Exception):

@@ -1,0 +1,70 @@
+"""``latctl drive``: the 20 Hz lateral control loop on a CAN bus and a GNSS serial port.
+
+Against ``latctl sim`` on vcan0, or a car: ``latctl drive -i socketcan -c vcan0 --gnss /dev/pts/N
+--controller nlmpc-1 --trajectory T1``. Ends at the trajectory's end (or Ctrl-C / SIGTERM) and
+prints IAE, MLE, M_eps, M_zeta, timing figures and disengagements.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+
+from latctl.commands.common import add_controller_args, add_log_args, log_path, setup_and_vehicle
+from sim.trajectories import get_trajectory
+from vehicle_io.can_bus import add_can_args, open_bus_from_args
+from vehicle_io.clock import ScaledClock
+from vehicle_io.gnss_serial import GnssPortError
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("drive", help="run the real-time control loop on CAN + GNSS")
+    add_controller_args(p)
+    add_can_args(p)
+    add_log_args(p)
+    p.add_argument("--gnss", required=True, help="GNSS serial device (e.g. /dev/ttyUSB0, or the pty latctl sim prints)")
+    p.add_argument("--gnss-latency", type=float, default=0.05, help="receiver latency [s] (default 0.05)")
+    p.add_argument("--rate", type=float, default=1.0,
+                   help="clock rate: > 1 only against a simulator run at the same rate")
+    p.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from latctl.stack import build_stack, drive_summary, print_summary
+
+    setup, vehicle = setup_and_vehicle(args)
+    traj = get_trajectory(args.trajectory)
+    bus = open_bus_from_args(args)
+    stack = None
+    try:
+        try:
+            stack = build_stack(bus=bus, gnss_port=args.gnss, trajectory=traj, setup=setup, vehicle=vehicle,
+                                clock=ScaledClock(args.rate), log_path=log_path(args, "drive"), argv=sys.argv,
+                                gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime)
+        except GnssPortError as exc:
+            raise ValueError(str(exc)) from None
+        loop = stack.loop
+        signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
+        signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
+        res = loop.run()
+    finally:
+        if stack is not None:
+            stack.close()
+        bus.shutdown()
+    row = drive_summary(res, traj, setup)
+    if stack.logger is not None:
+        row["log"] = str(stack.logger.path)
+        st = stack.logger.status()
+        row["log_dropped"] = st.dropped_total
+        row["log_error"] = st.error
+    if args.json:
+        print(json.dumps(row))
+    else:
+        print_summary(row)
+        if "log" in row:
+            print(f"  log: {row['log']} ({row['log_dropped']} messages dropped"
+                  + (f", write error: {row['log_error']})" if row["log_error"] else ")"))
+    return 0
