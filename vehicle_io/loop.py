@@ -163,6 +163,7 @@ class ControlLoop:
         self._s_est: np.ndarray | None = None
         self._cmd_prev = 0.0
         self._tx_count = 0
+        self._last_fix_rx = -math.inf
         self.stop_event = threading.Event()
         self.granted: list[str] = []
 
@@ -199,6 +200,13 @@ class ControlLoop:
         sol = self.gnss.latest()
         self.loc.update_gnss(sol.fix, sol.heading, sol.accuracy, sol.velocity)
         pose = self.loc.pose(t)
+        if self.logger is not None:
+            fix = sol.fix
+            if fix is not None and fix.rx_time_s != self._last_fix_rx and fix.has_position:
+                self._last_fix_rx = fix.rx_time_s
+                self.logger.log_fix(fix.lat_deg, fix.lon_deg, fix.height_m)
+            if pose.valid:
+                self.logger.log_pose(pose.x_m, pose.y_m, pose.psi_rad)
         if not pose.valid:
             failures["pose"] = pose.reason
         sw_meas = float(steer.signals["ANGLE_RAD"]) if steer is not None else self._cmd_prev
