@@ -12,10 +12,11 @@ Workers send back only what the table and the figures need: metrics computed in 
 and the active samples of t, e_y (CoG), u_fb and kappa plus the per-step controller time as float32.
 
 Choices the paper leaves open, made here:
-- "best setup" of a family (Figs. 8-13): the one with the minimum mean IAE over the benchmarked
-  trajectories (§6.2 picks the minimum IAE on the Pareto front; with our simulated vehicle the
-  ordering can differ, so it is measured). Setups that failed a run are chosen only if all of the
-  family failed.
+- "best setup" of a family (Figs. 8-13): the one with the minimum mean IAE over T1-T3, the runs
+  §6.2 makes with all 15 setups (the paper picks the minimum IAE on its Pareto front; on our
+  simulated vehicle the ordering can differ, so it is measured). T4 does not vote: the paper runs
+  only the best setups there. A setup that failed one of those runs is chosen only if all of its
+  family did. Without any of T1-T3 in the bench, all benchmarked trajectories vote.
 - Table 4: means per family and per setup are plain means of the shown values; a failed run (§5.3
   criterion) is marked with a dagger, and neither it nor a mean that contains it is a bold candidate.
 """
@@ -47,6 +48,8 @@ TABLE3_SETUPS = tuple(f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "
 """The 15 setups of Table 3, in the paper's order."""
 FAMILY_ORDER = ("lqr", "mfc", "samfc", "pid", "nlmpc")
 DEFAULT_TRAJECTORIES = ("T1", "T2", "T3", "T4")
+BEST_OVER = ("T1", "T2", "T3")
+"""§6.2 runs all 15 setups on T1-T3 and picks each family's best for T4 from them."""
 METRICS = ("iae_m", "mle_m", "m_eps", "m_zeta")
 METRIC_LABELS = {"iae_m": "IAE", "mle_m": "MLE", "m_eps": "M_eps", "m_zeta": "M_zeta"}
 WORK_ZONE = {"iae_m": 0.35, "m_eps": 0.25, "m_zeta": 0.7}
@@ -293,9 +296,11 @@ def _index(rows: Sequence[dict]) -> tuple[list[str], list[str], dict[str, str], 
     return setups, trajs, fam, cell
 
 
-def best_setups(rows: Sequence[dict]) -> dict[str, str]:
-    """Family label -> its setup with the minimum mean IAE over the trajectories (successful first)."""
+def best_setups(rows: Sequence[dict], over: Sequence[str] = BEST_OVER) -> dict[str, str]:
+    """Family label -> its setup with the minimum mean IAE (successful first) over the trajectories
+    ``over`` that were run, or over all trajectories if none of them was."""
     setups, trajs, fam, cell = _index(rows)
+    trajs = [t for t in trajs if t in over] or trajs
     out: dict[str, str] = {}
     for family in dict.fromkeys(fam.values()):
         members = [s for s in setups if fam[s] == family]
@@ -473,7 +478,7 @@ def report_markdown(result: BenchResult, figures: Sequence[tuple[str, str]], com
     lines += [f"- {title}: [{file}]({file})" for title, file in figures]
     lines += ["", "## Environment", "", f"- command: `{command_line}`"]
     lines += [f"- {k}: {v}" for k, v in info.items()]
-    lines += ["", "## Best setup of each family (minimum mean IAE)", ""]
+    lines += ["", "## Best setup of each family (minimum mean IAE over T1-T3)", ""]
     lines += [f"- {fam}: {s}" for fam, s in result.best_setups().items()]
     lines += ["", "## §5.2 work zone (IAE < 0.35 m, M_eps < 0.25, M_zeta < 0.7)", ""]
     viol = work_zone_violations(rows)

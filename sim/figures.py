@@ -27,6 +27,7 @@ DPI = 110
 TIMESERIES_FIG = {"T1": 11, "T2": 12, "T3": 13}
 CURVATURE_BINS = 11
 MIN_BIN_SAMPLES = 5
+FLIERS = {"marker": ".", "markersize": 2, "markeredgecolor": "0.5", "markerfacecolor": "0.5", "alpha": 0.4}
 
 
 def _plt():
@@ -65,7 +66,7 @@ def _box_hist(ax, data: list[np.ndarray], labels: list[str], colors: list[str]) 
     edges = np.linspace(lo, hi, 41)
     x = np.arange(len(data))
     bp = ax.boxplot(data, positions=x - 0.18, widths=0.22, patch_artist=True, manage_ticks=False,
-                    flierprops={"markersize": 2, "alpha": 0.4})
+                    flierprops=FLIERS)
     for patch, c in zip(bp["boxes"], colors, strict=True):
         patch.set_facecolor(c)
         patch.set_alpha(0.6)
@@ -120,12 +121,16 @@ def spider(result: BenchResult, out: Path) -> str:
             ax.fill(ang, r, color=_color(result, s), alpha=0.08)
         circle = np.linspace(0.0, 2.0 * np.pi, 100)
         ax.plot(circle, np.ones_like(circle), "k--", linewidth=0.8)
-        ax.set_xticks(ang, [f"{METRIC_LABELS[k]}/{WORK_ZONE[k]:g}" for k in keys])
+        ax.set_theta_offset(np.pi / 2)
+        ax.set_xticks(ang, [f"{METRIC_LABELS[k]}/{WORK_ZONE[k]:g}" for k in keys], fontsize="small")
+        ax.tick_params(axis="x", pad=6)
         ax.set_ylim(0.0, r_max)
-        ax.set_title(t)
+        ax.set_rlabel_position(60.0)  # between the first two axes, clear of the labels
+        ax.tick_params(axis="y", labelsize="x-small")
+        ax.set_title(t, pad=14)
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize="small")
-    fig.suptitle("Best setups: metrics over the §5.2 work-zone limits (dashed = limit)")
+    fig.suptitle("Best setups over the §5.2 work-zone limits (dashed)", fontsize="medium")
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     return _save(fig, out, "fig09_spider.png")
 
@@ -151,7 +156,7 @@ def error_vs_curvature(result: BenchResult, out: Path, trajs: list[str]) -> str:
                     pos.append(centers[b])
             if data:
                 bp = ax.boxplot(data, positions=pos, widths=0.8 * w, patch_artist=True, manage_ticks=False,
-                                flierprops={"markersize": 2, "alpha": 0.4})
+                                flierprops=FLIERS)
                 for patch in bp["boxes"]:
                     patch.set_facecolor(_color(result, s))
                     patch.set_alpha(0.6)
@@ -192,7 +197,7 @@ def runtime_boxplot(result: BenchResult, out: Path, t: str) -> str:
     setups = result.setups
     data = [np.maximum(result.run(s, t).step_time_s.astype(np.float64) * 1e3, 1e-4) for s in setups]
     fig, ax = plt.subplots(figsize=(max(6.0, 0.5 * len(setups) + 2.0), 4.0))
-    bp = ax.boxplot(data, patch_artist=True, flierprops={"markersize": 2, "alpha": 0.4})
+    bp = ax.boxplot(data, patch_artist=True, flierprops=FLIERS)
     for patch, s in zip(bp["boxes"], setups, strict=True):
         patch.set_facecolor(_color(result, s))
         patch.set_alpha(0.6)

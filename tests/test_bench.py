@@ -139,6 +139,10 @@ def test_best_setups_and_work_zone():
     best = best_setups(rows)
     assert best["A"] == min(("a-1", "a-2", "a-3"), key=mean_iae.get)
     assert best["B"] == min(("b-1", "b-2"), key=mean_iae.get)
+    # with T1-T3 present, T4 does not vote (§6.2 picks the best setups for T4 from T1-T3)
+    paper = [{**r, "trajectory": {"X": "T1", "Y": "T4"}[r["trajectory"]]} for r in rows]
+    t1_iae = {r["setup"]: r["iae_m"] for r in paper if r["trajectory"] == "T1"}
+    assert best_setups(paper)["A"] == min(("a-1", "a-2", "a-3"), key=t1_iae.get)
     viol = work_zone_violations(rows)
     expected = sum(int(r["iae_m"] >= 0.35) + int(r["m_eps"] >= 0.25) + int(r["m_zeta"] >= 0.7) for r in rows)
     assert len(viol) == expected > 0
