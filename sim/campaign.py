@@ -50,11 +50,12 @@ def default_workers() -> int:
 class Executor:
     """One backend for a campaign; a context manager that owns its pool or cluster client."""
 
-    def __init__(self, workers: int | None = None, dask: str | None = None) -> None:
+    def __init__(self, workers: int | None = None, dask: str | None = None, connect_timeout_s: float = 10.0) -> None:
         if workers is not None and workers < 1:
             raise ValueError(f"--workers must be >= 1 (got {workers})")
         self.workers = workers if workers is not None else default_workers()
         self.dask = dask
+        self.connect_timeout_s = connect_timeout_s
         self._pool: ProcessPoolExecutor | None = None
         self._client: Any = None
 
@@ -69,7 +70,7 @@ class Executor:
             from distributed import Client
 
             try:
-                self._client = Client(self.dask, timeout="10s")
+                self._client = Client(self.dask, timeout=f"{self.connect_timeout_s}s")
             except OSError as exc:
                 raise ValueError(f"cannot reach the Dask scheduler at {self.dask}: {exc}") from None
         elif self.workers > 1:

@@ -26,6 +26,8 @@ import numpy as np
 from controllers.interface import Setup
 from sim.campaign import Executor, ResultLog, derive_seed, progress
 from sim.tuning import OBJECTIVES, load_front, param_space, setup_from_row
+from sim.variants import sample_variants
+from sim.vehicle import VehicleVariants
 
 PAPER_RUNS = 217_400
 """§5.3: 1087 front setups x 200 variants of T5."""
@@ -44,14 +46,18 @@ class RobustnessJob:
     seed: int
 
 
+def job_variants(job: RobustnessJob) -> VehicleVariants:
+    """The Monte Carlo vehicles of a job: the same draw for every setup of a campaign."""
+    return sample_variants(job.n_variants, job.seed)
+
+
 def run_robustness_job(job: RobustnessJob) -> dict[str, Any]:
     """Success counts of one setup over its variants (one batched closed-loop run, no recording)."""
     from sim.closed_loop import simulate
     from sim.trajectories import get_trajectory
-    from sim.variants import sample_variants
 
     t0 = time.perf_counter()
-    res = simulate(get_trajectory(job.trajectory), job.setup, variants=sample_variants(job.n_variants, job.seed),
+    res = simulate(get_trajectory(job.trajectory), job.setup, variants=job_variants(job),
                    seed=derive_seed(job.seed, "robustness-noise"), record=False)
     ok = res.success
     return {"point": job.point, "trajectory": job.trajectory, "n_variants": job.n_variants,
@@ -100,6 +106,9 @@ def run_setups(
     from sim.trajectories import get_trajectory
 
     get_trajectory(trajectory)  # fail early on a bad name
+    points = [p for p, _, _ in setups]
+    if len(set(points)) != len(points):
+        raise ValueError("robustness: setup point ids must be unique")
     extra_cols = list(setups[0][2]) if setups else []
     log = ResultLog(csv_path, ["point", *extra_cols, *RESULT_FIELDS])
     done: dict[int, dict[str, str]] = {}
