@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import datetime as _dt
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +13,7 @@ from controllers.interface import Setup
 from controllers.registry import make_controller
 from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams
-from sim.metrics import evaluate
+from sim.metrics import evaluate_drive
 from sim.trajectories import Trajectory
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore, start_notifier
@@ -90,17 +89,12 @@ def build_stack(
 def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dict:
     """The keys of ``latctl simulate --json`` plus the loop's timing figures and disengagements.
 
-    The metrics use the stack's own (localized) lateral error over the engaged cycles, as a real
-    car's log would give them.
+    The metrics use the stack's own (localized) lateral error from the first to the last engaged
+    cycle (sim.metrics.evaluate_drive), as a real car's log gives them (tools/log_metrics.py).
     """
-    m = res.engaged & np.isfinite(res.e_y_cog_m)
-    straight = m & np.array([any(a <= s <= b for a, b in ((x.s_start_m, x.s_end_m)
-                                                           for x in trajectory.straight_sections()))
-                             for s in res.s_m])
-    if m.sum() >= 2:
-        met = evaluate(res.t_s[m], res.e_y_cog_m[m], res.u_fb[m], straight[m])
-    else:
-        met = {"iae_m": math.nan, "mle_m": math.nan, "m_eps": math.nan, "m_zeta": math.nan}
+    sections = [(x.s_start_m, x.s_end_m) for x in trajectory.straight_sections()]
+    straight = np.array([any(a <= s <= b for a, b in sections) for s in res.s_m]) if len(res.s_m) else res.engaged
+    met = evaluate_drive(res.t_s, res.e_y_cog_m, res.u_fb, straight, res.engaged)
     t = res.timing()
     mle = met["mle_m"]
     return {

@@ -69,6 +69,7 @@ class SimResult:
     v_mps: np.ndarray
     x_m: np.ndarray
     y_m: np.ndarray
+    psi_rad: np.ndarray
     active: np.ndarray
     straight: np.ndarray
     """Sample lies on a planned straight section that counts for M_eps/M_zeta (§5.1.3)."""
@@ -177,7 +178,7 @@ def simulate_groups(
     t_max = t_max_s if t_max_s is not None else 1.5 * trajectory.duration_s + 30.0
     n_steps = int(np.ceil(t_max / dt)) + 1
     rec = ("s_m", "e_y_cog_m", "e_y_preview_m", "e_psi_rad", "kappa_1pm", "u_ff", "u_fb", "sw_angle_ref_rad",
-           "sw_angle_rad", "v_mps", "x_m", "y_m")
+           "sw_angle_rad", "v_mps", "x_m", "y_m", "psi_rad")
     shape = (n_steps, n) if record else (1, n)
     buf = {k: _nan(shape) for k in rec}
     active = np.zeros(shape, dtype=bool)
@@ -246,7 +247,7 @@ def simulate_groups(
             vals = dict(s_m=true_err.s_m, e_y_cog_m=e_true, e_y_preview_m=err.e_y_preview_m,
                         e_psi_rad=wrap_angle(st.psi_rad - true_err.psi_path_rad), kappa_1pm=true_err.kappa_1pm,
                         u_ff=u_ff, u_fb=u_fb, sw_angle_ref_rad=sw_cmd, sw_angle_rad=st.sw_angle_rad,
-                        v_mps=st.v_x_mps, x_m=st.x_m, y_m=st.y_m)
+                        v_mps=st.v_x_mps, x_m=st.x_m, y_m=st.y_m, psi_rad=st.psi_rad)
             for key in rec:
                 buf[key][row] = vals[key]
             active[row] = live

@@ -27,6 +27,7 @@ Spectral metrics (M_eps, M_zeta), choices the paper leaves open, made here:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -235,4 +236,40 @@ def evaluate(
         "mle_m": mle_m(e),
         "m_eps": m_eps(u, straight_mask, fs_hz),
         "m_zeta": m_zeta(u, straight_mask, fs_hz),
+    }
+
+
+def evaluate_drive(
+    t_s: np.ndarray,
+    e_y_cog_m: np.ndarray,
+    u_fb: np.ndarray,
+    straight_mask: np.ndarray,
+    engaged: np.ndarray,
+    fs_hz: float = CONTROL_RATE_HZ,
+) -> dict[str, float]:
+    """The metrics of a real-time drive, the same from the loop's memory and from its log.
+
+    The span from the first to the last engaged cycle counts, without dropping cycles inside it (the
+    spectra need the real time series); IAE and MLE skip cycles whose lateral error is unknown (pose
+    invalid: NaN), with IAE time-weighted over the cycles that remain. No engaged cycle: all NaN.
+    """
+    on = np.flatnonzero(np.asarray(engaged, dtype=bool))
+    nan = {"iae_m": math.nan, "mle_m": math.nan, "m_eps": math.nan, "m_zeta": math.nan}
+    if on.size < 2:
+        return nan
+    span = slice(on[0], on[-1] + 1)
+    t = np.asarray(t_s, dtype=float)[span]
+    e = np.asarray(e_y_cog_m, dtype=float)[span]
+    u = np.nan_to_num(np.asarray(u_fb, dtype=float)[span])
+    straight = np.asarray(straight_mask, dtype=bool)[span]
+    known = np.isfinite(e)
+    if known.sum() < 2:
+        return nan
+    if t.size >= 2 and abs(np.median(np.diff(t)) * fs_hz - 1.0) > 0.05:
+        raise ValueError(f"t_s: median step {np.median(np.diff(t)):.4g} s does not match fs_hz = {fs_hz} Hz")
+    return {
+        "iae_m": float(iae_m(e[known], t[known])),
+        "mle_m": float(mle_m(e[known])),
+        "m_eps": float(m_eps(u, straight, fs_hz)),
+        "m_zeta": float(m_zeta(u, straight, fs_hz)),
     }

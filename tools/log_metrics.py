@@ -1,10 +1,9 @@
 #!/usr/bin/env python3
 """IAE, MLE, M_eps and M_zeta (§5.1.3) of a drive, from its log alone (/control/cycle).
 
-Uses t_s, e_y_cog_m, u_fb and the per-cycle straight flag logged by the loop, through
-sim.metrics.evaluate. By default only the span from the first to the last engaged cycle counts
-(--all-cycles: every cycle); cycles are not dropped inside that span, so the spectra see the real
-time series.
+Uses t_s, e_y_cog_m, u_fb and the per-cycle straight and engaged flags logged by the loop, through
+sim.metrics.evaluate_drive, the definition the loop itself reports: the span from the first to the
+last engaged cycle counts (--all-cycles: every cycle, sim.metrics.evaluate).
 """
 
 from __future__ import annotations
@@ -44,24 +43,24 @@ def main(argv: list[str] | None = None) -> int:
         missing = [f for f in ("t_s", "e_y_cog_m", "u_fb", "straight") if f not in c]
         if missing:
             raise LogError(f"{args.log}: {TOPIC_CYCLE} lacks {', '.join(missing)}")
-        keep = slice(None)
-        if not args.all_cycles and "engaged" in c:
-            on = np.flatnonzero(c["engaged"].astype(bool))
-            if on.size == 0:
-                raise LogError(f"{args.log}: never engaged (use --all-cycles to evaluate anyway)")
-            keep = slice(on[0], on[-1] + 1)
-        from sim.metrics import evaluate  # scipy: imported once the input is known to be good
+        from sim.metrics import evaluate, evaluate_drive  # scipy: once the input is known to be good
 
-        straight = np.asarray([bool(x) for x in c["straight"][keep]])
+        straight = np.asarray([bool(x) for x in c["straight"]])
         try:
-            m = evaluate(c["t_s"][keep], c["e_y_cog_m"][keep], c["u_fb"][keep], straight)
+            if args.all_cycles or "engaged" not in c:
+                m = evaluate(c["t_s"], c["e_y_cog_m"], c["u_fb"], straight)
+            else:
+                engaged = np.asarray([bool(x) for x in c["engaged"]])
+                if not engaged.any():
+                    raise LogError(f"{args.log}: never engaged (use --all-cycles to evaluate anyway)")
+                m = evaluate_drive(c["t_s"], c["e_y_cog_m"], c["u_fb"], straight, engaged)
         except ValueError as exc:
             raise LogError(f"{args.log}: {exc}") from None
     except (LogError, OSError) as exc:
         print(f"{ap.prog}: error: {exc}", file=sys.stderr)
         return 2
     out = {k: float(v) for k, v in m.items()}
-    out["cycles"] = int(np.asarray(c["t_s"][keep]).size)
+    out["cycles"] = int(np.asarray(c["t_s"]).size)
     if args.json:
         print(json.dumps(out))
     else:

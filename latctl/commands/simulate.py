@@ -27,6 +27,7 @@ def add_parser(sub) -> None:
     p.add_argument("--offset", type=float, default=0.0, help="initial lateral offset [m], + = left")
     p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
     p.add_argument("--json", action="store_true", help="one JSON object per variant")
+    p.add_argument("--log", type=Path, help="write variant 0 of the run as an MCAP drive log")
     p.set_defaults(func=run)
 
 
@@ -39,6 +40,10 @@ def run(args) -> int:
     res = simulate(traj, setup, vehicle=vehicle, variants=variants_for(vehicle, args.variants, args.seed),
                    seed=args.seed, sensors=SensorConfig(enabled=not args.no_noise), initial_offset_m=args.offset)
     rows = res.metrics()
+    if args.log is not None:
+        from sim.sim_log import write_sim_log
+
+        write_sim_log(args.log, res, traj, setup, vehicle, 0, argv=sys.argv)
     for i, row in enumerate(rows):
         row["variant"] = i
     if args.json:

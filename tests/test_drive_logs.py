@@ -1,0 +1,45 @@
+"""Drive logs of simulated drives, decoded by the tools: the metrics from the log alone equal the
+run's own to 1e-9."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from controllers.registry import get_setup
+from controllers.vehicle_params import default_vehicle
+from latctl.stack import drive_summary, run_virtual_demo
+from sim.closed_loop import simulate
+from sim.sim_log import write_sim_log
+from sim.trajectories import get_trajectory
+
+ROOT = Path(__file__).resolve().parent.parent
+KEYS = ("iae_m", "mle_m", "m_eps", "m_zeta")
+
+
+def _log_metrics(path: Path) -> dict:
+    out = subprocess.run([sys.executable, str(ROOT / "tools" / "log_metrics.py"), str(path), "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def test_lockstep_log_metrics_equal_the_run(tmp_path):
+    traj, setup = get_trajectory("T3"), get_setup("lqr-1")
+    res = simulate(traj, setup, seed=5)
+    own = res.metrics()[0]
+    path = write_sim_log(tmp_path / "sim.mcap", res, traj, setup, default_vehicle())
+    got = _log_metrics(Path(path))
+    for k in KEYS:
+        assert got[k] == pytest.approx(own[k], abs=1e-9), k
+
+
+def test_realtime_log_metrics_equal_the_loop(tmp_path):
+    traj, setup = get_trajectory("T3"), get_setup("pid-1")
+    demo = run_virtual_demo(traj, setup, default_vehicle(), speedup=2.0, seed=3, log_path=tmp_path / "d.mcap")
+    own = drive_summary(demo.result, traj, setup)
+    got = _log_metrics(tmp_path / "d.mcap")
+    for k in KEYS:
+        assert got[k] == pytest.approx(own[k], abs=1e-9), k
