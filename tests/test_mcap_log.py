@@ -533,3 +533,28 @@ def test_corrupt_chunk_is_an_error_not_silent_data_loss(drive, tmp_path):
         sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages())
     with pytest.raises(LogError, match="corrupt chunk"):
         DriveLog(bad, validate_crcs=True).columns("/control/cycle")
+
+
+def test_files_without_message_indexes_read_the_same(drive, log, tmp_path):
+    from mcap.writer import IndexType, Writer
+
+    plain = tmp_path / "no_index.mcap"
+    with open(drive.path, "rb") as src, open(plain, "wb") as dst:  # rewritten by the mcap library alone
+        reader = make_reader(src)
+        summary = reader.get_summary()
+        w = Writer(dst, index_types=IndexType.CHUNK, chunk_size=200_000)
+        w.start()
+        ids = {}
+        for s in summary.schemas.values():
+            ids[s.id] = w.register_schema(s.name, s.encoding, s.data)
+        chans = {c.id: w.register_channel(c.topic, c.message_encoding, ids[c.schema_id])
+                 for c in summary.channels.values()}
+        for _, ch, m in reader.iter_messages(log_time_order=False):
+            w.add_message(chans[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    other = DriveLog(plain)
+    for topic in ("/control/cycle", "/can/raw", "/can/decoded/IMU"):
+        a, b = log.columns(topic), other.columns(topic)
+        assert list(a) == list(b)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{topic} {k}")

@@ -550,9 +550,9 @@ class DriveLogger:
             self._stream,
             chunk_size=self._chunk_size,
             compression=CompressionType.ZSTD,
-            # no per-message indexes: uncompressed 16 B/message, 45 % of a drive log; chunk indexes
-            # (time seeking) stay and readers scan the ~1 s chunks
-            index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA,
+            # message indexes cost 16 uncompressed bytes per message (~45 % of a drive log) but let a
+            # reader fetch one topic without walking all ~700 messages/s (mcap_to_csv of an hour)
+            index_types=IndexType.ALL,
         )
         writer.start(profile=ls.PROFILE, library=f"latctl {git_version()}")
         self._chan: list[int] = []

@@ -36,6 +36,8 @@ from vehicle_io import log_schema as ls
 MAGIC = b"\x89MCAP0\r\n"
 _HDR = struct.Struct("<BQ")
 _HDR_CID = struct.Struct("<BQH")  # record header + the channel id a message record starts with
+_HDR_MSG = struct.Struct("<BQHIQQ")  # record header + message header
+_U16 = struct.Struct("<H")
 _MSG = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
 _MSG_HEAD = 22
 
@@ -46,6 +48,10 @@ class LogError(Exception):
 
 class TruncatedLogError(LogError):
     pass
+
+
+class _Stop(Exception):
+    """Internal: the walk reached an unreadable chunk (recorded as the truncation)."""
 
 
 @dataclass(frozen=True)
@@ -201,57 +207,106 @@ class DriveLog:
     def _walk(self, want: set[int] | None, out: RawMessages | None = None) -> None:
         """Walk the file, appending the messages of channels ``want`` (None: all) to ``out``.
 
-        The first walk (from ``__init__``) also collects metadata, attachments and the truncation.
+        The first walk (from ``__init__``) also collects channels, metadata, attachments and the
+        truncation. Later walks for some channels use the message indexes that follow each chunk
+        (jump to the wanted messages, skip chunks without them) and scan chunks that have none.
         """
         first = not self._scanned
+        indexed = bool(want) and not first
         count = 0
+        pending: tuple[bytes, int] | None = None  # chunk waiting for its message indexes
+        indexes: dict[int, bytes] = {}
+
+        def run_pending(use_indexes: bool) -> None:
+            nonlocal pending, count
+            if pending is None:
+                return
+            body, at = pending
+            pending = None
+            try:
+                chunk = _parse(Chunk, body)
+                if use_indexes and indexes:
+                    self._indexed_chunk(chunk, indexes, want, out)
+                else:
+                    count += self._chunk(chunk, want, out)
+            except (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError) as exc:
+                if not first:  # the opening pass found it sound (or the summary vouched for it)
+                    raise LogError(f"{self.path}: corrupt chunk at byte {at}: {exc}") from None
+                self.truncation = Truncation(at, self.size_bytes - at, f"bad chunk: {exc}")
+                raise _Stop from None
+
         with open(self.path, "rb") as f:
             f.seek(8)
             pos = 8
-            while True:
-                hdr = f.read(9)
-                if len(hdr) < 9:
-                    if first:
-                        self.truncation = Truncation(pos, self.size_bytes - pos, "no footer")
-                    break
-                op, length = _HDR.unpack(hdr)
-                if pos + 9 + length > self.size_bytes:
-                    if first:
-                        kind = Opcode(op).name if op in _OPS else f"opcode {op}"
-                        self.truncation = Truncation(pos, self.size_bytes - pos, f"{kind} record cut short")
-                    break
-                if op in _SKIP:
-                    f.seek(length, io.SEEK_CUR)
-                    pos += 9 + length
-                    continue
-                body = f.read(length)
-                if op == Opcode.CHUNK:
-                    try:
-                        count += self._chunk(_parse(Chunk, body), want, out)
-                    except (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError) as exc:
-                        if not first:  # the opening pass found it sound (or the summary vouched for it)
-                            raise LogError(f"{self.path}: corrupt chunk at byte {pos}: {exc}") from None
-                        self.truncation = Truncation(pos, self.size_bytes - pos, f"bad chunk: {exc}")
+            try:
+                while True:
+                    hdr = f.read(9)
+                    if len(hdr) < 9:
+                        if first:
+                            self.truncation = Truncation(pos, self.size_bytes - pos, "no footer")
                         break
-                elif op == Opcode.MESSAGE:
-                    count += self._message(body, want, out)
-                elif op == Opcode.SCHEMA:
-                    self._add_schema(_parse(Schema, body))
-                elif op == Opcode.CHANNEL:
-                    self._add_channel(_parse(Channel, body))
-                elif op == Opcode.METADATA and first:
-                    m = _parse(Metadata, body)
-                    self.metadata[m.name] = dict(m.metadata)
-                elif op == Opcode.ATTACHMENT and first:
-                    self.attachments.append(_parse(Attachment, body))
-                elif op == Opcode.FOOTER:
-                    _parse(Footer, body)
-                    if f.read(8) != MAGIC and first:
-                        self.truncation = Truncation(pos, self.size_bytes - pos, "footer without magic")
-                    break
-                pos += 9 + length
+                    op, length = _HDR.unpack(hdr)
+                    if pos + 9 + length > self.size_bytes:
+                        if first:
+                            kind = Opcode(op).name if op in _OPS else f"opcode {op}"
+                            self.truncation = Truncation(pos, self.size_bytes - pos, f"{kind} record cut short")
+                        break
+                    if op == Opcode.MESSAGE_INDEX and pending is not None:
+                        body = f.read(length)
+                        indexes[_U16.unpack_from(body, 0)[0]] = body
+                        pos += 9 + length
+                        continue
+                    run_pending(use_indexes=True)  # its index group (if any) is complete
+                    if op in _SKIP:
+                        f.seek(length, io.SEEK_CUR)
+                        pos += 9 + length
+                        continue
+                    body = f.read(length)
+                    if op == Opcode.CHUNK:
+                        pending, indexes = (body, pos), {}
+                        if not indexed:
+                            run_pending(use_indexes=False)
+                    elif op == Opcode.MESSAGE:
+                        count += self._message(body, want, out)
+                    elif op == Opcode.SCHEMA:
+                        self._add_schema(_parse(Schema, body))
+                    elif op == Opcode.CHANNEL:
+                        self._add_channel(_parse(Channel, body))
+                    elif op == Opcode.METADATA and first:
+                        m = _parse(Metadata, body)
+                        self.metadata[m.name] = dict(m.metadata)
+                    elif op == Opcode.ATTACHMENT and first:
+                        self.attachments.append(_parse(Attachment, body))
+                    elif op == Opcode.FOOTER:
+                        _parse(Footer, body)
+                        if f.read(8) != MAGIC and first:
+                            self.truncation = Truncation(pos, self.size_bytes - pos, "footer without magic")
+                        break
+                    pos += 9 + length
+                run_pending(use_indexes=False)  # at a cut-off end its indexes may be incomplete
+            except _Stop:
+                pass
         if first:
             self.message_count = count
+
+    def _indexed_chunk(self, chunk: Chunk, indexes: dict[int, bytes], want: set[int],
+                       out: RawMessages | None) -> None:
+        """The wanted messages of one chunk through its message indexes (records: u64 time, u64 offset)."""
+        offsets = [np.frombuffer(indexes[c], dtype="<u8", offset=6)[1::2] for c in want if c in indexes]
+        if not offsets or out is None:
+            return  # none of the wanted channels in this chunk: not even decompressed
+        offs = np.sort(np.concatenate(offsets)) if len(offsets) > 1 else offsets[0]
+        stream, n = get_chunk_data_stream(chunk, validate_crc=self.validate_crcs)
+        data = stream.read(n)
+        unpack = _HDR_MSG.unpack_from
+        for o in offs.tolist():
+            op, length, cid, seq, lt, _ = unpack(data, o)
+            if op != Opcode.MESSAGE or o + 9 + length > n:
+                raise ValueError(f"message index points at no message (offset {o})")
+            out.channel_id.append(cid)
+            out.sequence.append(seq)
+            out.log_time_ns.append(lt)
+            out.data.append(data[o + 9 + _MSG_HEAD : o + 9 + length])
 
     def _add_schema(self, s: Schema) -> None:
         self._schemas[s.id] = s
