@@ -6,6 +6,7 @@ import argparse
 import math
 import re
 import threading
+import time
 import uuid
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -24,9 +25,13 @@ from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
 from vehicle_io.clock import ScaledClock
 from vehicle_io.localization import LocalFrame
-from vehicle_io.nmea import FixQuality, GnssAccuracy, GnssFix, GnssHeading, GnssVelocity, NmeaParser
+from vehicle_io.nmea import FixQuality, GnssFix, GnssHeading, NmeaParser
 
-RATE = 4.0
+RATE = 3.0
+TOLERANT_TIMEOUT_S = 2.0
+"""EPS/PT command timeout of the real-time rigs: the fake stack's thread can starve for a few 50 ms
+cycles on a loaded machine. The 200 ms rule itself is tested with the default timeout below, and
+exactly in the scripted (virtual-time) tests."""
 CODEC = CanCodec()
 
 
@@ -42,7 +47,6 @@ class FakeStack:
     sending: bool = False
     corrupt_next_angle: float | None = None
     """Send the next STEER_CMD with this angle and a wrong checksum (counter continues)."""
-    last_sent_s: float = math.nan
     sent: int = 0
     _stop: threading.Event = field(default_factory=threading.Event)
 
@@ -66,7 +70,6 @@ class FakeStack:
                 self.bus.send(steer)
                 self.bus.send(accel)
                 self.sent += 1
-                self.last_sent_s = self.clock.now()
             t += 0.05
             self.clock.sleep_until(t)
 
@@ -94,7 +97,8 @@ class Rig:
     """A node and a fake stack on one virtual channel and one clock."""
 
     def __init__(self, trajectory: Trajectory | None = None, rate: float = RATE, gnss: bool = False,
-                 sensors: SensorConfig | None = None, seed: int = 0) -> None:
+                 sensors: SensorConfig | None = None, seed: int = 0,
+                 command_timeout_s: float = TOLERANT_TIMEOUT_S) -> None:
         channel = f"sim-node-{uuid.uuid4().hex}"
         self.clock = ScaledClock(rate)
         self.node_bus = can.Bus(interface="virtual", channel=channel)
@@ -102,7 +106,7 @@ class Rig:
         self.pty = PtyPort() if gnss else None
         self.traj = trajectory or get_trajectory("T1")
         self.node = SimulatorNode(self.node_bus, self.traj, clock=self.clock, gnss_port=self.pty,
-                                  sensors=sensors, seed=seed)
+                                  sensors=sensors, seed=seed, command_timeout_s=command_timeout_s)
         self.store = CanStore(CODEC, node="STACK", clock=self.clock.now)
         self.recorder = Recorder(self.clock)
         self.notifier = can.Notifier(self.stack_bus, [self.store, self.recorder], timeout=0.01)
@@ -125,6 +129,19 @@ class Rig:
                 return True
             self.sleep(0.05)
         return False
+
+    def finish(self) -> None:
+        """Stop the node and wait until the stack has received all it sent."""
+        self.stop_event.set()
+        self.node.join(5.0)
+        self.settle()
+
+    def settle(self) -> None:
+        """Wait (real time) until the stack's Notifier has delivered every frame sent so far."""
+        n = -1
+        while n != len(self.recorder.frames):
+            n = len(self.recorder.frames)
+            time.sleep(0.03)
 
     def close(self) -> None:
         self.stop_event.set()
@@ -161,17 +178,174 @@ def _engage(rig: Rig, angle: float = 0.0, accel: float = 0.0) -> None:
 # --- sensor frames ----------------------------------------------------------------------------------
 
 
+class InstantClock:
+    """Virtual time: ``sleep_until`` just moves the clock, so the node runs as fast as it computes."""
+
+    rate = 1.0
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t_s: float) -> None:
+        self.t = max(self.t, t_s)
+
+
+class RecordingBus:
+    def __init__(self) -> None:
+        self.sent: list[can.Message] = []
+
+    def recv(self, timeout=None):
+        return None
+
+    def send(self, msg, timeout=None) -> None:
+        self.sent.append(msg)
+
+
+def test_the_transmit_schedule_follows_the_dbc_cycle_times():
+    bus = RecordingBus()
+    node = SimulatorNode(bus, get_trajectory("T1"), clock=InstantClock())
+    stats = node.run(max_duration_s=2.0)
+    assert stats.ticks == 200 and stats.unpublished_ticks == 0 and stats.late_ticks == 0
+    ids = [m.arbitration_id for m in bus.sent]
+    for name in ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS"):
+        spec = CODEC.spec(name)
+        assert ids.count(spec.frame_id) == round(2.0 / spec.cycle_time_s), name
+    # 20 ms messages on alternate ticks: at most 3 frames per tick, never 4.
+    per_tick = np.diff(np.flatnonzero([i == CODEC.spec("STEER_STATUS").frame_id for i in ids] + [True]))
+    assert set(per_tick) == {3}
+
+
+class Script:
+    """Stack commands at chosen node times for a ScriptedBus (counters continue across streams)."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[float, can.Message]] = []
+        self.n = 0
+
+    def stream(self, t0: float, t1: float, angle: float, enable: bool, accel: float = 0.5,
+               corrupt_at: float | None = None, corrupt_angle: float = 2.0) -> Script:
+        """Both commands every 50 ms in [t0, t1); the STEER_CMD nearest ``corrupt_at`` gets a bad checksum."""
+        for t in np.arange(t0, t1 - 1e-9, 0.05):
+            bad = corrupt_at is not None and abs(t - corrupt_at) < 0.025
+            steer = CODEC.encode("STEER_CMD", {"ANGLE_REQ_RAD": corrupt_angle if bad else angle,
+                                               "ENABLE": int(enable)}, self.n)
+            if bad:
+                steer.data[7] ^= 0x5A
+            self.frames.append((t, steer))
+            self.frames.append((t, CODEC.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": accel, "ENABLE": int(enable)},
+                                                self.n)))
+            self.n += 1
+        return self
+
+
+class ScriptedBus:
+    """Hands the node each scripted frame once its clock has reached the frame's time; records sends."""
+
+    def __init__(self, clock: InstantClock, script: Script) -> None:
+        self.clock = clock
+        self.pending = sorted(script.frames, key=lambda f: f[0])
+        self.i = 0
+        self.sent: list[tuple[float, dict]] = []
+
+    def recv(self, timeout=None):
+        if self.i < len(self.pending) and self.pending[self.i][0] <= self.clock.now() + 1e-9:
+            self.i += 1
+            return self.pending[self.i - 1][1]
+        return None
+
+    def send(self, msg, timeout=None) -> None:
+        frame = CODEC.decode(msg)
+        assert frame.valid
+        self.sent.append((self.clock.now(), frame))
+
+    def signals(self, name: str) -> tuple[np.ndarray, list[dict]]:
+        rows = [(t, f.signals) for t, f in self.sent if f.name == name]
+        return np.array([t for t, _ in rows]), [sig for _, sig in rows]
+
+
+def _expect(t: np.ndarray, table: list[tuple[float, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Expected mode at each t from (start, mode) rows, and a mask away from the boundaries (±15 ms)."""
+    starts = np.array([a for a, _ in table])
+    modes = np.array([m for _, m in table])
+    expected = modes[np.searchsorted(starts, t + 1e-9, side="right") - 1]
+    clear = np.min(np.abs(t[:, None] - starts[None, 1:]), axis=1) > 0.015
+    return expected, clear
+
+
+def test_scripted_engagement_override_fault_and_timeout_as_the_stack_sees_them():
+    # Commands 5 ms after a tick are taken at the next tick (10 ms grid): stream times + 5 ms.
+    script = (Script()
+              .stream(0.105, 0.5, 0.5, enable=False)               # ready
+              .stream(0.505, 1.0, 0.5, enable=True)                # active, wheel to 0.5
+              .stream(1.005, 2.0, -0.3, enable=True)               # override 1.0-1.5 then ready: no edge
+              .stream(2.005, 2.1, -0.3, enable=False)              # the edge ...
+              .stream(2.105, 3.0, -0.3, enable=True, corrupt_at=2.305))  # ... active; a bad frame
+    clock = InstantClock()
+    bus = ScriptedBus(clock, script)
+    node = SimulatorNode(bus, get_trajectory("T1"), clock=clock)
+    node.trigger_driver_override(1.0, 0.5)
+    node.inject_fault(2.5, 0.3)  # steering only
+    node.run(max_duration_s=3.5)
+    last_cmd = 2.96  # the last stream frame (2.955) is taken at the 2.96 tick; manual 200 ms later
+    eps_table = [(0.0, SteerMode.MANUAL), (0.11, SteerMode.READY), (0.51, SteerMode.ACTIVE),
+                 (1.0, SteerMode.DRIVER_OVERRIDE), (1.5, SteerMode.READY), (2.11, SteerMode.ACTIVE),
+                 (2.5, SteerMode.FAULT), (2.8, SteerMode.READY), (last_cmd + 0.205, SteerMode.MANUAL)]
+    pt_table = [(0.0, PowertrainMode.NOT_READY), (0.11, PowertrainMode.READY), (0.51, PowertrainMode.ACTIVE),
+                (2.01, PowertrainMode.READY), (2.11, PowertrainMode.ACTIVE), (last_cmd + 0.205,
+                                                                                PowertrainMode.NOT_READY)]
+    tr = node.truth()
+    for name, table, truth_modes in (("STEER_STATUS", eps_table, tr.steer_mode),
+                                     ("POWERTRAIN_STATUS", pt_table, tr.pt_mode)):
+        t_frames, sigs = bus.signals(name)
+        expected, clear = _expect(t_frames, table)
+        got = np.array([s["MODE"] for s in sigs])
+        assert np.array_equal(got[clear], expected[clear]), name
+        expected, clear = _expect(tr.t_s, table)
+        assert np.array_equal(truth_modes[clear], expected[clear]), name
+    # References: the request while active, a constant hold otherwise (the angle when it stopped).
+    def ref(a, b):
+        return tr.sw_ref_rad[(tr.t_s > a + 0.015) & (tr.t_s < b - 0.015)]
+
+    assert np.all(ref(0.51, 1.0) == 0.5) and np.all(ref(2.11, 2.5) == pytest.approx(-0.3))
+    for a, b in ((1.0, 2.11), (2.5, 3.5)):
+        held = ref(a, b)
+        assert np.ptp(held) == 0.0
+        assert held[0] == pytest.approx(np.interp(a, tr.t_s, tr.sw_angle_rad), abs=2e-3)
+    assert np.all(tr.sw_ref_rad < 1.0)  # the corrupted request (2.0 rad) was never used
+    assert node.store.rejected_counts() == {"STEER_CMD": {"checksum": 1, "counter_skip": 1}}
+    # Powertrain: the request while active; released (gentle braking) once its stream is gone.
+    assert np.all(tr.accel_req_mps2[(tr.t_s > 0.52) & (tr.t_s < 2.0)] == 0.5)
+    late = tr.t_s > last_cmd + 0.22
+    assert np.all(tr.accel_req_mps2[late & (tr.v_mps > 0.05)] < 0)
+
+
+def test_torque_is_the_pd_motor_torque_within_the_dbc_range():
+    clock = InstantClock()
+    bus = ScriptedBus(clock, Script().stream(0.105, 1.5, 0.5, enable=True, accel=0.0))
+    node = SimulatorNode(bus, get_trajectory("T1"), clock=clock, sensors=SensorConfig(enabled=False))
+    node.run(max_duration_s=1.5)
+    tr = node.truth()
+    t_frames, sigs = bus.signals("STEER_STATUS")
+    p = node.params
+    sw = np.interp(t_frames, tr.t_s, tr.sw_angle_rad)
+    ref = np.interp(t_frames, tr.t_s, tr.sw_ref_rad)
+    # T_c = K_llp (ref - angle) - K_lld rate, gains per rad (18 N m/deg = 1031 N m/rad), + = left.
+    model = p.pd_kp_nm_per_rad * (ref - sw) - p.pd_kd_nms_per_rad * np.array([s["RATE_RADPS"] for s in sigs])
+    torque = np.array([s["TORQUE_NM"] for s in sigs])
+    assert p.pd_kp_nm_per_rad == pytest.approx(18.0 * 180.0 / math.pi)
+    inside = np.abs(model) < 319.0
+    # DBC resolution 0.01 N m, RATE_RADPS 0.001 rad/s (x K_lld = 0.14 N m).
+    assert np.max(np.abs(torque[inside] - model[inside])) < 0.2
+    assert torque[np.argmax(t_frames >= 0.11)] == 320.0  # the 0.5 rad step: 516 N m, clipped to the range
+    assert np.all(np.abs(torque) <= 320.0) and inside.sum() > 100
+
+
 def test_every_sensor_message_at_its_cycle_time_with_valid_counters_and_checksums(rig_factory):
     rig = rig_factory().run(max_duration_s=4.0)
-    rig.node.join(10.0)
-    t0 = rig.node.truth().t_s[0]
-    window = (t0 + 0.5, t0 + 3.5)
-    for name in ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS"):
-        cycle = CODEC.spec(name).cycle_time_s
-        times = np.array([t for t, _ in rig.recorder.decoded(name)])
-        n = np.count_nonzero((times >= window[0]) & (times < window[1]))
-        expected = (window[1] - window[0]) / cycle
-        assert abs(n - expected) <= 0.1 * expected, (name, n, expected)
+    stats = rig.node.join(10.0)
     # Every frame passed the stack's receiver rules (checksum, counter sequence, ranges).
     assert rig.store.rejected_counts() == {}
     accepted = rig.store.accepted_counts()
@@ -183,26 +357,42 @@ def test_every_sensor_message_at_its_cycle_time_with_valid_counters_and_checksum
     # A car at rest: sensor values are noise around zero, no bias beyond the sensor model's.
     yaw = np.array([s["YAW_RATE_RADPS"] for _, s in rig.recorder.decoded("IMU")])
     assert np.all(np.abs(yaw) < 0.02)
+    if stats.unpublished_ticks > 0.05 * (stats.ticks + stats.unpublished_ticks):
+        pytest.skip(f"this machine could not keep the node at rate {RATE:g} ({stats.unpublished_ticks} ticks "
+                    "unpublished): frame rates on the clock not checked")
+    t0 = rig.node.truth().t_s[0]
+    window = (t0 + 0.5, t0 + 3.5)
+    for name in ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS"):
+        cycle = CODEC.spec(name).cycle_time_s
+        times = np.array([t for t, _ in rig.recorder.decoded(name)])
+        n = np.count_nonzero((times >= window[0]) & (times < window[1]))
+        expected = (window[1] - window[0]) / cycle
+        assert abs(n - expected) <= 0.1 * expected, (name, n, expected)
 
 
 def test_sensor_values_follow_the_moving_car(rig_factory):
     rig = rig_factory().run()
-    _engage(rig, angle=1.0, accel=1.5)
-    rig.sleep(3.0)
+    _engage(rig, angle=2.0, accel=1.5)
+    rig.sleep(1.5)
+    rig.stack.accel_mps2 = 0.0  # then roll on at a nearly steady state
+    rig.sleep(1.5)
+    rig.finish()
     tr = rig.node.truth()
     status = rig.recorder.decoded("STEER_STATUS")
     pt = rig.recorder.decoded("POWERTRAIN_STATUS")
     assert status[-1][1]["MODE"] == SteerMode.ACTIVE and pt[-1][1]["MODE"] == PowertrainMode.ACTIVE
     # Measured angle and speed are the truth plus the sensor noise (sigma 2 mm rad, 2 cm/s).
     assert abs(status[-1][1]["ANGLE_RAD"] - tr.sw_angle_rad[-1]) < 0.03
-    assert abs(pt[-1][1]["SPEED_MPS"] - tr.v_mps[-1]) < 0.3
-    assert tr.v_mps[-1] > 2.0
-    # Turning left at ~3 m/s: positive yaw rate r = v*tan(delta/R_S)/L about, positive lateral accel.
+    assert abs(pt[-1][1]["SPEED_MPS"] - tr.v_mps[-1]) < 0.1
+    assert tr.v_mps[-1] > 1.5
+    # Turning left slowly: yaw rate near the kinematic v*tan(delta/R_S)/L, lateral acceleration near
+    # v*r (steady cornering), both positive; IMU noise 2 mrad/s and 0.05 m/s^2.
     p = rig.node.params
     imu = rig.recorder.decoded("IMU")[-1][1]
-    r_kin = tr.v_mps[-1] * math.tan(1.0 / p.steering_ratio) / p.wheelbase_m
-    assert imu["YAW_RATE_RADPS"] == pytest.approx(r_kin, rel=0.25)
-    assert imu["ACCEL_LAT_MPS2"] > 0.2
+    r_kin = tr.v_mps[-1] * math.tan(2.0 / p.steering_ratio) / p.wheelbase_m
+    assert imu["YAW_RATE_RADPS"] == pytest.approx(r_kin, rel=0.2)
+    assert imu["ACCEL_LAT_MPS2"] == pytest.approx(tr.v_mps[-1] * r_kin, abs=0.2)
+    assert tr.v_mps[-1] * r_kin > 0.15
 
 
 # --- GNSS -------------------------------------------------------------------------------------------
@@ -228,16 +418,20 @@ def test_gnss_sentences_on_the_pty_match_the_truth_within_rtk_noise(rig_factory)
     t_start = rig.clock.now()
     rig.sleep(4.0)
     t_stop = rig.clock.now()
+    rig.stop_event.set()
+    rig.node.join(5.0)
+    rig.sleep(0.2)  # let the reader drain the last epoch
     stop.set()
     reader.join(2.0)
     parser = NmeaParser()
     records = [rec for t, data in chunks for _, rec in parser.feed(data, t) if rec is not None]
     fixes = [r for r in records if isinstance(r, GnssFix) and t_start + 0.2 <= r.rx_time_s <= t_stop - 0.2]
-    assert parser.stats.dropped == 0
-    assert abs(len(fixes) - cfg.gnss_rate_hz * (t_stop - t_start - 0.4)) <= 0.1 * cfg.gnss_rate_hz * (t_stop - t_start)
+    assert parser.stats.dropped == 0 and rig.pty.writes_dropped == 0
+    # Every epoch written arrived, each as GGA (RTK fixed), RMC, HDT, GST, at the SensorConfig's rate:
+    # measurement times 50 ms apart (gaps only where an overloaded machine left ticks unpublished).
+    assert parser.stats.parsed["GGA"] == rig.node.gnss_epochs
+    assert all(parser.stats.parsed[k] == rig.node.gnss_epochs for k in ("RMC", "HDT", "GST"))
     assert {f.quality for f in fixes} == {FixQuality.RTK_FIXED}
-    for kind in (GnssVelocity, GnssHeading, GnssAccuracy):
-        assert sum(isinstance(r, kind) for r in records) >= len(fixes)
     tr = rig.node.truth()
     assert tr.v_mps[-1] > 2.0  # the latency matters: 50 ms is > 10 cm at this speed
     frame = LocalFrame(rig.traj.origin_lat_deg, rig.traj.origin_lon_deg)
@@ -253,17 +447,29 @@ def test_gnss_sentences_on_the_pty_match_the_truth_within_rtk_noise(rig_factory)
     assert np.max(np.abs(dx)) < 4.5 * sigma and np.max(np.abs(dy)) < 4.5 * sigma
     assert np.std(dx) > 0.1 * cfg.gnss_position_jitter_m  # noisy, not the truth itself
     # The solution arrives one latency after its measurement time (reader scheduling adds a little).
+    steps = np.round(np.diff(t_meas) * cfg.gnss_rate_hz, 6)
+    assert np.all(steps == np.round(steps)) and np.median(steps) == 1.0
+    st = rig.node.stats()
+    if st.unpublished_ticks <= 0.05 * (st.ticks + st.unpublished_ticks):  # else the machine was overloaded
+        span = t_stop - t_start - 0.4
+        assert abs(len(fixes) - cfg.gnss_rate_hz * span) <= 0.1 * cfg.gnss_rate_hz * span
     delay = np.array([f.rx_time_s for f in fixes]) - t_meas
     assert cfg.gnss_latency_s - 0.011 <= np.median(delay) <= cfg.gnss_latency_s + 0.05
     # Against the truth at reception the error is the distance driven during the latency: larger.
     dx_rx = e - np.interp([f.rx_time_s for f in fixes], tr.t_s, tr.x_m)
     dy_rx = n - np.interp([f.rx_time_s for f in fixes], tr.t_s, tr.y_m)
     assert np.median(np.hypot(dx_rx, dy_rx)) > 2.0 * np.median(np.hypot(dx, dy))
-    # Heading (HDT) against the truth yaw.
-    hdg = [r for r in records if isinstance(r, GnssHeading)]
-    psi_err = [math.remainder(h.psi_rad - np.interp(h.rx_time_s - cfg.gnss_latency_s, tr.t_s, tr.psi_rad),
-                              2 * math.pi) for h in hdg if t_start + 0.2 <= h.rx_time_s <= t_stop - 0.2]
-    assert np.max(np.abs(psi_err)) < 5.0 * cfg.gnss_heading_sigma_rad + 0.05 * 0.3  # + yaw over rx jitter
+    # Heading (HDT, after its epoch's GGA) against the truth yaw at the epoch's measurement time.
+    psi_err, last_fix = [], None
+    for r in records:
+        if isinstance(r, GnssFix):
+            last_fix = r
+        elif isinstance(r, GnssHeading) and last_fix is not None and last_fix in fixes:
+            t_fix = (datetime.combine(day, last_fix.utc_time, DEFAULT_UTC_START.tzinfo)
+                     - DEFAULT_UTC_START).total_seconds()
+            psi_err.append(math.remainder(r.psi_rad - np.interp(t_fix, tr.t_s, tr.psi_rad), 2 * math.pi))
+    assert len(psi_err) == len(fixes)
+    assert np.max(np.abs(psi_err)) < 5.0 * math.hypot(cfg.gnss_heading_sigma_rad, cfg.gnss_heading_jitter_rad)
 
 
 def test_gnss_without_noise_is_the_truth_at_its_utc_time(rig_factory):
@@ -303,17 +509,13 @@ def test_stack_commands_engage_the_eps_and_the_wheel_follows(rig_factory):
     assert rig.wait_until(lambda: rig.node.eps.mode == SteerMode.ACTIVE, 0.5)
     t_on = rig.clock.now()
     rig.sleep(1.5)
+    rig.finish()
     tr = rig.node.truth()
     # The PD of §5.1.1 brings the wheel to the request (dominant lag K_lld/K_llp = 0.28 s).
     assert tr.sw_angle_rad[-1] == pytest.approx(0.5, abs=0.01)
     assert np.all(tr.sw_ref_rad[tr.t_s > t_on + 0.1] == pytest.approx(0.5, abs=1e-3))
     modes = [s["MODE"] for _, s in rig.recorder.decoded("STEER_STATUS")]
     assert SteerMode.READY in modes and modes[-1] == SteerMode.ACTIVE
-    # The first active frame reports the PD's torque for a 0.5 rad step: K_llp*0.5 = 516 N m, beyond
-    # the DBC range, so the frame carries the range limit (+320 N m, turning left).
-    first_active = next(s for _, s in rig.recorder.decoded("STEER_STATUS") if s["MODE"] == SteerMode.ACTIVE)
-    assert rig.node.params.pd_kp_nm_per_rad * 0.5 > 320.0
-    assert first_active["TORQUE_NM"] == pytest.approx(320.0)
 
 
 def test_a_command_with_a_bad_checksum_is_not_used(rig_factory):
@@ -332,14 +534,15 @@ def test_a_command_with_a_bad_checksum_is_not_used(rig_factory):
 
 
 def test_without_commands_the_eps_returns_to_manual_after_200ms(rig_factory):
-    rig = rig_factory().run()
+    rig = rig_factory(command_timeout_s=0.2).run()
     _engage(rig, angle=0.3, accel=1.0)
     rig.sleep(1.0)
     rig.stack.sending = False
     rig.sleep(0.6)
     tr = rig.node.truth()
-    last_rx = rig.node.store.get("STEER_CMD").rx_time_s
-    assert abs(last_rx - rig.stack.last_sent_s) < 0.1
+    last = rig.node.store.get("STEER_CMD")
+    assert last.counter == (rig.stack.sent - 1) % 16  # the stack's last frame was the last one accepted
+    last_rx = last.rx_time_s
     manual = tr.t_s[(tr.t_s > last_rx) & (tr.steer_mode == SteerMode.MANUAL)]
     active = tr.t_s[(tr.t_s > last_rx) & (tr.steer_mode == SteerMode.ACTIVE)]
     assert 0.2 < manual[0] - last_rx <= 0.2 + 0.011  # the first 10 ms tick past the 200 ms timeout
@@ -350,55 +553,6 @@ def test_without_commands_the_eps_returns_to_manual_after_200ms(rig_factory):
     pt_lost = tr.t_s >= manual[0] + 0.05
     assert np.all(tr.pt_mode[pt_lost] == PowertrainMode.NOT_READY)
     assert np.all(tr.accel_req_mps2[pt_lost] < 0)
-
-
-def test_driver_override_then_reengagement_needs_an_enable_edge(rig_factory):
-    rig = rig_factory().run()
-    _engage(rig, angle=0.4)
-    rig.sleep(1.0)
-    t_ovr = rig.clock.now() + 0.2
-    rig.node.trigger_driver_override(t_ovr, 0.6)
-    rig.clock.sleep_until(t_ovr + 0.05)
-    rig.stack.angle_rad = -0.5  # ignored during the override and after it until re-armed
-    rig.clock.sleep_until(t_ovr + 1.2)
-    assert rig.node.eps.mode == SteerMode.READY
-    rig.stack.enable = False
-    rig.sleep(0.2)
-    rig.stack.enable = True
-    rig.sleep(1.5)
-    tr = rig.node.truth()
-    during = (tr.t_s >= t_ovr + 0.02) & (tr.t_s < t_ovr + 0.58)
-    assert np.all(tr.steer_mode[during] == SteerMode.DRIVER_OVERRIDE)
-    held = tr.sw_ref_rad[during]
-    assert np.all(held == held[0]) and held[0] == pytest.approx(0.4, abs=0.01)
-    assert np.ptp(tr.sw_angle_rad[during]) < 0.01  # the driver holds the wheel where it is
-    between = (tr.t_s >= t_ovr + 0.62) & (tr.t_s < t_ovr + 1.2)
-    assert np.all(tr.steer_mode[between] == SteerMode.READY)
-    assert np.all(tr.sw_ref_rad[between] == held[0])
-    assert tr.steer_mode[-1] == SteerMode.ACTIVE and tr.sw_angle_rad[-1] == pytest.approx(-0.5, abs=0.02)
-    assert SteerMode.DRIVER_OVERRIDE in {s["MODE"] for _, s in rig.recorder.decoded("STEER_STATUS")}
-
-
-def test_injected_fault_is_reported_and_blocks_commands(rig_factory):
-    rig = rig_factory().run()
-    _engage(rig, angle=0.2)
-    rig.sleep(1.0)
-    t_f = rig.clock.now() + 0.1
-    rig.node.inject_fault(t_f, 0.5)
-    rig.clock.sleep_until(t_f + 0.1)
-    rig.stack.angle_rad = 0.6
-    rig.clock.sleep_until(t_f + 0.8)
-    tr = rig.node.truth()
-    fault = (tr.t_s >= t_f + 0.01) & (tr.t_s < t_f + 0.49)
-    assert np.all(tr.steer_mode[fault] == SteerMode.FAULT)
-    assert np.all(tr.steer_mode[tr.t_s >= t_f + 0.52] == SteerMode.READY)  # no re-engagement on its own
-    assert np.all(np.abs(tr.sw_ref_rad[tr.t_s >= t_f] - 0.2) < 0.02)
-    assert SteerMode.FAULT in {s["MODE"] for _, s in rig.recorder.decoded("STEER_STATUS")}
-    with pytest.raises(ValueError):
-        rig.node.inject_fault(t_f, 1.0, ecu="brakes")
-
-
-# --- run control ------------------------------------------------------------------------------------
 
 
 def test_run_ends_after_the_car_stopped_at_the_end(rig_factory):

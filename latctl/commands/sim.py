@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.metrics import iae_m, mle_m
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig
 from sim.sim_node import SimulatorNode, TickStats, TruthSeries
@@ -59,6 +58,8 @@ def _remove_link(link: Path, target: str) -> None:
 
 def summary(traj_name: str, length_m: float, truth: TruthSeries, stats: TickStats, end_t: float | None) -> str:
     """Text summary: truth IAE/MLE while engaged (first ACTIVE sample to the end), timing, I/O."""
+    from sim.metrics import iae_m, mle_m  # scipy.signal: seconds to import, not before the pty line
+
     lines = []
     if len(truth) == 0:
         return f"{traj_name}: no tick ran"
