@@ -17,7 +17,8 @@ Decision variable (condensing): the h_c moves z = u_fb[0..h_c-1] (normalized), h
 h_c (Eq. 20 with the usual control-horizon blocking). Cost (Eqs. 21-23), y_r = 0:
     J = sum_{i=1}^{h_p} y[i]^2 + w_du sum_{i=0}^{h_c-1} (u_fb[i] - u_fb[i-1])^2,
 u_fb[-1] being the previous step's u_fb (Eq. 23's i = h_c term is zero by the blocking). Table 3's
-weight labelled w_u-double-dot is this rate weight w_du.
+weight labelled w_u-double-dot is this rate weight, as a MATLAB nlmpc weight: MATLAB's cost is
+sum (w du)^2, so the presets hold w_du = w^2 (controllers/data/presets.toml).
 Constraints on the h_c moves (i = 0..h_c-1):
     angle: |u_ff[i] + u_fb[i]| <= 1 and |u_fb[i]| <= 1;
     rate:  |(u_ff[i] + u_fb[i]) - (u_ff[i-1] + u_fb[i-1])| <= r(v_x) T_s / delta_max,

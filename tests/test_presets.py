@@ -23,9 +23,10 @@ TABLE3 = {
     "pid-1": ({"kp": 0.160, "kd": 0.030, "ki": 0.0, "n_pid": 8.0}, 1.763),
     "pid-2": ({"kp": 0.153, "kd": 0.065, "ki": 0.0, "n_pid": 20.0}, 0.059),
     "pid-3": ({"kp": 0.071, "kd": 0.027, "ki": 0.0, "n_pid": 3.0}, 2.346),
-    "nlmpc-1": ({"hp": 11, "hc": 3, "w_du": 15.00}, 0.0),
-    "nlmpc-2": ({"hp": 13, "hc": 4, "w_du": 26.08}, 0.234),
-    "nlmpc-3": ({"hp": 21, "hc": 3, "w_du": 43.11}, 0.078),
+    # Table 3's w is MATLAB's weight, squared in MATLAB's cost: Eq. 23's weight is w^2
+    "nlmpc-1": ({"hp": 11, "hc": 3, "w_du": 15.00**2}, 0.0),
+    "nlmpc-2": ({"hp": 13, "hc": 4, "w_du": 26.08**2}, 0.234),
+    "nlmpc-3": ({"hp": 21, "hc": 3, "w_du": 43.11**2}, 0.078),
 }
 VEH = default_vehicle()
 
