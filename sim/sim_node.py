@@ -347,6 +347,7 @@ class SimulatorNode:
             raise RuntimeError("SimulatorNode.run: a node runs once (make a new one)")
         self._ran = True
         stop = stop_event or threading.Event()
+        self._warm_up()
         k = math.ceil(self.clock.now() / TICK_S - _SCHEDULE_TOL)
         k_last = None if max_duration_s is None else k + round(max_duration_s / TICK_S)
         try:
@@ -373,6 +374,17 @@ class SimulatorNode:
             self.error = exc
             raise
         return self.stats()
+
+    def _warm_up(self) -> None:
+        """Run the costly first calls (cantools, pymap3d, pynmeagps, numpy paths) once before the
+        schedule starts: cold, the first tick takes ~10 ms and puts a fast clock behind at once."""
+        for name in SENSOR_MESSAGES:
+            self.codec.encode(name, dict.fromkeys(self.codec.signal_names(name), 0), 0)
+        sentences(epoch_from_enu(self.frame, 0.0, 0.0, 0.0, 0.0, 0.0, self.utc_start))
+        self.trajectory.path.project(self.car.state.x_m, self.car.state.y_m, None)
+        shadow = BatchVehicle(self.params, 1, TICK_S)
+        shadow.reset(self.car.state)
+        shadow.step(0.0, 0.0, TICK_S)
 
     def start(self, stop_event: threading.Event, max_duration_s: float | None = None) -> threading.Thread:
         """``run`` in a daemon thread; ``join`` waits for it and re-raises a tick's error."""
