@@ -12,7 +12,7 @@ All arrays are batched: shape (N,) for N vehicles (N = 1 in the car), (N, K) for
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -52,6 +52,11 @@ class Observation:
     @property
     def n(self) -> int:
         return int(np.shape(self.e_y_cog_m)[0])
+
+    def take(self, rows: slice) -> Observation:
+        """The observation of a slice of the batch (views, no copies)."""
+        return Observation(**{f.name: getattr(self, f.name) if f.name == "dt_s" else getattr(self, f.name)[rows]
+                              for f in fields(self)})
 
 
 @runtime_checkable

@@ -22,11 +22,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers.command_limits import limit_command
-from controllers.geometry import feedforward, tracking_errors, wrap_angle
-from controllers.interface import Controller, Observation, Setup
+from controllers.geometry import wrap_angle
+from controllers.interface import Controller, Setup
+from controllers.observe import observe
 from controllers.registry import make_controller
 from controllers.speed_control import SpeedController, SpeedPlan
-from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from sim.pose_filter import BatchPoseFilter
 from sim.sensors import SensorConfig, SensorModel
@@ -37,7 +37,6 @@ CONTROL_PERIOD_S = 0.05  # 20 Hz, §5.1.3 / §6.1
 FAIL_LATERAL_ERROR_M = 3.0  # §5.3
 END_TOLERANCE_M = 1.0
 """The car stops at the path's end: reaching within 1 m of it counts as the end reached."""
-AHEAD_SAMPLES = 32  # curvature samples ahead in the Observation (>= the longest MPC horizon, 21)
 
 
 @dataclass
@@ -191,7 +190,6 @@ def simulate_groups(
     duration = np.full(n, np.nan)
     s_est = np.zeros(n)
     sw_cmd_prev = np.zeros(n)
-    k_ahead = np.arange(AHEAD_SAMPLES)
     k = 0
     for k in range(n_steps):
         t = k * dt
@@ -207,26 +205,15 @@ def simulate_groups(
         if meas.gnss_new or not pose.initialised:
             pose.correct(meas.gnss_x_m, meas.gnss_y_m, meas.gnss_psi_rad, meas.gnss_age_s, v_hat, r_hat)
         x_hat, y_hat, psi_hat = pose.x, pose.y, pose.psi
-        preview = d_p0 + v_hat * t_p
-        err = tracking_errors(path, x_hat, y_hat, psi_hat, preview, s_guess=s_est)
+        obs_all, err = observe(path, p, x_hat, y_hat, psi_hat, v_hat, r_hat, d_p0 + v_hat * t_p, s_est, dt)
         s_est = err.s_m
+        u_ff = obs_all.u_ff
         # Truth for the success criterion and the recorded e_y (the evaluation uses the real error).
         true_err = path.project(st.x_m, st.y_m, s_est)
         e_true = true_err.e_y_m
-        u_ff = feedforward(err.kappa_preview_1pm, p.wheelbase_m, p.steering_ratio, p.max_steering_wheel_angle_rad)
-        vy_hat = lateral_speed_estimate(p, v_hat, r_hat)
-        c, s = np.cos(err.e_psi_rad), np.sin(err.e_psi_rad)
-        s_dot = (v_hat * c - vy_hat * s) / np.maximum(1.0 - err.kappa_1pm * err.e_y_cog_m, 0.1)
-        kappa_ahead = path.curvature_at(err.s_m[:, None] + (v_hat * dt)[:, None] * k_ahead[None, :])
         u_fb = np.zeros(n)
         for g, sl in zip(groups, slices, strict=True):
-            obs = Observation(
-                e_y_cog_m=err.e_y_cog_m[sl], e_y_preview_m=err.e_y_preview_m[sl], e_psi_rad=err.e_psi_rad[sl],
-                e_y_rate_mps=(vy_hat * c + v_hat * s)[sl], e_psi_rate_radps=(r_hat - err.kappa_1pm * s_dot)[sl],
-                v_x_mps=v_hat[sl], v_y_mps=vy_hat[sl], yaw_rate_radps=r_hat[sl], kappa_1pm=err.kappa_1pm[sl],
-                kappa_preview_1pm=err.kappa_preview_1pm[sl], kappa_ahead_1pm=kappa_ahead[sl], u_ff=u_ff[sl],
-                dt_s=dt,
-            )
+            obs = obs_all.take(sl)
             t0 = time.perf_counter_ns()
             u_fb[sl] = g.controller.step(obs)
             step_time[g.setup.name][k] = (time.perf_counter_ns() - t0) * 1e-9

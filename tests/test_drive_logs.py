@@ -38,7 +38,7 @@ def test_lockstep_log_metrics_equal_the_run(tmp_path):
 
 def test_realtime_log_metrics_equal_the_loop(tmp_path):
     traj, setup = get_trajectory("T3"), get_setup("pid-1")
-    demo = run_virtual_demo(traj, setup, default_vehicle(), speedup=2.0, seed=3, log_path=tmp_path / "d.mcap")
+    demo = run_virtual_demo(traj, setup, default_vehicle(), speedup=1.0, seed=3, log_path=tmp_path / "d.mcap")
     own = drive_summary(demo.result, traj, setup)
     got = _log_metrics(tmp_path / "d.mcap")
     for k in KEYS:

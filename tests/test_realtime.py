@@ -16,8 +16,8 @@ from sim.trajectories import get_trajectory
 from vehicle_io.can_codec import CanCodec
 
 P = default_vehicle()
-SPEEDUP = 2.0  # sim-time CAN timeouts (100 ms) shrink with the speedup: keep headroom on a loaded machine
-FAULT_AT_S = 6.0
+SPEEDUP = 1.0  # real time: a faster clock shrinks the 100 ms CAN timeouts below what a loaded machine keeps
+FAULT_AT_S = 4.0
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +66,7 @@ def test_command_never_exceeds_angle_and_rate_limits(full_drive):
     assert np.all(rate[both] <= max_rate_radps(P, v[both]) + 1e-6)
 
 
-def _short_drive(t3, prepare, t_max=11.0):
+def _short_drive(t3, prepare, t_max=8.0):
     return run_virtual_demo(t3, get_setup("pid-1"), P, speedup=SPEEDUP, seed=2, t_max_s=t_max, prepare=prepare).result
 
 
@@ -104,7 +104,7 @@ def test_stale_imu_disengages(t3):
 
         bus.send = dropping
 
-    res = _short_drive(t3, prepare, t_max=8.0)
+    res = _short_drive(t3, prepare, t_max=6.0)
     d = _first_disengagement(res)
     assert "IMU" in d["reason"]
     # Timeout after 10 IMU cycles (100 ms), seen by the next loop cycle.
@@ -127,7 +127,7 @@ def _gnss_outage(duration_s):
 
 
 def test_gnss_outage_over_one_second_disengages(t3):
-    res = _short_drive(t3, _gnss_outage(3.0), t_max=10.0)
+    res = _short_drive(t3, _gnss_outage(3.0), t_max=7.0)
     d = _first_disengagement(res)
     assert "gnss_timeout" in d["reason"]
     # The last fix was measured one latency before the outage; dead reckoning covers 1 s.
@@ -135,5 +135,5 @@ def test_gnss_outage_over_one_second_disengages(t3):
 
 
 def test_short_gnss_outage_is_bridged(t3):
-    res = _short_drive(t3, _gnss_outage(0.7), t_max=10.0)
+    res = _short_drive(t3, _gnss_outage(0.7), t_max=7.0)
     assert _disengagements_after(res, FAULT_AT_S - 0.5) == []

@@ -29,10 +29,10 @@ import can
 import numpy as np
 
 from controllers.command_limits import limit_command
-from controllers.geometry import Path, feedforward, tracking_errors
-from controllers.interface import Controller, Observation, Setup
+from controllers.geometry import Path
+from controllers.interface import Controller, Setup
+from controllers.observe import observe
 from controllers.speed_control import SpeedController, SpeedPlan
-from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import VehicleParams
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
@@ -43,7 +43,6 @@ from vehicle_io.localization import Localization
 STEER_READY_MODES = (1, 2)  # STEER_STATUS.MODE ready, active (DBC VAL_ table)
 STEER_MODE_NAMES = {0: "manual", 1: "ready", 2: "active", 3: "driver_override", 4: "fault"}
 REQUIRED_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS")
-AHEAD_SAMPLES = 32
 
 
 class GnssSource(Protocol):
@@ -217,20 +216,10 @@ class ControlLoop:
             p = self.p
             v = np.array([max(pose.v_mps, 0.0)])
             r = np.array([pose.yaw_rate_radps])
-            preview = self.setup.preview_m(v)
-            err = tracking_errors(self.path, pose.x_m, pose.y_m, pose.psi_rad, preview, s_guess=self._s_est)
+            obs, err = observe(self.path, p, pose.x_m, pose.y_m, pose.psi_rad, v, r, self.setup.preview_m(v),
+                               self._s_est, self.cfg.period_s)
             self._s_est = err.s_m
-            uff = feedforward(err.kappa_preview_1pm, p.wheelbase_m, p.steering_ratio, p.max_steering_wheel_angle_rad)
-            vy = lateral_speed_estimate(p, v, r)
-            c, s = np.cos(err.e_psi_rad), np.sin(err.e_psi_rad)
-            s_dot = (v * c - vy * s) / np.maximum(1.0 - err.kappa_1pm * err.e_y_cog_m, 0.1)
-            ahead = self.path.curvature_at(err.s_m[:, None] + (v * self.cfg.period_s)[:, None]
-                                           * np.arange(AHEAD_SAMPLES)[None, :])
-            obs = Observation(
-                e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
-                e_y_rate_mps=vy * c + v * s, e_psi_rate_radps=r - err.kappa_1pm * s_dot, v_x_mps=v, v_y_mps=vy,
-                yaw_rate_radps=r, kappa_1pm=err.kappa_1pm, kappa_preview_1pm=err.kappa_preview_1pm,
-                kappa_ahead_1pm=ahead, u_ff=uff, dt_s=self.cfg.period_s)
+            uff = obs.u_ff
             u_ff = float(uff[0])
             v_ref, a_ff = self.plan.reference(err.s_m, v)
             a_req = float(self.speed.step(v_ref, a_ff, v, self.cfg.period_s)[0])
