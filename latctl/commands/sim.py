@@ -2,7 +2,8 @@
 
 The first line on stdout is ``GNSS pty: /dev/pts/N`` (flushed at once) so a script can hand the
 port to the stack. Runs until the car has stopped at the trajectory's end (plus 1 s), ``--max-time``,
-SIGINT (exit 130) or SIGTERM (a supervisor's normal stop: exit 0), then prints a summary.
+SIGINT (exit 130) or SIGTERM (a supervisor's normal stop: exit 0), then prints a summary. A failed
+tick ends the command with one line on stderr and exit 1 (the node logs the traceback).
 """
 
 from __future__ import annotations
@@ -108,7 +109,11 @@ def run(args) -> int:
                 print(f"GNSS pty: {pty.slave_path}", flush=True)
                 node = SimulatorNode(bus, traj, sensors=SensorConfig(enabled=not args.no_noise), seed=args.seed,
                                      clock=ScaledClock(args.rate), gnss_port=pty)
-                stats = node.run(stop, args.max_time)
+                try:
+                    stats = node.run(stop, args.max_time)
+                except Exception as exc:  # noqa: BLE001 - logged with its traceback by the node
+                    print(f"latctl sim: error: the simulation failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+                    return 1
                 print(summary(traj.name, traj.length_m, node.truth(), stats, node.end_time_s), flush=True)
             finally:
                 if args.gnss_link is not None:
