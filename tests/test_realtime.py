@@ -137,3 +137,18 @@ def test_gnss_outage_over_one_second_disengages(t3):
 def test_short_gnss_outage_is_bridged(t3):
     res = _short_drive(t3, _gnss_outage(0.7), t_max=7.0)
     assert _disengagements_after(res, FAULT_AT_S - 0.5) == []
+
+
+def test_safety_gate_blocks_a_broken_limiter_and_disengages(t3, monkeypatch):
+    """A bug in the loop's own limiting (here: a 1 rad step on every command) never reaches the car."""
+    import vehicle_io.loop as loop_mod
+
+    real = loop_mod.limit_command
+    monkeypatch.setattr(loop_mod, "limit_command", lambda p, cmd, prev, v, dt: real(p, cmd, prev, v, dt) + 1.0)
+    demo = run_virtual_demo(t3, get_setup("pid-1"), P, speedup=SPEEDUP, seed=2, t_max_s=4.0)
+    res = demo.result
+    dis = res.disengagements
+    assert dis and all("safety_gate" in d["reason"] for d in dis), dis
+    truth = demo.node.truth()
+    ref_rate = np.abs(np.diff(truth.sw_ref_rad)) / np.diff(truth.t_s)
+    assert ref_rate.max() < P.max_steering_wheel_rate_radps * 1.05

@@ -30,7 +30,7 @@ def test_two_process_t1_drive_on_vcan0(vcan0, tmp_path):
             capture_output=True, text=True, timeout=1500)
         assert drive.returncode == 0, drive.stderr[-2000:]
         row = json.loads(drive.stdout.strip().splitlines()[-1])
-        assert row["success"], row
+        assert row["success"], json.dumps(row)[:3000] + "\n" + drive.stderr[-2000:]
         assert row["disengagements"] == [], row
         assert row["engaged_fraction"] > 0.9
         assert row["iae_m"] < 0.35  # the paper's work zone on IAE

@@ -39,6 +39,7 @@ from vehicle_io.can_store import CanStore
 from vehicle_io.clock import RateKeeper, ScaledClock
 from vehicle_io.engage import EngageMachine, Transition
 from vehicle_io.localization import Localization
+from vehicle_io.safety_gate import GateContext, GateLimits, SafetyGate
 
 STEER_READY_MODES = (1, 2)  # STEER_STATUS.MODE ready, active (DBC VAL_ table)
 STEER_MODE_NAMES = {0: "manual", 1: "ready", 2: "active", 3: "driver_override", 4: "fault"}
@@ -57,6 +58,8 @@ class DriveLogger(Protocol):
     def log_engage(self, from_state: str, to_state: str, reason: str, t_s: float) -> None: ...
 
     def log_can_tx(self, msg: can.Message) -> None: ...
+
+    def log_event(self, kind: str, message: str, severity: str = "info", t_s: float | None = None) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,7 @@ class ControlLoop:
         engage: EngageMachine | None = None,
         logger: DriveLogger | None = None,
         straight_sections: list[tuple[float, float]] = (),
+        gate: SafetyGate | None = None,
     ) -> None:
         self.bus, self.codec, self.store, self.gnss, self.loc = bus, codec, store, gnss, localization
         self.path, self.plan, self.p, self.setup, self.ctrl = path, plan, vehicle, setup, controller
@@ -158,6 +162,7 @@ class ControlLoop:
         self.engage = engage or EngageMachine()
         self.logger = logger
         self.straight_sections = list(straight_sections)
+        self.gate = gate or SafetyGate(codec, GateLimits.for_vehicle(vehicle))
         self.speed = SpeedController(1)
         self._s_est: np.ndarray | None = None
         self._cmd_prev = 0.0
@@ -171,6 +176,8 @@ class ControlLoop:
     def _inputs(self, t: float) -> tuple[dict, dict[str, str]]:
         """Latest CAN inputs and the checks that fail."""
         failures: dict[str, str] = {}
+        if self.gate.fault_active(t):
+            failures["safety_gate"] = self.gate.last_violation or "latched"
         st = self.store
         if not st.can_valid(t):
             bad = st.invalid_messages(t)
@@ -243,10 +250,31 @@ class ControlLoop:
         else:
             cmd = sw_meas  # follow the wheel: engaging causes no step
             a_req = 0.0
+        ctx = GateContext(t, engaged, sw_meas, rec.get("v_mps", 0.0))
+        steer = self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": int(engaged)}, self._tx_count,
+                                  clip=True)
+        accel = self.codec.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": a_req, "ENABLE": int(engaged)}, self._tx_count,
+                                  clip=True)
+        violation = self.gate.check(steer, ctx) or self.gate.check(accel, ctx)
+        if violation is not None:
+            # Blocked: disengage now and send the disengaged commands instead (they pass the gate).
+            rec["gate_violation"] = violation
+            tr = self.engage.update(t, {**failures, "safety_gate": violation})
+            if tr is not None and self.logger is not None:
+                self.logger.log_engage(tr.from_state, tr.to_state, tr.reason, t_s=tr.t_s)
+            if self.logger is not None:
+                self.logger.log_event("safety_gate", violation, "fault", t_s=t)
+            engaged, cmd, a_req = False, sw_meas, 0.0
+            ctx = GateContext(t, False, sw_meas, rec.get("v_mps", 0.0))
+            steer = self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": 0}, self._tx_count, clip=True)
+            accel = self.codec.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": 0.0, "ENABLE": 0}, self._tx_count, clip=True)
+            if self.gate.check(steer, ctx) is not None or self.gate.check(accel, ctx) is not None:
+                steer = accel = None  # nothing that passes: the ECUs time out to manual
         rec["cmd_rate_radps"] = (cmd - self._cmd_prev) / self.cfg.period_s
         self._cmd_prev = cmd
-        self._send("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": int(engaged)})
-        self._send("ACCEL_CMD", {"ACCEL_REQ_MPS2": a_req, "ENABLE": int(engaged)})
+        for msg in (steer, accel):
+            if msg is not None:
+                self._send(msg)
         self._tx_count += 1
         rec.update(engaged=engaged, u_ff=u_ff, u_fb=u_fb, sw_angle_cmd_rad=cmd, accel_req_mps2=a_req,
                    compute_ms=(time.perf_counter() - t_start) * 1e3, jitter_ms=jitter_s * 1e3,
@@ -259,8 +287,7 @@ class ControlLoop:
     def _straight(self, s: float) -> bool:
         return any(a <= s <= b for a, b in self.straight_sections)
 
-    def _send(self, name: str, signals: dict) -> None:
-        msg = self.codec.encode(name, signals, self._tx_count, clip=True)
+    def _send(self, msg: can.Message) -> None:
         try:
             self.bus.send(msg, timeout=0.005)
         except can.CanError:
