@@ -81,7 +81,7 @@ class LQRController:
 
     def gains(self, v_x_mps: np.ndarray) -> np.ndarray:
         """K(v_x) interpolated from the table: shape (N, 4)."""
-        s = np.clip((np.asarray(v_x_mps, dtype=float) - self._v0) * self._inv_dv, 0.0, self._imax)
+        s = np.minimum(np.maximum((np.asarray(v_x_mps, dtype=float) - self._v0) * self._inv_dv, 0.0), self._imax)
         i = s.astype(np.intp)
         return self.table[i] + (s - i)[:, None] * self._dtable[i]
 
@@ -96,4 +96,4 @@ class LQRController:
         u = np.einsum("ni,in->n", k, x)
         u *= self._out_scale
         self.diagnostics = {"e_y_rate_est_mps": x[1].copy(), "e_psi_rate_est_radps": x[3].copy()}
-        return np.clip(u, -1.0, 1.0, out=u)
+        return np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u)

@@ -45,6 +45,7 @@ class MFCController:
         self._deriv = RepeatedDerivative(2, float(p.get("c", MFC_FILTER_C)), dt_s, shape=n)
         self._applied = AppliedCommand(vehicle, dt_s, shape=n)
         self._u_prev = np.zeros(n)
+        self._alpha_arr = np.full(n, getattr(self, "alpha", np.nan))
         self.diagnostics: dict[str, np.ndarray] = {}
 
     def _init_alpha(self, setup: Setup) -> None:
@@ -68,10 +69,10 @@ class MFCController:
         f_hat = d2 - alpha * self._u_prev  # Eq. 14
         # Eq. 16 / 18 with y1r = 0: e = -y1, e' = -y1'
         u = (-f_hat - self.kp * y1 - self.kd * d1) / alpha
-        np.clip(u, -1.0, 1.0, out=u)
+        np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u)  # (np.clip is several times slower)
         u_ff = obs.u_ff
         np.subtract(self._applied.apply(u_ff, u, obs.v_x_mps), u_ff, out=self._u_prev)
-        self.diagnostics = {"mfc_f_hat": f_hat, "mfc_alpha": np.broadcast_to(alpha, u.shape)}
+        self.diagnostics = {"mfc_f_hat": f_hat, "mfc_alpha": alpha if np.ndim(alpha) else self._alpha_arr}
         return u
 
 

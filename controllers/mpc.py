@@ -207,11 +207,15 @@ class MPCController:
 
     def _ahead(self, ka: np.ndarray, shift: np.ndarray, count: int) -> np.ndarray:
         """kappa at fractional sample indices shift + (0..count-1), clamped to the samples given."""
-        last = ka.shape[1] - 1
-        pos = np.clip(shift[:, None] + self._steps[None, :count], 0.0, last)
-        i0 = np.minimum(pos.astype(np.intp), last - 1)
-        lo = ka[self._rows, i0]
-        return lo + (pos - i0) * (ka[self._rows, i0 + 1] - lo)
+        k = ka.shape[1]
+        pos = shift[:, None] + self._steps[None, :count]
+        np.minimum(np.maximum(pos, 0.0, out=pos), k - 1, out=pos)
+        i0 = np.minimum(pos.astype(np.intp), k - 2)
+        pos -= i0  # weight of the upper neighbour (1 at the clamped end)
+        i0 += self._rows * k  # flat indices into the (n, k) profile
+        flat = ka.reshape(-1)
+        lo = flat[i0]
+        return lo + pos * (flat[i0 + 1] - lo)
 
     def step(self, obs: Observation) -> np.ndarray:
         qp = self.build_qp(obs)

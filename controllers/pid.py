@@ -36,4 +36,4 @@ class PIDController:
     def step(self, obs: Observation) -> np.ndarray:
         e = np.negative(obs.e_y_preview_m, out=self._e)
         u = self._pid.step(e, u_offset=obs.u_ff)
-        return np.clip(u, -1.0, 1.0)
+        return np.minimum(np.maximum(u, -1.0), 1.0)

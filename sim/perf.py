@@ -37,6 +37,7 @@ class TimedController:
         self.inner = inner
         self.name = inner.name
         self.times_ns: list[int] = []
+        self.cpu_ns: list[int] = []
         self.diag_log: dict[str, list[np.ndarray]] = {}
 
     @property
@@ -47,9 +48,12 @@ class TimedController:
         self.inner.reset()
 
     def step(self, obs: Observation) -> np.ndarray:
+        c0 = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         u = self.inner.step(obs)
-        self.times_ns.append(time.perf_counter_ns() - t0)
+        t1 = time.perf_counter_ns()
+        self.cpu_ns.append(time.thread_time_ns() - c0)
+        self.times_ns.append(t1 - t0)
         for key in ("mpc_iterations", "mpc_fallback"):
             if key in self.inner.diagnostics:
                 self.diag_log.setdefault(key, []).append(np.asarray(self.inner.diagnostics[key]).copy())
@@ -64,6 +68,9 @@ class StepTiming:
     p99_us: float
     max_us: float
     mean_us: float
+    cpu_p50_us: float
+    """Thread CPU time: unlike the wall time, not inflated by other processes on a busy machine."""
+    cpu_p99_us: float
     goal_p99_us: float
     meets_goal: bool
     mpc_iterations_p50: float | None = None
@@ -73,11 +80,13 @@ class StepTiming:
 
 def _summary(setup: Setup, proxy: TimedController) -> StepTiming:
     t_us = np.asarray(proxy.times_ns, dtype=float) * 1e-3
+    c_us = np.asarray(proxy.cpu_ns, dtype=float) * 1e-3
     goal = GOAL_P99_US.get(setup.kind, DEFAULT_GOAL_P99_US)
     p99 = float(np.percentile(t_us, 99))
     row = StepTiming(
         setup=setup.name, steps=len(t_us), p50_us=float(np.percentile(t_us, 50)), p99_us=p99,
-        max_us=float(t_us.max()), mean_us=float(t_us.mean()), goal_p99_us=goal, meets_goal=p99 < goal,
+        max_us=float(t_us.max()), mean_us=float(t_us.mean()), cpu_p50_us=float(np.percentile(c_us, 50)),
+        cpu_p99_us=float(np.percentile(c_us, 99)), goal_p99_us=goal, meets_goal=p99 < goal,
     )  # fmt: skip
     if "mpc_iterations" in proxy.diag_log:
         it = np.concatenate(proxy.diag_log["mpc_iterations"])

@@ -197,3 +197,14 @@ def test_batch_equals_single_vehicle_controllers() -> None:
             )
             np.testing.assert_allclose(ctl.step(one), u[i : i + 1], rtol=0, atol=1e-12)
             np.testing.assert_array_equal(ctl.diagnostics["mpc_iterations"], batch.diagnostics["mpc_iterations"][i])
+
+
+def test_curvature_lookahead_interpolates_and_clamps_like_np_interp() -> None:
+    rng = np.random.default_rng(2)
+    setup = Setup("nlmpc-t", "nlmpc", {"hp": 21, "hc": 3, "w_du": 1.0}, 0.0, 0.0)
+    ctl = MPCController(setup, VEH, n=3, dt_s=TS)
+    ka = rng.normal(size=(3, 8))
+    shift = np.array([0.0, 2.5, 6.7])  # the last runs past the 8 samples: held at the end
+    got = ctl._ahead(ka, shift.copy(), 5)
+    for i in range(3):
+        np.testing.assert_allclose(got[i], np.interp(shift[i] + np.arange(5), np.arange(8), ka[i]), rtol=1e-14)

@@ -42,13 +42,17 @@ def run(args) -> int:
         f"controller step time, one vehicle each, closed loop on {loop['trajectory']} "
         f"({loop['steps']} steps; load average {la} on {res['cpus']} CPUs)"
     )
-    print(f"{'setup':<9} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'goal':>6}  ok   mpc iters p50/p99, fallback")
+    print(
+        f"{'setup':<9} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'cpu p50':>8} {'cpu p99':>8} {'goal':>6}  ok   "
+        "mpc iters p50/p99, fallback"
+    )
     for r in res["step_times"]:
         mpc = ""
         if r["mpc_iterations_p50"] is not None:
             mpc = f"{r['mpc_iterations_p50']:.0f}/{r['mpc_iterations_p99']:.0f}, {100 * r['mpc_fallback_rate']:.2f} %"
         print(
-            f"{r['setup']:<9} {r['p50_us']:8.1f} {r['p99_us']:8.1f} {r['max_us']:9.1f} {r['goal_p99_us']:6.0f}  "
+            f"{r['setup']:<9} {r['p50_us']:8.1f} {r['p99_us']:8.1f} {r['max_us']:9.1f} {r['cpu_p50_us']:8.1f} "
+            f"{r['cpu_p99_us']:8.1f} {r['goal_p99_us']:6.0f}  "
             f"{'yes' if r['meets_goal'] else 'NO ':<4} {mpc}"
         )
     print(
