@@ -467,6 +467,8 @@ def test_sigkill_loses_at_most_about_a_second_and_recovers(tmp_path):
     assert "last complete message" in rec.stdout
     log = DriveLog(out, validate_crcs=True)
     assert log.complete and log.attachment("latctl.dbc") == DBC.read_bytes()
+    with open(out, "rb") as f:  # the mcap library reads the recovered file with CRC checks too
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == log.message_count
     c = log.columns("/control/cycle")
     assert c["log_time_ns"].size > 20
     assert c["log_time_ns"][-1] > t_kill - 1.5e9  # at most ~1 s (one chunk) lost

@@ -18,6 +18,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import argparse  # noqa: E402
 import math  # noqa: E402
+import os  # noqa: E402
+import resource  # noqa: E402
 import subprocess  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
@@ -193,12 +195,16 @@ def main() -> int:
         print(f"  {log.message_count} messages in {wall:.1f} s; {size / 1e6:.1f} MB = "
               f"{size / 1e6 / (seconds / 60):.2f} MB per minute of driving")
         out_csv = tmpd / "cycle.csv"
+        cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         subprocess.run([sys.executable, str(REPO / "tools" / "mcap_to_csv.py"), str(big), "--topic",
                         "/control/cycle", "-o", str(out_csv)], check=True)
         t_csv = time.perf_counter() - t
+        cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = cpu1.ru_utime - cpu0.ru_utime + cpu1.ru_stime - cpu0.ru_stime
         rows = sum(1 for _ in open(out_csv)) - 1
-        print(f"3. mcap_to_csv --topic /control/cycle: {t_csv:.2f} s for {rows} rows (goal < 10 s)")
+        print(f"3. mcap_to_csv --topic /control/cycle: {t_csv:.2f} s wall, {cpu:.2f} s CPU, for {rows} rows "
+              f"(goal < 10 s; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
         t = time.perf_counter()
         n = DriveLog(big).columns("/can/raw")["log_time_ns"].size
         print(f"   (in-process: /can/raw to columns, {n} frames: {time.perf_counter() - t:.2f} s)")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import json
+import operator
 import os
 import struct
 from collections.abc import Iterable, Iterator, Sequence
@@ -410,23 +411,18 @@ def _flatten(d: dict[str, Any], prefix: str, out: dict[str, Any]) -> None:
 
 
 def _column(values: list[Any], kind: str | None) -> np.ndarray:
-    present = [v for v in values if v is not None]
+    """One column: the schema's ``kind`` if the values agree with it, else inferred, else objects."""
+    types = set(map(type, values))
+    has_none = type(None) in types
+    types.discard(type(None))
     if kind is None:  # not in the schema: infer
-        if present and all(type(v) is bool for v in present):
-            kind = "boolean"
-        elif present and all(type(v) is int for v in present):
-            kind = "integer"
-        elif present and all(type(v) in (int, float) for v in present):
-            kind = "number"
-        else:
-            kind = "other"
-    if kind == "integer" and all(type(v) is int for v in present):
-        if len(present) == len(values):
-            return np.array(values, dtype=np.int64)
-        kind = "number"
-    if kind == "number" and all(type(v) in (int, float) for v in present):
+        kind = ("boolean" if types == {bool} else "integer" if types == {int}
+                else "number" if types and types <= {int, float} else "other")
+    if kind == "integer" and types == {int} and not has_none:
+        return np.array(values, dtype=np.int64)
+    if kind in ("integer", "number") and types <= {int, float}:
         return np.array(values, dtype=float)  # None -> nan
-    if kind == "boolean" and len(present) == len(values) and all(type(v) is bool for v in present):
+    if kind == "boolean" and types == {bool} and not has_none:
         return np.array(values, dtype=bool)
     out = np.empty(len(values), dtype=object)
     out[:] = values
@@ -450,7 +446,16 @@ def rows_to_columns(rows: list[dict[str, Any]], types: dict[str, str], fields: S
         if missing:
             raise LogError(f"topic {topic}: no field {', '.join(missing)} (fields: {', '.join(names)})")
         names = list(fields)
-    return {n: _column([r.get(n) for r in rows], types.get(n)) for n in names}
+    if not names:
+        return {}
+    try:  # every row has every field (the usual case): transpose at C speed
+        get = operator.itemgetter(*names)
+        values = list(zip(*map(get, rows), strict=True)) if len(names) > 1 else [list(map(get, rows))]
+    except KeyError:
+        values = [[r.get(n) for r in rows] for n in names]
+    if not rows:
+        values = [[] for _ in names]
+    return {n: _column(list(v), types.get(n)) for n, v in zip(names, values, strict=True)}
 
 
 # ---------------------------------------------------------------------- summaries
@@ -590,27 +595,31 @@ def aligned_table(log: DriveLog, fields_by_topic: dict[str, list[str] | None],
 
 
 def write_csv(table: dict[str, np.ndarray], out: io.TextIOBase | str | os.PathLike[str]) -> None:
-    import csv
-
-    def _run(f: Any) -> None:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(list(table))
-        # Python floats print as repr: exact round trip
-        w.writerows(zip(*(_cell_list(v) for v in table.values()), strict=True))
-
+    """CSV with a header; floats as ``repr`` (exact round trip), NaN and None as empty cells,
+    lists and dicts as JSON. Cells are formatted a column at a time (C-level ``map``)."""
+    cols = [_cell_strings(v) for v in table.values()]
+    header = ",".join(_quote(str(k)) for k in table)
+    body = "\n".join(map(",".join, zip(*cols, strict=True)))
+    text = header + "\n" + (body + "\n" if body else "")
     if isinstance(out, (str, os.PathLike)):
         with open(out, "w", newline="") as f:
-            _run(f)
+            f.write(text)
     else:
-        _run(out)
+        out.write(text)
 
 
-def _cell_list(v: np.ndarray) -> list[Any]:
+def _quote(s: str) -> str:
+    return '"' + s.replace('"', '""') + '"' if any(c in s for c in ',"\r\n') else s
+
+
+def _cell_strings(v: np.ndarray) -> list[str]:
     if v.dtype == object:
-        return ["" if x is None else (json.dumps(x) if isinstance(x, (list, dict)) else x) for x in v]
+        return ["" if x is None else _quote(json.dumps(x) if isinstance(x, (list, dict)) else str(x)) for x in v]
+    cells = list(map(repr if v.dtype.kind == "f" else str, v.tolist()))
     if v.dtype.kind == "f":
-        return ["" if x != x else x for x in v.tolist()]
-    return v.tolist()
+        for i in np.flatnonzero(np.isnan(v)).tolist():
+            cells[i] = ""
+    return cells
 
 
 def write_parquet(table: dict[str, np.ndarray], path: str | os.PathLike[str]) -> None:
