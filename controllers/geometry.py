@@ -99,6 +99,15 @@ class Path:
 
     # -- projection -----------------------------------------------------------------------------
 
+    def _offsets(self, window_m: float) -> np.ndarray:
+        """Sample offsets of a search window, (1, 2w+1), cached: the 20 Hz loop asks every cycle."""
+        cache = self.__dict__.setdefault("_offsets_cache", {})
+        offs = cache.get(window_m)
+        if offs is None:
+            w = max(1, int(np.ceil(window_m / self.mean_spacing_m)))
+            offs = cache[window_m] = np.arange(-w, w + 1)[None, :]
+        return offs
+
     def nearest_sample(self, x: np.ndarray, y: np.ndarray, s_guess: np.ndarray | None, window_m: float):
         """Index of the nearest sample, searched within +-window_m of s_guess (whole path if None)."""
         x = np.atleast_1d(np.asarray(x, dtype=float))
@@ -108,9 +117,8 @@ class Path:
             d2 = (self.x_m[None, :] - x[:, None]) ** 2 + (self.y_m[None, :] - y[:, None]) ** 2
             return np.argmin(d2, axis=1)
         i0, _ = self._segment(np.atleast_1d(s_guess))
-        w = max(1, int(np.ceil(window_m / self.mean_spacing_m)))
-        offs = np.arange(-w, w + 1)
-        idx = i0[:, None] + offs[None, :]
+        offs = self._offsets(window_m)
+        idx = i0[:, None] + offs
         # A closed path's last sample duplicates the first: wrap over n - 1 distinct samples.
         idx = np.mod(idx, n - 1) if self.closed else np.clip(idx, 0, n - 1)
         d2 = (self.x_m[idx] - x[:, None]) ** 2 + (self.y_m[idx] - y[:, None]) ** 2
@@ -121,8 +129,8 @@ class Path:
         x: np.ndarray,
         y: np.ndarray,
         s_guess: np.ndarray | None = None,
-        window_m: float = 25.0,
-        newton_iterations: int = 4,
+        window_m: float = 10.0,
+        newton_iterations: int = 3,
     ) -> Projection:
         """Continuous orthogonal projection of points (x, y) onto the path (batched)."""
         x = np.atleast_1d(np.asarray(x, dtype=float))
@@ -142,6 +150,7 @@ class Path:
             ds_fwd = np.where(i == n - 1, self._ds[0], ds_fwd)
             ds_bwd = np.where(i == 0, self._ds[last], ds_bwd)
         sigma = np.zeros_like(x)
+        lo, hi = -1.5 * np.maximum(ds_bwd, 1e-9), 1.5 * np.maximum(ds_fwd, 1e-9)
         for _ in range(newton_iterations):
             dk = np.where(sigma >= 0.0, dk_fwd, dk_bwd)
             px, py, psi, kappa = self._local(i, sigma, dk)
@@ -151,7 +160,7 @@ class Path:
             fp = -1.0 + (-dx * s + dy * c) * kappa
             step = f / np.where(np.abs(fp) > 1e-9, -fp, 1.0)
             # Stay on the two segments around the anchor (a larger move means a wrong anchor).
-            sigma = np.clip(sigma + step, -1.5 * np.maximum(ds_bwd, 1e-9), 1.5 * np.maximum(ds_fwd, 1e-9))
+            sigma = np.minimum(np.maximum(sigma + step, lo), hi)
             if not self.closed:
                 sigma = np.where(i == 0, np.maximum(sigma, 0.0), sigma)
                 sigma = np.where(i == n - 1, np.minimum(sigma, 0.0), sigma)
@@ -199,7 +208,7 @@ def tracking_errors(
     psi_rad: np.ndarray,
     preview_m: np.ndarray,
     s_guess: np.ndarray | None = None,
-    window_m: float = 25.0,
+    window_m: float = 10.0,
 ) -> TrackingErrors:
     """Lateral error at the CoG and at the preview point P_p = CoG + d_p*(cos psi, sin psi) (Fig. 2).
 
