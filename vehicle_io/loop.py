@@ -230,6 +230,7 @@ class ControlLoop:
             u_ff = float(uff[0])
             v_ref, a_ff = self.plan.reference(err.s_m, v)
             a_req = float(self.speed.step(v_ref, a_ff, v, self.cfg.period_s)[0])
+            a_req = min(max(a_req, -self.p.max_decel_mps2), self.p.max_accel_mps2)  # the powertrain's limits
             rec.update(s_m=float(err.s_m[0]), e_y_cog_m=float(err.e_y_cog_m[0]),
                        e_y_preview_m=float(err.e_y_preview_m[0]), e_psi_rad=float(err.e_psi_rad[0]),
                        kappa_1pm=float(err.kappa_1pm[0]), v_mps=float(v[0]))
