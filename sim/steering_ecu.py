@@ -26,12 +26,39 @@ Outputs when not ACTIVE:
   would let the self-aligning torque walk the wheel back towards centre.
 - PT: a moving car brakes gently (``release_decel_mps2``, 1 m/s^2) to standstill and is then held;
   an ECU that drops out at speed must neither keep the last request nor coast on unattended.
+
+The EPS's own command limits (defence in depth: the stack limits its command and its safety gate
+checks it again; a production EPS still refuses a request it cannot have been sent legitimately).
+``SteeringLimits`` is the EPS's own table, from VehicleParams, not shared with the stack's code:
+
+- angle: |request| <= delta_max + ``angle_margin_rad``;
+- rate: full ``max_steering_wheel_rate_radps`` up to 10 m/s, 30 % of it from 40 m/s, linear in
+  between, times (1 + ``rate_margin``). It is enforced as a rate budget (a token bucket): the budget
+  grows at the scheduled rate with the time between accepted requests and is capped at
+  ``budget_window_s`` (two 50 ms command cycles) of it; each ACTIVE request spends |its change|.
+  Requests arrive on the EPS's 10 ms tick grid, so their spacing jitters by a tick and a late
+  frame may arrive back to back with the next: a budget absorbs that exactly, while a per-frame
+  delta over the measured spacing would reject a legitimate burst (or pass a fast stream).
+- the rate rule applies between consecutive requests while ACTIVE; the first request of an
+  engagement is checked for its angle only (the PD then moves the wheel at the actuator's own
+  rate; keeping that step small is the stack's follow rule, checked by its gate).
+
+A request outside them is *rejected*: counted by reason (``limit_rejections``), its values are not
+used (the previous accepted request is held) and the stream stays alive. ``fault_after`` (3)
+consecutive rejections latch a limit fault: mode FAULT until an accepted ENABLE=0 frame (the stack
+has given up control), which re-arms the ECU through the usual ENABLE edge. A single bad frame
+among good ones therefore costs one held cycle; a stack that keeps sending impossible requests
+loses the steering within 150 ms and has to disengage.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
+from dataclasses import dataclass
 from enum import IntEnum
+
+from controllers.vehicle_params import VehicleParams
 
 DEFAULT_COMMAND_TIMEOUT_S = 0.2
 RELEASE_DECEL_MPS2 = 1.0
@@ -56,6 +83,46 @@ class PowertrainMode(IntEnum):
     READY = 1
     ACTIVE = 2
     FAULT = 3
+
+
+@dataclass(frozen=True)
+class SteeringLimits:
+    """The EPS's own limits on the requested steering-wheel angle (module docstring)."""
+
+    max_angle_rad: float
+    max_rate_radps: float
+    """Full rate, up to ``full_rate_speed_mps``."""
+    full_rate_speed_mps: float = 10.0
+    reduced_rate_speed_mps: float = 40.0
+    reduced_rate_fraction: float = 0.3
+    """Fraction of the full rate from ``reduced_rate_speed_mps`` on (linear in between)."""
+    rate_margin: float = 0.05
+    """Relative tolerance on the rate: the stack schedules with its estimated speed, the EPS with its own."""
+    angle_margin_rad: float = 0.003
+    """Three DBC quantization steps (0.001 rad) of ANGLE_REQ_RAD."""
+    budget_window_s: float = 0.1
+    """Cap of the rate budget in seconds of scheduled rate (two 50 ms command cycles)."""
+    fault_after: int = 3
+    """Consecutive rejected requests that latch a limit fault."""
+
+    def __post_init__(self) -> None:
+        if not (self.max_angle_rad > 0 and self.max_rate_radps > 0 and self.budget_window_s > 0
+                and self.fault_after >= 1 and 0 < self.reduced_rate_fraction <= 1
+                and self.reduced_rate_speed_mps > self.full_rate_speed_mps):
+            raise ValueError("SteeringLimits: positive angle, rate and window, fault_after >= 1, "
+                             "0 < fraction <= 1, reduced-rate speed above the full-rate speed")
+
+    @classmethod
+    def for_vehicle(cls, p: VehicleParams, **overrides) -> SteeringLimits:
+        return cls(p.max_steering_wheel_angle_rad, p.max_steering_wheel_rate_radps, **overrides)
+
+    def rate_at(self, speed_mps: float) -> float:
+        """Allowed steering-wheel rate at ``speed_mps`` [rad/s], margin included."""
+        v = speed_mps if math.isfinite(speed_mps) else 0.0
+        frac = (v - self.full_rate_speed_mps) / (self.reduced_rate_speed_mps - self.full_rate_speed_mps)
+        frac = min(max(frac, 0.0), 1.0)
+        scale = 1.0 - (1.0 - self.reduced_rate_fraction) * frac
+        return self.max_rate_radps * scale * (1.0 + self.rate_margin)
 
 
 class _CommandGate:
@@ -118,14 +185,77 @@ class SteeringEcu(_CommandGate):
     """EPS gatekeeper in front of the angle PD of §5.1.1: ``on_command`` per accepted STEER_CMD,
     ``update`` once per tick returns the angle reference the PD tracks."""
 
-    def __init__(self, command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S) -> None:
+    def __init__(self, command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S,
+                 limits: SteeringLimits | None = None) -> None:
+        """``limits=None``: no limits of its own (the bare gatekeeper; the node passes the vehicle's)."""
         super().__init__(command_timeout_s)
+        self.limits = limits
         self._override_until_s = -math.inf
         self._hold_rad: float | None = None
         self._mode = SteerMode.MANUAL
+        self._limit_fault = False
+        self._budget_rad = 0.0
+        self._budget_t_s: float | None = None
+        """Time of the last accepted ACTIVE request; None: the next one starts an engagement."""
+        self._consecutive_rejections = 0
+        self.limit_rejections: Counter[str] = Counter()
+        """Requests refused by the limits: ``angle`` or ``rate`` -> count."""
+        self.limit_faults = 0
+        """Limit faults latched so far."""
 
     def _blocked(self, t_s: float) -> bool:
-        return self._fault or t_s < self._override_until_s
+        return self._fault or self._limit_fault or t_s < self._override_until_s
+
+    def on_command(self, t_s: float, value: float, enable: bool, speed_mps: float = 0.0) -> bool:
+        """An accepted STEER_CMD at ``t_s`` with the vehicle speed the EPS knows (``speed_mps``);
+        returns whether its values were used (False: blocked, or refused by the limits)."""
+        if self._limit_fault and not enable and not self._fault and t_s >= self._override_until_s:
+            self._limit_fault = False  # the stack has let go: clear, and re-arm through the edge below
+        if self.limits is None or not enable or self._blocked(t_s):
+            self._budget_t_s = None
+            return super().on_command(t_s, value, enable)
+        why = self._check_limits(float(t_s), float(value), float(speed_mps))
+        if why is None:
+            self._consecutive_rejections = 0
+            return super().on_command(t_s, value, enable)
+        self.now_s = max(self.now_s, float(t_s))
+        self._last_rx_s = float(t_s)  # a refused frame still keeps the stream alive
+        self.limit_rejections[why] += 1
+        self.commands_ignored += 1
+        self._consecutive_rejections += 1
+        if self._consecutive_rejections >= self.limits.fault_after:
+            self._limit_fault = True
+            self._armed = False
+            self._budget_t_s = None
+            self._consecutive_rejections = 0
+            self.limit_faults += 1
+        return False
+
+    def _check_limits(self, t_s: float, value: float, speed_mps: float) -> str | None:
+        lim = self.limits
+        if not math.isfinite(value) or abs(value) > lim.max_angle_rad + lim.angle_margin_rad:
+            return "angle"
+        rate = lim.rate_at(speed_mps)
+        cap = rate * lim.budget_window_s
+        engaging = self._budget_t_s is None or self._mode != SteerMode.ACTIVE
+        if engaging:
+            self._budget_t_s, self._budget_rad = t_s, cap
+            return None
+        budget = min(self._budget_rad + rate * max(t_s - self._budget_t_s, 0.0), cap)
+        step = abs(value - self._value)
+        if step > budget + lim.angle_margin_rad:
+            return "rate"
+        self._budget_rad, self._budget_t_s = max(budget - step, 0.0), t_s
+        return None
+
+    @property
+    def limit_fault(self) -> bool:
+        """A limit fault is latched (see the module docstring)."""
+        return self._limit_fault
+
+    def end_driver_override(self, t_s: float) -> None:
+        """The driver lets go at ``t_s`` (an override started with an open end)."""
+        self._override_until_s = min(self._override_until_s, float(t_s))
 
     def trigger_driver_override(self, duration_s: float, t_s: float | None = None) -> None:
         """The driver takes the wheel now (``t_s``, default the latest update) for ``duration_s``.
@@ -139,7 +269,7 @@ class SteeringEcu(_CommandGate):
         self._armed = False
 
     def mode_at(self, t_s: float) -> SteerMode:
-        if self._fault:
+        if self._fault or self._limit_fault:
             return SteerMode.FAULT
         if t_s < self._override_until_s:
             return SteerMode.DRIVER_OVERRIDE
@@ -156,6 +286,8 @@ class SteeringEcu(_CommandGate):
         """Mode at ``t_s`` given the measured steering-wheel angle; returns the angle reference [rad]."""
         self.now_s = max(self.now_s, float(t_s))
         mode = self.mode_at(t_s)
+        if mode != SteerMode.ACTIVE:
+            self._budget_t_s = None  # the next ACTIVE request starts a new engagement
         if mode == SteerMode.ACTIVE:
             self._hold_rad = None
             ref = self._value
