@@ -9,10 +9,12 @@ GST) on a pseudo-terminal at the GNSS rate.
 One tick every 10 ms of the node's clock (``ScaledClock``: rate > 1 runs faster than real time), on
 absolute deadlines t_k = k * 10 ms of that clock:
 
-1. fire due scheduled events (driver override, faults);
+1. start and end the scheduled faults that are due (sim.faults: by time or by distance; driver
+   override and actuator faults among them);
 2. drain the bus without blocking into a ``CanStore`` that judges the frames the vehicle receives
    (checksum, counter, range: dbc/README.md); each accepted STEER_CMD / ACCEL_CMD whose message is
-   valid goes to its ECU (sim.steering_ecu), stamped with the tick time;
+   valid goes to its ECU (sim.steering_ecu, which also enforces its own angle and rate limits),
+   stamped with the tick time;
 3. the ECUs decide the steering-wheel angle reference (tracked by the PD of §5.1.1 inside the
    vehicle) and the acceleration request;
 4. the sensors (sim.sensors, noise, bias and the GNSS latency) sample the true state at t_k, the
@@ -27,6 +29,13 @@ starts late runs at once; more than ``MAX_BACKLOG_S`` behind (an overloaded mach
 the node has caught up, so a backlog never bursts onto the bus and the car never slows down in time;
 the stack sees what an overloaded ECU would give it: frames missing, counters still continuous.
 
+Faults (``add_fault``, ``inject_fault``, ``trigger_driver_override``) act through a
+``sim.faults.FaultInjector``: on the frames sent and received, on the sensor values, on the NMEA
+writer and on the ECUs and vehicle parameters. Every start and end is kept in ``fault_events`` and,
+once ``attach_logger`` has given the node a drive logger, written to its ``/events`` as kind
+``sim_fault`` (earlier events are written when it is attached). A fault without a duration has no
+end event.
+
 Choices where the contract is silent: the steering rate is the true rate (the sensor model has no
 rate sensor noise); all four wheel speeds report the one noisy wheel-speed measurement of the sensor
 model (it has no track width, so no left/right split); ACCEL_ACTUAL is the powertrain's own output
@@ -40,6 +49,8 @@ import logging
 import math
 import threading
 import time
+from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
@@ -48,10 +59,11 @@ import numpy as np
 
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from sim.closed_loop import END_TOLERANCE_M
+from sim.faults import FaultEvent, FaultInjector, FaultSpec, Trigger
 from sim.nmea_out import epoch_from_enu, sentences
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig, SensorModel
-from sim.steering_ecu import DEFAULT_COMMAND_TIMEOUT_S, PowertrainEcu, SteeringEcu, SteerMode
+from sim.steering_ecu import DEFAULT_COMMAND_TIMEOUT_S, PowertrainEcu, SteeringEcu, SteeringLimits, SteerMode
 from sim.trajectories import Trajectory
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState
 from vehicle_io.can_codec import CanCodec
@@ -76,6 +88,8 @@ projection's 25 m search window)."""
 MAX_FRAMES_PER_TICK = 1000
 """Bound on one drain of the bus, so a flood cannot starve the physics."""
 GST_FLOOR_M = 0.005
+UNRECORDED_TICK_TIMES = 6000
+"""Tick timings kept without ``record_truth`` (the last minute), so a soak's memory stays flat."""
 
 STEER_CMD, ACCEL_CMD = "STEER_CMD", "ACCEL_CMD"
 SENSOR_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS")
@@ -152,7 +166,14 @@ class SimulatorNode:
         codec: CanCodec | None = None,
         utc_start: datetime = DEFAULT_UTC_START,
         command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S,
+        faults: Iterable[FaultSpec] = (),
+        ecu_limits: bool = True,
+        record_truth: bool = True,
+        logger=None,
     ) -> None:
+        """``ecu_limits``: the EPS enforces its own angle/rate limits (sim.steering_ecu); ``record_truth``:
+        keep the truth of every tick (``truth()``; off for soak runs, whose memory must stay flat);
+        ``logger``: a drive logger for the fault events (or ``attach_logger`` later)."""
         self.bus = bus
         self.trajectory = trajectory
         self.params = vehicle or default_vehicle()
@@ -164,7 +185,7 @@ class SimulatorNode:
         self.frame = LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg)
 
         self.store = CanStore(self.codec, node="EPS", required=(STEER_CMD, ACCEL_CMD), clock=clock.now)
-        self.eps = SteeringEcu(command_timeout_s)
+        self.eps = SteeringEcu(command_timeout_s, SteeringLimits.for_vehicle(self.params) if ecu_limits else None)
         self.pt = PowertrainEcu(command_timeout_s)
         self.car = BatchVehicle(self.params, 1, TICK_S)
         x0, y0, psi0, _ = trajectory.path.evaluate(np.zeros(1))
@@ -186,12 +207,21 @@ class SimulatorNode:
         sigma = math.hypot(c.gnss_position_sigma_m, c.gnss_position_jitter_m) if c.enabled else 0.0
         self._gst_sigma_m = max(sigma, GST_FLOOR_M)
 
-        self._events: list[tuple[float, str, float, str]] = []
-        self._events_lock = threading.Lock()
+        self.faults = FaultInjector(self.codec, seed, SENSOR_MESSAGES, (STEER_CMD, ACCEL_CMD), TICK_S)
+        for spec in faults:
+            self.faults.add(spec)
+        self.logger = None
+        self._logged_events = 0
+        self._log_lock = threading.Lock()
+        self.record_truth = bool(record_truth)
         self._rows: list[tuple] = []
-        self._tick_times: list[tuple[float, float]] = []
+        self._tick_times: deque[tuple[float, float]] = deque(maxlen=None if record_truth else UNRECORDED_TICK_TIMES)
         self._s_guess: np.ndarray | None = None
-        self._s_track: list[tuple[float, float]] = []
+        self._s_track: deque[tuple[float, float]] = deque(maxlen=None if record_truth else 16)
+        """(t, s) of the online projections; s unwrapped over laps on a closed path."""
+        self._laps = 0
+        self._dist_m = 0.0
+        self._t = 0.0
         self._truth_cache: dict[str, np.ndarray] = {}
         self._end_t: float | None = None
         self.late_ticks = 0
@@ -209,7 +239,8 @@ class SimulatorNode:
         """The driver takes the wheel at node time ``at_s`` for ``duration_s`` (sim.steering_ecu rules)."""
         if not duration_s >= 0 or not math.isfinite(at_s):
             raise ValueError("driver override: at_s finite, duration_s >= 0")
-        self._schedule(at_s, "override", duration_s, "steering")
+        dur = Trigger(float(duration_s), "s") if math.isfinite(duration_s) else None
+        self.faults.add(FaultSpec("override", {}, Trigger(float(at_s), "s"), dur))
 
     def inject_fault(self, at_s: float, duration_s: float = math.inf, *, ecu: str = "steering") -> None:
         """A fault of ``ecu`` (``steering``, ``powertrain`` or ``both``) from ``at_s`` for ``duration_s``."""
@@ -217,51 +248,86 @@ class SimulatorNode:
             raise ValueError(f"inject_fault: ecu must be steering, powertrain or both, not {ecu!r}")
         if not duration_s > 0 or not math.isfinite(at_s):
             raise ValueError("inject_fault: at_s finite, duration_s > 0")
-        self._schedule(at_s, "fault", 1.0, ecu)
-        if math.isfinite(duration_s):
-            self._schedule(at_s + duration_s, "fault", 0.0, ecu)
+        dur = Trigger(float(duration_s), "s") if math.isfinite(duration_s) else None
+        self.faults.add(FaultSpec("actuator_fault", {"ecu": ecu}, Trigger(float(at_s), "s"), dur))
 
-    def _schedule(self, at_s: float, kind: str, value: float, ecu: str) -> None:
-        with self._events_lock:
-            self._events.append((float(at_s), kind, float(value), ecu))
-            self._events.sort(key=lambda e: e[0])
+    def add_fault(self, spec: FaultSpec) -> None:
+        """Schedule a fault of sim.faults (ValueError, one line, if it cannot apply to this node)."""
+        self.faults.add(spec)
+
+    @property
+    def fault_events(self) -> list[FaultEvent]:
+        """Every fault start and end so far (node time, distance), in order."""
+        return list(self.faults.events)
+
+    def attach_logger(self, logger) -> None:
+        """Write fault events to ``logger.log_event`` from now on, and the ones before now at once."""
+        with self._log_lock:
+            self.logger = logger
+        self._log_fault_events()
+
+    def _log_fault_events(self) -> None:
+        with self._log_lock:
+            logger = self.logger
+            if logger is None:
+                return
+            events = self.faults.events[self._logged_events:]
+            self._logged_events += len(events)
+            for ev in events:
+                logger.log_event("sim_fault", f"{ev.phase} {ev.text}", "fault" if ev.phase == "start" else "info",
+                                 t_s=ev.t_s, fault=ev.kind, phase=ev.phase, index=ev.index, dist_m=ev.dist_m)
 
     def _fire_events(self, t: float) -> None:
-        with self._events_lock:
-            due = [e for e in self._events if e[0] <= t + _SCHEDULE_TOL]
-            if not due:
-                return
-            self._events = self._events[len(due):]
-        for _, kind, value, ecu in due:
-            if kind == "override":
-                self.eps.trigger_driver_override(value, t)
-            else:
-                for target in (self.eps, self.pt) if ecu == "both" else (self.eps if ecu == "steering" else self.pt,):
-                    target.inject_fault(bool(value))
-            log.info("t=%.2f s: %s %s %s", t, kind, ecu, value)
+        events = self.faults.step(t, self._dist_m, self)
+        for ev in events:
+            log.info("t=%.2f s (%.1f m): fault %s %s", t, ev.dist_m, ev.phase, ev.text)
+        if events and self.logger is not None:
+            self._log_fault_events()
 
     # --- one tick -------------------------------------------------------------------------------
 
     def _receive(self, t: float) -> None:
+        inj = self.faults
         for _ in range(MAX_FRAMES_PER_TICK):
             msg = self.bus.recv(timeout=0)
             if msg is None:
-                return
-            if self.store.feed(msg, now=t) is not None:
-                continue
-            name = self._rx_names.get(msg.arbitration_id)
-            if name is None or not self.store.valid(name, t):
-                continue
-            sig = self.store.get(name).signals
-            if name == STEER_CMD:
-                self.eps.on_command(t, sig["ANGLE_REQ_RAD"], sig["ENABLE"] == 1)
-            else:
-                self.pt.on_command(t, sig["ACCEL_REQ_MPS2"], sig["ENABLE"] == 1)
+                break
+            if inj.rx_active:
+                msg = inj.receive(t, self._rx_names.get(msg.arbitration_id), msg)
+                if msg is None:
+                    continue
+            self._accept(t, msg)
+        if inj.rx_active:
+            for msg in inj.due_rx(t):
+                self._accept(t, msg)
+
+    def _accept(self, t: float, msg: can.Message) -> None:
+        if self.store.feed(msg, now=t) is not None:
+            return
+        name = self._rx_names.get(msg.arbitration_id)
+        if name is None or not self.store.valid(name, t):
+            return
+        sig = self.store.get(name).signals
+        if name == STEER_CMD:
+            self.eps.on_command(t, sig["ANGLE_REQ_RAD"], sig["ENABLE"] == 1, float(self.car.state.v_x_mps[0]))
+        else:
+            self.pt.on_command(t, sig["ACCEL_REQ_MPS2"], sig["ENABLE"] == 1)
 
     def _send(self, name: str, signals: dict[str, float]) -> None:
+        inj = self.faults
         n = self._tx_count[name]
+        if inj.tx_active:
+            signals, skip = inj.sensor_signals(name, signals)
+            n += skip
         self._tx_count[name] = n + 1
         msg = self.codec.encode(name, signals, n, clip=True)
+        if inj.tx_active:
+            msg = inj.transmit(self._t, name, msg)
+            if msg is None:
+                return
+        self._put(msg)
+
+    def _put(self, msg: can.Message) -> None:
         try:
             self.bus.send(msg)
             self.frames_sent += 1
@@ -272,6 +338,7 @@ class SimulatorNode:
 
     def _tick(self, k: int, publish: bool = True) -> None:
         t = k * TICK_S
+        self._t = t
         self._fire_events(t)
         self._receive(t)
         p = self.params
@@ -300,32 +367,57 @@ class SimulatorNode:
             else:
                 self._send(name, {"ACCEL_ACTUAL_MPS2": float(st.accel_applied_mps2[0]), "SPEED_MPS": speed,
                                   "MODE": int(self.pt.mode)})
+        inj = self.faults
+        if not inj.idle:
+            late = inj.due_tx(t) if inj.tx_active else ()
+            for msg in late if publish else ():
+                self._put(msg)
+            for msg in inj.garbage(t) if inj.garbage_faults and publish else ():
+                self._put(msg)
         if meas.gnss_new and self.gnss_port is not None and publish:
             self._send_gnss(t, meas, speed)
+        path = self.trajectory.path
         if k % PROJECT_EVERY == 0 or self._s_guess is None:
             # Progress along the path for the end check; the truth's s and e_y per tick are projected
             # in one vectorized batch in truth() (projecting every tick costs more than the physics).
-            proj = self.trajectory.path.project(st.x_m, st.y_m, self._s_guess)
+            proj = path.project(st.x_m, st.y_m, self._s_guess)
             self._s_guess = proj.s_m
-            self._s_track.append((t, float(proj.s_m[0])))
             s_now = float(proj.s_m[0])
-            if (self._end_t is None and s_now >= self.trajectory.length_m - END_TOLERANCE_M
+            if (path.closed and self._s_track
+                    and s_now + self._laps * path.length_m < self._s_track[-1][1] - 0.5 * path.length_m):
+                self._laps += 1  # crossed the start line
+            self._dist_m = s_now + self._laps * path.length_m
+            self._s_track.append((t, self._dist_m))
+            if (self._end_t is None and not path.closed and s_now >= self.trajectory.length_m - END_TOLERANCE_M
                     and v < STOPPED_MPS):
                 self._end_t = t
                 log.info("t=%.2f s: trajectory end reached, stopped", t)
-        self._rows.append((t, float(st.x_m[0]), float(st.y_m[0]), float(st.psi_rad[0]), v,
-                           sw, sw_ref, a_req, int(self.eps.mode), int(self.pt.mode)))
+        else:
+            self._dist_m += v * TICK_S  # between projections: dead reckoning along the path
+        if self.record_truth:
+            self._rows.append((t, float(st.x_m[0]), float(st.y_m[0]), float(st.psi_rad[0]), v,
+                               sw, sw_ref, a_req, int(self.eps.mode), int(self.pt.mode)))
         self.car.step(sw_ref, a_req, TICK_S)
 
     def _send_gnss(self, t: float, meas, speed: float) -> None:
         t_meas = t - meas.gnss_age_s
+        inj = self.faults
+        gx, gy = float(meas.gnss_x_m[0]), float(meas.gnss_y_m[0])
+        quality, sigma = inj.gnss_quality(FixQuality.RTK_FIXED) if inj.gnss_faults else (FixQuality.RTK_FIXED, 0.0)
+        if sigma > 0.0:
+            de, dn = inj.gnss_noise(sigma)
+            gx, gy = gx + de, gy + dn
+        std = max(self._gst_sigma_m, sigma)
         epoch = epoch_from_enu(
-            self.frame, float(meas.gnss_x_m[0]), float(meas.gnss_y_m[0]), 0.0, speed,
-            float(meas.gnss_psi_rad[0]), self.utc_start + timedelta(seconds=t_meas),
-            fix_quality=FixQuality.RTK_FIXED, std_lat_m=self._gst_sigma_m, std_lon_m=self._gst_sigma_m,
-            std_alt_m=2.0 * self._gst_sigma_m,
+            self.frame, gx, gy, 0.0, speed, float(meas.gnss_psi_rad[0]), self.utc_start + timedelta(seconds=t_meas),
+            fix_quality=quality, std_lat_m=std, std_lon_m=std, std_alt_m=2.0 * std,
         )
-        self.gnss_port.write(sentences(epoch))
+        data = sentences(epoch)
+        if inj.gnss_faults:
+            data = inj.nmea(data)
+            if data is None:
+                return
+        self.gnss_port.write(data)
         self.gnss_epochs += 1
 
     # --- running --------------------------------------------------------------------------------
@@ -423,6 +515,8 @@ class SimulatorNode:
             # s_guess from the online projections, interpolated to every tick (sparse and monotone).
             track = np.array(list(self._s_track), dtype=float).reshape(-1, 2)
             guess = np.interp(new["t_s"], track[:, 0], track[:, 1])
+            if self.trajectory.path.closed:  # the track is unwrapped over laps
+                guess = np.mod(guess, self.trajectory.path.length_m)
             s_m, e_y = np.empty(len(guess)), np.empty(len(guess))
             for a in range(0, len(guess), _PROJECT_CHUNK):  # bounded memory (chunk x search window)
                 sl = slice(a, a + _PROJECT_CHUNK)
