@@ -142,11 +142,14 @@ def run_virtual_demo(
     t_max_s: float | None = None,
     channel: str | None = None,
     prepare=None,
+    faults=(),
 ) -> VirtualDemo:
     """The stack and the simulator node in one process over python-can's ``virtual`` interface.
 
     ``prepare(node, node_bus, port)``, if given, runs before the drive starts (tests use it to
-    schedule driver overrides and faults, or to wrap the node's bus and GNSS port).
+    schedule driver overrides and faults, or to wrap the node's bus and GNSS port). ``faults``
+    (sim.faults.FaultSpec) are injected by the node; with a log, the node writes their starts and
+    ends to the stack's ``/events`` next to the stack's own reactions.
     """
     import uuid
 
@@ -161,7 +164,7 @@ def run_virtual_demo(
     stack_bus = open_bus("virtual", channel)
     port = PtyPort()
     node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
-                         clock=clock, gnss_port=port)
+                         clock=clock, gnss_port=port, faults=faults)
     if prepare is not None:
         prepare(node, node_bus, port)
     import threading
@@ -172,6 +175,8 @@ def run_virtual_demo(
         node.start(stop)
         stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=trajectory, setup=setup,
                             vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s)
+        if stack.logger is not None:
+            node.attach_logger(stack.logger)
         res = stack.loop.run()
     finally:
         stop.set()

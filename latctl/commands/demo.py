@@ -3,10 +3,15 @@
 By default in one process over python-can's ``virtual`` interface (the node in a thread, GNSS on a
 pseudo-terminal); given a SocketCAN channel (``-i socketcan -c vcan0``) as two processes: a
 ``latctl sim`` child and this process driving.
+
+``--fault SPEC`` / ``--faults FILE`` (sim.faults) are injected by the simulator node; in one process
+the node writes each fault's start and end to the drive log's ``/events``, next to the stack's
+reactions, and the summary lists them (``fault_events`` in ``--json``).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -16,13 +21,15 @@ import sys
 import numpy as np
 
 from latctl.commands.common import add_controller_args, add_log_args, log_path, setup_and_vehicle
+from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("demo", help="drive a simulated car over CAN in real time (stack + simulator)")
+    p = sub.add_parser("demo", help="drive a simulated car over CAN in real time (stack + simulator)",
+                       epilog=fault_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
     add_controller_args(p)
     add_can_args(p)
     add_log_args(p)
@@ -30,6 +37,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensor noise")
     p.add_argument("--no-noise", action="store_true", help="perfect simulated sensors")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    add_fault_args(p)
     p.set_defaults(func=run)
 
 
@@ -38,14 +46,18 @@ def run(args) -> int:
         raise ValueError("--speedup must be > 0")
     setup, vehicle = setup_and_vehicle(args)
     traj = get_trajectory(args.trajectory)
+    from vehicle_io.can_codec import CanCodec
+
+    faults = faults_from_args(args, CanCodec().message_names)
     interface = getattr(args, "interface", None)
     two_process = interface not in (None, "virtual")
     if two_process:
-        return _two_process(args, setup, vehicle, traj)
+        return _two_process(args, setup, vehicle, traj, faults)
     from latctl.stack import drive_summary, print_summary, run_virtual_demo
 
     demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
-                            log_path=log_path(args, "demo"), argv=sys.argv, channel=getattr(args, "channel", None))
+                            log_path=log_path(args, "demo"), argv=sys.argv, channel=getattr(args, "channel", None),
+                            faults=faults)
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     truth = node.truth()
@@ -55,17 +67,22 @@ def run(args) -> int:
     row["speedup"] = args.speedup
     if stack is not None and stack.logger is not None:
         row["log"] = str(stack.logger.path)
+    if faults:
+        row["fault_events"] = [{"t_s": round(e.t_s, 3), "dist_m": round(e.dist_m, 2), "phase": e.phase,
+                                "fault": e.text} for e in node.fault_events]
     if args.json:
         print(json.dumps(row))
     else:
         print_summary(row)
         print(f"  truth (simulator): IAE {row['iae_truth_m']:.3f} m  MLE {row['mle_truth_m']:.3f} m")
+        for e in row.get("fault_events", ()):
+            print(f"  fault t={e['t_s']:.2f} s s={e['dist_m']:.1f} m: {e['phase']} {e['fault']}")
         if "log" in row:
             print(f"  log: {row['log']}")
     return 0
 
 
-def _two_process(args, setup, vehicle, traj) -> int:
+def _two_process(args, setup, vehicle, traj, faults) -> int:
     """``latctl sim`` as a child process on the same channel, this process drives."""
     from latctl.stack import build_stack, drive_summary, print_summary
 
@@ -74,6 +91,8 @@ def _two_process(args, setup, vehicle, traj) -> int:
            "--trajectory", args.trajectory, "--seed", str(args.seed)]
     if args.no_noise:
         cmd.append("--no-noise")
+    for f in faults:
+        cmd += ["--fault", f.text]
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
     try:
         first = child.stdout.readline().strip()

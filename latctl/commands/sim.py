@@ -4,10 +4,14 @@ The first line on stdout is ``GNSS pty: /dev/pts/N`` (flushed at once) so a scri
 port to the stack. Runs until the car has stopped at the trajectory's end (plus 1 s), ``--max-time``,
 SIGINT (exit 130) or SIGTERM (a supervisor's normal stop: exit 0), then prints a summary. A failed
 tick ends the command with one line on stderr and exit 1 (the node logs the traceback).
+
+``--fault SPEC`` (repeatable) and ``--faults FILE`` inject faults (sim.faults; the syntax and the
+kinds are in ``--help``); the summary lists every fault's start and end as the node saw them.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import signal
@@ -17,17 +21,20 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig
 from sim.sim_node import SimulatorNode, TickStats, TruthSeries
 from sim.steering_ecu import SteerMode
 from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
+from vehicle_io.can_codec import CanCodec
 from vehicle_io.clock import ScaledClock
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("sim", help="simulated vehicle on CAN (DBC) and a GNSS pty, in real time")
+    p = sub.add_parser("sim", help="simulated vehicle on CAN (DBC) and a GNSS pty, in real time",
+                       epilog=fault_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
     add_can_args(p)
     p.add_argument("--trajectory", "-t", default="T1", help="T1..T6 or a path CSV (default T1)")
     p.add_argument("--rate", type=float, default=1.0, help="clock rate: > 1 runs faster than real time")
@@ -35,6 +42,7 @@ def add_parser(sub) -> None:
     p.add_argument("--no-noise", action="store_true", help="perfect sensors, no GNSS latency")
     p.add_argument("--gnss-link", type=Path, help="also make this symlink to the GNSS pty (e.g. /tmp/gnss0)")
     p.add_argument("--max-time", type=float, help="stop after this many seconds of simulated time")
+    add_fault_args(p)
     p.set_defaults(func=run)
 
 
@@ -86,12 +94,31 @@ def summary(traj_name: str, length_m: float, truth: TruthSeries, stats: TickStat
     return "\n".join(lines)
 
 
+def fault_summary(node: SimulatorNode) -> str:
+    """One line per fault start/end the node recorded, then the frames and sentences affected."""
+    lines = [f"faults ({len(node.faults.faults)}):"]
+    lines += [f"  t={e.t_s:8.2f} s  s={e.dist_m:8.1f} m  {e.phase:5}  {e.text}" for e in node.fault_events]
+    inj = node.faults
+    counts = [f"{k} {m}: {n}" for (k, m), n in sorted(inj.frames.items(), key=lambda x: (x[0][0], str(x[0][1])))]
+    counts += [f"{k}: {n}" for k, n in sorted(inj.nmea_counts.items())]
+    if inj.garbage_sent:
+        counts.append(f"garbage frames sent: {inj.garbage_sent}")
+    eps = node.eps
+    if eps.limit_rejections:
+        counts.append("EPS limit rejections: " + ", ".join(f"{k} {n}" for k, n in sorted(eps.limit_rejections.items())))
+    if counts:
+        lines.append("  affected: " + "; ".join(counts))
+    return "\n".join(lines)
+
+
 def run(args) -> int:
     if not (math.isfinite(args.rate) and args.rate > 0):
         raise ValueError("--rate must be a positive number")
     if args.max_time is not None and not args.max_time > 0:
         raise ValueError("--max-time must be > 0")
     traj = get_trajectory(args.trajectory)
+    codec = CanCodec()
+    faults = faults_from_args(args, codec.message_names)
     bus = open_bus_from_args(args)
     stop = threading.Event()
     got: list[int] = []
@@ -108,13 +135,15 @@ def run(args) -> int:
             try:
                 print(f"GNSS pty: {pty.slave_path}", flush=True)
                 node = SimulatorNode(bus, traj, sensors=SensorConfig(enabled=not args.no_noise), seed=args.seed,
-                                     clock=ScaledClock(args.rate), gnss_port=pty)
+                                     clock=ScaledClock(args.rate), gnss_port=pty, codec=codec, faults=faults)
                 try:
                     stats = node.run(stop, args.max_time)
                 except Exception as exc:  # noqa: BLE001 - logged with its traceback by the node
                     print(f"latctl sim: error: the simulation failed: {type(exc).__name__}: {exc}", file=sys.stderr)
                     return 1
                 print(summary(traj.name, traj.length_m, node.truth(), stats, node.end_time_s), flush=True)
+                if node.fault_events:
+                    print(fault_summary(node), flush=True)
             finally:
                 if args.gnss_link is not None:
                     _remove_link(args.gnss_link, pty.slave_path)
