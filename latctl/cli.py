@@ -12,7 +12,7 @@ import importlib
 import sys
 
 # Subcommand modules, in --help order.
-COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo")
+COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo", "bench", "perf", "tune", "robustness", "select")
 
 
 class UsageError(Exception):
