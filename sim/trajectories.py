@@ -291,14 +291,43 @@ _SPECS: dict[str, tuple[SpeedLimits, float, str, list[Straight | Turn]]] = {
 
 TRAJECTORY_NAMES = tuple(_SPECS)
 
+# Closed circuits (not in Table 2): driven lap after lap by soak runs. C1 is a stadium started in
+# the middle of a straight: two identical 180 deg turns make it close exactly (point symmetry).
+_C1_STRAIGHT_M, _C1_TURN = 150.0, Turn(180.0, 40.0, 20.0)
+_CIRCUITS: dict[str, tuple[SpeedLimits, str, list[Straight | Turn]]] = {
+    "C1": (SpeedLimits(_kmh(60), 1.0, 1.5, 2.5), "closed circuit for laps (soak runs)",
+           [Straight(0.5 * _C1_STRAIGHT_M), _C1_TURN, Straight(_C1_STRAIGHT_M), _C1_TURN,
+            Straight(0.5 * _C1_STRAIGHT_M)]),
+}
+CIRCUIT_NAMES = tuple(_CIRCUITS)
+
+
+def closed_circuit(name: str) -> Trajectory:
+    """A closed circuit by name (``C1``): ``Path(closed=True)``, s wraps at the lap length, and a
+    periodic speed profile (no stop at the start line; the car starts from rest at s = 0)."""
+    limits, purpose, segments = _CIRCUITS[name.upper()]
+    knots_s, _ = _curvature_knots(segments[:-1])
+    open_path = build_path(segments, float(knots_s[-1]) + segments[-1].length_m)
+    x, y = open_path.x_m.copy(), open_path.y_m.copy()
+    gap = math.hypot(x[-1] - x[0], y[-1] - y[0])
+    if gap > 1e-6 or abs(open_path.psi_rad[-1] - open_path.psi_rad[0] - 2.0 * math.pi) > 1e-9:
+        raise ValueError(f"circuit {name}: does not close ({gap:.3g} m)")
+    x[-1], y[-1] = x[0], y[0]
+    path = Path(open_path.s_m, x, y, open_path.psi_rad, open_path.kappa_1pm, closed=True)
+    v = speed_profile(path, limits, v_start_mps=math.inf, v_end_mps=math.inf)
+    return Trajectory(name.upper(), purpose, path, v, limits)
+
 
 def get_trajectory(name: str) -> Trajectory:
-    """A benchmark trajectory (T1..T6) by name, or a path CSV by file name."""
+    """A benchmark trajectory (T1..T6), a closed circuit (C1) by name, or a path CSV by file name."""
     key = name.upper()
     if key in _SPECS:
         limits, length, purpose, segments = _SPECS[key]
         path = build_path(segments, length)
         return Trajectory(key, purpose, path, speed_profile(path, limits), limits)
+    if key in _CIRCUITS:
+        return closed_circuit(key)
     if name.lower().endswith(".csv"):
         return Trajectory.from_csv(name)
-    raise ValueError(f"unknown trajectory {name!r}; use one of {', '.join(TRAJECTORY_NAMES)} or a path .csv")
+    raise ValueError(f"unknown trajectory {name!r}; use one of {', '.join(TRAJECTORY_NAMES + CIRCUIT_NAMES)} "
+                     "or a path .csv")
