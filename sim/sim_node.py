@@ -431,6 +431,21 @@ class SimulatorNode:
     def end_time_s(self) -> float | None:
         return self._end_t
 
+    @property
+    def distance_m(self) -> float:
+        """Distance along the trajectory so far (laps included on a closed circuit) [m]."""
+        return self._dist_m
+
+    @property
+    def laps(self) -> int:
+        """Start-line crossings on a closed circuit."""
+        return self._laps
+
+    @property
+    def frames_by_message(self) -> dict[str, int]:
+        """Sensor frames encoded for sending per message (= frames sent when no fault drops or skips)."""
+        return dict(self._tx_count)
+
     def run(self, stop_event: threading.Event | None = None, max_duration_s: float | None = None) -> TickStats:
         """Tick until ``stop_event`` is set, ``max_duration_s`` of node time has passed, or the car
         has stopped at the path's end (then ``END_HOLD_S`` more). A tick's exception is logged,

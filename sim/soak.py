@@ -1,0 +1,361 @@
+"""Soak run: the real-time stack drives laps of a closed circuit against the simulator node for a long
+time on one accelerated clock, with its memory sampled, its deadline misses counted and its drive
+log checked for completeness at the end.
+
+One process, as ``latctl demo``: the node in a thread, the stack (CAN store, GNSS reader, the 20 Hz
+loop, the MCAP logger) on python-can's virtual bus and a pseudo-terminal, all on one
+``ScaledClock`` running ``rate`` times faster than real time (CAN timeouts shrink with it: at
+rate K the 100 ms timeout is 100/K ms of wall time, so the machine must sustain the rate).
+
+Why the soak drives ``ControlLoop.cycle`` itself instead of ``ControlLoop.run``: ``run`` keeps every
+cycle's record for its DriveResult (measured ~1.4 kB a cycle, ~100 MB an hour), which is growth by
+design and would hide a leak. The driver here is ``run``'s loop (the same RateKeeper, the same
+garbage-collector policy: collect and freeze at the start, automatic collection off, a young
+collection every ``gc_every_cycles`` cycles) with streaming statistics instead of the records, and
+the node runs with ``record_truth=False``. Whatever memory still grows is a leak.
+
+Laps: the loop and the speed plan were written for open paths (``SpeedPlan.reference`` commands a
+stop in the last metre and the loop ends there); the soak gives the loop a ``LapSpeedPlan`` that
+reads the periodic profile of a closed circuit modulo its length and never stops.
+
+Memory: every ``sample_every_s`` of simulated time, VmRSS (``/proc/self/status``), the number of
+memory blocks Python's allocator holds (``sys.getallocatedblocks``: one leaked object per cycle is
+72 000 blocks an hour) and, with ``trace_memory``, tracemalloc's current and peak traced size.
+tracemalloc is off by default: on a loaded two-core machine it slows the node's tick and the CAN
+reception so much (every allocation is traced, in every thread) that even rate 1 falls behind; it
+is for finding where a leak comes from, the block count for detecting it. The bounds are checked on
+the samples after ``warmup_s`` (caches, the logger's queue and chunk buffers, numpy and cantools
+internals fill up first): growth = max - first sample after warm-up.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import sys
+import threading
+import time
+import tracemalloc
+import uuid
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controllers.registry import get_setup
+from controllers.speed_control import SpeedPlan
+from controllers.vehicle_params import VehicleParams, default_vehicle
+from sim.sensors import SensorConfig
+from sim.trajectories import get_trajectory
+from vehicle_io.clock import RateKeeper, ScaledClock
+
+COMPUTE_BIN_MS = 0.02
+COMPUTE_BINS = 5000
+"""Histogram of the cycle compute time: 0..100 ms in 20 us bins (bounded memory for any duration)."""
+
+
+@dataclass(frozen=True)
+class LapSpeedPlan(SpeedPlan):
+    """``SpeedPlan`` on a closed circuit: the profile is periodic and read modulo the lap length,
+    with no final stop (``end_tolerance_m`` < 0 keeps the loop's end-of-path check from firing)."""
+
+    end_tolerance_m: float = -math.inf
+
+    def reference(self, s_m: np.ndarray, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s0, length = float(self.s_m[0]), self.length_m
+        s_look = s0 + np.mod(s_m + 1.0 + 0.5 * v_mps - s0, length)
+        v_ref = np.maximum(np.interp(s_look, self.s_m, self.speed_mps), 1.0)
+        a_ff = np.interp(s_look, self.s_m, self._accel)
+        a_ff = np.where((a_ff < 0.0) & (v_mps <= v_ref), 0.0, a_ff)
+        return v_ref, a_ff
+
+
+@dataclass(frozen=True)
+class SoakConfig:
+    duration_s: float = 3600.0
+    """Simulated time [s]."""
+    rate: float = 10.0
+    """Clock rate (simulated seconds per wall second)."""
+    trajectory: str = "C1"
+    controller: str = "pid-1"
+    seed: int = 0
+    noise: bool = True
+    sample_every_s: float = 60.0
+    """Memory sample period [s of simulated time]."""
+    warmup_s: float = 120.0
+    """Samples before this [s of simulated time] are not held against the bound."""
+    trace_memory: bool = False
+    """Trace allocations with tracemalloc and sample its totals (slow: see the module docstring)."""
+    rss_growth_bound_mb: float = 32.0
+    """Allowed VmRSS growth after warm-up: allocator fragmentation, the logger's zstd and chunk
+    buffers reaching their steady size, the kernel's page accounting."""
+    blocks_growth_bound: int = 20_000
+    """Allowed growth of Python's allocated blocks after warm-up (0.3 objects per cycle over an hour)."""
+    traced_growth_bound_mb: float = 4.0
+    """Allowed growth of the traced Python heap (tracemalloc) after warm-up."""
+    max_miss_fraction: float = 0.01
+    """Allowed deadline misses as a fraction of the cycles."""
+    log_path: Path | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError("soak: the duration must be a positive number of seconds")
+        if not (math.isfinite(self.rate) and self.rate > 0):
+            raise ValueError("soak: the rate must be a positive number")
+        if not self.sample_every_s > 0 or not self.warmup_s >= 0:
+            raise ValueError("soak: sample period > 0 and warm-up >= 0 required")
+
+
+@dataclass(frozen=True)
+class MemorySample:
+    t_s: float
+    """Simulated time."""
+    wall_s: float
+    rss_kb: int
+    py_blocks: int
+    """``sys.getallocatedblocks()``."""
+    traced_kb: float
+    """tracemalloc's current traced size (NaN without tracing)."""
+    traced_peak_kb: float
+    log_queue: int
+    """Messages waiting in the drive logger's queue."""
+
+
+@dataclass
+class SoakResult:
+    config: SoakConfig
+    cycles: int = 0
+    deadline_misses: int = 0
+    engaged_cycles: int = 0
+    laps: int = 0
+    distance_m: float = 0.0
+    disengagements: list[dict] = field(default_factory=list)
+    compute_p50_ms: float = math.nan
+    compute_p99_ms: float = math.nan
+    compute_max_ms: float = 0.0
+    jitter_max_ms: float = 0.0
+    mle_m: float = math.nan
+    """Largest |e_y| at the CoG (localized) while engaged."""
+    iae_mean_m: float = math.nan
+    """Mean |e_y| while engaged."""
+    samples: list[MemorySample] = field(default_factory=list)
+    rss_growth_mb: float = math.nan
+    blocks_growth: float = math.nan
+    traced_growth_mb: float = math.nan
+    node_unpublished_ticks: int = 0
+    node_late_ticks: int = 0
+    wall_s: float = 0.0
+    log: dict = field(default_factory=dict)
+    """Drive log check: path, complete, per-topic counts and what they were compared with."""
+    checks: dict[str, bool] = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.checks) and all(self.checks.values())
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["config"]["log_path"] = str(self.config.log_path) if self.config.log_path else None
+        d["passed"] = self.passed
+        return d
+
+
+def read_rss_kb() -> int:
+    """VmRSS of this process [kB] (0 where /proc is missing)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def memory_growth(samples: list[MemorySample], warmup_s: float, attr: str) -> float:
+    """Growth of ``attr`` over the samples at or after ``warmup_s``: max - first (NaN if < 2 samples)."""
+    vals = [getattr(s, attr) for s in samples if s.t_s >= warmup_s - 1e-9]
+    vals = [v for v in vals if math.isfinite(v)]
+    if len(vals) < 2:
+        return math.nan
+    return float(max(vals) - vals[0])
+
+
+def misses_from_cycle_times(t_s: np.ndarray, period_s: float) -> int:
+    """Deadline misses implied by a drive log's cycle times: the RateKeeper skips missed slots, so
+    consecutive cycles are (1 + skipped) periods apart."""
+    if len(t_s) < 2:
+        return 0
+    gaps = np.rint(np.diff(np.sort(t_s)) / period_s).astype(int)
+    return int(np.sum(np.maximum(gaps - 1, 0)))
+
+
+def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=None) -> SoakResult:
+    """Run the soak of ``config``; ``progress(sample)`` is called at every memory sample."""
+    from latctl.stack import build_stack
+    from sim.pty_port import PtyPort
+    from sim.sim_node import SimulatorNode
+    from vehicle_io.can_bus import open_bus
+
+    cfg = config
+    vehicle = vehicle or default_vehicle()
+    traj = get_trajectory(cfg.trajectory)
+    setup = get_setup(cfg.controller)
+    res = SoakResult(cfg)
+    tracing = cfg.trace_memory and not tracemalloc.is_tracing()
+    if tracing:
+        tracemalloc.start()
+    clock = ScaledClock(cfg.rate)
+    channel = f"latctl-soak-{uuid.uuid4().hex[:8]}"
+    node_bus, stack_bus = open_bus("virtual", channel), open_bus("virtual", channel)
+    port = PtyPort()
+    node = SimulatorNode(node_bus, traj, vehicle=vehicle, sensors=SensorConfig(enabled=cfg.noise), seed=cfg.seed,
+                         clock=clock, gnss_port=port, record_truth=False)
+    stop = threading.Event()
+    stack = None
+    wall0 = time.monotonic()
+    try:
+        node.start(stop)
+        stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=traj, setup=setup,
+                            vehicle=vehicle, clock=clock, log_path=cfg.log_path, t_max_s=cfg.duration_s,
+                            argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}"])
+        if traj.path.closed:
+            stack.loop.plan = LapSpeedPlan(traj.path.s_m, traj.speed_mps)
+        if stack.logger is not None:
+            node.attach_logger(stack.logger)
+        _drive(stack, node, cfg, res, clock, wall0, progress)
+    finally:
+        stop.set()
+        try:
+            node.join(10.0)
+        finally:
+            if stack is not None:
+                time.sleep(0.2)  # let the Notifier deliver what the node sent last
+                stack.close()
+            port.close()
+            node_bus.shutdown()
+            stack_bus.shutdown()
+            if tracing:
+                tracemalloc.stop()
+    res.wall_s = time.monotonic() - wall0
+    st = node.stats()
+    res.node_unpublished_ticks, res.node_late_ticks = st.unpublished_ticks, st.late_ticks
+    res.laps, res.distance_m = node.laps, node.distance_m
+    res.rss_growth_mb = memory_growth(res.samples, cfg.warmup_s, "rss_kb") / 1024.0
+    res.blocks_growth = memory_growth(res.samples, cfg.warmup_s, "py_blocks")
+    res.traced_growth_mb = memory_growth(res.samples, cfg.warmup_s, "traced_kb") / 1024.0
+    checks = {
+        "rss_growth": not res.rss_growth_mb > cfg.rss_growth_bound_mb,
+        "blocks_growth": not res.blocks_growth > cfg.blocks_growth_bound,
+        "deadline_misses": res.deadline_misses <= cfg.max_miss_fraction * max(res.cycles, 1),
+        "samples": len(res.samples) >= 2,
+    }
+    if cfg.trace_memory:
+        checks["traced_growth"] = not res.traced_growth_mb > cfg.traced_growth_bound_mb
+    if stack is not None and stack.logger is not None:
+        res.log = check_log(stack.logger.path, res.cycles, stack.loop.gate.passed,
+                            len(stack.loop.engage.transitions), node)
+        checks["log_complete"] = res.log["complete"] and res.log["counts_match"]
+    res.checks = checks
+    return res
+
+
+def _drive(stack, node, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: float, progress) -> None:
+    """``ControlLoop.run``'s schedule with streaming statistics (module docstring)."""
+    loop = stack.loop
+    hist = np.zeros(COMPUTE_BINS + 1, dtype=np.int64)
+    abs_sum, abs_n, mle = 0.0, 0, 0.0
+    next_sample = 0.0
+    gc_was_enabled = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    keeper = RateKeeper(clock, loop.cfg.period_s)
+    n = 0
+    try:
+        while not loop.stop_event.is_set():
+            jitter = keeper.wait()
+            t = clock.now() - jitter
+            rec = loop.cycle(t, jitter)
+            n += 1
+            if n % loop.cfg.gc_every_cycles == 0:
+                gc.collect(0)
+            ms = rec["compute_ms"]
+            hist[min(int(ms / COMPUTE_BIN_MS), COMPUTE_BINS)] += 1
+            res.compute_max_ms = max(res.compute_max_ms, ms)
+            res.jitter_max_ms = max(res.jitter_max_ms, rec["jitter_ms"])
+            if rec["engaged"]:
+                res.engaged_cycles += 1
+                e = abs(rec.get("e_y_cog_m", math.nan))
+                if math.isfinite(e):
+                    abs_sum, abs_n, mle = abs_sum + e, abs_n + 1, max(mle, e)
+            if t >= next_sample - 1e-9:
+                s = _sample(t, wall0, stack)
+                res.samples.append(s)
+                if progress is not None:
+                    progress(s)
+                next_sample += cfg.sample_every_s
+            if node.error is not None or t - keeper.start_s >= cfg.duration_s:
+                break
+    finally:
+        gc.unfreeze()
+        if gc_was_enabled:
+            gc.enable()
+    res.cycles = n
+    res.deadline_misses = keeper.misses
+    if res.samples and res.samples[-1].t_s < t - 1e-9:
+        res.samples.append(_sample(t, wall0, stack))
+    res.disengagements = [{"t_s": round(tr.t_s, 3), "reason": tr.reason} for tr in loop.engage.transitions
+                          if tr.to_state == "disengaged"]
+    cum = np.cumsum(hist)
+    if n:
+        res.compute_p50_ms = float(np.searchsorted(cum, 0.5 * n) + 0.5) * COMPUTE_BIN_MS
+        res.compute_p99_ms = float(np.searchsorted(cum, 0.99 * n) + 0.5) * COMPUTE_BIN_MS
+    res.iae_mean_m = abs_sum / abs_n if abs_n else math.nan
+    res.mle_m = mle if abs_n else math.nan
+    if node.error is not None:
+        raise RuntimeError(f"simulator node failed: {type(node.error).__name__}: {node.error}")
+
+
+def _sample(t: float, wall0: float, stack) -> MemorySample:
+    cur, peak = tracemalloc.get_traced_memory() if tracemalloc.is_tracing() else (math.nan, math.nan)
+    q = stack.logger.status().queue_depth if stack.logger is not None else 0
+    return MemorySample(round(t, 3), round(time.monotonic() - wall0, 3), read_rss_kb(), sys.getallocatedblocks(),
+                        cur / 1024.0, peak / 1024.0, q)
+
+
+def check_log(path, cycles: int, commands_passed: int, transitions: int, node) -> dict:
+    """Open the finished drive log: complete, nothing dropped, and its message counts equal what the
+    loop and the node counted (cycles, command frames, engage transitions, sensor frames, fault events)."""
+    from mcap.reader import make_reader
+
+    from vehicle_io.mcap_read import DriveLog
+
+    out: dict = {"path": str(path)}
+    try:
+        log = DriveLog(path)
+    except Exception as exc:  # noqa: BLE001 - a broken log is a failed check, reported
+        return {**out, "complete": False, "counts_match": False, "error": str(exc)}
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    topic = {c.id: c.topic for c in summary.channels.values()}
+    counts = {topic[i]: n for i, n in summary.statistics.channel_message_counts.items()}
+    stats = log.metadata.get("latctl.log_stats", {})
+    sent = node.frames_by_message
+    expected = {
+        "/control/cycle": cycles,
+        "commands": commands_passed,
+        "/control/engage": transitions,
+    }
+    got = {
+        "/control/cycle": counts.get("/control/cycle", 0),
+        "commands": counts.get("/can/decoded/STEER_CMD", 0) + counts.get("/can/decoded/ACCEL_CMD", 0),
+        "/control/engage": counts.get("/control/engage", 0),
+    }
+    # Sensor frames: the stack logs every frame the node sent, up to the ones still in flight at the end.
+    frames = {n: counts.get(f"/can/decoded/{n}", 0) for n in sent}
+    frames_ok = all(sent[n] - 10 <= frames[n] <= sent[n] for n in sent)
+    out.update(complete=log.complete, dropped_total=int(stats.get("dropped_total", "0")), counts=counts,
+               expected=expected, got=got, sensor_frames_sent=dict(sent), sensor_frames_logged=frames,
+               counts_match=got == expected and frames_ok and int(stats.get("dropped_total", "0")) == 0)
+    return out
