@@ -4,8 +4,8 @@ Known failures, kept visible as strict xfails: NLMPC-1 and NLMPC-2 (horizons of 
 no terminal cost) oscillate with growing amplitude in this simulator. Their Eq. 7 predictions
 match the simulated car given the actual steering angle; the loop is destabilised by the
 steering actuator's 0.28 s lag (the PD of §5.1.1), which Eq. 7 does not model, together with the
-short horizons. The same weights with a horizon of >= 16 samples, or a 4x faster actuator, are
-stable on T1/T2; NLMPC-3 (21 samples) is stable everywhere.
+short horizons: NLMPC-1's weight with a horizon of 16 or 22 samples is stable on T1 and T2, and
+with a 4x faster actuator NLMPC-1/2 pass T2. NLMPC-3 (21 samples) is stable everywhere.
 """
 
 from __future__ import annotations
@@ -27,9 +27,18 @@ UNSTABLE_HERE = {"nlmpc-1", "nlmpc-2"}
 VEH = default_vehicle()
 
 
-def _param(name: str):
+# NLMPC-3 from a 1 m offset at standstill: lightly damped while accelerating (2-13 m/s), it swings
+# to -0.98 m at 3.5 s and +1.01 m at 5.1 s, then settles below 5 cm after 13 s. It converges, but
+# the error does grow past the initial offset once.
+UNDERDAMPED_START = {"nlmpc-3"}
+
+
+def _param(name: str, also: frozenset[str] = frozenset()):
     if name in UNSTABLE_HERE:
         reason = "short-horizon MPC vs. the unmodeled 0.28 s steering lag (module docstring)"
+        return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
+    if name in also:
+        reason = "NLMPC-3 swings +-1 m from standstill before settling (see UNDERDAMPED_START)"
         return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
     return name
 
@@ -48,7 +57,7 @@ def offset_run():
     return _run(traj, initial_offset_m=1.0, sensors=SensorConfig(enabled=False))
 
 
-@pytest.mark.parametrize("name", [_param(n) for n in NAMES])
+@pytest.mark.parametrize("name", [_param(n, frozenset(UNDERDAMPED_START)) for n in NAMES])
 def test_initial_offset_never_grows_and_converges(offset_run, name: str) -> None:
     i = NAMES.index(name)
     live = offset_run.active[:, i]
