@@ -104,9 +104,9 @@ FAULT_KINDS: dict[str, KindSpec] = {
         "ay": Param("float", 0.0, "lat. accel [m/s^2]")}),
     "gnss_outage": KindSpec("no NMEA output"),
     "rtk_degraded": KindSpec("RTK fix degraded (GGA quality)", {
-        "quality": Param("quality", "float", "float (5), single (1), dgps (2), none (0) or a number"),
+        "quality": Param("quality", int(FixQuality.RTK_FLOAT), "float (5), single (1), dgps (2), none (0) or 0..8"),
         "sigma": Param("nonneg", 0.0, "extra white position noise [m]")}),
-    "nmea_garbage": KindSpec("random bytes before the epoch's sentences", {
+    "nmea_garbage": KindSpec("random bytes (ending in CR LF) before the epoch's sentences", {
         "bytes": Param("positive", 64.0, "bytes per epoch"), "p": Param("percent", 100.0, "% of the epochs")}),
     "nmea_checksum": KindSpec("NMEA sentences with a wrong checksum", {
         "p": Param("percent", 100.0, "% of the sentences")}),
@@ -671,8 +671,9 @@ class FaultInjector:
                         self.nmea_counts[k] += 1
                 data = b"\r\n".join(lines)
             elif k == "nmea_garbage" and f.hit():
+                # Line noise between sentences: its own line(s), so the epoch's sentences survive.
                 junk = f.rng.integers(0, 256, int(f.spec.params["bytes"]), dtype=np.uint8).tobytes()
-                data = junk + data
+                data = junk + b"\r\n" + data
                 self.nmea_counts[k] += 1
         return data
 

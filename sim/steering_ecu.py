@@ -33,12 +33,14 @@ checks it again; a production EPS still refuses a request it cannot have been se
 
 - angle: |request| <= delta_max + ``angle_margin_rad``;
 - rate: full ``max_steering_wheel_rate_radps`` up to 10 m/s, 30 % of it from 40 m/s, linear in
-  between, times (1 + ``rate_margin``). It is enforced as a rate budget (a token bucket): the budget
-  grows at the scheduled rate with the time between accepted requests and is capped at
-  ``budget_window_s`` (two 50 ms command cycles) of it; each ACTIVE request spends |its change|.
-  Requests arrive on the EPS's 10 ms tick grid, so their spacing jitters by a tick and a late
-  frame may arrive back to back with the next: a budget absorbs that exactly, while a per-frame
-  delta over the measured spacing would reject a legitimate burst (or pass a fast stream).
+  between, times (1 + ``rate_margin``). Checked against every request accepted in the last
+  ``history_s`` (0.5 s) of the engagement: |a - a_j| <= rate * (t - t_j + ``slack_s``) + angle
+  margin. Requests arrive on the EPS's 10 ms tick grid and with the stack's start jitter; one may
+  come a whole cycle late, back to back with the next. ``slack_s`` (one 50 ms cycle) absorbs that,
+  so a stream that moves at the scheduled rate per cycle always passes, while a faster stream is
+  caught within the window: over any stretch its average rate stays below
+  rate * (1 + slack_s / history_s). (A per-frame delta over the measured spacing would reject a
+  legitimate late frame; a token bucket stays empty after one while the stack steers at the limit.)
 - the rate rule applies between consecutive requests while ACTIVE; the first request of an
   engagement is checked for its angle only (the PD then moves the wheel at the actuator's own
   rate; keeping that step small is the stack's follow rule, checked by its gate).
@@ -54,7 +56,7 @@ loses the steering within 150 ms and has to disengage.
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -100,16 +102,18 @@ class SteeringLimits:
     """Relative tolerance on the rate: the stack schedules with its estimated speed, the EPS with its own."""
     angle_margin_rad: float = 0.003
     """Three DBC quantization steps (0.001 rad) of ANGLE_REQ_RAD."""
-    budget_window_s: float = 0.1
-    """Cap of the rate budget in seconds of scheduled rate (two 50 ms command cycles)."""
+    slack_s: float = 0.05
+    """Timing slack of the rate check: one 50 ms command cycle (a frame a cycle late)."""
+    history_s: float = 0.5
+    """Accepted requests this recent are checked against."""
     fault_after: int = 3
     """Consecutive rejected requests that latch a limit fault."""
 
     def __post_init__(self) -> None:
-        if not (self.max_angle_rad > 0 and self.max_rate_radps > 0 and self.budget_window_s > 0
+        if not (self.max_angle_rad > 0 and self.max_rate_radps > 0 and self.slack_s >= 0 and self.history_s > 0
                 and self.fault_after >= 1 and 0 < self.reduced_rate_fraction <= 1
                 and self.reduced_rate_speed_mps > self.full_rate_speed_mps):
-            raise ValueError("SteeringLimits: positive angle, rate and window, fault_after >= 1, "
+            raise ValueError("SteeringLimits: positive angle, rate and history, slack >= 0, fault_after >= 1, "
                              "0 < fraction <= 1, reduced-rate speed above the full-rate speed")
 
     @classmethod
@@ -194,9 +198,9 @@ class SteeringEcu(_CommandGate):
         self._hold_rad: float | None = None
         self._mode = SteerMode.MANUAL
         self._limit_fault = False
-        self._budget_rad = 0.0
-        self._budget_t_s: float | None = None
-        """Time of the last accepted ACTIVE request; None: the next one starts an engagement."""
+        self._recent: deque[tuple[float, float]] = deque()
+        """(time, angle) of the requests accepted in this engagement, the last ``history_s``; empty:
+        the next request starts an engagement."""
         self._consecutive_rejections = 0
         self.limit_rejections: Counter[str] = Counter()
         """Requests refused by the limits: ``angle`` or ``rate`` -> count."""
@@ -212,7 +216,7 @@ class SteeringEcu(_CommandGate):
         if self._limit_fault and not enable and not self._fault and t_s >= self._override_until_s:
             self._limit_fault = False  # the stack has let go: clear, and re-arm through the edge below
         if self.limits is None or not enable or self._blocked(t_s):
-            self._budget_t_s = None
+            self._recent.clear()
             return super().on_command(t_s, value, enable)
         why = self._check_limits(float(t_s), float(value), float(speed_mps))
         if why is None:
@@ -226,7 +230,7 @@ class SteeringEcu(_CommandGate):
         if self._consecutive_rejections >= self.limits.fault_after:
             self._limit_fault = True
             self._armed = False
-            self._budget_t_s = None
+            self._recent.clear()
             self._consecutive_rejections = 0
             self.limit_faults += 1
         return False
@@ -235,17 +239,16 @@ class SteeringEcu(_CommandGate):
         lim = self.limits
         if not math.isfinite(value) or abs(value) > lim.max_angle_rad + lim.angle_margin_rad:
             return "angle"
+        recent = self._recent
+        if self._mode != SteerMode.ACTIVE:
+            recent.clear()  # the first request of an engagement: angle only
         rate = lim.rate_at(speed_mps)
-        cap = rate * lim.budget_window_s
-        engaging = self._budget_t_s is None or self._mode != SteerMode.ACTIVE
-        if engaging:
-            self._budget_t_s, self._budget_rad = t_s, cap
-            return None
-        budget = min(self._budget_rad + rate * max(t_s - self._budget_t_s, 0.0), cap)
-        step = abs(value - self._value)
-        if step > budget + lim.angle_margin_rad:
-            return "rate"
-        self._budget_rad, self._budget_t_s = max(budget - step, 0.0), t_s
+        for t_j, a_j in recent:
+            if abs(value - a_j) > rate * (max(t_s - t_j, 0.0) + lim.slack_s) + lim.angle_margin_rad:
+                return "rate"
+        recent.append((t_s, value))
+        while recent[0][0] < t_s - lim.history_s:
+            recent.popleft()
         return None
 
     @property
@@ -287,7 +290,7 @@ class SteeringEcu(_CommandGate):
         self.now_s = max(self.now_s, float(t_s))
         mode = self.mode_at(t_s)
         if mode != SteerMode.ACTIVE:
-            self._budget_t_s = None  # the next ACTIVE request starts a new engagement
+            self._recent.clear()  # the next ACTIVE request starts a new engagement
         if mode == SteerMode.ACTIVE:
             self._hold_rad = None
             ref = self._value
