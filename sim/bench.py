@@ -229,6 +229,7 @@ def run_bench(
     durations = {spec: get_trajectory(spec).duration_s for spec in trajectories}
     jobs = [Job(s, t, seed, noise) for s in setups for t in trajectories]
     jobs.sort(key=lambda j: -_job_cost(j, durations))
+    load_before = _loadavg()
     t0 = time.perf_counter()
     runs: list[RunData] = []
     bar = tqdm(total=len(jobs), file=sys.stderr, unit="run", desc="bench", disable=not progress, dynamic_ncols=True)
@@ -259,7 +260,16 @@ def run_bench(
         runs=runs, setups=[s.name for s in setups], kinds={s.name: s.kind for s in setups},
         trajectories=[traj_names[t] for t in trajectories], seed=seed, noise=noise, workers=workers,
         wall_s=time.perf_counter() - t0,
+        info={"load average (1 min) before / after": f"{load_before} / {_loadavg()}"},
     )
+
+
+def _loadavg() -> str:
+    """The 1-minute load average: the runtimes and wall time only mean something next to it."""
+    try:
+        return f"{os.getloadavg()[0]:.2f}"
+    except OSError:
+        return "n/a"
 
 
 # ---- tables --------------------------------------------------------------------------------------
@@ -464,7 +474,7 @@ def runtime_trajectory(result: BenchResult) -> str:
 def report_markdown(result: BenchResult, figures: Sequence[tuple[str, str]], command_line: str) -> str:
     """report.md: links to the table and figures, environment, seed, command, wall time, checks."""
     rows = result.rows()
-    info = result.info or environment_info()
+    info = {**environment_info(), **result.info}
     lines = [
         "# latctl bench: lateral controllers in the closed-loop simulation",
         "",
@@ -510,7 +520,6 @@ def write_outputs(result: BenchResult, out: Path, command_line: str, figures: bo
 
         figs = write_figures(result, out)
         paths.update({f: out / f for _, f in figs})
-    result.info = result.info or environment_info()
     paths["report.md"].write_text(report_markdown(result, figs, command_line))
     return paths
 
