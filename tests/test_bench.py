@@ -191,3 +191,11 @@ def test_unwritable_out_dir(tmp_path):
     with pytest.raises(ValueError, match="not writable") as exc:
         args.func(args)
     assert "\n" not in str(exc.value)
+
+
+def test_cli_prints_one_line_and_exits_2(tmp_path, capsys):
+    from latctl.cli import main
+
+    assert main(["bench", "--setups", "lqr-1,bogus", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "bogus" in err and err.startswith("latctl bench: error:")
