@@ -47,7 +47,7 @@ import scipy.sparse as sp
 from controllers.filters import AppliedCommand
 from controllers.geometry import feedforward
 from controllers.interface import Observation, Setup
-from controllers.linear_model import generator, generator_terms
+from controllers.linear_model import generator_terms
 from controllers.vehicle_params import VehicleParams
 
 OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
@@ -113,7 +113,8 @@ class MPCController:
         self._triu_csc = (self._triu[0][order], self._triu[1][order])
         self._a_con = sp.csc_matrix(np.vstack([np.eye(hc), self._diff]))
         self._steps = np.arange(hp)
-        self._gen_terms = generator_terms(vehicle)
+        self._gen_terms = tuple(g * self.dt_s for g in generator_terms(vehicle))
+        self._x0 = np.zeros((n, 4))
         self._s_rows = np.zeros((n, 1 << int(np.ceil(np.log2(hp + 1))), 4))
         self._s_rows[:, 0, 0] = 1.0
         self._cols = np.zeros((n, 4, 3))
@@ -151,8 +152,8 @@ class MPCController:
         hp, hc, n = self.hp, self.hc, self.n
         v_obs = np.asarray(obs.v_x_mps, dtype=float)
         v = np.maximum(v_obs, MIN_MODEL_SPEED_MPS)
-        gen = generator(self.vehicle, v, self._gen_terms)
-        gen *= self.dt_s
+        g0, g_inv_v, g_v2 = self._gen_terms  # generator(v) * T_s, v >= MIN_MODEL_SPEED_MPS > 0
+        gen = g0 + g_inv_v * (1.0 / v)[:, None, None] + g_v2 * (v * v)[:, None, None]
         phi = scipy.linalg.expm(gen)  # ZOH of Eq. 7: [[Ad, Bd, Ed], [0, I]]
         d_p = self.setup.preview_m(v_obs)
         # rows S[m] = c A^m (c = [1, 0, d_p, 0]), m = 0..hp, by doubling: log2(hp) batched products
@@ -183,7 +184,11 @@ class MPCController:
         u_ff = feedforward(kappa_pp, p.wheelbase_m, p.steering_ratio, p.max_steering_wheel_angle_rad)
         u_ff[:, 0] = obs.u_ff
 
-        x0 = np.stack([obs.e_y_cog_m, obs.e_y_rate_mps, obs.e_psi_rad, obs.e_psi_rate_radps], axis=-1)
+        x0 = self._x0
+        x0[:, 0] = obs.e_y_cog_m
+        x0[:, 1] = obs.e_y_rate_mps
+        x0[:, 2] = obs.e_psi_rad
+        x0[:, 3] = obs.e_psi_rate_radps
         inputs = self._inputs  # (n, hp, 3): u_ff, kappa, kappa step
         inputs[:, :, 0] = u_ff
         inputs[:, :, 1] = kappa[:, :hp]
@@ -200,7 +205,7 @@ class MPCController:
         # change of u_ff per move; the first is relative to the applied total (its u_fb part is in z)
         d_ff = np.empty((n, hc))
         d_ff[:, 0] = ff[:, 0] - self._applied.total
-        d_ff[:, 1:] = np.diff(ff, axis=1)
+        np.subtract(ff[:, 1:], ff[:, :-1], out=d_ff[:, 1:])
         lower = np.concatenate([np.maximum(-1.0 - ff, -1.0), -d_ff - r], axis=1)
         upper = np.concatenate([np.minimum(1.0 - ff, 1.0), -d_ff + r], axis=1)
         return QPData(p_mat, q, lower, upper, y_free, gamma)
@@ -227,7 +232,7 @@ class MPCController:
         shifted = np.concatenate([self.plan[:, 1:], self.plan[:, -1:]], axis=1)
         rows, cols = self._triu_csc
         # scaling the cost leaves the minimiser unchanged and suits ADMM's step better (fewer caps hit)
-        scale = self.hc / np.trace(qp.p, axis1=1, axis2=2)
+        scale = self.hc / np.einsum("nii->n", qp.p)
         # OSQP's binding reads raw buffers: every row passed must be C-contiguous (fancy indexing
         # over the last two axes returns a column-major array, whose rows are strided)
         px = np.ascontiguousarray(qp.p[:, rows, cols] * scale[:, None])
@@ -247,8 +252,8 @@ class MPCController:
         # project the applied move onto its bounds (angle rows win if the two are disjoint)
         lo = np.maximum(qp.lower[:, 0], qp.lower[:, hc])
         hi = np.minimum(qp.upper[:, 0], qp.upper[:, hc])
-        u0 = np.clip(self.plan[:, 0], lo, hi)
-        u0 = np.clip(u0, qp.lower[:, 0], qp.upper[:, 0])
+        u0 = np.minimum(np.maximum(self.plan[:, 0], lo), hi)
+        u0 = np.minimum(np.maximum(u0, qp.lower[:, 0]), qp.upper[:, 0])
         self.plan[:, 0] = u0
         self._u_prev = u0.copy()
         self._applied.apply(obs.u_ff, u0, obs.v_x_mps)
