@@ -32,12 +32,20 @@ def _parse_setups(raw: dict) -> dict[str, Setup]:
         extra = set(table) - {"kind", "preview_distance_m", "preview_time_s", "params"}
         if extra:
             raise ValueError(f"setup {name!r}: unknown keys {sorted(extra)}")
+        params = table.get("params", {})
+        if not isinstance(params, dict):
+            raise ValueError(f"setup {name!r}: params must be a table")
+        try:
+            preview_distance_m = float(table.get("preview_distance_m", 0.0))
+            preview_time_s = float(table.get("preview_time_s", 0.0))
+        except (TypeError, ValueError):
+            raise ValueError(f"setup {name!r}: preview_distance_m and preview_time_s must be numbers") from None
         out[name] = Setup(
             name=name,
             kind=str(table["kind"]),
-            params=dict(table.get("params", {})),
-            preview_distance_m=float(table.get("preview_distance_m", 0.0)),
-            preview_time_s=float(table.get("preview_time_s", 0.0)),
+            params=dict(params),
+            preview_distance_m=preview_distance_m,
+            preview_time_s=preview_time_s,
         )
     return out
 

@@ -117,7 +117,13 @@ class VehicleParams:
         missing = sorted(names - set(flat))
         if unknown or missing:
             raise ValueError(f"vehicle TOML: unknown keys {unknown}, missing keys {missing}")
-        return cls(**{k: float(v) for k, v in flat.items()})
+        values: dict[str, float] = {}
+        for k, v in flat.items():
+            try:
+                values[k] = float(v)
+            except (TypeError, ValueError):
+                raise ValueError(f"vehicle TOML: {k} must be a number, not {v!r}") from None
+        return cls(**values)
 
 
 def default_vehicle() -> VehicleParams:
