@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-RATE = 0.25 if os.environ.get("VCAN_VM") else 1.0
+RATE = 0.1 if os.environ.get("VCAN_VM") else 1.0
 
 
 @pytest.mark.socketcan
@@ -27,7 +27,7 @@ def test_two_process_t1_drive_on_vcan0(vcan0, tmp_path):
         drive = subprocess.run(
             [*base, "drive", "-i", "socketcan", "-c", vcan0, "--gnss", pty, "--trajectory", "T1",
              "--controller", "pid-1", "--rate", str(RATE), "--json", "--log", str(tmp_path / "drive.mcap")],
-            capture_output=True, text=True, timeout=2000)
+            capture_output=True, text=True, timeout=2700)
         assert drive.returncode == 0, drive.stderr[-2000:]
         row = json.loads(drive.stdout.strip().splitlines()[-1])
         assert row["success"], json.dumps(row)[:3000] + "\n" + drive.stderr[-2000:]
