@@ -26,6 +26,11 @@ reception so much (every allocation is traced, in every thread) that even rate 1
 is for finding where a leak comes from, the block count for detecting it. The bounds are checked on
 the samples after ``warmup_s`` (caches, the logger's queue and chunk buffers, numpy and cantools
 internals fill up first): growth = max - first sample after warm-up.
+
+One growth is by design and is taken out of the block count: the MCAP writer keeps a ChunkIndex
+per chunk for the file's summary (the logger closes a chunk about once a second of wall time),
+``BLOCKS_PER_CHUNK_INDEX`` blocks each (measured with mcap.records.ChunkIndex and this log's 14
+channels); the number of chunks comes from the finished log's statistics.
 """
 
 from __future__ import annotations
@@ -49,6 +54,8 @@ from sim.sensors import SensorConfig
 from sim.trajectories import get_trajectory
 from vehicle_io.clock import RateKeeper, ScaledClock
 
+BLOCKS_PER_CHUNK_INDEX = 25
+"""Python allocator blocks one mcap ChunkIndex holds (14 channels: the dataclass, its offsets dict, ints)."""
 COMPUTE_BIN_MS = 0.02
 COMPUTE_BINS = 5000
 """Histogram of the cycle compute time: 0..100 ms in 20 us bins (bounded memory for any duration)."""
@@ -141,6 +148,11 @@ class SoakResult:
     samples: list[MemorySample] = field(default_factory=list)
     rss_growth_mb: float = math.nan
     blocks_growth: float = math.nan
+    """Raw growth of the allocated blocks after warm-up."""
+    log_index_blocks: float = 0.0
+    """Of which the MCAP chunk indexes written in the same span (by design, module docstring)."""
+    blocks_leak: float = math.nan
+    """blocks_growth - log_index_blocks: what the bound applies to."""
     traced_growth_mb: float = math.nan
     node_unpublished_ticks: int = 0
     node_late_ticks: int = 0
@@ -179,6 +191,16 @@ def memory_growth(samples: list[MemorySample], warmup_s: float, attr: str) -> fl
     if len(vals) < 2:
         return math.nan
     return float(max(vals) - vals[0])
+
+
+def log_index_blocks(samples: list[MemorySample], warmup_s: float, chunks: int, wall_s: float) -> float:
+    """Blocks the MCAP chunk indexes add between the first sample after warm-up and the sample with
+    the most blocks: chunks closed at the log's average rate (per wall second) over that span."""
+    after = [s for s in samples if s.t_s >= warmup_s - 1e-9]
+    if len(after) < 2 or wall_s <= 0:
+        return 0.0
+    top = max(after, key=lambda s: s.py_blocks)
+    return BLOCKS_PER_CHUNK_INDEX * chunks / wall_s * (top.wall_s - after[0].wall_s)
 
 
 def misses_from_cycle_times(t_s: np.ndarray, period_s: float) -> int:
@@ -244,17 +266,20 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
     res.rss_growth_mb = memory_growth(res.samples, cfg.warmup_s, "rss_kb") / 1024.0
     res.blocks_growth = memory_growth(res.samples, cfg.warmup_s, "py_blocks")
     res.traced_growth_mb = memory_growth(res.samples, cfg.warmup_s, "traced_kb") / 1024.0
+    if stack is not None and stack.logger is not None:
+        res.log = check_log(stack.logger.path, res.cycles, stack.loop.gate.passed,
+                            len(stack.loop.engage.transitions), node)
+        res.log_index_blocks = log_index_blocks(res.samples, cfg.warmup_s, res.log.get("chunks", 0), res.wall_s)
+    res.blocks_leak = res.blocks_growth - res.log_index_blocks
     checks = {
         "rss_growth": not res.rss_growth_mb > cfg.rss_growth_bound_mb,
-        "blocks_growth": not res.blocks_growth > cfg.blocks_growth_bound,
+        "blocks_growth": not res.blocks_leak > cfg.blocks_growth_bound,
         "deadline_misses": res.deadline_misses <= cfg.max_miss_fraction * max(res.cycles, 1),
         "samples": len(res.samples) >= 2,
     }
     if cfg.trace_memory:
         checks["traced_growth"] = not res.traced_growth_mb > cfg.traced_growth_bound_mb
-    if stack is not None and stack.logger is not None:
-        res.log = check_log(stack.logger.path, res.cycles, stack.loop.gate.passed,
-                            len(stack.loop.engage.transitions), node)
+    if res.log:
         checks["log_complete"] = res.log["complete"] and res.log["counts_match"]
     res.checks = checks
     return res
@@ -356,6 +381,7 @@ def check_log(path, cycles: int, commands_passed: int, transitions: int, node) -
     frames = {n: counts.get(f"/can/decoded/{n}", 0) for n in sent}
     frames_ok = all(sent[n] - 10 <= frames[n] <= sent[n] for n in sent)
     out.update(complete=log.complete, dropped_total=int(stats.get("dropped_total", "0")), counts=counts,
+               chunks=int(summary.statistics.chunk_count),
                expected=expected, got=got, sensor_frames_sent=dict(sent), sensor_frames_logged=frames,
                counts_match=got == expected and frames_ok and int(stats.get("dropped_total", "0")) == 0)
     return out

@@ -93,27 +93,30 @@ def _two_process(args, setup, vehicle, traj, faults) -> int:
         cmd.append("--no-noise")
     for f in faults:
         cmd += ["--fault", f.text]
-    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
+    bus = open_bus_from_args(args)  # first: a bad interface or channel is one error line, not the child's too
     try:
-        first = child.stdout.readline().strip()
-        if not first.startswith("GNSS pty:"):
-            raise ValueError(f"latctl sim did not start: {first or 'no output'}")
-        gnss = first.split(":", 1)[1].strip()
-        bus = open_bus_from_args(args)
-        stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
-                            clock=ScaledClock(1.0), log_path=log_path(args, "demo"), argv=sys.argv, realtime=True)
+        child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
         try:
-            res = stack.loop.run()
-        finally:
-            stack.close()
-            bus.shutdown()
-    finally:
-        if child.poll() is None:
-            child.send_signal(signal.SIGINT)
+            first = child.stdout.readline().strip()
+            if not first.startswith("GNSS pty:"):
+                raise ValueError(f"latctl sim did not start: {first or 'no output'}")
+            gnss = first.split(":", 1)[1].strip()
+            stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
+                                clock=ScaledClock(1.0), log_path=log_path(args, "demo"), argv=sys.argv,
+                                realtime=True)
             try:
-                child.wait(10)
-            except subprocess.TimeoutExpired:
-                child.kill()
+                res = stack.loop.run()
+            finally:
+                stack.close()
+        finally:
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)
+                try:
+                    child.wait(10)
+                except subprocess.TimeoutExpired:
+                    child.kill()
+    finally:
+        bus.shutdown()
     row = drive_summary(res, traj, setup)
     if args.json:
         print(json.dumps(row))

@@ -92,8 +92,9 @@ def summary(res) -> str:
         f"e_y while engaged: mean {res.iae_mean_m:.3f} m, max {res.mle_m:.3f} m; "
         f"disengagements {len(res.disengagements)}{dis}",
         f"memory after {cfg.warmup_s:g} s warm-up: RSS +{res.rss_growth_mb:.1f} MB "
-        f"(bound {cfg.rss_growth_bound_mb:g}), Python blocks +{res.blocks_growth:.0f} (bound "
-        f"{cfg.blocks_growth_bound}), traced +{res.traced_growth_mb:.2f} MB (bound {cfg.traced_growth_bound_mb:g})",
+        f"(bound {cfg.rss_growth_bound_mb:g}), Python blocks +{res.blocks_growth:.0f} of which MCAP chunk "
+        f"indexes {res.log_index_blocks:.0f}: {res.blocks_leak:+.0f} (bound {cfg.blocks_growth_bound}), "
+        f"traced +{res.traced_growth_mb:.2f} MB (bound {cfg.traced_growth_bound_mb:g})",
     ]
     if res.log:
         lines.append(f"log {res.log['path']}: complete {res.log['complete']}, dropped {res.log.get('dropped_total')}, "
