@@ -50,6 +50,8 @@ import numpy as np
 from vehicle_io.nmea import FixQuality
 
 ALL = "all"
+UNKNOWN_ID = "<unknown>"
+"""Message key of garbage frames whose id is not in the DBC (as vehicle_io.can_store counts them)."""
 _FAULT_STREAM = 0xFA17
 """Spawn key of the fault RNGs (separate from the sensor noise stream of the same seed)."""
 _TIME_EPS_S = 1e-9
@@ -393,6 +395,7 @@ class FaultInjector:
         self._rx_delay: list[tuple[float, int, can.Message]] = []
         self._seq = 0
         self._ids = np.array([codec.spec(n).frame_id for n in codec.message_names])
+        self._names = {codec.spec(n).frame_id: n for n in codec.message_names}
         self._nominal: tuple | None = None
         self._refresh()
 
@@ -635,6 +638,7 @@ class FaultInjector:
             payload = rng.integers(0, 256, (n, 8), dtype=np.uint8)
             for fid, ln, data in zip(ids.tolist(), lengths.tolist(), payload, strict=True):
                 out.append(can.Message(arbitration_id=fid, is_extended_id=False, data=bytes(data[:ln])))
+                self.frames[("can_garbage", self._names.get(fid, UNKNOWN_ID))] += 1
         self.garbage_sent += len(out)
         return out
 

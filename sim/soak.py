@@ -51,7 +51,7 @@ from controllers.registry import get_setup
 from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from sim.sensors import SensorConfig
-from sim.trajectories import get_trajectory
+from sim.trajectories import Trajectory, get_trajectory
 from vehicle_io.clock import RateKeeper, ScaledClock
 
 BLOCKS_PER_CHUNK_INDEX = 25
@@ -203,17 +203,18 @@ def log_index_blocks(samples: list[MemorySample], warmup_s: float, chunks: int, 
     return BLOCKS_PER_CHUNK_INDEX * chunks / wall_s * (top.wall_s - after[0].wall_s)
 
 
-def misses_from_cycle_times(t_s: np.ndarray, period_s: float) -> int:
-    """Deadline misses implied by a drive log's cycle times: the RateKeeper skips missed slots, so
-    consecutive cycles are (1 + skipped) periods apart."""
-    if len(t_s) < 2:
-        return 0
-    gaps = np.rint(np.diff(np.sort(t_s)) / period_s).astype(int)
-    return int(np.sum(np.maximum(gaps - 1, 0)))
+def misses_from_jitter(jitter_ms: np.ndarray, period_s: float) -> int:
+    """Deadline misses implied by a drive log's cycle start jitter: the RateKeeper skips
+    floor(jitter / period) slots whenever a cycle starts more than a period late."""
+    j = np.asarray(jitter_ms, dtype=float) / 1e3
+    late = j[j > period_s]
+    return int(np.sum(late // period_s))
 
 
-def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=None) -> SoakResult:
-    """Run the soak of ``config``; ``progress(sample)`` is called at every memory sample."""
+def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=None,
+             trajectory: Trajectory | None = None) -> SoakResult:
+    """Run the soak of ``config``; ``progress(sample)`` is called at every memory sample;
+    ``trajectory`` replaces ``config.trajectory`` (e.g. a small circuit for tests)."""
     from latctl.stack import build_stack
     from sim.pty_port import PtyPort
     from sim.sim_node import SimulatorNode
@@ -221,7 +222,7 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
 
     cfg = config
     vehicle = vehicle or default_vehicle()
-    traj = get_trajectory(cfg.trajectory)
+    traj = trajectory if trajectory is not None else get_trajectory(cfg.trajectory)
     setup = get_setup(cfg.controller)
     res = SoakResult(cfg)
     tracing = cfg.trace_memory and not tracemalloc.is_tracing()
@@ -268,7 +269,7 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
     res.traced_growth_mb = memory_growth(res.samples, cfg.warmup_s, "traced_kb") / 1024.0
     if stack is not None and stack.logger is not None:
         res.log = check_log(stack.logger.path, res.cycles, stack.loop.gate.passed,
-                            len(stack.loop.engage.transitions), node)
+                            len(stack.loop.engage.transitions), node, res.deadline_misses, stack.loop.cfg.period_s)
         res.log_index_blocks = log_index_blocks(res.samples, cfg.warmup_s, res.log.get("chunks", 0), res.wall_s)
     res.blocks_leak = res.blocks_growth - res.log_index_blocks
     checks = {
@@ -349,9 +350,11 @@ def _sample(t: float, wall0: float, stack) -> MemorySample:
                         cur / 1024.0, peak / 1024.0, q)
 
 
-def check_log(path, cycles: int, commands_passed: int, transitions: int, node) -> dict:
+def check_log(path, cycles: int, commands_passed: int, transitions: int, node, misses: int = 0,
+              period_s: float = 0.05) -> dict:
     """Open the finished drive log: complete, nothing dropped, and its message counts equal what the
-    loop and the node counted (cycles, command frames, engage transitions, sensor frames, fault events)."""
+    loop and the node counted (cycles, command frames, engage transitions, sensor frames), and the
+    deadline misses its cycle records imply equal the loop's count."""
     from mcap.reader import make_reader
 
     from vehicle_io.mcap_read import DriveLog
@@ -371,11 +374,13 @@ def check_log(path, cycles: int, commands_passed: int, transitions: int, node) -
         "/control/cycle": cycles,
         "commands": commands_passed,
         "/control/engage": transitions,
+        "deadline_misses": misses,
     }
     got = {
         "/control/cycle": counts.get("/control/cycle", 0),
         "commands": counts.get("/can/decoded/STEER_CMD", 0) + counts.get("/can/decoded/ACCEL_CMD", 0),
         "/control/engage": counts.get("/control/engage", 0),
+        "deadline_misses": misses_from_jitter(log.columns("/control/cycle", ["jitter_ms"])["jitter_ms"], period_s),
     }
     # Sensor frames: the stack logs every frame the node sent, up to the ones still in flight at the end.
     frames = {n: counts.get(f"/can/decoded/{n}", 0) for n in sent}

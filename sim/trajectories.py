@@ -303,9 +303,16 @@ CIRCUIT_NAMES = tuple(_CIRCUITS)
 
 
 def closed_circuit(name: str) -> Trajectory:
-    """A closed circuit by name (``C1``): ``Path(closed=True)``, s wraps at the lap length, and a
-    periodic speed profile (no stop at the start line; the car starts from rest at s = 0)."""
+    """A closed circuit by name (``C1``); see ``circuit``."""
     limits, purpose, segments = _CIRCUITS[name.upper()]
+    return circuit(name.upper(), segments, limits, purpose)
+
+
+def circuit(name: str, segments: list[Straight | Turn], limits: SpeedLimits, purpose: str = "closed circuit"
+            ) -> Trajectory:
+    """A closed circuit from segments that end where they start (ValueError if they do not):
+    ``Path(closed=True)``, s wraps at the lap length, and a periodic speed profile (no stop at the
+    start line; the car starts from rest at s = 0)."""
     knots_s, _ = _curvature_knots(segments[:-1])
     open_path = build_path(segments, float(knots_s[-1]) + segments[-1].length_m)
     x, y = open_path.x_m.copy(), open_path.y_m.copy()
@@ -314,8 +321,20 @@ def closed_circuit(name: str) -> Trajectory:
         raise ValueError(f"circuit {name}: does not close ({gap:.3g} m)")
     x[-1], y[-1] = x[0], y[0]
     path = Path(open_path.s_m, x, y, open_path.psi_rad, open_path.kappa_1pm, closed=True)
-    v = speed_profile(path, limits, v_start_mps=math.inf, v_end_mps=math.inf)
-    return Trajectory(name.upper(), purpose, path, v, limits)
+    return Trajectory(name, purpose, path, periodic_speed_profile(path, limits), limits)
+
+
+def periodic_speed_profile(path: Path, limits: SpeedLimits) -> np.ndarray:
+    """``speed_profile`` of a closed circuit driven lap after lap: the passes run over three laps and
+    the middle one is kept, so the speed at the end of a lap is the speed at its start."""
+    n = path.n_samples - 1  # the last sample is the first one again
+    s3 = np.concatenate([path.s_m[:n] + lap * path.length_m for lap in range(3)] + [[3.0 * path.length_m]])
+    k3 = np.concatenate([path.kappa_1pm[:n]] * 3 + [path.kappa_1pm[:1]])
+    tiled = Path(s3, np.zeros_like(s3), np.zeros_like(s3), np.zeros_like(s3), k3)
+    v3 = speed_profile(tiled, limits, v_start_mps=math.inf, v_end_mps=math.inf)
+    v = v3[n:2 * n + 1].copy()
+    v[-1] = v[0]  # one point of the circuit (the passes differ there by rounding only)
+    return v
 
 
 def get_trajectory(name: str) -> Trajectory:
