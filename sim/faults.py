@@ -467,15 +467,6 @@ class FaultInjector:
                 self._apply_physical(node, t_s, out)
         return out
 
-    def end_all(self, t_s: float, dist_m: float) -> list[FaultEvent]:
-        """End the active faults at the end of the run (their end is recorded)."""
-        out = [self._event(f, "end", t_s, dist_m) for f in self._active]
-        for f in self._active:
-            f.state = "done"
-        self._active = []
-        self._refresh()
-        return out
-
     def _event(self, f: _Fault, phase: str, t_s: float, dist_m: float) -> FaultEvent:
         ev = FaultEvent(float(t_s), float(dist_m), f.index, f.spec.kind, phase, f.spec.text)
         self.events.append(ev)
