@@ -3,6 +3,8 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Small matrices everywhere: a threaded BLAS only adds hand-off overhead (see latctl/cli.py).
+export OPENBLAS_NUM_THREADS ?= 1
 
 .PHONY: setup demo test lint clean
 

@@ -52,6 +52,8 @@ from controllers.vehicle_params import VehicleParams
 
 OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 MIN_MODEL_SPEED_MPS = 1.0
+MAX_TABLE_SPEED_MPS = 50.0
+PHI_TABLE_STEP_MPS = 0.05
 """Eq. 7 divides by v_x: below this speed the model of this speed is used."""
 
 DEFAULT_OSQP_SETTINGS = {
@@ -114,6 +116,12 @@ class MPCController:
         self._a_con = sp.csc_matrix(np.vstack([np.eye(hc), self._diff]))
         self._steps = np.arange(hp)
         self._gen_terms = tuple(g * self.dt_s for g in generator_terms(vehicle))
+        # ZOH of Eq. 7 on a speed grid, computed once (one batched expm) and interpolated per step:
+        # scipy's expm costs milliseconds per call on these small matrices.
+        g0, g_inv_v, g_v2 = self._gen_terms
+        self._phi_speeds = np.arange(MIN_MODEL_SPEED_MPS, MAX_TABLE_SPEED_MPS + 1e-9, PHI_TABLE_STEP_MPS)
+        vs = self._phi_speeds[:, None, None]
+        self._phi_table = scipy.linalg.expm(g0 + g_inv_v / vs + g_v2 * vs * vs)
         self._x0 = np.zeros((n, 4))
         self._s_rows = np.zeros((n, 1 << int(np.ceil(np.log2(hp + 1))), 4))
         self._s_rows[:, 0, 0] = 1.0
@@ -147,14 +155,20 @@ class MPCController:
         # fresh solvers: no warm start from a previous run
         self._solvers = [self._new_solver() for _ in range(self.n)]
 
+    def discrete_model(self, v_mps: np.ndarray) -> np.ndarray:
+        """[[Ad, Bd, Ed], [0, I]] at speeds v (n,), linearly interpolated in the precomputed table
+        (grid 0.05 m/s: within 1e-6 of expm, tests/test_mpc.py); held at the table's ends."""
+        x = (np.clip(v_mps, MIN_MODEL_SPEED_MPS, MAX_TABLE_SPEED_MPS) - MIN_MODEL_SPEED_MPS) / PHI_TABLE_STEP_MPS
+        i = np.minimum(x.astype(int), len(self._phi_speeds) - 2)
+        w = (x - i)[:, None, None]
+        return (1.0 - w) * self._phi_table[i] + w * self._phi_table[i + 1]
+
     def build_qp(self, obs: Observation) -> QPData:
         """The condensed QP of Eqs. 20-23 at this step (no solver call)."""
         hp, hc, n = self.hp, self.hc, self.n
         v_obs = np.asarray(obs.v_x_mps, dtype=float)
         v = np.maximum(v_obs, MIN_MODEL_SPEED_MPS)
-        g0, g_inv_v, g_v2 = self._gen_terms  # generator(v) * T_s, v >= MIN_MODEL_SPEED_MPS > 0
-        gen = g0 + g_inv_v * (1.0 / v)[:, None, None] + g_v2 * (v * v)[:, None, None]
-        phi = scipy.linalg.expm(gen)  # ZOH of Eq. 7: [[Ad, Bd, Ed], [0, I]]
+        phi = self.discrete_model(v)  # ZOH of Eq. 7: [[Ad, Bd, Ed], [0, I]]
         d_p = self.setup.preview_m(v_obs)
         # rows S[m] = c A^m (c = [1, 0, d_p, 0]), m = 0..hp, by doubling: log2(hp) batched products
         s_rows = self._s_rows

@@ -9,7 +9,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# Small matrices only: a multi-threaded BLAS costs more in thread hand-offs than it saves (up to 10x
+# slower here), and two threads would fight the 20 Hz loop for the cores. Set before numpy loads.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # Subcommand modules, in --help order.
 COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo", "bench", "perf", "tune", "robustness", "select")

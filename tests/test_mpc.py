@@ -208,3 +208,17 @@ def test_curvature_lookahead_interpolates_and_clamps_like_np_interp() -> None:
     got = ctl._ahead(ka, shift.copy(), 5)
     for i in range(3):
         np.testing.assert_allclose(got[i], np.interp(shift[i] + np.arange(5), np.arange(8), ka[i]), rtol=1e-14)
+
+
+def test_discrete_model_table_matches_expm():
+    """The per-step ZOH model is read from a speed table; it must equal scipy's expm of Eq. 7."""
+    import scipy.linalg
+
+    from controllers.registry import get_setup, make_controller
+    from controllers.vehicle_params import default_vehicle
+
+    c = make_controller(get_setup("nlmpc-3"), default_vehicle(), 1, 0.05)
+    v = np.random.default_rng(3).uniform(1.0, 50.0, 200)
+    g0, g_inv_v, g_v2 = c._gen_terms
+    ref = scipy.linalg.expm(g0 + g_inv_v / v[:, None, None] + g_v2 * (v * v)[:, None, None])
+    np.testing.assert_allclose(c.discrete_model(v), ref, rtol=0, atol=1e-6 * np.abs(ref).max())
