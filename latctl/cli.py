@@ -24,8 +24,15 @@ class UsageError(Exception):
     """Bad user input: printed as one line, exit status 2."""
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (``latctl CMD: error: ...``), exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="latctl", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="latctl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"latctl.commands.{name}").add_parser(sub)
@@ -37,7 +44,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (UsageError, FileNotFoundError, ValueError, KeyError) as exc:
+    except OSError as exc:
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"latctl {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
+    except (UsageError, ValueError, KeyError) as exc:
         msg = exc.args[0] if exc.args else str(exc)
         print(f"latctl {args.command}: error: {msg}", file=sys.stderr)
         return 2

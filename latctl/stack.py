@@ -67,12 +67,17 @@ def build_stack(
             setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv))
         lat, lon = trajectory.geodetic()
         logger.log_reference_path(lat, lon)
-    store = CanStore(codec, node="STACK", required=REQUIRED_MESSAGES, clock=clock.now)
-    notifier = start_notifier(bus, store, listeners=[logger.as_listener()] if logger else ())
     gnss = GnssSerialReader(gnss_port, clock=clock.now,
                             on_sentence=(lambda rx, line: logger.log_nmea(line.decode("ascii", "replace").strip()))
                             if logger else None)
-    gnss.start()
+    try:
+        gnss.start()  # before the CAN reception: a missing device must leave nothing running
+    except Exception:
+        if logger is not None:
+            logger.close()
+        raise
+    store = CanStore(codec, node="STACK", required=REQUIRED_MESSAGES, clock=clock.now)
+    notifier = start_notifier(bus, store, listeners=[logger.as_listener()] if logger else ())
     loc = Localization(LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg),
                        LocalizationConfig(gnss_latency_s=gnss_latency_s))
     t_max = t_max_s if t_max_s is not None else 2.0 * trajectory.duration_s + 30.0

@@ -1,14 +1,6 @@
 """Bad input on the command line: every case exits with status 2 and one line on stderr, never a
 traceback. Each case runs ``python -m latctl.cli ...`` in a subprocess (as a user would); they run
 concurrently, a handful per command.
-
-Known gaps, strict xfails until latctl/cli.py (the lead's file) changes: errors argparse itself
-raises (a non-number for a float option) print argparse's usage block before the error line; a
-missing file prints ``error: 2`` (``exc.args[0]`` of an OSError is its errno); an OSError other
-than FileNotFoundError (``trajectories --export /dev/null/x``) escapes as a traceback; and
-``drive --gnss <missing device>`` prints its one line, then the Notifier thread's traceback
-(latctl/stack.py::build_stack starts the CAN Notifier before the GNSS reader and leaves it running
-when the port fails; drive.py then shuts the bus under it).
 """
 
 from __future__ import annotations
@@ -57,14 +49,12 @@ CASES = {
     "soak-hours": (["soak", "--hours", "0"], "--hours"),
     "soak-open-path": (["soak", "-t", "T1", "--no-log"], "closed circuit"),
 }
-KNOWN_GAPS = {
+CASES.update({
     "sim-rate-word": (["sim", "--rate", "abc"], "invalid float value"),
     "simulate-missing-csv": (["simulate", "-t", "{dir}/missing.csv"], "missing.csv"),
     "trajectories-export": (["trajectories", "--export", "/dev/null/x"], "/dev/null/x"),
-}
-RACY_GAPS = {  # the Notifier thread's traceback appears when it polls the bus after the shutdown
     "drive-gnss": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/nonexistent-gnss"], "cannot open GNSS"),
-}
+})
 
 
 def _argv(args: list[str]) -> list[str]:
@@ -78,7 +68,7 @@ def results(tmp_path_factory):
     files = _bad_files(tmp_path_factory.mktemp("cli"))
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
     env.pop("CAN_INTERFACE", None)  # python-can's config must not pick an interface for the cases
-    cases = {**CASES, **KNOWN_GAPS, **RACY_GAPS}
+    cases = CASES
 
     def run(item):
         name, (args, _) = item
@@ -105,15 +95,3 @@ def _check(result, words):
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_bad_input_exits_2_with_one_line(results, name):
     _check(results[name], CASES[name][1])
-
-
-@pytest.mark.parametrize("name", sorted(KNOWN_GAPS))
-@pytest.mark.xfail(strict=True, reason="latctl/cli.py and stack.py (the lead's): see the module docstring")
-def test_known_gaps_exit_2_with_one_line(results, name):
-    _check(results[name], KNOWN_GAPS[name][1])
-
-
-@pytest.mark.parametrize("name", sorted(RACY_GAPS))
-@pytest.mark.xfail(strict=False, reason="latctl/stack.py::build_stack leaves the Notifier running (docstring)")
-def test_racy_gaps_exit_2_with_one_line(results, name):
-    _check(results[name], RACY_GAPS[name][1])
