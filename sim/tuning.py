@@ -76,13 +76,16 @@ class Param:
             return int(round(x))
         return float(x)
 
+    def encode(self, value: float) -> float:
+        return math.log10(value) if self.scale == "log" else float(value)
+
     def parse(self, text: str) -> float | int:
         return int(text) if self.scale == "int" else float(text)
 
 
 _DP0 = Param("preview_distance_m", 0.0, 4.0, "lin", "d_p0: Table 3 spans 0-2.35 m; 4 m is past the front bumper")
 _TP = Param("preview_time_s", 0.0, 1.0, "lin",
-            "t_p: presets use 0.4 s (p-1 0.7 s); 1 s looks 28 m ahead at T5's top speed, cutting corners")
+            "t_p: presets use 0.175 s (p-1 0.7 s); 1 s looks 28 m ahead at T5's top speed, cutting corners")
 
 # One table of bounds, each bracketing Table 3 (units as in controllers/data/presets.toml).
 PARAM_SPACES: dict[str, tuple[Param, ...]] = {
@@ -111,14 +114,14 @@ PARAM_SPACES: dict[str, tuple[Param, ...]] = {
     "pid": (
         Param("kp", 0.01, 1.0, "log", "[1/m]: Table 3 0.071-0.16; two decades"),
         Param("ki", 0.0, 0.2, "lin", "[1/(m s)]: Table 3 0; small, an integrator on y1 mostly adds overshoot"),
-        Param("kd", 0.0, 0.3, "lin", "[s/m]: Table 3 0.027-0.065"),
+        Param("kd", 0.0, 0.15, "lin", "[s/m]: Table 3 0.027-0.065; kd > 0.1 failed T5 in 9 of 10 trials (noise gain)"),
         Param("n_pid", 1.0, 30.0, "lin", "Eq. 19 filter [1/s]: Table 3 3-20; pole 1 - N T_s stays stable below 40"),
         _DP0, _TP,
     ),
     "nlmpc": (
         Param("hp", 8, 30, "int", "prediction horizon [samples]: Table 3 11-21; 30 < the 32 curvature samples ahead"),
         Param("hc", 1, 8, "int", "control horizon [samples]: Table 3 3-4; <= 8 <= min hp keeps hc <= hp"),
-        Param("w_du", 1.0, 300.0, "log", "Eq. 23 rate weight: Table 3 15-43; spans decades"),
+        Param("w_du", 10.0, 1e4, "log", "Eq. 23 rate weight: Table 3's 15-43 squared (MATLAB weights) = 225-1858"),
         _DP0, _TP,
     ),
     "p": (
@@ -242,9 +245,13 @@ class TuneConfig:
     batch: int = 10
     """Candidates per job (one vehicle batch). Fixed, so results do not depend on the worker count."""
     noise: bool = True
+    initial: tuple[str, ...] = ()
+    """Preset names put into the initial population (e.g. the family's Table 3 setups); LHS fills the rest."""
 
     def __post_init__(self) -> None:
         param_space(self.controller)
+        if len(self.initial) > min(self.pop_size, self.budget):
+            raise ValueError(f"--init: {len(self.initial)} presets do not fit a population of {self.population}")
         if not self.trajectories:
             raise ValueError("--trajectories: give at least one trajectory")
         if self.budget < 2:
@@ -267,6 +274,7 @@ class TuneConfig:
     def describe(self) -> dict[str, Any]:
         d = asdict(self)
         d["trajectories"] = list(self.trajectories)
+        d["initial"] = list(self.initial)
         d["bounds"] = [asdict(p) for p in param_space(self.controller)]
         d["algorithm"] = {"name": "NSGA-II (pymoo)", "population": self.population, "sampling": "LHS",
                           "crossover": "SBX(prob=0.9, eta=15)", "mutation": "PM(eta=20)",
@@ -337,6 +345,7 @@ def _problem_and_algorithm(cfg: TuneConfig):
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.problem import Problem
     from pymoo.core.repair import Repair
+    from pymoo.core.sampling import Sampling
     from pymoo.operators.crossover.sbx import SBX
     from pymoo.operators.mutation.pm import PM
     from pymoo.operators.sampling.lhs import LHS
@@ -351,10 +360,40 @@ def _problem_and_algorithm(cfg: TuneConfig):
             X[:, ints] = np.round(X[:, ints])
             return X
 
+    fixed = initial_vectors(cfg)
+
+    class SeededLHS(Sampling):
+        """The given presets, then a Latin hypercube (drawn from the algorithm's seeded generator)."""
+
+        def _do(self, problem, n_samples, random_state=None, **kwargs):
+            rest = LHS().do(problem, n_samples - len(fixed), random_state=random_state).get("X")
+            return np.vstack([fixed, rest]) if len(fixed) else rest
+
     problem = Problem(n_var=len(space), n_obj=len(OBJECTIVES), xl=bounds[:, 0], xu=bounds[:, 1])
-    algorithm = NSGA2(pop_size=cfg.population, sampling=LHS(), crossover=SBX(prob=0.9, eta=15),
+    algorithm = NSGA2(pop_size=cfg.population, sampling=SeededLHS(), crossover=SBX(prob=0.9, eta=15),
                       mutation=PM(eta=20), repair=IntegerRepair(), eliminate_duplicates=True)
     return problem, algorithm
+
+
+def initial_vectors(cfg: TuneConfig) -> np.ndarray:
+    """Encoded parameter vectors of ``cfg.initial`` (shipped presets of the same kind, inside the bounds)."""
+    from controllers.registry import get_setup
+
+    space = param_space(cfg.controller)
+    rows = []
+    for name in cfg.initial:
+        s = get_setup(name)
+        if s.kind != cfg.controller:
+            raise ValueError(f"--init: preset {name!r} is a {s.kind}, not a {cfg.controller}")
+        values = {**s.params, "preview_distance_m": s.preview_distance_m, "preview_time_s": s.preview_time_s}
+        row = []
+        for p in space:
+            v = float(values.get(p.name, 0.0))
+            if not p.low <= v <= p.high:
+                raise ValueError(f"--init: preset {name!r} has {p.name} = {v}, outside [{p.low}, {p.high}]")
+            row.append(p.encode(v))
+        rows.append(row)
+    return np.array(rows, dtype=float).reshape(len(rows), len(space))
 
 
 def _check_resume(out: Path, cfg: TuneConfig) -> None:
@@ -389,6 +428,7 @@ def tune(
     """
     from pymoo.core.termination import NoTermination
 
+    initial_vectors(cfg)  # bad presets fail before anything is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _check_resume(out, cfg)
@@ -491,7 +531,8 @@ def load_front(front_dir: str | Path) -> tuple[TuneConfig, list[dict[str, Any]]]
         raise FileNotFoundError(f"{meta_path} not found: run `latctl tune --out {d}` first")
     camp = json.loads(meta_path.read_text())["campaign"]
     cfg = TuneConfig(controller=camp["controller"], trajectories=tuple(camp["trajectories"]), budget=camp["budget"],
-                     seed=camp["seed"], pop_size=camp["pop_size"], batch=camp["batch"], noise=camp["noise"])
+                     seed=camp["seed"], pop_size=camp["pop_size"], batch=camp["batch"], noise=camp["noise"],
+                     initial=tuple(camp.get("initial", ())))
     rows = []
     for raw in read_csv(d / "front.csv"):
         r = _parse_row(cfg, raw)

@@ -30,7 +30,7 @@ def _short_trajectory(path) -> str:
 @pytest.fixture(scope="module")
 def cfg(tmp_path_factory) -> TuneConfig:
     traj = _short_trajectory(tmp_path_factory.mktemp("traj") / "short.csv")
-    return TuneConfig("p", (traj,), budget=8, pop_size=4, batch=2, seed=3)
+    return TuneConfig("p", (traj,), budget=8, pop_size=4, batch=2, seed=3, initial=("p-1",))
 
 
 @pytest.fixture(scope="module")
@@ -80,6 +80,19 @@ def test_objectives_are_the_per_trajectory_metrics(cfg, reference):
             assert [r[k] for k in OBJECTIVES] == [r[f"{t}:{k}"] for k in OBJECTIVES]
         else:  # penalty graded by the distance driven
             assert r["iae_m"] == pytest.approx(PENALTY * (2.0 - r[f"{t}:progress"]))
+
+
+def test_initial_presets_enter_generation_0(cfg, reference):
+    from controllers.registry import get_setup
+
+    _, res = reference
+    first = res.evaluations[0]
+    s = get_setup("p-1")
+    assert (first["generation"], first["index"]) == (0, 0)
+    assert first["kp"] == pytest.approx(s.params["kp"], rel=1e-12)
+    assert (first["preview_distance_m"], first["preview_time_s"]) == (s.preview_distance_m, s.preview_time_s)
+    with pytest.raises(ValueError, match="is a pid, not a p"):
+        tune(TuneConfig("p", cfg.trajectories, budget=4, pop_size=2, initial=("pid-1",)), "unused-dir-never-written")
 
 
 def test_load_front_round_trips(cfg, reference):

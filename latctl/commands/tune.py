@@ -17,6 +17,8 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the optimizer and the sensor noise")
     p.add_argument("--pop-size", type=int, default=40, help="NSGA-II population (default 40)")
     p.add_argument("--batch", type=int, default=10, help="candidates per job, one vehicle batch (default 10)")
+    p.add_argument("--init", default="",
+                   help="comma-separated presets for the initial population; 'table3' = the family's Table 3 setups")
     p.add_argument("--no-noise", action="store_true", help="perfect sensors (the paper's tuning has noise)")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores; 1 = in-process)")
     p.add_argument("--dask", metavar="tcp://HOST:PORT", help="run the jobs on this Dask scheduler instead")
@@ -27,8 +29,11 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     trajs = tuple(t.strip() for t in args.trajectories.split(",") if t.strip())
+    init = tuple(n.strip() for n in args.init.split(",") if n.strip())
+    if init == ("table3",):
+        init = tuple(f"{args.controller}-{k}" for k in (1, 2, 3))
     cfg = TuneConfig(args.controller, trajs, budget=args.budget, seed=args.seed, pop_size=args.pop_size,
-                     batch=args.batch, noise=not args.no_noise)
+                     batch=args.batch, noise=not args.no_noise, initial=init)
     from sim.trajectories import get_trajectory
 
     for t in trajs:  # fail early on a bad name, before any worker starts
