@@ -152,7 +152,7 @@ def select_from_front(front_dir: str | Path, *, name_prefix: str | None = None, 
         from sim.tuning_figures import plot_front
 
         files["figure"] = plot_front(front, d / "selection.png", title=f"{cfg.controller}: selected setups",
-                                     selected=sel.setups, success=rate)
+                                     selected=sel.setups, success=rate, bisector=sel.bisector)
     return SelectionResult(sel, setups, rows, files)
 
 

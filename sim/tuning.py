@@ -396,6 +396,18 @@ def initial_vectors(cfg: TuneConfig) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(len(rows), len(space))
 
 
+def _code_version() -> str | None:
+    """git commit of this checkout (provenance only: a resume does not check it)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
 def _check_resume(out: Path, cfg: TuneConfig) -> None:
     meta = out / "tune.json"
     if not meta.exists():
@@ -434,7 +446,7 @@ def tune(
     _check_resume(out, cfg)
     space = param_space(cfg.controller)
     names = [p.name for p in space]
-    meta = {"campaign": cfg.describe(), "status": "running"}
+    meta = {"campaign": cfg.describe(), "status": "running", "code_version": _code_version()}
     (out / "tune.json").write_text(json.dumps(meta, indent=2))
 
     log = ResultLog(out / "evaluations.csv", cfg.fieldnames())

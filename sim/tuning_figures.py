@@ -59,14 +59,16 @@ def plot_front(
     title: str = "Pareto front",
     selected: Sequence[int] | None = None,
     success: Sequence[float] | None = None,
+    bisector: tuple[float, float] | None = None,
 ) -> Path:
     """Fig. 4 for one controller: 3D front and its two 2D views, work-zone limits dashed.
 
     ``selected``: row indices of Setups 1..3 (circled and numbered). ``success``: per-row success
-    rate in [0, 1]; then points are coloured by it as in Fig. 5.
+    rate in [0, 1]; then points are coloured by it as in Fig. 5. ``bisector``: unit direction in the
+    (IAE, M_eps) plane, drawn from the origin in view (b) (§5.4's Setup-2 rule).
     """
     p = _xyz(rows)
-    fig = Figure(figsize=(15, 4.6))
+    fig = Figure(figsize=(16, 4.8), layout="constrained")
     ax3, axes2 = _axes(fig)
     kw: dict[str, Any] = {"s": 14}
     if success is not None:
@@ -85,8 +87,13 @@ def plot_front(
     for n, i in enumerate(selected or (), start=1):
         ax3.scatter(p[i, 0], p[i, 1], p[i, 2], s=110, facecolors="none", edgecolors="k", linewidths=1.5)
         ax3.text(p[i, 0], p[i, 1], p[i, 2], f" {n}", fontsize=10, weight="bold")
+    if bisector is not None and len(p):
+        r = float(np.hypot(p[:, 0], p[:, 1]).max())
+        axes2[0].plot([0.0, r * bisector[0]], [0.0, r * bisector[1]], ":", color="k", lw=1.0, label="bisector")
+        axes2[0].set_xlim(left=0.0)
+        axes2[0].set_ylim(bottom=0.0)
     if success is not None and sc is not None:
-        fig.colorbar(sc, ax=axes2, label="success [%]", shrink=0.9)
+        fig.colorbar(sc, ax=axes2[-1], label="success [%]", shrink=0.9)
     fig.suptitle(f"{title} ({len(p)} points)")
     return _save(fig, path)
 
@@ -99,7 +106,7 @@ def plot_robustness(rows: Sequence[Mapping[str, Any]], success: Sequence[float],
 
 def plot_fronts(fronts: Mapping[str, Sequence[Mapping[str, Any]]], path: str | Path) -> Path:
     """Fig. 4 with several controllers' fronts overlaid (label -> front rows)."""
-    fig = Figure(figsize=(15, 4.6))
+    fig = Figure(figsize=(16, 4.8), layout="constrained")
     ax3, axes2 = _axes(fig)
     for label, rows in fronts.items():
         p = _xyz(rows)
