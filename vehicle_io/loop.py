@@ -94,6 +94,9 @@ class DriveResult:
     engaged: np.ndarray
     pose_valid: np.ndarray
     compute_ms: np.ndarray
+    """Wall time from the cycle's start to its last frame sent [ms]."""
+    compute_cpu_ms: np.ndarray
+    """The same in the loop thread's CPU time: without preemption and other threads' GIL time [ms]."""
     jitter_ms: np.ndarray
     deadline_misses: int
     transitions: list[Transition]
@@ -112,6 +115,7 @@ class DriveResult:
         return {"cycles": len(self.t_s), "cycle_compute_p50_ms": p(self.compute_ms, 50),
                 "cycle_compute_p99_ms": p(self.compute_ms, 99),
                 "cycle_compute_max_ms": float(self.compute_ms.max()) if len(self.t_s) else math.nan,
+                "cycle_cpu_p50_ms": p(self.compute_cpu_ms, 50), "cycle_cpu_p99_ms": p(self.compute_cpu_ms, 99),
                 "jitter_p50_ms": p(self.jitter_ms, 50), "jitter_p99_ms": p(self.jitter_ms, 99),
                 "deadline_misses": self.deadline_misses}
 
@@ -197,6 +201,7 @@ class ControlLoop:
 
     def cycle(self, t: float, jitter_s: float) -> dict:
         t_start = time.perf_counter()
+        c_start = time.thread_time()
         vals, failures = self._inputs(t)
         imu, ws, steer = vals["IMU"], vals["WHEEL_SPEEDS"], vals["STEER_STATUS"]
         if imu is not None and ws is not None:
@@ -278,7 +283,8 @@ class ControlLoop:
                 self._send(msg)
         self._tx_count += 1
         rec.update(engaged=engaged, u_ff=u_ff, u_fb=u_fb, sw_angle_cmd_rad=cmd, accel_req_mps2=a_req,
-                   compute_ms=(time.perf_counter() - t_start) * 1e3, jitter_ms=jitter_s * 1e3,
+                   compute_ms=(time.perf_counter() - t_start) * 1e3,
+                   compute_cpu_ms=(time.thread_time() - c_start) * 1e3, jitter_ms=jitter_s * 1e3,
                    straight=self._straight(rec.get("s_m", math.nan)), failures="; ".join(
                        f"{k}: {v}" for k, v in sorted(failures.items())))
         if self.logger is not None:
@@ -341,7 +347,8 @@ class ControlLoop:
             e_psi_rad=col("e_psi_rad"), kappa_1pm=col("kappa_1pm"), u_ff=col("u_ff"), u_fb=col("u_fb"),
             sw_angle_cmd_rad=col("sw_angle_cmd_rad"), sw_angle_meas_rad=col("sw_angle_meas_rad"),
             v_mps=col("v_mps"), engaged=eng, pose_valid=col("pose_valid", 0.0).astype(bool),
-            compute_ms=col("compute_ms"), jitter_ms=col("jitter_ms"), deadline_misses=misses,
+            compute_ms=col("compute_ms"), compute_cpu_ms=col("compute_cpu_ms"), jitter_ms=col("jitter_ms"),
+            deadline_misses=misses,
             transitions=list(self.engage.transitions), end_reached=end_reached,
             max_cmd_rate_radps=float(rates[eng].max()) if eng.any() else 0.0,
             diagnostics={k: col(k) for k in diag_keys},
