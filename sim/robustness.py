@@ -3,11 +3,13 @@
 Variants: ``sim.variants.sample_variants(n, seed)`` (mass ~ N(1372, 137.2) kg, I_z ~ N(1990, 199)
 kg m^2, mu ~ U(0.5, 1.17), a3 ~ N(80157, 16031) N/rad). Every setup meets the *same* n vehicles and
 the same sensor-noise realization (common random numbers: success rates differ by the setups
-only). The noise seed is derived from the seed (``derive_seed(seed, "robustness-noise")``), not
+only, at ``group=1``). The noise seed is derived from the seed (``derive_seed(seed, "robustness-noise")``), not
 equal to it: the variants and the noise would otherwise read the same random stream.
 
-A setup's n variants run as one vehicle batch (``simulate(..., variants=..., record=False)``), one
-job per setup. Success (§5.3) = end reached with |e_y| < 3 m throughout (``SimResult.success``).
+A setup's n variants run as one slice of a vehicle batch; ``group`` setups (default 4) share one
+``simulate_groups(..., record=False)`` call, one job per group (bigger batches amortize the per-step
+Python cost). Every setup meets the same vehicles; with ``group=1`` also the same sensor noise.
+Success (§5.3) = end reached with |e_y| < 3 m throughout (``SimResult.success``).
 Results are appended to robustness.csv per finished setup; a rerun with the same arguments skips
 the setups already there.
 """
@@ -31,39 +33,47 @@ from sim.vehicle import VehicleVariants
 
 PAPER_RUNS = 217_400
 """§5.3: 1087 front setups x 200 variants of T5."""
-RESULT_FIELDS = ("trajectory", "n_variants", "n_success", "n_end_reached", "success_rate", "median_max_abs_e_y_m",
-                 "wall_s")
+RESULT_FIELDS = ("trajectory", "n_variants", "group_size", "n_success", "n_end_reached", "success_rate",
+                 "median_max_abs_e_y_m", "job_wall_s")
+DEFAULT_GROUP = 4
+"""Setups per vehicle batch: 4 x 200 vehicles amortize the per-step Python cost better than 200."""
 
 
 @dataclass(frozen=True)
 class RobustnessJob:
-    """One setup on ``n_variants`` Monte Carlo vehicles of one trajectory."""
+    """A few setups, each on the same ``n_variants`` Monte Carlo vehicles, in one vehicle batch."""
 
-    point: int
-    setup: Setup
+    points: tuple[int, ...]
+    setups: tuple[Setup, ...]
     trajectory: str
     n_variants: int
     seed: int
 
 
 def job_variants(job: RobustnessJob) -> VehicleVariants:
-    """The Monte Carlo vehicles of a job: the same draw for every setup of a campaign."""
+    """The Monte Carlo vehicles of one setup: the same draw for every setup of a campaign."""
     return sample_variants(job.n_variants, job.seed)
 
 
-def run_robustness_job(job: RobustnessJob) -> dict[str, Any]:
-    """Success counts of one setup over its variants (one batched closed-loop run, no recording)."""
-    from sim.closed_loop import simulate
+def run_robustness_job(job: RobustnessJob) -> list[dict[str, Any]]:
+    """Success counts of each setup of the job over its variants (one batched run, no recording)."""
+    from sim.closed_loop import Group, simulate_groups
     from sim.trajectories import get_trajectory
 
     t0 = time.perf_counter()
-    res = simulate(get_trajectory(job.trajectory), job.setup, variants=job_variants(job),
-                   seed=derive_seed(job.seed, "robustness-noise"), record=False)
-    ok = res.success
-    return {"point": job.point, "trajectory": job.trajectory, "n_variants": job.n_variants,
-            "n_success": int(ok.sum()), "n_end_reached": int(res.end_reached.sum()),
-            "success_rate": float(ok.mean()), "median_max_abs_e_y_m": float(np.median(res.max_abs_e_y_m)),
-            "wall_s": time.perf_counter() - t0}
+    variants = job_variants(job)
+    res = simulate_groups(get_trajectory(job.trajectory), [Group(s, variants) for s in job.setups],
+                          seed=derive_seed(job.seed, "robustness-noise"), record=False)
+    wall = time.perf_counter() - t0
+    rows = []
+    for g, point in enumerate(job.points):
+        sl = slice(g * job.n_variants, (g + 1) * job.n_variants)
+        ok = res.success[sl]
+        rows.append({"point": point, "trajectory": job.trajectory, "n_variants": job.n_variants,
+                     "group_size": len(job.setups), "n_success": int(ok.sum()),
+                     "n_end_reached": int(res.end_reached[sl].sum()), "success_rate": float(ok.mean()),
+                     "median_max_abs_e_y_m": float(np.median(res.max_abs_e_y_m[sl])), "job_wall_s": wall})
+    return rows
 
 
 @dataclass
@@ -90,6 +100,7 @@ def run_setups(
     n_variants: int = 200,
     trajectory: str = "T5",
     seed: int = 0,
+    group: int = DEFAULT_GROUP,
     executor: Executor | None = None,
     show_progress: bool = True,
     on_result: Callable[[dict[str, Any]], None] | None = None,
@@ -97,12 +108,17 @@ def run_setups(
     """Run (or resume) the Monte Carlo of a list of (point id, setup, extra columns) into ``csv_path``.
 
     ``extra`` columns (parameters, objectives) are copied into each row; rows already in the CSV
-    with the same point id and extra columns are skipped.
+    with the same point id and extra columns are skipped. Setups run ``group`` at a time in one
+    vehicle batch (consecutive in the given order, so the batches, and hence the results, do not
+    depend on what was already done). Every setup meets the same vehicles; the sensor noise of a
+    vehicle depends on its slot in the batch, so only ``group=1`` gives all setups the same noise.
     """
     if n_variants < 1:
         raise ValueError(f"--variants must be >= 1 (got {n_variants})")
     if seed < 0:
         raise ValueError(f"--seed must be >= 0 (got {seed})")
+    if group < 1:
+        raise ValueError(f"--group must be >= 1 (got {group})")
     from sim.trajectories import get_trajectory
 
     get_trajectory(trajectory)  # fail early on a bad name
@@ -113,34 +129,43 @@ def run_setups(
     log = ResultLog(csv_path, ["point", *extra_cols, *RESULT_FIELDS])
     done: dict[int, dict[str, str]] = {}
     for raw in log.read():
-        if raw["trajectory"] != trajectory or int(raw["n_variants"]) != n_variants:
+        if (raw["trajectory"], int(raw["n_variants"])) != (trajectory, n_variants):
             raise ValueError(f"{log.path} was made with other arguments (trajectory {raw['trajectory']}, "
-                             f"{raw['n_variants']} variants); delete it or use --trajectory/--variants as before")
+                             f"{raw['n_variants']} variants, group {raw['group_size']}); delete it or use the "
+                             "same --trajectory/--variants/--group")
         done[int(raw["point"])] = raw
     log.start()
     rows: list[dict[str, Any] | None] = [None] * len(setups)
-    jobs, slots = [], []
-    for k, (point, setup, extra) in enumerate(setups):
+    for k, (point, _, extra) in enumerate(setups):
         raw = done.get(point)
         if raw is not None:
+            size = min(group, len(setups) - k // group * group)
+            if int(raw["group_size"]) != size:
+                raise ValueError(f"{log.path} was made with --group {raw['group_size']} batches; rerun with the same "
+                                 "--group or delete it")
             if any(raw[c] != _text(v) for c, v in extra.items()):
                 raise ValueError(f"{log.path}: row of point {point} does not match the front; delete the file")
             rows[k] = {**extra, **_parse_result(raw)}
+    jobs, slots = [], []
+    for start in range(0, len(setups), group):
+        ks = list(range(start, min(start + group, len(setups))))
+        if all(rows[k] is not None for k in ks):
             continue
-        jobs.append(RobustnessJob(point, setup, trajectory, n_variants, seed))
-        slots.append(k)
-
-    bar = progress(len(setups) * n_variants, f"robustness {trajectory}", initial=(len(setups) - len(jobs)) * n_variants,
+        jobs.append(RobustnessJob(tuple(setups[k][0] for k in ks), tuple(setups[k][1] for k in ks), trajectory,
+                                  n_variants, seed))
+        slots.append(ks)
+    n_todo = sum(len(ks) for ks in slots)
+    bar = progress(len(setups) * n_variants, f"robustness {trajectory}", initial=(len(setups) - n_todo) * n_variants,
                    enabled=show_progress)
 
-    def landed(j: int, result: dict[str, Any]) -> None:
-        k = slots[j]
-        row = {**setups[k][2], **result}
-        log.append([row])
-        rows[k] = row
-        bar.update(n_variants)
-        if on_result is not None:
-            on_result(row)
+    def landed(j: int, result: list[dict[str, Any]]) -> None:
+        out = [{**setups[k][2], **r} for k, r in zip(slots[j], result, strict=True)]
+        log.append(out)
+        for k, row in zip(slots[j], out, strict=True):
+            rows[k] = row
+            bar.update(n_variants)
+            if on_result is not None:
+                on_result(row)
 
     own = executor is None
     ex = executor or Executor()
@@ -156,7 +181,7 @@ def run_setups(
     elapsed = time.perf_counter() - t0
     assert all(r is not None for r in rows)
     out = sorted((r for r in rows if r is not None), key=lambda r: r["point"])
-    return RobustnessResult(out, elapsed, len(jobs), len(jobs) * n_variants, {"csv": log.path})
+    return RobustnessResult(out, elapsed, n_todo, n_todo * n_variants, {"csv": log.path})
 
 
 def _text(v: Any) -> str:
@@ -165,9 +190,9 @@ def _text(v: Any) -> str:
 
 def _parse_result(raw: dict[str, str]) -> dict[str, Any]:
     out: dict[str, Any] = {"point": int(raw["point"]), "trajectory": raw["trajectory"]}
-    for k in ("n_variants", "n_success", "n_end_reached"):
+    for k in ("n_variants", "group_size", "n_success", "n_end_reached"):
         out[k] = int(raw[k])
-    for k in ("success_rate", "median_max_abs_e_y_m", "wall_s"):
+    for k in ("success_rate", "median_max_abs_e_y_m", "job_wall_s"):
         out[k] = float(raw[k])
     return out
 
@@ -178,6 +203,7 @@ def robustness(
     n_variants: int = 200,
     trajectory: str = "T5",
     seed: int = 0,
+    group: int = DEFAULT_GROUP,
     executor: Executor | None = None,
     show_progress: bool = True,
     figures: bool = True,
@@ -193,9 +219,9 @@ def robustness(
                                           f"{cfg.controller}-front-{r['point']}"),
                {**{n: r[n] for n in names}, **{k: r[k] for k in OBJECTIVES}}) for r in front]
     res = run_setups(setups, d / "robustness.csv", n_variants=n_variants, trajectory=trajectory, seed=seed,
-                     executor=executor, show_progress=show_progress, on_result=on_result)
+                     group=group, executor=executor, show_progress=show_progress, on_result=on_result)
     meta = {"front": str(d), "controller": cfg.controller, "trajectory": trajectory, "n_variants": n_variants,
-            "seed": seed, "setups": len(setups), "computed_in_last_call": res.computed,
+            "seed": seed, "group": group, "setups": len(setups), "computed_in_last_call": res.computed,
             "elapsed_last_call_s": round(res.elapsed_s, 3), "runs_per_s": round(res.runs_per_s, 3)}
     (d / "robustness.json").write_text(json.dumps(meta, indent=2))
     res.files["meta"] = d / "robustness.json"

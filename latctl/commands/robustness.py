@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from sim.campaign import Executor
-from sim.robustness import PAPER_RUNS, robustness, run_setups
+from sim.robustness import DEFAULT_GROUP, PAPER_RUNS, robustness, run_setups
 
 
 def add_parser(sub) -> None:
@@ -19,6 +19,8 @@ def add_parser(sub) -> None:
     p.add_argument("--variants", type=int, default=200, help="Monte Carlo vehicles per setup (default 200)")
     p.add_argument("--trajectory", default="T5", help="trajectory (default T5, §5.3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the variants (the noise seed derives from it)")
+    p.add_argument("--group", type=int, default=DEFAULT_GROUP,
+                   help="setups per vehicle batch (default 4; 1 = every setup also sees the same sensor noise)")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores; 1 = in-process)")
     p.add_argument("--dask", metavar="tcp://HOST:PORT", help="run the jobs on this Dask scheduler instead")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -29,7 +31,7 @@ def run(args) -> int:
     with Executor(args.workers, args.dask) as ex:
         if args.front is not None:
             res = robustness(args.front, n_variants=args.variants, trajectory=args.trajectory, seed=args.seed,
-                             executor=ex, show_progress=not args.no_progress)
+                             group=args.group, executor=ex, show_progress=not args.no_progress)
         else:
             from controllers.registry import get_setup
 
@@ -40,7 +42,7 @@ def run(args) -> int:
             out = args.out or Path(".")
             out.mkdir(parents=True, exist_ok=True)
             res = run_setups(setups, out / "robustness.csv", n_variants=args.variants, trajectory=args.trajectory,
-                             seed=args.seed, executor=ex, show_progress=not args.no_progress)
+                             seed=args.seed, group=args.group, executor=ex, show_progress=not args.no_progress)
     print(f"{'point':>5} {'success':>8}  n_success/n")
     for r in res.rows:
         label = r.get("setup", r["point"])
