@@ -17,7 +17,7 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # Subcommand modules, in --help order.
-COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo", "bench", "perf", "tune", "robustness", "select")
+COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo", "bench", "perf", "tune", "robustness", "select", "soak")
 
 
 class UsageError(Exception):

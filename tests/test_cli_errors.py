@@ -58,8 +58,6 @@ CASES.update({
 
 
 def _argv(args: list[str]) -> list[str]:
-    if args[0] == "soak":  # not wired into latctl.cli yet: the module's own entry point
-        return [sys.executable, "-m", "latctl.commands.soak", *args[1:]]
     return [sys.executable, "-m", "latctl.cli", *args]
 
 
