@@ -29,8 +29,9 @@ internals fill up first): growth = max - first sample after warm-up.
 
 One growth is by design and is taken out of the block count: the MCAP writer keeps a ChunkIndex
 per chunk for the file's summary (the logger closes a chunk about once a second of wall time),
-``BLOCKS_PER_CHUNK_INDEX`` blocks each (measured with mcap.records.ChunkIndex and this log's 14
-channels); the number of chunks comes from the finished log's statistics.
+``BLOCKS_PER_CHUNK_INDEX`` blocks each; the number of chunks comes from the finished log's
+statistics. Also checked: the largest lateral error while engaged (§5.3's 3 m), because a drive
+that keeps its memory but leaves the road has not passed.
 """
 
 from __future__ import annotations
@@ -54,8 +55,11 @@ from sim.sensors import SensorConfig
 from sim.trajectories import Trajectory, get_trajectory
 from vehicle_io.clock import RateKeeper, ScaledClock
 
-BLOCKS_PER_CHUNK_INDEX = 25
-"""Python allocator blocks one mcap ChunkIndex holds (14 channels: the dataclass, its offsets dict, ints)."""
+BLOCKS_PER_CHUNK_INDEX = 22
+"""Python allocator blocks one mcap ChunkIndex holds: 11 for the record (dataclass, offsets dict, its
+integers) plus one offset per channel with messages in the chunk, 11 in a drive log's every second
+(the once-only and rare topics aside). Measured: 25 with all 14 channels (synthetic ChunkIndex
+objects); a one-hour soak log grew 22.2 blocks per chunk."""
 COMPUTE_BIN_MS = 0.02
 COMPUTE_BINS = 5000
 """Histogram of the cycle compute time: 0..100 ms in 20 us bins (bounded memory for any duration)."""
@@ -102,6 +106,8 @@ class SoakConfig:
     """Allowed growth of the traced Python heap (tracemalloc) after warm-up."""
     max_miss_fraction: float = 0.01
     """Allowed deadline misses as a fraction of the cycles."""
+    max_lateral_error_m: float = 3.0
+    """Largest |e_y| while engaged (§5.3's success criterion)."""
     log_path: Path | None = None
 
     def __post_init__(self) -> None:
@@ -277,6 +283,7 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
         "blocks_growth": not res.blocks_leak > cfg.blocks_growth_bound,
         "deadline_misses": res.deadline_misses <= cfg.max_miss_fraction * max(res.cycles, 1),
         "samples": len(res.samples) >= 2,
+        "lateral_error": not res.mle_m > cfg.max_lateral_error_m,
     }
     if cfg.trace_memory:
         checks["traced_growth"] = not res.traced_growth_mb > cfg.traced_growth_bound_mb

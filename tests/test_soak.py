@@ -75,6 +75,7 @@ def test_the_bounds_are_evaluated_from_the_samples(soak):
     assert res.checks["rss_growth"] == (res.rss_growth_mb <= cfg.rss_growth_bound_mb)
     assert res.checks["blocks_growth"] == (res.blocks_leak <= cfg.blocks_growth_bound)
     assert res.checks["deadline_misses"] == (res.deadline_misses <= cfg.max_miss_fraction * res.cycles)
+    assert res.checks["lateral_error"] == (res.mle_m <= cfg.max_lateral_error_m)
     assert res.blocks_leak == pytest.approx(res.blocks_growth - res.log_index_blocks)
     print(f"soak: RSS +{res.rss_growth_mb:.2f} MB, blocks +{res.blocks_growth:.0f} "
           f"(chunk indexes {res.log_index_blocks:.0f}), misses {res.deadline_misses}/{res.cycles}")
