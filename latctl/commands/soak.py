@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 
@@ -102,15 +101,3 @@ def summary(res) -> str:
     lines.append("checks: " + ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in res.checks.items()))
     return "\n".join(lines)
 
-
-if __name__ == "__main__":  # pragma: no cover - `latctl soak` once the lead wires it into latctl.cli
-    import argparse
-
-    ap = argparse.ArgumentParser(prog="latctl")
-    add_parser(ap.add_subparsers(dest="command", required=True))
-    a = ap.parse_args(["soak", *sys.argv[1:]])
-    try:
-        sys.exit(a.func(a))
-    except (ValueError, KeyError) as exc:
-        print(f"latctl soak: error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
-        sys.exit(2)
