@@ -8,7 +8,7 @@ loop, the MCAP logger) on python-can's virtual bus and a pseudo-terminal, all on
 rate K the 100 ms timeout is 100/K ms of wall time, so the machine must sustain the rate).
 
 Why the soak drives ``ControlLoop.cycle`` itself instead of ``ControlLoop.run``: ``run`` keeps every
-cycle's record for its DriveResult (measured ~1.4 kB a cycle, ~100 MB an hour), which is growth by
+cycle's record for its DriveResult (~0.9 kB a cycle by tracemalloc, ~60 MB an hour), which is growth by
 design and would hide a leak. The driver here is ``run``'s loop (the same RateKeeper, the same
 garbage-collector policy: collect and freeze at the start, automatic collection off, a young
 collection every ``gc_every_cycles`` cycles) with streaming statistics instead of the records, and
