@@ -152,3 +152,16 @@ def test_safety_gate_blocks_a_broken_limiter_and_disengages(t3, monkeypatch):
     truth = demo.node.truth()
     ref_rate = np.abs(np.diff(truth.sw_ref_rad)) / np.diff(truth.t_s)
     assert ref_rate.max() < P.max_steering_wheel_rate_radps * 1.05
+
+
+def test_never_engages_off_the_path(t3):
+    """A car 3 m beside the path (e.g. after a long disengagement) must not be steered back by the loop."""
+
+    def prepare(node, bus, port):
+        st = node.car.state
+        st.y_m[:] += 3.0  # T3 starts heading East: +y is 3 m to the left
+        node.car.reset(st)
+
+    res = run_virtual_demo(t3, get_setup("pid-1"), P, speedup=SPEEDUP, seed=2, t_max_s=3.0, prepare=prepare).result
+    assert not res.engaged.any()
+    assert np.nanmax(np.abs(res.e_y_cog_m)) > 2.0

@@ -44,6 +44,10 @@ from vehicle_io.safety_gate import GateContext, GateLimits, SafetyGate
 STEER_READY_MODES = (1, 2)  # STEER_STATUS.MODE ready, active (DBC VAL_ table)
 STEER_MODE_NAMES = {0: "manual", 1: "ready", 2: "active", 3: "driver_override", 4: "fault"}
 REQUIRED_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS")
+MAX_ENGAGED_LATERAL_ERROR_M = 2.0
+"""Beyond this CoG lateral error the car is not where the path is: never engage, disengage (below §5.3's
+3 m failure limit, so the driver gets the car back before a run would count as failed)."""
+MAX_ENGAGED_HEADING_ERROR_RAD = 0.6
 
 
 class GnssSource(Protocol):
@@ -236,6 +240,10 @@ class ControlLoop:
             v_ref, a_ff = self.plan.reference(err.s_m, v)
             a_req = float(self.speed.step(v_ref, a_ff, v, self.cfg.period_s)[0])
             a_req = min(max(a_req, -self.p.max_decel_mps2), self.p.max_accel_mps2)  # the powertrain's limits
+            e_y0, e_psi0 = float(err.e_y_cog_m[0]), float(err.e_psi_rad[0])
+            if abs(e_y0) > MAX_ENGAGED_LATERAL_ERROR_M or abs(e_psi0) > MAX_ENGAGED_HEADING_ERROR_RAD:
+                failures["tracking"] = (f"off the path (e_y {err.e_y_cog_m[0]:+.2f} m, "
+                                        f"e_psi {err.e_psi_rad[0]:+.2f} rad)")
             rec.update(s_m=float(err.s_m[0]), e_y_cog_m=float(err.e_y_cog_m[0]),
                        e_y_preview_m=float(err.e_y_preview_m[0]), e_psi_rad=float(err.e_psi_rad[0]),
                        kappa_1pm=float(err.kappa_1pm[0]), v_mps=float(v[0]))
