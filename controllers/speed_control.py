@@ -44,10 +44,15 @@ class SpeedPlan:
     s_m: np.ndarray
     speed_mps: np.ndarray
     end_tolerance_m: float = 1.0
-    """Within this distance of the path's end the car is told to stop."""
+    """Within this distance of the path's end the car is told to stop (open paths)."""
+    closed: bool = False
+    """A circuit driven lap after lap: the (periodic) profile is read modulo the lap length, the car
+    never stops, and ``end_tolerance_m`` becomes -inf so no end-of-path check fires."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_accel", np.gradient(0.5 * self.speed_mps * self.speed_mps, self.s_m))
+        if self.closed:
+            object.__setattr__(self, "end_tolerance_m", -np.inf)
 
     @property
     def length_m(self) -> float:
@@ -61,6 +66,8 @@ class SpeedPlan:
         plan's deceleration into the final stop would park the car short of the end.
         """
         s_look = s_m + 1.0 + 0.5 * v_mps
+        if self.closed:
+            s_look = self.s_m[0] + np.mod(s_look - self.s_m[0], self.length_m)
         v_ref = np.interp(s_look, self.s_m, self.speed_mps)
         v_ref = np.where(s_m < self.s_m[-1] - self.end_tolerance_m, np.maximum(v_ref, 1.0), 0.0)
         a_ff = np.interp(s_look, self.s_m, self._accel)

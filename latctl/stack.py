@@ -83,7 +83,8 @@ def build_stack(
     t_max = t_max_s if t_max_s is not None else 2.0 * trajectory.duration_s + 30.0
     loop = ControlLoop(
         bus=bus, codec=codec, store=store, gnss=gnss, localization=loc, path=trajectory.path,
-        plan=SpeedPlan(trajectory.path.s_m, trajectory.speed_mps), vehicle=vehicle, setup=setup,
+        plan=SpeedPlan(trajectory.path.s_m, trajectory.speed_mps, closed=trajectory.path.closed),
+        vehicle=vehicle, setup=setup,
         controller=make_controller(setup, vehicle, 1, 0.05), clock=clock,
         config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(), logger=logger,
         straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],

@@ -15,8 +15,8 @@ collection every ``gc_every_cycles`` cycles) with streaming statistics instead o
 the node runs with ``record_truth=False``. Whatever memory still grows is a leak.
 
 Laps: the loop and the speed plan were written for open paths (``SpeedPlan.reference`` commands a
-stop in the last metre and the loop ends there); the soak gives the loop a ``LapSpeedPlan`` that
-reads the periodic profile of a closed circuit modulo its length and never stops.
+stop in the last metre and the loop ends there); ``build_stack`` gives the loop a ``SpeedPlan(closed=True)``
+that reads the periodic profile of a closed circuit modulo its length and never stops.
 
 Memory: every ``sample_every_s`` of simulated time, VmRSS (``/proc/self/status``), the number of
 memory blocks Python's allocator holds (``sys.getallocatedblocks``: one leaked object per cycle is
@@ -49,7 +49,6 @@ from pathlib import Path
 import numpy as np
 
 from controllers.registry import get_setup
-from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from sim.sensors import SensorConfig
 from sim.trajectories import Trajectory, get_trajectory
@@ -63,22 +62,6 @@ objects); a one-hour soak log grew 22.2 blocks per chunk."""
 COMPUTE_BIN_MS = 0.02
 COMPUTE_BINS = 5000
 """Histogram of the cycle compute time: 0..100 ms in 20 us bins (bounded memory for any duration)."""
-
-
-@dataclass(frozen=True)
-class LapSpeedPlan(SpeedPlan):
-    """``SpeedPlan`` on a closed circuit: the profile is periodic and read modulo the lap length,
-    with no final stop (``end_tolerance_m`` < 0 keeps the loop's end-of-path check from firing)."""
-
-    end_tolerance_m: float = -math.inf
-
-    def reference(self, s_m: np.ndarray, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s0, length = float(self.s_m[0]), self.length_m
-        s_look = s0 + np.mod(s_m + 1.0 + 0.5 * v_mps - s0, length)
-        v_ref = np.maximum(np.interp(s_look, self.s_m, self.speed_mps), 1.0)
-        a_ff = np.interp(s_look, self.s_m, self._accel)
-        a_ff = np.where((a_ff < 0.0) & (v_mps <= v_ref), 0.0, a_ff)
-        return v_ref, a_ff
 
 
 @dataclass(frozen=True)
@@ -248,8 +231,6 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
         stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=traj, setup=setup,
                             vehicle=vehicle, clock=clock, log_path=cfg.log_path, t_max_s=cfg.duration_s,
                             argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}"])
-        if traj.path.closed:
-            stack.loop.plan = LapSpeedPlan(traj.path.s_m, traj.speed_mps)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         _drive(stack, node, cfg, res, clock, wall0, progress)

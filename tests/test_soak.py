@@ -11,9 +11,9 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from controllers.speed_control import SpeedPlan
 from sim.soak import (
     BLOCKS_PER_CHUNK_INDEX,
-    LapSpeedPlan,
     MemorySample,
     SoakConfig,
     _sample,
@@ -44,7 +44,7 @@ def test_the_circuit_closes_and_its_speed_plan_never_stops():
         assert p.closed and p.x_m[0] == p.x_m[-1] and p.y_m[0] == p.y_m[-1]
         assert p.psi_rad[-1] - p.psi_rad[0] == pytest.approx(2 * math.pi, abs=1e-9)
         assert tr.speed_mps[0] == tr.speed_mps[-1] > 1.0  # periodic: no stop at the start line
-        plan = LapSpeedPlan(p.s_m, tr.speed_mps)
+        plan = SpeedPlan(p.s_m, tr.speed_mps, closed=True)
         s = np.linspace(0.0, 3.0 * tr.length_m, 2001)
         v = np.full_like(s, 5.0)
         v_ref, _ = plan.reference(s, v)
