@@ -24,14 +24,9 @@ class UsageError(Exception):
     """Bad user input: printed as one line, exit status 2."""
 
 
-class OneLineParser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line (``latctl CMD: error: ...``), exit 2."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
+    from vehicle_io.tool_cli import OneLineParser
+
     parser = OneLineParser(prog="latctl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:

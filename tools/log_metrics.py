@@ -15,24 +15,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import signal  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from vehicle_io.log_schema import TOPIC_CYCLE  # noqa: E402
 from vehicle_io.mcap_read import DriveLog, LogError  # noqa: E402
+from vehicle_io.tool_cli import OneLineParser, quiet_broken_pipe  # noqa: E402
 
-if hasattr(signal, "SIGPIPE"):  # piped into head: end quietly like other Unix tools
-    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+quiet_broken_pipe()
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage block
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", type=Path, help="drive log (.mcap)")
     ap.add_argument("--all-cycles", action="store_true", help="include cycles outside the engaged span")
     ap.add_argument("--json", action="store_true", help="print one JSON object")

@@ -16,15 +16,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import argparse  # noqa: E402
 
 from vehicle_io.mcap_read import CAN_EXPORT_SUFFIXES, DriveLog, LogError, can_frames, export_can  # noqa: E402
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage block
-        self.exit(2, f"{self.prog}: error: {message}\n")
+from vehicle_io.tool_cli import OneLineParser  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", type=Path, help="drive log (.mcap)")
     ap.add_argument("output", type=Path, help=f"output file, suffix one of {', '.join(CAN_EXPORT_SUFFIXES)}")
     ap.add_argument("--direction", choices=("rx", "tx", "both"), default="both", help="frames to export")

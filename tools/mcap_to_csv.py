@@ -18,7 +18,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import argparse  # noqa: E402
-import signal  # noqa: E402
 
 from vehicle_io.mcap_read import (  # noqa: E402
     DriveLog,
@@ -28,18 +27,14 @@ from vehicle_io.mcap_read import (  # noqa: E402
     write_csv,
     write_parquet,
 )
+from vehicle_io.tool_cli import OneLineParser, quiet_broken_pipe  # noqa: E402
 
-if hasattr(signal, "SIGPIPE"):  # piped into head: end quietly like other Unix tools
-    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+quiet_broken_pipe()
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage block
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", type=Path, help="drive log (.mcap)")
     ap.add_argument("--topic", action="append", required=True, help="topic to export (repeatable)")
     ap.add_argument("--fields", action="append", default=[],

@@ -15,6 +15,7 @@ import argparse  # noqa: E402
 
 from vehicle_io.log_schema import TOPIC_CYCLE  # noqa: E402
 from vehicle_io.mcap_read import DriveLog, LogError, driven_track_enu, reference_path  # noqa: E402
+from vehicle_io.tool_cli import OneLineParser  # noqa: E402
 
 PANELS = (  # (ylabel, [(field, label), ...])
     ("lateral error [m]", [("e_y_cog_m", "e_y CoG"), ("e_y_preview_m", "e_y preview")]),
@@ -23,10 +24,6 @@ PANELS = (  # (ylabel, [(field, label), ...])
     ("speed [m/s]", [("v_mps", "v")]),
 )
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage block
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def _pyplot():
@@ -78,7 +75,7 @@ def plot_signals(log: DriveLog, out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", type=Path, help="drive log (.mcap)")
     ap.add_argument("-o", "--out-dir", type=Path, help="directory for the PNGs (default: next to the log)")
     args = ap.parse_args(argv)

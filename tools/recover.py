@@ -15,21 +15,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import argparse  # noqa: E402
 import datetime as dt  # noqa: E402
-import signal  # noqa: E402
 
 from vehicle_io.mcap_read import LogError, recover  # noqa: E402
+from vehicle_io.tool_cli import OneLineParser, quiet_broken_pipe  # noqa: E402
 
-if hasattr(signal, "SIGPIPE"):  # piped into head: end quietly like other Unix tools
-    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+quiet_broken_pipe()
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage block
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", type=Path, help="truncated drive log (.mcap)")
     ap.add_argument("output", type=Path, nargs="?",
                     help="recovered file (default: <stem>.recovered.mcap next to the input)")
