@@ -223,6 +223,7 @@ def simulate_groups(
                     arr[k, sl] = val
         # Eq. 24, then the shared command limits (angle, speed-scheduled rate).
         sw_cmd = limit_command(p, p.max_steering_wheel_angle_rad * (u_ff + u_fb), sw_cmd_prev, v_hat, dt)
+        sw_rate = (sw_cmd - sw_cmd_prev) / dt
         sw_cmd_prev = sw_cmd
         v_ref, a_ff = plan.reference(err.s_m, v_hat)
         a_req = speed.step(v_ref, a_ff, v_hat, dt)
@@ -246,7 +247,7 @@ def simulate_groups(
         done |= finished
         if done.all():
             break
-        car.step(sw_cmd, a_req, dt)
+        car.step(sw_cmd, a_req, dt, sw_rate)
 
     duration = np.where(np.isnan(duration), k * dt, duration)
     t_len = k + 1 if record else 1

@@ -185,7 +185,8 @@ class SimulatorNode:
         self.frame = LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg)
 
         self.store = CanStore(self.codec, node="EPS", required=(STEER_CMD, ACCEL_CMD), clock=clock.now)
-        self.eps = SteeringEcu(command_timeout_s, SteeringLimits.for_vehicle(self.params) if ecu_limits else None)
+        self.eps = SteeringEcu(command_timeout_s, SteeringLimits.for_vehicle(self.params) if ecu_limits else None,
+                               command_period_s=self.codec.spec(STEER_CMD).cycle_time_s)
         self.pt = PowertrainEcu(command_timeout_s)
         self.car = BatchVehicle(self.params, 1, TICK_S)
         x0, y0, psi0, _ = trajectory.path.evaluate(np.zeros(1))
@@ -345,6 +346,7 @@ class SimulatorNode:
         st = self.car.state
         sw, sw_rate, v = float(st.sw_angle_rad[0]), float(st.sw_rate_radps[0]), float(st.v_x_mps[0])
         sw_ref = self.eps.update(t, sw)
+        sw_ref_rate = self.eps.reference_rate(t)
         a_req = self.pt.update(t, v)
         forces = self.car.last_forces
         a_y = (forces.fy_front_n + forces.fy_rear_n) / p.mass_kg if forces is not None else np.zeros(1)
@@ -355,7 +357,7 @@ class SimulatorNode:
             if k % every != phase:
                 continue
             if name == "STEER_STATUS":
-                torque = p.pd_kp_nm_per_rad * (sw_ref - sw) - p.pd_kd_nms_per_rad * sw_rate  # the PD's T_c
+                torque = p.pd_kp_nm_per_rad * (sw_ref - sw) + p.pd_kd_nms_per_rad * (sw_ref_rate - sw_rate)  # T_c
                 self._send(name, {"ANGLE_RAD": float(meas.sw_angle_rad[0]), "RATE_RADPS": sw_rate,
                                   "TORQUE_NM": torque, "MODE": int(self.eps.mode)})
             elif name == "IMU":
@@ -397,7 +399,7 @@ class SimulatorNode:
         if self.record_truth:
             self._rows.append((t, float(st.x_m[0]), float(st.y_m[0]), float(st.psi_rad[0]), v,
                                sw, sw_ref, a_req, int(self.eps.mode), int(self.pt.mode)))
-        self.car.step(sw_ref, a_req, TICK_S)
+        self.car.step(sw_ref, a_req, TICK_S, sw_ref_rate)
 
     def _send_gnss(self, t: float, meas, speed: float) -> None:
         t_meas = t - meas.gnss_age_s

@@ -190,10 +190,17 @@ class SteeringEcu(_CommandGate):
     ``update`` once per tick returns the angle reference the PD tracks."""
 
     def __init__(self, command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S,
-                 limits: SteeringLimits | None = None) -> None:
-        """``limits=None``: no limits of its own (the bare gatekeeper; the node passes the vehicle's)."""
+                 limits: SteeringLimits | None = None, command_period_s: float = 0.05) -> None:
+        """``limits=None``: no limits of its own (the bare gatekeeper; the node passes the vehicle's).
+        ``command_period_s``: STEER_CMD's cycle time, the span of the PD's reference derivative."""
         super().__init__(command_timeout_s)
+        if not command_period_s > 0:
+            raise ValueError("command_period_s must be > 0")
         self.limits = limits
+        self.command_period_s = float(command_period_s)
+        self._last_ref_rad: float | None = None
+        self._ref_rate_radps = 0.0
+        self._ref_rate_until_s = -math.inf
         self._override_until_s = -math.inf
         self._hold_rad: float | None = None
         self._mode = SteerMode.MANUAL
@@ -298,8 +305,18 @@ class SteeringEcu(_CommandGate):
             if self._hold_rad is None:
                 self._hold_rad = float(sw_angle_rad)
             ref = self._hold_rad
+        # The PD differentiates its error (§5.1.1): a new reference is a step of the error whose
+        # backward difference over one command period is held for that period (vehicle.py).
+        if self._last_ref_rad is not None and ref != self._last_ref_rad:
+            self._ref_rate_radps = (ref - self._last_ref_rad) / self.command_period_s
+            self._ref_rate_until_s = t_s + self.command_period_s
+        self._last_ref_rad = ref
         self._mode = mode
         return ref
+
+    def reference_rate(self, t_s: float) -> float:
+        """The PD's reference derivative at ``t_s`` [rad/s] (after ``update`` of that tick)."""
+        return self._ref_rate_radps if t_s < self._ref_rate_until_s - _TIME_EPS_S else 0.0
 
 
 class PowertrainEcu(_CommandGate):

@@ -2,6 +2,16 @@
 longitudinal load transfer, a first-order powertrain/brake, and the steering system of Eq. 6 driven
 by the low-level PD of §5.1.1.
 
+The PD (K_llp, K_lld of §5.1.1) acts on the angle error, derivative included, as a textbook PD on
+the error does: T_c = K_llp (delta_ref - delta) + K_lld (delta_ref' - delta'). The reference is
+sampled (one STEER_CMD every command period), so its derivative is the backward difference of
+the references over one period, held for that period; ``step`` takes it as ``sw_rate_ref_radps``
+(0 leaves a derivative on the measurement only). With K_lld/K_llp = 0.28 s, the error-derivative
+reading makes the actuator reach a new reference within about one command period; a derivative
+on the measurement alone would add a 0.28 s lag that the controllers' model (Eq. 7) lacks and
+under which NLMPC-1/2 (Table 3) oscillate on every trajectory, although the paper selected them
+after its own robustness test.
+
 One call advances N vehicles with their own mass, I_z, friction mu and Pacejka a3 (the Monte Carlo
 set of §5.3) as numpy arrays: there is no Python loop over vehicles.
 
@@ -126,12 +136,12 @@ class BatchVehicle:
         self.state = VehicleState.zeros(self.n)
         p = params
         self._a4_front, self._a4_rear = p.tyre_load_factor_n()
-        # Steering (Eq. 6 with T_c = K_llp (delta_ref - delta) - K_lld delta_dot), states [delta, rate]:
-        #   J delta'' = K_llp (delta_ref - delta) - (K_lld + B_u) delta' - T_sa
+        # Steering (Eq. 6 with T_c = K_llp (delta_ref - delta) + K_lld (delta_ref' - delta')), states
+        # [delta, rate]:  J delta'' = K_llp (delta_ref - delta) + K_lld delta_ref' - (K_lld + B_u) delta' - T_sa
         j, kp, kd = p.column_inertia_kgm2, p.pd_kp_nm_per_rad, p.pd_kd_nms_per_rad
         a = np.array([[0.0, 1.0], [-kp / j, -(kd + p.column_damping_nmspr) / j]])
-        b = np.array([[0.0, 0.0], [kp / j, -1.0 / j]])  # inputs [delta_ref, T_sa]
-        m = np.zeros((4, 4))
+        b = np.array([[0.0, 0.0, 0.0], [kp / j, kd / j, -1.0 / j]])  # inputs [delta_ref, delta_ref', T_sa]
+        m = np.zeros((5, 5))
         m[:2, :2], m[:2, 2:] = a, b
         em = expm(m * substep_s)
         self._steer_phi, self._steer_gamma = em[:2, :2], em[:2, 2:]
@@ -189,14 +199,19 @@ class BatchVehicle:
             return deriv, TyreForces(fyf, fyr, fzf, fzr)
         return deriv
 
-    def step(self, sw_angle_ref_rad: np.ndarray, accel_request_mps2: np.ndarray, duration_s: float) -> VehicleState:
-        """Advance all vehicles by ``duration_s`` (a whole number of substeps) with inputs held (ZOH)."""
+    def step(self, sw_angle_ref_rad: np.ndarray, accel_request_mps2: np.ndarray, duration_s: float,
+             sw_rate_ref_radps: np.ndarray | float = 0.0) -> VehicleState:
+        """Advance all vehicles by ``duration_s`` (a whole number of substeps) with inputs held (ZOH).
+
+        ``sw_rate_ref_radps``: the PD's reference derivative over this step (module docstring).
+        """
         n_sub = max(1, round(duration_s / self.substep_s))
         if abs(n_sub * self.substep_s - duration_s) > 1e-9:
             raise ValueError(f"duration {duration_s} s is not a multiple of the substep {self.substep_s} s")
         p = self.params
         ref = np.clip(np.broadcast_to(np.asarray(sw_angle_ref_rad, dtype=float), (self.n,)),
                       -p.max_steering_wheel_angle_rad, p.max_steering_wheel_angle_rad)
+        ref_rate = np.broadcast_to(np.asarray(sw_rate_ref_radps, dtype=float), (self.n,))
         a_req = np.clip(np.broadcast_to(np.asarray(accel_request_mps2, dtype=float), (self.n,)),
                         -p.max_decel_mps2, p.max_accel_mps2)
         h = self.substep_s
@@ -216,8 +231,8 @@ class BatchVehicle:
             # Steering: exact ZOH step of Eq. 6 + PD, self-aligning torque held over the substep.
             t_sa = p.trail_m * forces.fy_front_n / p.steering_ratio
             d0, w0 = st.sw_angle_rad, st.sw_rate_radps
-            d1 = phi[0, 0] * d0 + phi[0, 1] * w0 + gam[0, 0] * ref + gam[0, 1] * t_sa
-            w1 = phi[1, 0] * d0 + phi[1, 1] * w0 + gam[1, 0] * ref + gam[1, 1] * t_sa
+            d1 = phi[0, 0] * d0 + phi[0, 1] * w0 + gam[0, 0] * ref + gam[0, 1] * ref_rate + gam[0, 2] * t_sa
+            w1 = phi[1, 0] * d0 + phi[1, 1] * w0 + gam[1, 0] * ref + gam[1, 1] * ref_rate + gam[1, 2] * t_sa
             # Actuator limits: rate first, then the end stops.
             d1 = d0 + np.clip(d1 - d0, -rate_max * h, rate_max * h)
             w1 = np.clip(w1, -rate_max, rate_max)

@@ -1,11 +1,11 @@
 """The 15 Table 3 setups in the closed-loop simulation: initial offset on a straight, and T1-T6.
 
-Known failures, kept visible as strict xfails: NLMPC-1 and NLMPC-2 (horizons of 0.55 s and 0.65 s,
-no terminal cost) oscillate with growing amplitude in this simulator. Their Eq. 7 predictions
-match the simulated car given the actual steering angle; the loop is destabilised by the
-steering actuator's 0.28 s lag (the PD of §5.1.1), which Eq. 7 does not model, together with the
-short horizons: NLMPC-1's weight with a horizon of 16 or 22 samples is stable on T1 and T2, and
-with a 4x faster actuator NLMPC-1/2 pass T2. NLMPC-3 (21 samples) is stable everywhere.
+Known failures, kept visible as strict xfails: NLMPC-1 (horizon of 11 samples = 0.55 s, control
+horizon 3, only e_y weighted, no terminal cost) from a 1 m offset while accelerating from
+standstill (it swings to -1.2 m and +1.7 m) and on T4 at 33 m/s (a 1.2 Hz oscillation that
+grows until |e_y| > 3 m). With the steering PD's derivative on the measurement only (a 0.28 s
+actuator lag Eq. 7 does not model) NLMPC-1 and NLMPC-2 failed on every trajectory; with the
+PD on the error (sim/vehicle.py) every other case passes.
 """
 
 from __future__ import annotations
@@ -23,24 +23,19 @@ from sim.vehicle import VehicleVariants
 NAMES = [f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i in (1, 2, 3)]
 # iPDs with K_p = 0: e'' = -K_d e' leaves a constant offset
 NO_PROPORTIONAL = {"mfc-1", "mfc-2", "mfc-3", "samfc-1"}
-UNSTABLE_HERE = {"nlmpc-1", "nlmpc-2"}
+# (case, setup) pairs that fail here: see the module docstring.
+UNSTABLE_HERE = {("offset", "nlmpc-1"), ("T4", "nlmpc-1")}
+TRAJECTORIES = ("T1", "T2", "T3", "T4", "T5", "T6")
 VEH = default_vehicle()
 
 
-# NLMPC-3 from a 1 m offset at standstill: lightly damped while accelerating (2-13 m/s), it swings
-# to -0.98 m at 3.5 s and +1.01 m at 5.1 s, then settles below 5 cm after 13 s. It converges, but
-# the error does grow past the initial offset once.
-UNDERDAMPED_START = {"nlmpc-3"}
-
-
-def _param(name: str, also: frozenset[str] = frozenset()):
-    if name in UNSTABLE_HERE:
-        reason = "short-horizon MPC vs. the unmodeled 0.28 s steering lag (module docstring)"
-        return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
-    if name in also:
-        reason = "NLMPC-3 swings +-1 m from standstill before settling (see UNDERDAMPED_START)"
-        return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
-    return name
+def _param(case: str, name: str, *values: str):
+    """``values`` (default ``name``) as a test parameter, a strict xfail if ``(case, name)`` fails here."""
+    marks = ()
+    if (case, name) in UNSTABLE_HERE:
+        reason = "NLMPC-1's 0.55 s horizon without terminal cost (module docstring)"
+        marks = pytest.mark.xfail(strict=True, reason=reason)
+    return pytest.param(*(values or (name,)), marks=marks, id="-".join(values or (name,)))
 
 
 def _run(traj: Trajectory, **kw):
@@ -57,7 +52,7 @@ def offset_run():
     return _run(traj, initial_offset_m=1.0, sensors=SensorConfig(enabled=False))
 
 
-@pytest.mark.parametrize("name", [_param(n, frozenset(UNDERDAMPED_START)) for n in NAMES])
+@pytest.mark.parametrize("name", [_param("offset", n) for n in NAMES])
 def test_initial_offset_never_grows_and_converges(offset_run, name: str) -> None:
     i = NAMES.index(name)
     live = offset_run.active[:, i]
@@ -75,15 +70,23 @@ def test_initial_offset_never_grows_and_converges(offset_run, name: str) -> None
         assert last.max() < 0.5 * e[len(e) // 2 :].max() + 1e-3  # still shrinking or settled
 
 
-@pytest.fixture(scope="module", params=["T1", "T2", "T3", "T4", "T5", "T6"])
-def benchmark_run(request):
-    return request.param, _run(get_trajectory(request.param), record=False)
+@pytest.fixture(scope="module")
+def benchmark_runs():
+    """All 15 setups on one trajectory per batch, run on first use."""
+    runs: dict[str, object] = {}
+
+    def get(traj: str):
+        if traj not in runs:
+            runs[traj] = _run(get_trajectory(traj), record=False)
+        return runs[traj]
+
+    return get
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [_param(n) for n in NAMES])
-def test_benchmark_trajectories_meet_the_success_criterion(benchmark_run, name: str) -> None:
-    traj, res = benchmark_run
+@pytest.mark.parametrize(("traj", "name"), [_param(t, n, t, n) for t in TRAJECTORIES for n in NAMES])
+def test_benchmark_trajectories_meet_the_success_criterion(benchmark_runs, traj: str, name: str) -> None:
+    res = benchmark_runs(traj)
     i = NAMES.index(name)
     assert res.end_reached[i], f"{name} on {traj}: end not reached"
     assert res.max_abs_e_y_m[i] < 3.0, f"{name} on {traj}: |e_y| reached {res.max_abs_e_y_m[i]:.2f} m"

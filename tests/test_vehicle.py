@@ -140,3 +140,49 @@ def test_load_transfer_under_braking():
     static_front = P.mass_kg * GRAVITY_MPS2 * P.cog_to_rear_m / P.wheelbase_m
     assert f.fz_front_n[0] > static_front * 1.1
     assert f.fz_front_n[0] + f.fz_rear_n[0] == pytest.approx(P.mass_kg * GRAVITY_MPS2)
+
+
+def _frictionless_car():
+    """mu = 0: no tyre forces, hence no aligning torque; the steering is Eq. 6 + PD alone."""
+    nom = VehicleVariants.nominal(P, 1)
+    return _car(variants=VehicleVariants(nom.mass_kg, nom.yaw_inertia_kgm2, np.zeros(1),
+                                         nom.peak_cornering_stiffness_npr))
+
+
+def test_steering_pd_on_the_error_matches_python_control():
+    import control
+
+    j, b, kp, kd = P.column_inertia_kgm2, P.column_damping_nmspr, P.pd_kp_nm_per_rad, P.pd_kd_nms_per_rad
+    plant = control.ss([[0, 1], [-kp / j, -(kd + b) / j]], [[0, 0], [kp / j, kd / j]], [[1, 0]], [[0, 0]])
+    h, period = DEFAULT_SUBSTEP_S, 0.05
+    per = round(period / h)
+    refs = 0.1 * np.sin(2 * np.pi * 0.7 * np.arange(40) * period)  # well below the rate limit
+    rates = np.diff(refs, prepend=0.0) / period
+    u = np.hstack([np.vstack([np.repeat(refs, per), np.repeat(rates, per)]), np.zeros((2, 1))])
+    # outputs[k] is the angle at k*h, before input k: the angle after each 50 ms step is at (i+1)*per
+    expected = np.ravel(control.forced_response(control.c2d(plant, h, "zoh"), U=u).outputs)[per::per]
+    car = _frictionless_car()
+    got = []
+    for r, w in zip(refs, rates, strict=True):
+        car.step(r, 0.0, period, w)
+        got.append(car.state.sw_angle_rad[0])
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+
+
+def test_steering_reaches_a_sampled_reference_within_one_period():
+    # The PD differentiates its error: on a ramp of 50 ms steps the wheel stays within half a step
+    # of the latest reference (it runs slightly ahead: the P term sees the whole step at once),
+    # while a derivative on the measurement alone lags by K_lld / K_llp = 0.28 s = 5.6 steps.
+    step = 0.02
+    refs = step * np.arange(1, 41)  # 0.4 rad/s
+    lags = {}
+    for with_rate in (True, False):
+        car = _frictionless_car()
+        prev, lag = 0.0, []
+        for r in refs:
+            car.step(r, 0.0, 0.05, (r - prev) / 0.05 if with_rate else 0.0)
+            prev = r
+            lag.append((r - car.state.sw_angle_rad[0]) / step)
+        lags[with_rate] = np.array(lag)
+    assert np.abs(lags[True]).max() < 0.5
+    assert lags[False][-1] > 5.0
