@@ -41,6 +41,7 @@ CASES = {
     "sim-rate": (["sim", "-i", "virtual", "-c", "x", "--rate", "-1"], "--rate"),
     "demo-fault": (["demo", "--fault", "can_loss:p=200@1s"], "0..100"),
     "demo-speedup": (["demo", "--speedup", "0"], "--speedup"),
+    "demo-max-time": (["demo", "--max-time", "-5", "--no-log"], "--max-time"),
     "demo-can-channel": (["demo", "-i", "socketcan", "-c", "nonexistent0", "--no-log"], "cannot open CAN bus"),
     "bench-setups": (["bench", "--setups", "nope", "--trajectories", "T1", "--out", "{dir}/b", "--quiet"], "nope"),
     "tune-trajectory": (["tune", "--controller", "pid", "--trajectories", "T9", "--budget", "10", "--out",

@@ -165,3 +165,18 @@ def test_never_engages_off_the_path(t3):
     res = run_virtual_demo(t3, get_setup("pid-1"), P, speedup=SPEEDUP, seed=2, t_max_s=3.0, prepare=prepare).result
     assert not res.engaged.any()
     assert np.nanmax(np.abs(res.e_y_cog_m)) > 2.0
+
+
+def test_demo_max_time_ends_a_lapped_circuit(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "latctl.cli", "demo", "-t", "C1", "--max-time", "3", "--speedup", "4",
+                        "--no-log", "--json"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    row = json.loads(p.stdout)
+    # 3 s at 20 Hz: the loop stops on its own clock, not at a path end (a circuit has none)
+    assert 55 <= row["cycles"] <= 62
+    assert row["duration_s"] == pytest.approx(3.0, abs=0.06)
+    assert row["disengagements"] == []

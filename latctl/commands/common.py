@@ -15,6 +15,19 @@ def add_controller_args(p) -> None:
     p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
 
 
+def add_max_time_arg(p) -> None:
+    p.add_argument("--max-time", type=float, metavar="S",
+                   help="end the drive after S s (default: at the path's end, or after twice the path's "
+                        "duration + 30 s; a closed circuit is lapped until then)")
+
+
+def max_time(args) -> float | None:
+    t = getattr(args, "max_time", None)
+    if t is not None and not t > 0:
+        raise ValueError("--max-time must be > 0")
+    return t
+
+
 def add_log_args(p) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--log", type=Path, help="MCAP drive log (default: logs/<command>-<time>.mcap)")

@@ -20,7 +20,14 @@ import sys
 
 import numpy as np
 
-from latctl.commands.common import add_controller_args, add_log_args, log_path, setup_and_vehicle
+from latctl.commands.common import (
+    add_controller_args,
+    add_log_args,
+    add_max_time_arg,
+    log_path,
+    max_time,
+    setup_and_vehicle,
+)
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
@@ -36,6 +43,7 @@ def add_parser(sub) -> None:
     p.add_argument("--speedup", type=float, default=1.0, help="run the one-process demo K times faster than real time")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensor noise")
     p.add_argument("--no-noise", action="store_true", help="perfect simulated sensors")
+    add_max_time_arg(p)
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     add_fault_args(p)
     p.set_defaults(func=run)
@@ -46,6 +54,7 @@ def run(args) -> int:
         raise ValueError("--speedup must be > 0")
     setup, vehicle = setup_and_vehicle(args)
     traj = get_trajectory(args.trajectory)
+    max_time(args)
     from vehicle_io.can_codec import CanCodec
 
     faults = faults_from_args(args, CanCodec().message_names)
@@ -57,7 +66,7 @@ def run(args) -> int:
 
     demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
                             log_path=log_path(args, "demo"), argv=sys.argv, channel=getattr(args, "channel", None),
-                            faults=faults)
+                            faults=faults, t_max_s=max_time(args))
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     truth = node.truth()
@@ -103,7 +112,7 @@ def _two_process(args, setup, vehicle, traj, faults) -> int:
             gnss = first.split(":", 1)[1].strip()
             stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                 clock=ScaledClock(1.0), log_path=log_path(args, "demo"), argv=sys.argv,
-                                realtime=True)
+                                realtime=True, t_max_s=max_time(args))
             try:
                 res = stack.loop.run()
             finally:

@@ -11,7 +11,14 @@ import json
 import signal
 import sys
 
-from latctl.commands.common import add_controller_args, add_log_args, log_path, setup_and_vehicle
+from latctl.commands.common import (
+    add_controller_args,
+    add_log_args,
+    add_max_time_arg,
+    log_path,
+    max_time,
+    setup_and_vehicle,
+)
 from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
@@ -27,6 +34,7 @@ def add_parser(sub) -> None:
     p.add_argument("--gnss-latency", type=float, default=0.05, help="receiver latency [s] (default 0.05)")
     p.add_argument("--rate", type=float, default=1.0,
                    help="clock rate: > 1 only against a simulator run at the same rate")
+    add_max_time_arg(p)
     p.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.set_defaults(func=run)
@@ -37,13 +45,14 @@ def run(args) -> int:
 
     setup, vehicle = setup_and_vehicle(args)
     traj = get_trajectory(args.trajectory)
+    t_max = max_time(args)
     bus = open_bus_from_args(args)
     stack = None
     try:
         try:
             stack = build_stack(bus=bus, gnss_port=args.gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                 clock=ScaledClock(args.rate), log_path=log_path(args, "drive"), argv=sys.argv,
-                                gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime)
+                                gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime, t_max_s=t_max)
         except GnssPortError as exc:
             raise ValueError(str(exc)) from None
         loop = stack.loop
