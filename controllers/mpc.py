@@ -29,12 +29,18 @@ They are always jointly feasible except when the feedforward alone moves by more
 allows while the feedback is at its own +-1 bound; moves after h_c are not constrained (they are
 not decisions). The QP has h_c variables and 2 h_c constraints.
 
-Solver: one OSQP instance per vehicle, set up once with a fixed sparsity (P dense upper triangle,
-A = [I; difference matrix], constant); each step updates P, q, l, u and warm-starts from the
-shifted previous plan, with an iteration cap. Fallback when OSQP does not return "solved": apply
-the shifted previous plan. The applied first move is always projected onto its bounds, so the
-constraints hold to machine precision even with an inaccurate or fallback plan.
-Diagnostics: mpc_status (OSQP status_val, 1 = solved), mpc_iterations, mpc_fallback.
+Solver. Exact shortcut first: the unconstrained minimiser z* = -P^-1 q of every vehicle (one batched
+dense solve; P is positive definite) is checked against all 2 h_c constraints; where it is
+feasible it is the QP's optimum (convex QP), exactly, and no iterative solver runs. Only the
+vehicles whose z* violates a constraint go to OSQP: one instance per vehicle, set up once with a
+fixed sparsity (P dense upper triangle, A = [I; difference matrix], constant); each call updates
+P, q, l, u and warm-starts from the shifted previous plan, with an iteration cap. Fallback when
+OSQP does not return "solved": apply the shifted previous plan. The applied first move is always
+projected onto its bounds, so the constraints hold to machine precision even with an inaccurate
+or fallback plan.
+Diagnostics: mpc_status (OSQP status_val, 1 = solved; the shortcut counts as solved),
+mpc_iterations (0 for the shortcut), mpc_fallback, mpc_shortcut; ``shortcut_fraction`` over the
+vehicle-steps since the last reset.
 """
 
 from __future__ import annotations
@@ -86,7 +92,9 @@ class MPCController:
         n: int = 1,
         dt_s: float = 0.05,
         osqp_settings: dict | None = None,
+        shortcut: bool = True,
     ) -> None:
+        """``shortcut=False`` sends every vehicle to OSQP (for tests and comparisons)."""
         p = setup.params
         self.name = setup.name
         self.setup = setup
@@ -101,6 +109,7 @@ class MPCController:
         if self.w_du < 0.0:
             raise ValueError(f"setup {setup.name!r}: w_du must be >= 0")
         self.settings = dict(DEFAULT_OSQP_SETTINGS, **(osqp_settings or {}))
+        self.shortcut = shortcut
         hp, hc = self.hp, self.hc
         self._u_scale = vehicle.max_steering_wheel_angle_rad / vehicle.steering_ratio
         # Lower-triangular Toeplitz index: T[r, j] = a[r - j] for r >= j, else the zero pad a[hp].
@@ -129,7 +138,9 @@ class MPCController:
         self._markov = np.zeros((n, hp + 1, 3))
         self._inputs = np.zeros((n, hp, 3))
         self._rows = np.arange(n)[:, None]
-        self._solvers = [self._new_solver() for _ in range(n)]
+        self._solvers: list[osqp.OSQP | None] = [None] * n  # built when a vehicle first needs one
+        self._steps_total = 0
+        self._steps_shortcut = 0
         self._applied = AppliedCommand(vehicle, dt_s, shape=n)
         self.plan = np.zeros((n, hc))
         """Last plan of moves u_fb[0..h_c-1] per vehicle (the solution, or the fallback)."""
@@ -153,7 +164,29 @@ class MPCController:
         self._u_prev.fill(0.0)
         self.diagnostics = {}
         # fresh solvers: no warm start from a previous run
-        self._solvers = [self._new_solver() for _ in range(self.n)]
+        self._solvers = [None] * self.n
+        self._steps_total = 0
+        self._steps_shortcut = 0
+
+    @property
+    def shortcut_fraction(self) -> float:
+        """Fraction of vehicle-steps since the last reset solved by the exact shortcut (no OSQP)."""
+        return self._steps_shortcut / self._steps_total if self._steps_total else float("nan")
+
+    def unconstrained_optimum(self, qp: QPData) -> tuple[np.ndarray, np.ndarray]:
+        """z* = -P^-1 q per vehicle and whether it satisfies every constraint (then it is the QP's
+        optimum). A batch whose P cannot be factorized reports no vehicle feasible."""
+        try:
+            z = -np.linalg.solve(qp.p, qp.q[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return np.zeros_like(qp.q), np.zeros(len(qp.q), dtype=bool)
+        hc = self.hc
+        lo, hi = qp.lower, qp.upper
+        dz = np.empty_like(z)  # rows of the difference matrix: z0, z1 - z0, ...
+        dz[:, 0] = z[:, 0]
+        np.subtract(z[:, 1:], z[:, :-1], out=dz[:, 1:])
+        ok = ((z >= lo[:, :hc]) & (z <= hi[:, :hc]) & (dz >= lo[:, hc:]) & (dz <= hi[:, hc:])).all(axis=1)
+        return z, ok & np.isfinite(z).all(axis=1)
 
     def discrete_model(self, v_mps: np.ndarray) -> np.ndarray:
         """[[Ad, Bd, Ed], [0, I]] at speeds v (n,), linearly interpolated in the precomputed table
@@ -240,29 +273,19 @@ class MPCController:
         qp = self.build_qp(obs)
         self.last_qp = qp
         n, hc = self.n, self.hc
-        status = np.zeros(n, dtype=np.int64)
+        status = np.full(n, OSQP_SOLVED, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)
         fallback = np.zeros(n, dtype=bool)
-        shifted = np.concatenate([self.plan[:, 1:], self.plan[:, -1:]], axis=1)
-        rows, cols = self._triu_csc
-        # scaling the cost leaves the minimiser unchanged and suits ADMM's step better (fewer caps hit)
-        scale = self.hc / np.einsum("nii->n", qp.p)
-        # OSQP's binding reads raw buffers: every row passed must be C-contiguous (fancy indexing
-        # over the last two axes returns a column-major array, whose rows are strided)
-        px = np.ascontiguousarray(qp.p[:, rows, cols] * scale[:, None])
-        q = np.ascontiguousarray(qp.q * scale[:, None])
-        lower, upper = np.ascontiguousarray(qp.lower), np.ascontiguousarray(qp.upper)
-        for i, solver in enumerate(self._solvers):
-            solver.update(Px=px[i], q=q[i], l=lower[i], u=upper[i])
-            solver.warm_start(x=shifted[i])
-            res = solver.solve(raise_error=False)
-            status[i] = res.info.status_val
-            iters[i] = res.info.iter
-            if status[i] == OSQP_SOLVED:
-                self.plan[i] = res.x
-            else:
-                fallback[i] = True
-                self.plan[i] = shifted[i]
+        if self.shortcut:
+            z, shortcut = self.unconstrained_optimum(qp)
+        else:
+            z, shortcut = qp.q, np.zeros(n, dtype=bool)
+        self.plan[shortcut] = z[shortcut]
+        need = np.flatnonzero(~shortcut)
+        self._steps_total += n
+        self._steps_shortcut += n - len(need)
+        if len(need):
+            self._solve_osqp(qp, need, status, iters, fallback)
         # project the applied move onto its bounds (angle rows win if the two are disjoint)
         lo = np.maximum(qp.lower[:, 0], qp.lower[:, hc])
         hi = np.minimum(qp.upper[:, 0], qp.upper[:, hc])
@@ -271,5 +294,35 @@ class MPCController:
         self.plan[:, 0] = u0
         self._u_prev = u0.copy()
         self._applied.apply(obs.u_ff, u0, obs.v_x_mps)
-        self.diagnostics = {"mpc_status": status, "mpc_iterations": iters, "mpc_fallback": fallback}
+        self.diagnostics = {"mpc_status": status, "mpc_iterations": iters, "mpc_fallback": fallback,
+                            "mpc_shortcut": shortcut}
         return u0.copy()
+
+    def _solve_osqp(self, qp: QPData, need: np.ndarray, status: np.ndarray, iters: np.ndarray,
+                    fallback: np.ndarray) -> None:
+        """OSQP on the vehicles ``need`` (their unconstrained optimum is infeasible); writes plan."""
+        plan = self.plan
+        shifted = np.concatenate([plan[need, 1:], plan[need, -1:]], axis=1)
+        rows, cols = self._triu_csc
+        p = qp.p[need]
+        # scaling the cost leaves the minimiser unchanged and suits ADMM's step better (fewer caps hit)
+        scale = self.hc / np.einsum("nii->n", p)
+        # OSQP's binding reads raw buffers: every row passed must be C-contiguous (fancy indexing
+        # over the last two axes returns a column-major array, whose rows are strided)
+        px = np.ascontiguousarray(p[:, rows, cols] * scale[:, None])
+        q = np.ascontiguousarray(qp.q[need] * scale[:, None])
+        lower, upper = np.ascontiguousarray(qp.lower[need]), np.ascontiguousarray(qp.upper[need])
+        for j, i in enumerate(need):
+            solver = self._solvers[i]
+            if solver is None:
+                solver = self._solvers[i] = self._new_solver()
+            solver.update(Px=px[j], q=q[j], l=lower[j], u=upper[j])
+            solver.warm_start(x=shifted[j])
+            res = solver.solve(raise_error=False)
+            status[i] = res.info.status_val
+            iters[i] = res.info.iter
+            if status[i] == OSQP_SOLVED:
+                plan[i] = res.x
+            else:
+                fallback[i] = True
+                plan[i] = shifted[j]

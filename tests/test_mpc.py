@@ -85,10 +85,12 @@ def _reference_plan(ctl: MPCController, obs: Observation, u_prev: float, total_p
     "hp,hc,w,d_p0,t_p", [(11, 3, 15.0, 0.0, 0.0), (13, 4, 26.08, 0.234, 0.2), (21, 3, 43.11, 0.078, 0.4)]
 )
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_plan_matches_independent_solve(hp: int, hc: int, w: float, d_p0: float, t_p: float, seed: int) -> None:
+@pytest.mark.parametrize("shortcut", [True, False])
+def test_plan_matches_independent_solve(hp: int, hc: int, w: float, d_p0: float, t_p: float, seed: int,
+                                        shortcut: bool) -> None:
     rng = np.random.default_rng(seed)
     setup = Setup("nlmpc-t", "nlmpc", {"hp": hp, "hc": hc, "w_du": w}, d_p0, t_p)
-    ctl = MPCController(setup, VEH, n=1, dt_s=TS, osqp_settings=TIGHT)
+    ctl = MPCController(setup, VEH, n=1, dt_s=TS, osqp_settings=TIGHT, shortcut=shortcut)
     u_prev = total_prev = 0.0
     for _ in range(2):  # the second step starts from a nonzero previous move and command
         obs = _random_obs(rng, scale=0.3)
@@ -134,21 +136,23 @@ def test_constraints_hold_in_closed_sequences_and_with_fallback(max_iter: int) -
     setup = Setup("nlmpc-t", "nlmpc", {"hp": 21, "hc": 3, "w_du": 43.11}, 0.078, 0.0)
     ctl = MPCController(setup, VEH, n=4, dt_s=TS, osqp_settings={"max_iter": max_iter})
     total_prev = np.zeros(4)
-    fallbacks = 0
+    fallbacks = osqp_calls = 0
     for _ in range(60):
         obs = _random_obs(rng, n=4, scale=3.0)  # large errors: the bounds bind
         u = ctl.step(obs)
         total_prev = _check_constraints(obs, u, total_prev)
         fallbacks += int(ctl.diagnostics["mpc_fallback"].sum())
+        osqp_calls += int((~ctl.diagnostics["mpc_shortcut"]).sum())
         assert np.all((ctl.diagnostics["mpc_status"] != OSQP_SOLVED) == ctl.diagnostics["mpc_fallback"])
+    assert osqp_calls > 120  # the bounds bind in most steps
     if max_iter == 1:
-        assert fallbacks == 240
+        assert fallbacks == osqp_calls
 
 
 def test_fallback_applies_the_shifted_previous_plan() -> None:
     rng = np.random.default_rng(5)
     setup = Setup("nlmpc-t", "nlmpc", {"hp": 13, "hc": 4, "w_du": 26.08}, 0.0, 0.0)
-    ctl = MPCController(setup, VEH, n=1, dt_s=TS)
+    ctl = MPCController(setup, VEH, n=1, dt_s=TS, shortcut=False)  # the fallback is OSQP's
     obs = _random_obs(rng, scale=0.2)
     obs = Observation(**{**obs.__dict__, "v_x_mps": np.array([8.0])})
     ctl.step(obs)

@@ -1,9 +1,17 @@
 #!/usr/bin/env python3
-"""Benchmark of the batched vehicle (sim.vehicle): vehicle-steps per second for N = 1 and N = 200,
-and the projected wall time of the paper's robustness campaign (217 400 closed-loop runs of T5,
-§5.3) on this machine, from a measured closed-loop batch of 200 Monte Carlo variants.
+"""Benchmark of the batched vehicle (sim.vehicle) and of the robustness campaign's throughput.
+
+- vehicle-steps per second for N = 1 and N = 200;
+- ``--campaign-setups``: CPU time of one closed-loop batch of 200 Monte Carlo variants of T5 per setup;
+- ``--throughput``: runs/s of the campaign as `latctl robustness` runs it (``--group`` copies of a
+  setup on 200 variants each in one ``simulate_groups`` batch, one batch per worker, ``--workers``
+  processes), per setup, and the projected paper campaign (§5.3: 1087 setups x 200 variants, NLMPC
+  one fifth of them) from the harmonic mean over families;
+- ``--save FILE.npz``: every vehicle's max |e_y|, end reached and duration of the throughput runs,
+  to compare two code versions (``--compare OLD.npz``).
 
     python tools/bench_vehicle.py [--seconds 3] [--campaign-setups pid-1,nlmpc-3]
+    python tools/bench_vehicle.py --throughput pid-1,lqr-1,mfc-1,samfc-1,nlmpc-3 --workers 2 --group 4
 """
 
 from __future__ import annotations
@@ -19,6 +27,9 @@ import os  # noqa: E402
 import time  # noqa: E402
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+PAPER_SETUPS = 1087
+NLMPC_SHARE = 0.2
 
 
 def vehicle_steps_per_s(n: int, seconds: float) -> float:
@@ -56,13 +67,102 @@ def campaign_projection(setup_name: str, variants: int = 200) -> dict:
             "paper_campaign_h_on_2_cores": round(217_400 / runs_per_cpu_s / 2 / 3600, 2)}
 
 
+def throughput_job(job: tuple[str, int, int, int]) -> dict:
+    """One robustness batch: ``group`` copies of a setup, each on the same ``variants`` vehicles
+    (seed ``seed``), as sim.robustness.run_robustness_job runs a group of front setups."""
+    import dataclasses
+
+    from controllers.registry import get_setup
+    from sim.campaign import derive_seed
+    from sim.closed_loop import Group, simulate_groups
+    from sim.trajectories import get_trajectory
+    from sim.variants import sample_variants
+
+    name, group, variants, seed = job
+    base = get_setup(name)
+    vs = sample_variants(variants, seed)
+    groups = [Group(dataclasses.replace(base, name=f"{name}#{g}"), vs) for g in range(group)]
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = simulate_groups(get_trajectory("T5"), groups, seed=derive_seed(seed, "robustness-noise"), record=False)
+    return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+            "max_abs_e_y_m": res.max_abs_e_y_m, "end_reached": res.end_reached, "duration_s": res.duration_s,
+            "mpc_shortcut_fraction": getattr(groups[0].controller, "shortcut_fraction", None)}
+
+
+def throughput(names: list[str], workers: int, group: int, variants: int) -> tuple[list[dict], dict]:
+    import numpy as np
+
+    from sim.campaign import Executor
+
+    rows, arrays = [], {}
+    with Executor(workers) as ex:
+        for name in names:
+            jobs = [(name, group, variants, w) for w in range(workers)]  # one batch per worker
+            t0 = time.perf_counter()
+            out = ex.run(throughput_job, jobs)
+            wall = time.perf_counter() - t0
+            runs = workers * group * variants
+            rows.append({"setup": name, "runs": runs, "wall_s": round(wall, 1), "runs_per_s": round(runs / wall, 1),
+                         "cpu_s_per_batch": [round(o["cpu_s"], 1) for o in out],
+                         "success_rate": round(float(np.mean([o["end_reached"].mean() for o in out])), 4),
+                         "mpc_shortcut_fraction": out[0]["mpc_shortcut_fraction"]})
+            for key in ("max_abs_e_y_m", "end_reached", "duration_s"):
+                arrays[f"{name}:{key}"] = np.concatenate([o[key] for o in out])
+    return rows, arrays
+
+
+def projection(rows: list[dict]) -> dict:
+    """Paper campaign hours from per-family runs/s: NLMPC one fifth of the setups, the rest shared
+    equally by the other families measured."""
+    mpc = [r["runs_per_s"] for r in rows if r["setup"].startswith("nlmpc")]
+    other = [r["runs_per_s"] for r in rows if not r["setup"].startswith("nlmpc")]
+    if not mpc or not other:
+        return {}
+    runs = PAPER_SETUPS * 200
+    sec_per_run = NLMPC_SHARE / (sum(mpc) / len(mpc)) + (1 - NLMPC_SHARE) * sum(1 / r for r in other) / len(other)
+    return {"paper_runs": runs, "harmonic_runs_per_s": round(1 / sec_per_run, 1),
+            "paper_campaign_h": round(runs * sec_per_run / 3600, 2)}
+
+
+def compare(arrays: dict, old_path: str) -> dict:
+    import numpy as np
+
+    old = np.load(old_path)
+    out = {}
+    for key, new in arrays.items():
+        if key not in old:
+            continue
+        a, b = old[key].astype(float), new.astype(float)
+        out[key] = float(np.nanmax(np.abs(a - b) / np.maximum(np.abs(a), 1e-12))) if a.size else 0.0
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=3.0, help="CPU seconds per vehicle measurement")
     ap.add_argument("--campaign-setups", default="pid-1,nlmpc-3", help="setups whose 200-variant T5 batch is timed")
+    ap.add_argument("--throughput", default="", help="setups whose campaign throughput is measured (skips the rest)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--group", type=int, default=4)
+    ap.add_argument("--variants", type=int, default=200)
+    ap.add_argument("--save", default="", help="npz of the per-vehicle results of --throughput")
+    ap.add_argument("--compare", default="", help="npz of an earlier --save: max relative differences")
     args = ap.parse_args()
-    out = {f"vehicle_steps_per_cpu_s_N{n}": round(vehicle_steps_per_s(n, args.seconds)) for n in (1, 200)}
-    out["campaign"] = [campaign_projection(s) for s in args.campaign_setups.split(",") if s]
+    out: dict = {}
+    if args.throughput:
+        rows, arrays = throughput([s for s in args.throughput.split(",") if s], args.workers, args.group,
+                                  args.variants)
+        out["throughput"] = rows
+        out["projection"] = projection(rows)
+        if args.save:
+            import numpy as np
+
+            np.savez(args.save, **arrays)
+        if args.compare:
+            out["max_rel_diff"] = compare(arrays, args.compare)
+    else:
+        out = {f"vehicle_steps_per_cpu_s_N{n}": round(vehicle_steps_per_s(n, args.seconds)) for n in (1, 200)}
+        out["campaign"] = [campaign_projection(s) for s in args.campaign_setups.split(",") if s]
     out["load_average"] = os.getloadavg()
     print(json.dumps(out, indent=1))
     return 0
