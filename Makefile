@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/latctl demo --trajectory T1 --controller nlmpc-1
+	$(BIN)/latctl demo --trajectory T1 --controller nlmpc-3
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not socketcan"
