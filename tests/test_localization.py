@@ -42,6 +42,19 @@ def grid(radius_m: float, n: int = 15):
     return x.ravel(), y.ravel(), z.ravel()
 
 
+def test_enu_equals_pymap3d_geodetic2enu() -> None:
+    import pymap3d
+
+    frame = LocalFrame(40.3129, -3.4834, 612.0)
+    rng = np.random.default_rng(3)
+    lat = frame.lat0_deg + rng.uniform(-0.03, 0.03, 50)
+    lon = frame.lon0_deg + rng.uniform(-0.03, 0.03, 50)
+    h = 612.0 + rng.uniform(-20, 20, 50)
+    got = np.array(frame.to_enu(lat, lon, h))
+    ref = np.array(pymap3d.geodetic2enu(lat, lon, h, frame.lat0_deg, frame.lon0_deg, frame.h0_m))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-8)
+
+
 def test_enu_round_trip_below_1mm_over_3km() -> None:
     x, y, z = grid(3000.0)
     lat, lon, h = FRAME.to_geodetic(x, y, z)

@@ -54,10 +54,14 @@ class LocalFrame:
     def __post_init__(self) -> None:
         if not (abs(self.lat0_deg) < 90.0 and abs(self.lon0_deg) <= 180.0):
             raise ValueError(f"origin ({self.lat0_deg}, {self.lon0_deg}) is not a valid lat/lon")
+        # the origin's ECEF once (pymap3d.geodetic2enu recomputes it on every call)
+        object.__setattr__(self, "_ecef0", pymap3d.geodetic2ecef(self.lat0_deg, self.lon0_deg, self.h0_m))
 
     def to_enu(self, lat_deg, lon_deg, h_m=0.0):
         """Geodetic (deg, deg, m above the ellipsoid) -> (x East, y North, z Up) [m]; arrays broadcast."""
-        return pymap3d.geodetic2enu(lat_deg, lon_deg, h_m, self.lat0_deg, self.lon0_deg, self.h0_m)
+        x, y, z = pymap3d.geodetic2ecef(lat_deg, lon_deg, h_m)
+        x0, y0, z0 = self._ecef0
+        return pymap3d.ecef2enuv(x - x0, y - y0, z - z0, self.lat0_deg, self.lon0_deg)
 
     def to_geodetic(self, x_m, y_m, z_m=0.0):
         """(x East, y North, z Up) [m] -> (lat deg, lon deg, h m above the ellipsoid)."""
