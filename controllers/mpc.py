@@ -115,8 +115,15 @@ class MPCController:
         # Lower-triangular Toeplitz index: T[r, j] = a[r - j] for r >= j, else the zero pad a[hp].
         r, j = np.meshgrid(np.arange(hp), np.arange(hp), indexing="ij")
         self._toeplitz_idx = np.where(r >= j, r - j, hp)
-        self._blocking = np.zeros((hp, hc))  # u_fb[i] = z[min(i, hc-1)]
-        self._blocking[np.arange(hp), np.minimum(np.arange(hp), hc - 1)] = 1.0
+        # y_free[r] = sum_j w[r - j, j], w[m, j] = (c A^m [B_n, E, g]) . inputs[j]: flat indices of w
+        self._conv_idx = self._toeplitz_idx * hp + j
+        # Gamma (Eq. 20 with blocking u_fb[i] = z[min(i, hc-1)]): column j < hc-1 is the impulse
+        # response delayed by j, the last one the step response (cumulative sum) delayed by hc-1;
+        # index hp is a zero pad of both.
+        self._gamma_idx = self._toeplitz_idx[:, : hc - 1]
+        self._gamma_last_idx = self._toeplitz_idx[:, hc - 1]
+        self._impulse = np.zeros((n, hp + 1))
+        self._step_resp = np.zeros((n, hp + 1))
         self._diff = np.eye(hc) - np.eye(hc, k=-1)
         self._ddt = 2.0 * self.w_du * (self._diff.T @ self._diff)
         self._triu = np.triu_indices(hc)
@@ -217,9 +224,8 @@ class MPCController:
         np.multiply(phi[:, :4, 4], self._u_scale, out=cols[:, :, 0])
         cols[:, :, 1] = phi[:, :4, 5]
         np.negative(v, out=cols[:, 3, 2])
-        markov = self._markov  # c A^m [B_n, E, g]; row hp stays zero (the Toeplitz pad)
+        markov = self._markov  # c A^m [B_n, E, g], m = 0..hp-1; row hp stays zero
         np.matmul(s_rows[:, :hp], cols, out=markov[:, :hp])
-        toe = markov[:, self._toeplitz_idx]  # (n, hp, hp, 3)
 
         ka = np.asarray(obs.kappa_ahead_1pm, dtype=float)
         if ka.shape[1] < hp + 1:  # too short a profile: hold its last sample
@@ -240,11 +246,18 @@ class MPCController:
         inputs[:, :, 0] = u_ff
         inputs[:, :, 1] = kappa[:, :hp]
         np.subtract(kappa[:, 1:], kappa[:, :hp], out=inputs[:, :, 2])
-        y_free = np.einsum("nmi,ni->nm", s_rows[:, 1 : hp + 1], x0) + np.einsum("nijk,njk->ni", toe, inputs)
-        gamma = toe[..., 0] @ self._blocking  # (n, hp, hc)
+        w = markov @ np.swapaxes(inputs, 1, 2)  # (n, m, j), row m = hp zero (the Toeplitz pad)
+        y_free = (s_rows[:, 1 : hp + 1] @ x0[:, :, None])[:, :, 0]
+        y_free += np.take(w.reshape(n, (hp + 1) * hp), self._conv_idx, axis=1).sum(axis=2)
+        imp, stp = self._impulse, self._step_resp  # their index hp stays zero (the pad)
+        imp[:, :hp] = markov[:, :hp, 0]
+        np.cumsum(imp[:, :hp], axis=1, out=stp[:, :hp])
+        gamma = np.empty((n, hp, hc))
+        gamma[:, :, : hc - 1] = imp[:, self._gamma_idx]
+        gamma[:, :, hc - 1] = stp[:, self._gamma_last_idx]
         gt = np.swapaxes(gamma, 1, 2)
         p_mat = 2.0 * (gt @ gamma) + self._ddt
-        q = 2.0 * np.einsum("nci,ni->nc", gt, y_free)
+        q = 2.0 * (gt @ y_free[:, :, None])[:, :, 0]
         q[:, 0] -= 2.0 * self.w_du * self._u_prev
 
         r = self._applied.max_step(v_obs)[:, None]

@@ -226,3 +226,39 @@ def test_discrete_model_table_matches_expm():
     g0, g_inv_v, g_v2 = c._gen_terms
     ref = scipy.linalg.expm(g0 + g_inv_v / v[:, None, None] + g_v2 * (v * v)[:, None, None])
     np.testing.assert_allclose(c.discrete_model(v), ref, rtol=0, atol=1e-6 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("hp,hc", [(21, 3), (13, 4), (5, 1), (6, 6)])
+def test_condensed_prediction_equals_step_by_step_simulation(hp: int, hc: int) -> None:
+    """y_free and Gamma of the condensed QP against the model of the docstring stepped explicitly
+    (free response, then one response per move z_j), with the controller's own ZOH matrices."""
+    rng = np.random.default_rng(hp * 10 + hc)
+    n = 4
+    setup = Setup("nlmpc-t", "nlmpc", {"hp": hp, "hc": hc, "w_du": 3.0}, 0.1, 0.2)
+    ctl = MPCController(setup, VEH, n=n, dt_s=TS)
+    obs = _random_obs(rng, n=n, scale=0.5)
+    qp = ctl.build_qp(obs)
+    v = np.maximum(obs.v_x_mps, 1.0)
+    phi = ctl.discrete_model(v)
+    scale = VEH.max_steering_wheel_angle_rad / VEH.steering_ratio
+    d_p = setup.preview_m(obs.v_x_mps)
+    for k in range(n):
+        ad, bd, ed = phi[k, :4, :4], phi[k, :4, 4] * scale, phi[k, :4, 5]
+        ka = obs.kappa_ahead_1pm[k]
+        u_ff = np.array([obs.u_ff[k]] + [_ff(np.interp(i + d_p[k] / (v[k] * TS), np.arange(K_AHEAD), ka))
+                                         for i in range(1, hp)])
+        x0 = np.array([obs.e_y_cog_m[k], obs.e_y_rate_mps[k], obs.e_psi_rad[k], obs.e_psi_rate_radps[k]])
+
+        def outputs(z, ad=ad, bd=bd, ed=ed, ka=ka, u_ff=u_ff, x0=x0, k=k):
+            x, y = x0.copy(), []
+            for i in range(hp):
+                g = np.array([0.0, 0.0, 0.0, -v[k]]) * (ka[i + 1] - ka[i])
+                x = ad @ x + bd * (u_ff[i] + z[min(i, hc - 1)]) + ed * ka[i] + g
+                y.append(x[0] + d_p[k] * x[2])
+            return np.array(y)
+
+        free = outputs(np.zeros(hc))
+        np.testing.assert_allclose(qp.y_free[k], free, rtol=1e-10, atol=1e-12)
+        for j in range(hc):
+            col = outputs(np.eye(hc)[j]) - free
+            np.testing.assert_allclose(qp.gamma[k][:, j], col, rtol=1e-9, atol=1e-12)
