@@ -121,7 +121,11 @@ def test_select_command_writes_loadable_presets(tmp_path, capsys):
     meta = json.loads((tmp_path / "selection.json").read_text())
     assert [s["point"] for s in meta["setups"]] == [2, 6, 10]
     assert (tmp_path / "selection.png").stat().st_size > 1000
-    assert "pid-mine-2: point 6" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "pid-mine-2: point 6" in out
+    # each selected setup is printed next to the paper's setup of the same number (Table 3)
+    paper = load_setups()["pid-2"]
+    assert f"Table 3 pid-2: kp={paper.params['kp']:.4g}" in out
 
 
 def test_select_command_errors(tmp_path):
