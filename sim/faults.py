@@ -23,8 +23,8 @@ fault does not change the draws of the others. Every start and end is recorded b
 a ``FaultEvent`` (node time, distance), so tests and the stack's log can be compared.
 
 Choices where the issue is silent: a delayed frame is released on the node's 10 ms tick (delays are
-quantised to it) and frames keep their relative order only without jitter; a corrupted frame has
-one payload byte (0..6) XORed with a non-zero value, which the CRC-8 always detects (a burst of at
+quantised to it) and frames keep their relative order only without jitter (``can_batch`` keeps it);
+a corrupted frame has one payload byte (0..6) XORed with a non-zero value, which the CRC-8 always detects (a burst of at
 most 8 bits); counter skips apply to the node's own messages only (it numbers them); frozen
 signals hold the value of the first frame sent after the start; while ``can_silence`` is active
 nothing is sent or received (garbage included).
@@ -91,6 +91,8 @@ FAULT_KINDS: dict[str, KindSpec] = {
     "can_delay": KindSpec("frames delayed (released on the 10 ms tick)", {
         "ms": Param("nonneg", 50.0, "delay [ms]"), "jitter": Param("nonneg", 0.0, "extra uniform 0..jitter [ms]"),
         "msg": _MSG}),
+    "can_batch": KindSpec("frames held and released together every ms, in order (a gateway forwarding in "
+                          "batches)", {"ms": Param("positive", 80.0, "batch period [ms]"), "msg": _MSG}),
     "can_corrupt": KindSpec("one payload byte flipped: bad checksum", {
         "p": Param("percent", 100.0, "% of the frames"), "msg": _MSG}),
     "can_counter_skip": KindSpec("COUNTER jumps (the node's own messages)", {
@@ -128,8 +130,8 @@ _QUALITIES = {"float": FixQuality.RTK_FLOAT, "single": FixQuality.GPS, "gps": Fi
               "fixed": FixQuality.RTK_FIXED}
 _ECUS = ("steering", "powertrain", "both")
 _PHYSICAL = frozenset({"override", "actuator_fault", "actuator_saturation", "friction", "mass"})
-_CAN_TX = frozenset({"can_loss", "can_delay", "can_corrupt", "can_counter_skip", "can_silence"})
-_CAN_RX = frozenset({"can_loss", "can_delay", "can_corrupt", "can_silence"})
+_CAN_TX = frozenset({"can_loss", "can_delay", "can_batch", "can_corrupt", "can_counter_skip", "can_silence"})
+_CAN_RX = frozenset({"can_loss", "can_delay", "can_batch", "can_corrupt", "can_silence"})
 _SIGNAL = frozenset({"freeze", "imu_bias", "can_counter_skip"})
 _GNSS = frozenset({"gnss_outage", "rtk_degraded", "nmea_garbage", "nmea_checksum"})
 
@@ -556,7 +558,7 @@ class FaultInjector:
         return self._filter(t_s, name, msg, self.rx_faults, self._rx_delay)
 
     def _filter(self, t_s, name, msg, faults, queue) -> can.Message | None:
-        delay = 0.0
+        delay = batch = 0.0
         for f in faults:
             k = f.spec.kind
             if k == "can_silence":
@@ -574,7 +576,12 @@ class FaultInjector:
                 q = f.spec.params
                 delay += 1e-3 * (q["ms"] + (f.rng.uniform(0.0, q["jitter"]) if q["jitter"] > 0 else 0.0))
                 self.frames[(k, name)] += 1
-        if delay > 0.0:
+            elif k == "can_batch":
+                batch = max(batch, 1e-3 * f.spec.params["ms"])
+                self.frames[(k, name)] += 1
+        if batch > 0.0:  # queued even when due now: released after the frames held before it, in order
+            delay = math.ceil((t_s + delay) / batch - 1e-6) * batch - t_s
+        if delay > 0.0 or batch > 0.0:
             self._seq += 1
             heapq.heappush(queue, (t_s + delay, self._seq, msg))
             self._refresh_flags()

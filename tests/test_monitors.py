@@ -1,0 +1,200 @@
+"""The run-time monitors of vehicle_io.monitors against hand-made sequences."""
+
+from __future__ import annotations
+
+import math
+from types import MappingProxyType
+
+import can
+import numpy as np
+import pytest
+
+from vehicle_io.can_codec import CanCodec, DecodedFrame
+from vehicle_io.can_store import Latest, RxEvent
+from vehicle_io.monitors import (
+    ArrivalMonitor,
+    ArrivalThresholds,
+    FollowMonitor,
+    FollowThresholds,
+    FrozenSignal,
+    FrozenSignalMonitor,
+    frozen_samples,
+    powertrain_failure,
+    same_quantum_bound,
+)
+
+T = 0.05
+CODEC = CanCodec()
+
+
+# --- follow ---------------------------------------------------------------------------------------
+
+
+def _follow(cmds, meas, engaged=True, th=None):
+    mon = FollowMonitor(th or FollowThresholds())
+    return [mon.update(k * T, engaged, c, m) for k, (c, m) in enumerate(zip(cmds, meas, strict=True))]
+
+
+def test_an_eps_that_covers_half_of_each_step_per_cycle_never_trips():
+    # A sine of 3 rad amplitude at 0.5 Hz: up to 9.4 rad/s, i.e. 0.47 rad per cycle.
+    k = np.arange(2000)
+    cmd = 3.0 * np.sin(2 * math.pi * 0.5 * k * T)
+    prev = np.r_[0.0, cmd[:-1]]
+    meas = prev + 0.5 * (cmd - prev)  # measured one cycle later: halfway from the old command
+    out = _follow(np.r_[0.0, cmd[:-1]], np.r_[0.0, meas[:-1]] + 0.02 * np.sign(np.sin(k)))
+    assert all(o is None for o in out)
+
+
+def test_a_stuck_wheel_under_a_ramp_trips_after_the_persistence_time():
+    th = FollowThresholds(margin_rad=0.05, persistence_s=0.25, hold_s=1.0)
+    cmd = 0.025 * np.arange(40)  # 0.5 rad/s
+    out = _follow(cmd, np.zeros(40), th=th)
+    # |cmd_k - 0| = 0.025 k exceeds 0.05 + 0.025 from k = 4 (t = 0.2 s); tripped 0.25 s later.
+    first = next(k for k, o in enumerate(out) if o is not None)
+    assert first * T == pytest.approx(0.2 + 0.25)
+    assert "does not follow" in out[first]
+
+
+def test_disengaged_never_trips_and_a_trip_is_held_then_released():
+    cmd = 0.025 * np.arange(40)
+    assert all(o is None for o in _follow(cmd, np.zeros(40), engaged=False))
+    th = FollowThresholds(margin_rad=0.05, persistence_s=0.1, hold_s=0.5)
+    mon = FollowMonitor(th)
+    t_trip = None
+    for k in range(30):  # a wheel stuck at 0 under a 1 rad command
+        if mon.update(k * T, True, 1.0, 0.0) is not None and t_trip is None:
+            t_trip = k * T
+    assert t_trip == pytest.approx(0.1)
+    # Disengaged: the command follows the wheel; the failure stays for hold_s after the last trip.
+    last = 29 * T
+    held = [(k * T, mon.update(k * T, False, 0.0, 0.0)) for k in range(30, 60)]
+    assert all(r is not None for t, r in held if t <= last + 0.5 - 1e-9)
+    assert all(r is None for t, r in held if t > last + 0.5 + 1e-9)
+
+
+def test_one_held_request_does_not_trip():
+    cmd = np.full(40, 0.5)
+    meas = np.full(40, 0.5)
+    meas[10:12] = 0.0  # two cycles away from the command (an EPS rejection, a hiccup)
+    assert all(o is None for o in _follow(cmd, meas))
+
+
+# --- frozen ---------------------------------------------------------------------------------------
+
+
+def test_the_same_quantum_bound_holds_for_quantised_gaussian_noise():
+    rng = np.random.default_rng(1)
+    q, sigma = 0.01, 0.02
+    for mean in (0.0, 0.003, 0.005, 12.3456):
+        raw = np.round((mean + rng.normal(0.0, sigma, 400_000)) / q)
+        p_pair = float(np.mean(raw[1:] == raw[:-1]))
+        bound = same_quantum_bound(q, sigma)
+        assert p_pair <= bound
+        assert p_pair >= 0.5 * bound  # not uselessly loose (q / (2 sqrt(pi) sigma) = bound / sqrt(2))
+
+
+@pytest.mark.parametrize("q, sigma", [(0.01, 0.02), (0.0002, 0.002), (0.001, 0.05), (0.001, 0.002)])
+def test_frozen_samples_is_the_smallest_run_below_the_false_alarm_rate(q, sigma):
+    p = q / (math.sqrt(2 * math.pi) * sigma)
+    m = frozen_samples(q, sigma, 1e-12)
+    assert p**m < 1e-12 <= p ** (m - 1)
+
+
+def test_a_signal_without_noise_above_its_quantum_is_refused():
+    with pytest.raises(ValueError, match="not above the quantum"):
+        frozen_samples(0.01, 0.001)
+
+
+def _latest(msg, signals, rx):
+    return Latest(msg, MappingProxyType(signals), 0, rx, rx)
+
+
+def _wheels(v):
+    return dict.fromkeys(("FL_MPS", "FR_MPS", "RL_MPS", "RR_MPS"), v)
+
+
+def test_noisy_signals_are_not_flagged_and_a_frozen_one_is_after_its_sample_count():
+    sig = (FrozenSignal("WHEEL_SPEEDS", "RL_MPS", 0.02), FrozenSignal("IMU", "YAW_RATE_RADPS", 0.002))
+    mon = FrozenSignalMonitor(CODEC, sig)
+    rng = np.random.default_rng(2)
+    n = 40_000  # 2000 s of 20 Hz checks
+    v = np.round((10.0 + rng.normal(0, 0.02, n)) / 0.01) * 0.01
+    r = np.round((0.05 + rng.normal(0, 0.002, n)) / 0.0002) * 0.0002
+    for k in range(n):
+        t = k * T
+        out = mon.update(10.0, {"WHEEL_SPEEDS": _latest("WHEEL_SPEEDS", _wheels(v[k]), t),
+                                "IMU": _latest("IMU", {"YAW_RATE_RADPS": r[k]}, t)})
+        assert out is None, (k, out)
+    # The yaw rate freezes (frames still fresh): flagged once it has not changed over its limit.
+    limit = mon.limits[("IMU", "YAW_RATE_RADPS")]
+    first = None
+    for j in range(1, 40):
+        t = (n + j) * T
+        out = mon.update(10.0, {"WHEEL_SPEEDS": _latest("WHEEL_SPEEDS", _wheels(v[j]), t),
+                                "IMU": _latest("IMU", {"YAW_RATE_RADPS": r[-1]}, t)})
+        if out is not None and first is None:
+            first = j
+            assert "IMU.YAW_RATE_RADPS" in out and "WHEEL_SPEEDS" not in out
+    assert first == limit
+
+
+def test_a_frame_seen_twice_is_one_sample_and_standstill_is_not_checked():
+    mon = FrozenSignalMonitor(CODEC, (FrozenSignal("IMU", "YAW_RATE_RADPS", 0.002),))
+    limit = mon.limits[("IMU", "YAW_RATE_RADPS")]
+    frame = _latest("IMU", {"YAW_RATE_RADPS": 0.01}, 1.0)
+    assert all(mon.update(10.0, {"IMU": frame}) is None for _ in range(5 * limit))  # no new frame
+    assert all(mon.update(0.5, {"IMU": _latest("IMU", {"YAW_RATE_RADPS": 0.01}, 2.0 + k * T)}) is None
+               for k in range(5 * limit))  # stopped
+    outs = [mon.update(10.0, {"IMU": _latest("IMU", {"YAW_RATE_RADPS": 0.01}, 9.0 + k * T)})
+            for k in range(limit + 1)]
+    assert outs[:-1] == [None] * limit and outs[-1] is not None
+
+
+# --- powertrain -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode, reason", [(0, "not_ready"), (1, None), (2, None), (3, "fault")])
+def test_powertrain_must_be_ready_or_active(mode, reason):
+    assert powertrain_failure(_latest("POWERTRAIN_STATUS", {"MODE": mode, "SPEED_MPS": 5.0}, 0.0)) == reason
+    assert powertrain_failure(None) is None
+
+
+# --- arrival --------------------------------------------------------------------------------------
+
+
+def _rx(name, t, reason=None):
+    spec = CODEC.spec(name)
+    frame = DecodedFrame(name, spec.frame_id, {}, True, 0, None)
+    return RxEvent(can.Message(arbitration_id=spec.frame_id, data=bytes(8)), frame, t, reason)
+
+
+def test_regular_frames_with_receive_jitter_and_a_single_loss_gap_are_not_flagged():
+    mon = ArrivalMonitor(CODEC, ["IMU"])
+    rng = np.random.default_rng(3)
+    t = 0.01 * np.arange(5000) + rng.uniform(0, 0.012, 5000)  # up to 12 ms late in the receive thread
+    t[2000:] += 0.08  # one gap of 90 ms (frames lost, below the 100 ms timeout)
+    for k, tk in enumerate(np.sort(t)):
+        mon.on_frame(_rx("IMU", tk))
+        assert mon.failure() is None, k
+
+
+def test_frames_released_in_batches_are_flagged_within_three_batches():
+    th = ArrivalThresholds(gap_cycles=5.0, window_frames=30, max_late=3)
+    mon = ArrivalMonitor(CODEC, ["IMU", "WHEEL_SPEEDS"], th)
+    first = None
+    for k in range(200):  # 10 ms frames released 8 at a time every 80 ms
+        t = math.ceil((k * 0.01) / 0.08 - 1e-9) * 0.08
+        mon.on_frame(_rx("IMU", t))
+        mon.on_frame(_rx("WHEEL_SPEEDS", k * 0.02))
+        if mon.failure() is not None and first is None:
+            first = k
+    assert first is not None and first <= 3 * 8 + 1
+    assert "IMU" in mon.failure() and "WHEEL_SPEEDS" not in mon.failure()
+
+
+def test_rejected_frames_do_not_count():
+    mon = ArrivalMonitor(CODEC, ["IMU"])
+    for k in range(100):
+        mon.on_frame(_rx("IMU", k * 0.01))
+        mon.on_frame(_rx("IMU", k * 0.01 + 0.3, reason="checksum"))
+    assert mon.failure() is None and mon.max_gaps_s()["IMU"] == pytest.approx(0.01)
