@@ -18,6 +18,8 @@ import numpy as np
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
 _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
+FAST_WINDOW_M = 2.5
+"""Narrow first search of the projection [m]: covers a 20 Hz step at 50 m/s (see Path.nearest_sample)."""
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -108,21 +110,47 @@ class Path:
             offs = cache[window_m] = np.arange(-w, w + 1)[None, :]
         return offs
 
-    def nearest_sample(self, x: np.ndarray, y: np.ndarray, s_guess: np.ndarray | None, window_m: float):
-        """Index of the nearest sample, searched within +-window_m of s_guess (whole path if None)."""
+    def _window_argmin(self, x: np.ndarray, y: np.ndarray, i0: np.ndarray, offs: np.ndarray):
+        """Nearest sample among i0 + offs (per row) and its column in the window."""
+        n = self.n_samples
+        idx = i0[:, None] + offs
+        # A closed path's last sample duplicates the first: wrap over n - 1 distinct samples.
+        idx = np.mod(idx, n - 1) if self.closed else np.minimum(np.maximum(idx, 0), n - 1)
+        d2 = (self.x_m[idx] - x[:, None]) ** 2 + (self.y_m[idx] - y[:, None]) ** 2
+        col = np.argmin(d2, axis=1)
+        return idx[np.arange(len(x)), col], col
+
+    def nearest_sample(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        s_guess: np.ndarray | None,
+        window_m: float,
+        fast_window_m: float | None = FAST_WINDOW_M,
+    ):
+        """Index of the nearest sample, searched within +-window_m of s_guess (whole path if None).
+
+        The search looks within +-fast_window_m first and widens to +-window_m for the points whose
+        nearest sample there lies on the narrow window's edge: the narrow window holds the wide
+        one's minimum whenever the squared distance to the samples is unimodal over the wide window
+        (a point within a few metres of a path whose radius is tens of metres, tests/test_geometry.py),
+        which gives the wide search's index at a fraction of its cost.
+        """
         x = np.atleast_1d(np.asarray(x, dtype=float))
         y = np.atleast_1d(np.asarray(y, dtype=float))
-        n = self.n_samples
         if s_guess is None:
             d2 = (self.x_m[None, :] - x[:, None]) ** 2 + (self.y_m[None, :] - y[:, None]) ** 2
             return np.argmin(d2, axis=1)
         i0, _ = self._segment(np.atleast_1d(s_guess))
-        offs = self._offsets(window_m)
-        idx = i0[:, None] + offs
-        # A closed path's last sample duplicates the first: wrap over n - 1 distinct samples.
-        idx = np.mod(idx, n - 1) if self.closed else np.clip(idx, 0, n - 1)
-        d2 = (self.x_m[idx] - x[:, None]) ** 2 + (self.y_m[idx] - y[:, None]) ** 2
-        return idx[np.arange(len(x)), np.argmin(d2, axis=1)]
+        wide = self._offsets(window_m)
+        if fast_window_m is None or fast_window_m >= window_m:
+            return self._window_argmin(x, y, i0, wide)[0]
+        narrow = self._offsets(fast_window_m)
+        best, col = self._window_argmin(x, y, i0, narrow)
+        edge = (col == 0) | (col == narrow.shape[1] - 1)
+        if edge.any():
+            best[edge] = self._window_argmin(x[edge], y[edge], i0[edge], wide)[0]
+        return best
 
     def project(
         self,
@@ -131,11 +159,12 @@ class Path:
         s_guess: np.ndarray | None = None,
         window_m: float = 10.0,
         newton_iterations: int = 3,
+        fast_window_m: float | None = FAST_WINDOW_M,
     ) -> Projection:
         """Continuous orthogonal projection of points (x, y) onto the path (batched)."""
         x = np.atleast_1d(np.asarray(x, dtype=float))
         y = np.atleast_1d(np.asarray(y, dtype=float))
-        i = self.nearest_sample(x, y, s_guess, window_m)
+        i = self.nearest_sample(x, y, s_guess, window_m, fast_window_m)
         n = self.n_samples
         # Curvature slope for sigma >= 0 (forward segment) and sigma < 0 (backward segment).
         last = n - 2

@@ -127,3 +127,55 @@ def test_bad_paths_rejected():
         Path(np.array([0.0, 0.0]), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
     with pytest.raises(ValueError):
         Path(np.array([0.0, 1.0]), np.array([0.0, np.nan]), np.zeros(2), np.zeros(2), np.zeros(2))
+
+
+@pytest.mark.parametrize("name", ["T1", "T2", "T3", "T4", "T5", "T6", "C1"])
+def test_narrow_first_search_finds_the_wide_searchs_sample(name):
+    """The narrow-then-wide nearest-sample search against the plain +-10 m search, on the benchmark
+    paths: points up to 3.5 m off the path (beyond the 3 m failure bound), guesses up to one 20 Hz
+    step at 50 m/s off (and some far off, which must widen)."""
+    from sim.trajectories import get_trajectory
+
+    p = get_trajectory(name).path
+    rng = np.random.default_rng(len(name) + ord(name[-1]))
+    m = 4000
+    s = rng.uniform(p.s_m[0], p.s_m[-1], m)
+    x0, y0, psi, _ = p.evaluate(s)
+    off = rng.uniform(-3.5, 3.5, m)
+    x, y = x0 - off * np.sin(psi), y0 + off * np.cos(psi)
+    guess = s + np.where(rng.uniform(size=m) < 0.9, rng.uniform(-2.5, 2.5, m), rng.uniform(-9.0, 9.0, m))
+    fast = p.nearest_sample(x, y, guess, 10.0)
+    wide = p.nearest_sample(x, y, guess, 10.0, fast_window_m=None)
+    np.testing.assert_array_equal(fast, wide)
+    pf, pw = p.project(x, y, guess), p.project(x, y, guess, fast_window_m=None)
+    for a, b in ((pf.s_m, pw.s_m), (pf.e_y_m, pw.e_y_m), (pf.psi_path_rad, pw.psi_path_rad)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(pf.e_y_m, off, rtol=0, atol=1e-9)
+    closed = p.closed
+    ds = (pf.s_m - s + p.length_m / 2) % p.length_m - p.length_m / 2 if closed else pf.s_m - s
+    np.testing.assert_allclose(ds, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("guess_off_m", [0.0, 2.4, -2.4, 6.0, -8.0])
+def test_projection_exact_on_arc_and_clothoid_from_near_and_far_guesses(guess_off_m):
+    """Analytic references (circle, Fresnel clothoid) at guesses inside the narrow window and far
+    outside it (the search widens): the projection is exact to 1e-9 m either way."""
+    r = 25.0
+    p = _circle(r)
+    rng = np.random.default_rng(3)
+    th = rng.uniform(0.5, 2 * np.pi - 0.5, 200)
+    off = rng.uniform(-3, 3, 200)
+    x, y = (r - off) * np.sin(th), r - (r - off) * np.cos(th)
+    pr = p.project(x, y, th * r + guess_off_m)
+    np.testing.assert_allclose(pr.s_m, th * r, atol=1e-9)
+    np.testing.assert_allclose(pr.e_y_m, off, atol=1e-9)
+    pc, c = _clothoid()
+    sq = rng.uniform(9, 51, 200)
+    scale = np.sqrt(np.pi / c)
+    fs, fc = fresnel(sq / scale)
+    psi_path = c * sq * sq / 2
+    x, y = scale * fc - off * np.sin(psi_path), scale * fs + off * np.cos(psi_path)
+    pr = pc.project(x, y, sq + guess_off_m)
+    np.testing.assert_allclose(pr.s_m, sq, atol=1e-9)
+    np.testing.assert_allclose(pr.e_y_m, off, atol=1e-9)
+    np.testing.assert_allclose(pr.kappa_1pm, c * sq, atol=1e-9)
