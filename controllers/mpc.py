@@ -115,8 +115,11 @@ class MPCController:
         # Lower-triangular Toeplitz index: T[r, j] = a[r - j] for r >= j, else the zero pad a[hp].
         r, j = np.meshgrid(np.arange(hp), np.arange(hp), indexing="ij")
         self._toeplitz_idx = np.where(r >= j, r - j, hp)
-        # y_free[r] = sum_j w[r - j, j], w[m, j] = (c A^m [B_n, E, g]) . inputs[j]: flat indices of w
-        self._conv_idx = self._toeplitz_idx * hp + j
+        # y_free[r] = sum_j w[j, r - j], w[j, m] = inputs[j] . (c A^m [B_n, E, g]): w is stored in rows of
+        # 2 hp (zero beyond m = hp - 1), so w[j, r - j] is element j (2 hp - 1) + r of the flat rows
+        # (r < j lands in the previous row's zero tail): a strided view, summed over j.
+        self._conv = np.zeros((n, hp, 2 * hp))
+        self._ones_hp = np.ones(hp)
         # Gamma (Eq. 20 with blocking u_fb[i] = z[min(i, hc-1)]): column j < hc-1 is the impulse
         # response delayed by j, the last one the step response (cumulative sum) delayed by hc-1;
         # index hp is a zero pad of both.
@@ -246,16 +249,19 @@ class MPCController:
         inputs[:, :, 0] = u_ff
         inputs[:, :, 1] = kappa[:, :hp]
         np.subtract(kappa[:, 1:], kappa[:, :hp], out=inputs[:, :, 2])
-        w = markov @ np.swapaxes(inputs, 1, 2)  # (n, m, j), row m = hp zero (the Toeplitz pad)
+        conv = self._conv
+        markov_t = np.ascontiguousarray(np.swapaxes(markov[:, :hp], 1, 2))  # matmul is fastest on contiguous
+        np.matmul(inputs, markov_t, out=conv[:, :, :hp])
+        diag = conv.reshape(n, 2 * hp * hp)[:, : hp * (2 * hp - 1)].reshape(n, hp, 2 * hp - 1)[:, :, :hp]
         y_free = (s_rows[:, 1 : hp + 1] @ x0[:, :, None])[:, :, 0]
-        y_free += np.take(w.reshape(n, (hp + 1) * hp), self._conv_idx, axis=1).sum(axis=2)
+        y_free += self._ones_hp @ diag  # sum over j (a reduction over a middle axis is slower)
         imp, stp = self._impulse, self._step_resp  # their index hp stays zero (the pad)
-        imp[:, :hp] = markov[:, :hp, 0]
+        imp[:, :hp] = markov_t[:, 0]
         np.cumsum(imp[:, :hp], axis=1, out=stp[:, :hp])
         gamma = np.empty((n, hp, hc))
         gamma[:, :, : hc - 1] = imp[:, self._gamma_idx]
         gamma[:, :, hc - 1] = stp[:, self._gamma_last_idx]
-        gt = np.swapaxes(gamma, 1, 2)
+        gt = np.ascontiguousarray(np.swapaxes(gamma, 1, 2))
         p_mat = 2.0 * (gt @ gamma) + self._ddt
         q = 2.0 * (gt @ y_free[:, :, None])[:, :, 0]
         q[:, 0] -= 2.0 * self.w_du * self._u_prev
