@@ -85,7 +85,7 @@ class Param:
 
 _DP0 = Param("preview_distance_m", 0.0, 4.0, "lin", "d_p0: Table 3 spans 0-2.35 m; 4 m is past the front bumper")
 _TP = Param("preview_time_s", 0.0, 1.0, "lin",
-            "t_p: presets use 0.175 s (p-1 0.7 s); 1 s looks 28 m ahead at T5's top speed, cutting corners")
+            "t_p: presets 0.175 s, NLMPC 0.4 s (p-1 0.7 s); 1 s looks 28 m ahead at T5's top speed, cutting corners")
 
 # One table of bounds, each bracketing Table 3 (units as in controllers/data/presets.toml).
 PARAM_SPACES: dict[str, tuple[Param, ...]] = {

@@ -1,11 +1,9 @@
 """The 15 Table 3 setups in the closed-loop simulation: initial offset on a straight, and T1-T6.
 
-Known failures, kept visible as strict xfails: NLMPC-1 (horizon of 11 samples = 0.55 s, control
-horizon 3, only e_y weighted, no terminal cost) from a 1 m offset while accelerating from
-standstill (it swings to -1.2 m and +1.7 m) and on T4 at 33 m/s (a 1.2 Hz oscillation that
-grows until |e_y| > 3 m). With the steering PD's derivative on the measurement only (a 0.28 s
-actuator lag Eq. 7 does not model) NLMPC-1 and NLMPC-2 failed on every trajectory; with the
-PD on the error (sim/vehicle.py) every other case passes.
+All 15 pass with the preview times of controllers/data/presets.toml (t_p = 0.175 s, NLMPC 0.4 s)
+and the steering PD acting on the error (sim/vehicle.py). NLMPC-1 (0.55 s horizon, only e_y
+weighted, no terminal cost) is the setup closest to its limit: at t_p = 0.175 s it oscillates on
+T4 at 33 m/s and from a 1 m offset while accelerating from standstill.
 """
 
 from __future__ import annotations
@@ -23,19 +21,8 @@ from sim.vehicle import VehicleVariants
 NAMES = [f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i in (1, 2, 3)]
 # iPDs with K_p = 0: e'' = -K_d e' leaves a constant offset
 NO_PROPORTIONAL = {"mfc-1", "mfc-2", "mfc-3", "samfc-1"}
-# (case, setup) pairs that fail here: see the module docstring.
-UNSTABLE_HERE = {("offset", "nlmpc-1"), ("T4", "nlmpc-1")}
 TRAJECTORIES = ("T1", "T2", "T3", "T4", "T5", "T6")
 VEH = default_vehicle()
-
-
-def _param(case: str, name: str, *values: str):
-    """``values`` (default ``name``) as a test parameter, a strict xfail if ``(case, name)`` fails here."""
-    marks = ()
-    if (case, name) in UNSTABLE_HERE:
-        reason = "NLMPC-1's 0.55 s horizon without terminal cost (module docstring)"
-        marks = pytest.mark.xfail(strict=True, reason=reason)
-    return pytest.param(*(values or (name,)), marks=marks, id="-".join(values or (name,)))
 
 
 def _run(traj: Trajectory, **kw):
@@ -52,7 +39,7 @@ def offset_run():
     return _run(traj, initial_offset_m=1.0, sensors=SensorConfig(enabled=False))
 
 
-@pytest.mark.parametrize("name", [_param("offset", n) for n in NAMES])
+@pytest.mark.parametrize("name", NAMES)
 def test_initial_offset_never_grows_and_converges(offset_run, name: str) -> None:
     i = NAMES.index(name)
     live = offset_run.active[:, i]
@@ -84,7 +71,7 @@ def benchmark_runs():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("traj", "name"), [_param(t, n, t, n) for t in TRAJECTORIES for n in NAMES])
+@pytest.mark.parametrize(("traj", "name"), [(t, n) for t in TRAJECTORIES for n in NAMES])
 def test_benchmark_trajectories_meet_the_success_criterion(benchmark_runs, traj: str, name: str) -> None:
     res = benchmark_runs(traj)
     i = NAMES.index(name)

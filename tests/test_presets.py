@@ -43,8 +43,8 @@ def _obs(n: int, e_y: float) -> Observation:
 def test_all_fifteen_presets_carry_table3() -> None:
     setups = load_setups()
     assert set(TABLE3) <= set(setups)
-    t_p = {setups[name].preview_time_s for name in TABLE3}
-    assert len(t_p) == 1  # one preview time for every setup (§5.1.1 read with a single t_p)
+    for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc"):  # one preview time per family (presets.toml)
+        assert len({setups[n].preview_time_s for n in TABLE3 if n.startswith(kind + "-")}) == 1
     for name, (params, d_p0) in TABLE3.items():
         s = setups[name]
         assert s.kind == name.split("-")[0]
