@@ -27,6 +27,18 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def _clothoid_point(x0, y0, psi0, k0, sigma, dk):
+    """Point, heading and curvature at offset sigma on the clothoid through (x0, y0) with heading psi0,
+    curvature k0 and curvature slope dk (5-point Gauss-Legendre on cos/sin of the heading)."""
+    tau = sigma[..., None] * _GL_X  # quadrature nodes on [0, sigma]
+    ang = psi0[..., None] + k0[..., None] * tau + 0.5 * dk[..., None] * tau * tau
+    x = x0 + sigma * (np.cos(ang) @ _GL_W)
+    y = y0 + sigma * (np.sin(ang) @ _GL_W)
+    psi = psi0 + k0 * sigma + 0.5 * dk * sigma * sigma
+    kappa = k0 + dk * sigma
+    return x, y, psi, kappa
+
+
 @dataclass(frozen=True)
 class Path:
     """A reference path sampled by arc length (ENU metres, yaw from East counter-clockwise)."""
@@ -79,15 +91,7 @@ class Path:
 
     def _local(self, i: np.ndarray, sigma: np.ndarray, dk: np.ndarray):
         """Point, heading and curvature on the clothoid anchored at sample i, at offset sigma."""
-        k0 = self.kappa_1pm[i]
-        psi0 = self._psi_u[i]
-        tau = sigma[..., None] * _GL_X  # quadrature nodes on [0, sigma]
-        ang = psi0[..., None] + k0[..., None] * tau + 0.5 * dk[..., None] * tau * tau
-        x = self.x_m[i] + sigma * (np.cos(ang) @ _GL_W)
-        y = self.y_m[i] + sigma * (np.sin(ang) @ _GL_W)
-        psi = psi0 + k0 * sigma + 0.5 * dk * sigma * sigma
-        kappa = k0 + dk * sigma
-        return x, y, psi, kappa
+        return _clothoid_point(self.x_m[i], self.y_m[i], self._psi_u[i], self.kappa_1pm[i], sigma, dk)
 
     def evaluate(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, psi, kappa) at arc lengths s (psi wrapped)."""
@@ -180,9 +184,12 @@ class Path:
             ds_bwd = np.where(i == 0, self._ds[last], ds_bwd)
         sigma = np.zeros_like(x)
         lo, hi = -1.5 * np.maximum(ds_bwd, 1e-9), 1.5 * np.maximum(ds_fwd, 1e-9)
-        for _ in range(newton_iterations):
-            dk = np.where(sigma >= 0.0, dk_fwd, dk_bwd)
-            px, py, psi, kappa = self._local(i, sigma, dk)
+        anchor = self.x_m[i], self.y_m[i], self._psi_u[i], self.kappa_1pm[i]
+        for it in range(newton_iterations):
+            if it == 0:  # sigma = 0: the clothoid point is the sample itself (what _clothoid_point gives)
+                px, py, psi, kappa = anchor
+            else:
+                px, py, psi, kappa = _clothoid_point(*anchor, sigma, np.where(sigma >= 0.0, dk_fwd, dk_bwd))
             dx, dy = x - px, y - py
             c, s = np.cos(psi), np.sin(psi)
             f = dx * c + dy * s  # along-track residual
@@ -193,8 +200,7 @@ class Path:
             if not self.closed:
                 sigma = np.where(i == 0, np.maximum(sigma, 0.0), sigma)
                 sigma = np.where(i == n - 1, np.minimum(sigma, 0.0), sigma)
-        dk = np.where(sigma >= 0.0, dk_fwd, dk_bwd)
-        px, py, psi, kappa = self._local(i, sigma, dk)
+        px, py, psi, kappa = _clothoid_point(*anchor, sigma, np.where(sigma >= 0.0, dk_fwd, dk_bwd))
         e_y = -(x - px) * np.sin(psi) + (y - py) * np.cos(psi)
         s_proj = self.s_m[i] + sigma
         if self.closed:
