@@ -102,7 +102,9 @@ def throughput(names: list[str], workers: int, group: int, variants: int) -> tup
             out = ex.run(throughput_job, jobs)
             wall = time.perf_counter() - t0
             runs = workers * group * variants
+            cpu = max(o["cpu_s"] for o in out)
             rows.append({"setup": name, "runs": runs, "wall_s": round(wall, 1), "runs_per_s": round(runs / wall, 1),
+                         "runs_per_s_idle": round(runs / cpu, 1),
                          "cpu_s_per_batch": [round(o["cpu_s"], 1) for o in out],
                          "success_rate": round(float(np.mean([o["end_reached"].mean() for o in out])), 4),
                          "mpc_shortcut_fraction": out[0]["mpc_shortcut_fraction"]})
@@ -111,15 +113,18 @@ def throughput(names: list[str], workers: int, group: int, variants: int) -> tup
     return rows, arrays
 
 
-def projection(rows: list[dict]) -> dict:
-    """Paper campaign hours from per-family runs/s: NLMPC one fifth of the setups, the rest shared
-    equally by the other families measured."""
-    mpc = [r["runs_per_s"] for r in rows if r["setup"].startswith("nlmpc")]
-    other = [r["runs_per_s"] for r in rows if not r["setup"].startswith("nlmpc")]
+def projection(rows: list[dict], key: str = "runs_per_s") -> dict:
+    """Paper campaign hours from per-family runs/s (``key``): NLMPC one fifth of the setups, the
+    rest shared equally by the other families measured. ``runs_per_s`` is the wall rate at the
+    machine's load; ``runs_per_s_idle`` the rate the workers' CPU time gives (what an otherwise idle
+    machine with one core per worker would reach)."""
+    mpc = [r[key] for r in rows if r["setup"].startswith("nlmpc")]
+    other = [r[key] for r in rows if not r["setup"].startswith("nlmpc")]
     if not mpc or not other:
         return {}
     runs = PAPER_SETUPS * 200
-    sec_per_run = NLMPC_SHARE / (sum(mpc) / len(mpc)) + (1 - NLMPC_SHARE) * sum(1 / r for r in other) / len(other)
+    mean_inv = lambda rates: sum(1 / r for r in rates) / len(rates)  # noqa: E731
+    sec_per_run = NLMPC_SHARE * mean_inv(mpc) + (1 - NLMPC_SHARE) * mean_inv(other)
     return {"paper_runs": runs, "harmonic_runs_per_s": round(1 / sec_per_run, 1),
             "paper_campaign_h": round(runs * sec_per_run / 3600, 2)}
 
@@ -154,6 +159,7 @@ def main() -> int:
                                   args.variants)
         out["throughput"] = rows
         out["projection"] = projection(rows)
+        out["projection_idle"] = projection(rows, "runs_per_s_idle")
         if args.save:
             import numpy as np
 
