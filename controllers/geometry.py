@@ -85,8 +85,10 @@ class Path:
         if self.closed:
             s = self.s_m[0] + np.mod(s - self.s_m[0], self.length_m)
         else:
-            s = np.clip(s, self.s_m[0], self.s_m[-1])
-        i = np.clip(np.searchsorted(self.s_m, s, side="right") - 1, 0, self.n_samples - 2)
+            s = np.minimum(np.maximum(s, self.s_m[0]), self.s_m[-1])
+        i = np.searchsorted(self.s_m, s, side="right")
+        i -= 1
+        np.minimum(i, self.n_samples - 2, out=i)  # s >= s_m[0]: i >= 0 already
         return i, s - self.s_m[i]
 
     def _local(self, i: np.ndarray, sigma: np.ndarray, dk: np.ndarray):
@@ -101,7 +103,9 @@ class Path:
 
     def curvature_at(self, s: np.ndarray) -> np.ndarray:
         i, sigma = self._segment(s)
-        return self.kappa_1pm[i] + self._dkappa[i] * sigma
+        sigma *= self._dkappa[i]
+        sigma += self.kappa_1pm[i]
+        return sigma
 
     # -- projection -----------------------------------------------------------------------------
 
