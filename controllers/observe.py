@@ -25,13 +25,15 @@ def observe(
     preview_m: np.ndarray,
     s_guess: np.ndarray | None,
     dt_s: float,
+    ahead_samples: int = AHEAD_SAMPLES,
 ) -> tuple[Observation, TrackingErrors]:
     """Errors at the CoG and the preview point (Fig. 2), the feedforward of Eq. 25 at the preview
     point's curvature, the measured error rates, and the curvature along the path ahead.
 
     e_y_rate = v_y cos(e_psi) + v_x sin(e_psi), e_psi_rate = r - kappa * s_dot with
     s_dot = (v_x cos e_psi - v_y sin e_psi) / (1 - kappa e_y): the Frenet kinematics of the CoG,
-    v_y from ``lateral_speed_estimate`` (the car measures no lateral speed).
+    v_y from ``lateral_speed_estimate`` (the car measures no lateral speed). ``ahead_samples`` is
+    the length of the curvature profile (a caller whose controllers do not read it may ask for 1).
     """
     v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)
     r = np.asarray(yaw_rate_radps, dtype=float)
@@ -41,7 +43,7 @@ def observe(
     vy = lateral_speed_estimate(params, v, r)
     c, s = np.cos(err.e_psi_rad), np.sin(err.e_psi_rad)
     s_dot = (v * c - vy * s) / np.maximum(1.0 - err.kappa_1pm * err.e_y_cog_m, 0.1)
-    ahead = path.curvature_at(err.s_m[:, None] + (v * dt_s)[:, None] * np.arange(AHEAD_SAMPLES)[None, :])
+    ahead = path.curvature_at(err.s_m[:, None] + (v * dt_s)[:, None] * np.arange(ahead_samples)[None, :])
     obs = Observation(
         e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
         e_y_rate_mps=vy * c + v * s, e_psi_rate_radps=r - err.kappa_1pm * s_dot, v_x_mps=v, v_y_mps=vy,

@@ -24,7 +24,7 @@ import numpy as np
 from controllers.command_limits import limit_command
 from controllers.geometry import wrap_angle
 from controllers.interface import Controller, Setup
-from controllers.observe import observe
+from controllers.observe import AHEAD_SAMPLES, observe
 from controllers.registry import make_controller
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
@@ -37,6 +37,10 @@ CONTROL_PERIOD_S = 0.05  # 20 Hz, §5.1.3 / §6.1
 FAIL_LATERAL_ERROR_M = 3.0  # §5.3
 END_TOLERANCE_M = 1.0
 """The car stops at the path's end: reaching within 1 m of it counts as the end reached."""
+PROFILE_FREE_KINDS = frozenset({"p", "pid", "lqr", "mfc", "samfc"})
+"""Families whose law does not read Observation.kappa_ahead_1pm (tests/test_closed_loop_speed.py
+pins it): a batch of only these gets a one-sample profile instead of AHEAD_SAMPLES (the (N, 32)
+curvature look-up is a tenth of a step's cost)."""
 
 
 @dataclass
@@ -156,6 +160,7 @@ def simulate_groups(
         if g.controller is None:
             g.controller = make_controller(g.setup, p, g.variants.n, dt)
         g.controller.reset()
+    ahead = 1 if all(g.setup.kind in PROFILE_FREE_KINDS for g in groups) else AHEAD_SAMPLES
     names = [g.setup.name for g in groups for _ in range(g.variants.n)]
     d_p0 = np.concatenate([np.full(g.variants.n, g.setup.preview_distance_m) for g in groups])
     t_p = np.concatenate([np.full(g.variants.n, g.setup.preview_time_s) for g in groups])
@@ -205,7 +210,8 @@ def simulate_groups(
         if meas.gnss_new or not pose.initialised:
             pose.correct(meas.gnss_x_m, meas.gnss_y_m, meas.gnss_psi_rad, meas.gnss_age_s, v_hat, r_hat)
         x_hat, y_hat, psi_hat = pose.x, pose.y, pose.psi
-        obs_all, err = observe(path, p, x_hat, y_hat, psi_hat, v_hat, r_hat, d_p0 + v_hat * t_p, s_est, dt)
+        obs_all, err = observe(path, p, x_hat, y_hat, psi_hat, v_hat, r_hat, d_p0 + v_hat * t_p, s_est, dt,
+                               ahead)
         s_est = err.s_m
         u_ff = obs_all.u_ff
         # Truth for the success criterion and the recorded e_y (the evaluation uses the real error).
