@@ -23,6 +23,7 @@ from vehicle_io.gnss_serial import GnssSerialReader
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
 from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, LoopConfig
 from vehicle_io.mcap_log import DriveLogger, run_metadata
+from vehicle_io.monitors import FROZEN_SIGNALS
 
 
 def default_log_path(kind: str) -> Path:
@@ -58,7 +59,10 @@ def build_stack(
     gnss_latency_s: float = 0.05,
     realtime: bool = False,
     t_max_s: float | None = None,
+    frozen_check: bool = True,
 ) -> Stack:
+    """The stack on ``bus`` and ``gnss_port``. ``frozen_check=False`` turns off the frozen-signal
+    monitor (vehicle_io.monitors), which noise-free simulated sensors would trip."""
     codec = CanCodec()
     logger = None
     if log_path is not None:
@@ -88,6 +92,7 @@ def build_stack(
         controller=make_controller(setup, vehicle, 1, 0.05), clock=clock,
         config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(), logger=logger,
         straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],
+        frozen_signals=FROZEN_SIGNALS if frozen_check else (),
     )
     return Stack(loop, store, notifier, gnss, logger)
 
@@ -182,7 +187,8 @@ def run_virtual_demo(
     try:
         node.start(stop)
         stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=trajectory, setup=setup,
-                            vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s)
+                            vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s,
+                            frozen_check=noise)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         res = stack.loop.run()

@@ -230,7 +230,7 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
         node.start(stop)
         stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=traj, setup=setup,
                             vehicle=vehicle, clock=clock, log_path=cfg.log_path, t_max_s=cfg.duration_s,
-                            argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}"])
+                            argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}"], frozen_check=cfg.noise)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         _drive(stack, node, cfg, res, clock, wall0, progress)

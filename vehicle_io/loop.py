@@ -34,6 +34,7 @@ from controllers.interface import Controller, Setup
 from controllers.observe import observe
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams
+from vehicle_io import monitors
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
 from vehicle_io.clock import RateKeeper, ScaledClock
@@ -43,7 +44,7 @@ from vehicle_io.safety_gate import GateContext, GateLimits, SafetyGate
 
 STEER_READY_MODES = (1, 2)  # STEER_STATUS.MODE ready, active (DBC VAL_ table)
 STEER_MODE_NAMES = {0: "manual", 1: "ready", 2: "active", 3: "driver_override", 4: "fault"}
-REQUIRED_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS")
+REQUIRED_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS")
 MAX_ENGAGED_LATERAL_ERROR_M = 2.0
 """Beyond this CoG lateral error the car is not where the path is: never engage, disengage (below §5.3's
 3 m failure limit, so the driver gets the car back before a run would count as failed)."""
@@ -163,7 +164,9 @@ class ControlLoop:
         logger: DriveLogger | None = None,
         straight_sections: list[tuple[float, float]] = (),
         gate: SafetyGate | None = None,
+        frozen_signals: tuple[monitors.FrozenSignal, ...] = monitors.FROZEN_SIGNALS,
     ) -> None:
+        """``frozen_signals``: the noisy signals checked for frozen values (() for noise-free sensors)."""
         self.bus, self.codec, self.store, self.gnss, self.loc = bus, codec, store, gnss, localization
         self.path, self.plan, self.p, self.setup, self.ctrl = path, plan, vehicle, setup, controller
         self.clock, self.cfg = clock, config
@@ -178,6 +181,10 @@ class ControlLoop:
         self._last_fix_rx = -math.inf
         self.stop_event = threading.Event()
         self.granted: list[str] = []
+        self.follow = monitors.FollowMonitor()
+        self.frozen = monitors.FrozenSignalMonitor(codec, frozen_signals)
+        self.arrival = monitors.ArrivalMonitor(codec, REQUIRED_MESSAGES)
+        store.add_frame_callback(self.arrival.on_frame)
 
     # -- one cycle --------------------------------------------------------------------------------
 
@@ -201,6 +208,19 @@ class ControlLoop:
             mode = int(steer.signals["MODE"])
             if mode not in STEER_READY_MODES:
                 failures["actuator"] = STEER_MODE_NAMES.get(mode, f"mode {mode}")
+            follow = self.follow.update(t, self.engage.engaged, self._cmd_prev, float(steer.signals["ANGLE_RAD"]))
+            if follow is not None:
+                failures["actuator_follow"] = follow
+        pt = vals["POWERTRAIN_STATUS"]
+        if (why := monitors.powertrain_failure(pt)) is not None:
+            failures["powertrain"] = why
+        ws = vals["WHEEL_SPEEDS"]
+        speed = max(0.5 * (ws.signals["RL_MPS"] + ws.signals["RR_MPS"]) if ws is not None else 0.0,
+                    abs(pt.signals["SPEED_MPS"]) if pt is not None else 0.0)
+        if (frozen := self.frozen.update(speed, vals)) is not None:
+            failures["frozen"] = frozen
+        if (late := self.arrival.failure()) is not None:
+            failures["can_timing"] = late
         return vals, failures
 
     def cycle(self, t: float, jitter_s: float) -> dict:

@@ -112,7 +112,7 @@ def _two_process(args, setup, vehicle, traj, faults) -> int:
             gnss = first.split(":", 1)[1].strip()
             stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                 clock=ScaledClock(1.0), log_path=log_path(args, "demo"), argv=sys.argv,
-                                realtime=True, t_max_s=max_time(args))
+                                realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise)
             try:
                 res = stack.loop.run()
             finally:

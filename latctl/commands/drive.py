@@ -35,6 +35,8 @@ def add_parser(sub) -> None:
     p.add_argument("--rate", type=float, default=1.0,
                    help="clock rate: > 1 only against a simulator run at the same rate")
     add_max_time_arg(p)
+    p.add_argument("--no-frozen-check", action="store_true",
+                   help="no frozen-signal monitor (for a simulator run with --no-noise: perfect sensors look frozen)")
     p.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.set_defaults(func=run)
@@ -52,7 +54,8 @@ def run(args) -> int:
         try:
             stack = build_stack(bus=bus, gnss_port=args.gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                 clock=ScaledClock(args.rate), log_path=log_path(args, "drive"), argv=sys.argv,
-                                gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime, t_max_s=t_max)
+                                gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime, t_max_s=t_max,
+                                frozen_check=not args.no_frozen_check)
         except GnssPortError as exc:
             raise ValueError(str(exc)) from None
         loop = stack.loop
