@@ -306,8 +306,11 @@ class SteeringEcu(_CommandGate):
                 self._hold_rad = float(sw_angle_rad)
             ref = self._hold_rad
         # The PD differentiates its error (§5.1.1): a new reference is a step of the error whose
-        # backward difference over one command period is held for that period (vehicle.py).
-        if self._last_ref_rad is not None and ref != self._last_ref_rad:
+        # backward difference over one command period is held for that period (vehicle.py). Only
+        # between commands: leaving ACTIVE re-initialises the PD on the held angle (no kick).
+        if mode != SteerMode.ACTIVE or self._mode != SteerMode.ACTIVE:
+            self._ref_rate_until_s = -math.inf
+        elif self._last_ref_rad is not None and ref != self._last_ref_rad:
             self._ref_rate_radps = (ref - self._last_ref_rad) / self.command_period_s
             self._ref_rate_until_s = t_s + self.command_period_s
         self._last_ref_rad = ref

@@ -154,3 +154,23 @@ def test_powertrain_follows_only_when_active_and_brakes_gently_otherwise():
     pt.on_command(0.5, 0.0, False)
     pt.on_command(0.55, 2.0, True)
     assert pt.update(0.55, 3.0) == 2.0 and pt.mode == PowertrainMode.ACTIVE
+
+
+def test_reference_derivative_is_the_backward_difference_over_one_command_period():
+    ecu = SteeringEcu()
+    ecu.on_command(0.0, 0.10, enable=True)
+    ecu.update(0.0, 0.1)
+    assert ecu.reference_rate(0.0) == 0.0  # the first ACTIVE reference: no derivative (bumpless)
+    ecu.on_command(0.05, 0.13, enable=True)
+    rates = []
+    for k in range(5, 12):  # ticks 0.05 .. 0.11 s
+        ecu.update(k * DT, 0.12)
+        rates.append(ecu.reference_rate(k * DT))
+    # (0.13 - 0.10) / 0.05 s for the five 10 ms ticks of one command period, then 0
+    assert rates[:5] == pytest.approx([0.6] * 5)
+    assert rates[5:] == [0.0, 0.0]
+    # leaving ACTIVE holds the wheel without a derivative kick
+    ecu.on_command(0.12, 0.5, enable=False)
+    ecu.update(0.12, 0.125)
+    assert ecu.mode == SteerMode.READY
+    assert ecu.reference_rate(0.12) == 0.0
