@@ -25,6 +25,7 @@ import sys
 
 import numpy as np
 import pytest
+from steer_checks import assert_wheel_ramps_out_bounded
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
@@ -41,7 +42,6 @@ SETUP = get_setup("pid-1")
 CYCLE_S = 0.05
 SLACK_S = 0.04
 BRIDGE_EY_M = 0.05
-PD_LAG_S = P.pd_kd_nms_per_deg / P.pd_kp_nm_per_deg
 
 # (fault, time it starts, expected reason fragment, detection time after the start) of drive F.
 OUTAGE_AT, OUTAGE_S = 4.0, 0.8
@@ -99,17 +99,10 @@ def test_after_disengaging_the_command_follows_the_wheel_and_the_eps_holds_it(dr
     off = ~res.engaged & (res.t_s > 2.0)
     assert off.any()
     assert np.array_equal(res.sw_angle_cmd_rad[off], res.sw_angle_meas_rad[off])
+    assert_wheel_ramps_out_bounded(truth, len(DISENGAGING))
     active = truth.steer_mode == SteerMode.ACTIVE
-    releases = np.flatnonzero(active[:-1] & ~active[1:]) + 1
-    assert len(releases) >= len(DISENGAGING)
-    rate = np.gradient(truth.sw_angle_rad, truth.t_s)
-    for i in releases:
-        t0 = truth.t_s[i]
-        after = (truth.t_s >= t0) & (truth.t_s < t0 + 1.0) & ~active
-        r0 = abs(rate[i])
-        travel = np.abs(truth.sw_angle_rad[after] - truth.sw_angle_rad[i])
-        assert travel.max() <= r0 * PD_LAG_S * 1.5 + 0.02, (t0, r0, travel.max())
-        assert np.abs(rate[after]).max() <= r0 + 0.1, (t0, r0)
+    for i in np.flatnonzero(active[:-1] & ~active[1:]) + 1:
+        after = (truth.t_s >= truth.t_s[i]) & (truth.t_s < truth.t_s[i] + 1.0) & ~active
         assert np.all(truth.sw_ref_rad[after] == truth.sw_ref_rad[i])  # held, not re-read
 
 

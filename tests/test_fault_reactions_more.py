@@ -19,19 +19,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from steer_checks import assert_wheel_ramps_out_bounded
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import run_virtual_demo
 from sim.faults import parse_fault
-from sim.steering_ecu import SteerMode
 from sim.trajectories import get_trajectory
 from vehicle_io.mcap_read import DriveLog
 
 P = default_vehicle()
 CYCLE_S = 0.05
 SLACK_S = 0.04
-PD_LAG_S = P.pd_kd_nms_per_deg / P.pd_kp_nm_per_deg
 
 # (fault, start, failure key in the reason, detection time after the start) on T4, pid-1.
 # The follow fault's detection starts when the command first stays above FOLLOW_CMD_RAD (None below).
@@ -114,15 +113,7 @@ def test_the_reasons_are_in_the_drive_log(drive):
 def test_after_each_disengagement_the_wheel_ramps_out_bounded(drive):
     demo, _ = drive
     truth = demo.node.truth()
-    active = truth.steer_mode == SteerMode.ACTIVE
-    releases = np.flatnonzero(active[:-1] & ~active[1:]) + 1
-    assert len(releases) >= len(MONITORED)
-    rate = np.gradient(truth.sw_angle_rad, truth.t_s)
-    for i in releases:
-        t0 = truth.t_s[i]
-        after = (truth.t_s >= t0) & (truth.t_s < t0 + 1.0) & ~active
-        travel = np.abs(truth.sw_angle_rad[after] - truth.sw_angle_rad[i])
-        assert travel.max() <= abs(rate[i]) * PD_LAG_S * 1.5 + 0.02, (t0, rate[i], travel.max())
+    assert_wheel_ramps_out_bounded(truth, len(MONITORED))
 
 
 def test_a_clean_drive_is_not_flagged():
