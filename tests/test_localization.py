@@ -303,3 +303,24 @@ def test_gst_std_sets_the_measurement_weight(std_m: float | None) -> None:
     r_e = (std_m if std_m is not None else loc.cfg.pos_std_m) ** 2
     assert shift == pytest.approx(loc.covariance[0, 0] * 0.05 / r_e, rel=1e-6)
     assert (shift < 0.01) if std_m is not None else (shift > 0.02)
+
+
+def test_sequential_update_equals_the_joint_kalman_update() -> None:
+    # independent reference: the textbook joint update K = P H^T (H P H^T + R)^-1 with numpy
+    from vehicle_io.localization import kalman_update, propagate_cov
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        a = rng.normal(size=(3, 3))
+        P = a @ a.T + 0.1 * np.eye(3)
+        H = rng.normal(size=(3, 3))[: rng.integers(1, 4)]
+        R = np.diag(rng.uniform(0.01, 1.0, len(H)))
+        x, nu = rng.normal(size=3), rng.normal(size=len(H))
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        xs, Ps = kalman_update(tuple(x), tuple(map(tuple, P)), [tuple(h) for h in H], list(nu), list(np.diag(R)))
+        np.testing.assert_allclose(xs, x + K @ nu, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(np.array(Ps), P - K @ H @ P, rtol=1e-9, atol=1e-12)
+        dx, dy, q1, q2 = rng.normal(size=4)
+        F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
+        np.testing.assert_allclose(np.array(propagate_cov(tuple(map(tuple, P)), dx, dy, q1, q2)),
+                                   F @ P @ F.T + np.diag([q1, q1, q2]), rtol=1e-12, atol=1e-12)

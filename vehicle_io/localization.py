@@ -202,7 +202,7 @@ class Localization:
         self._initialised = False
         self._t_k = -math.inf
         self._p_k = (0.0, 0.0)
-        self._P = np.zeros((3, 3))
+        self._P: Cov = _zero_cov()
         self._consecutive_rejections = 0
         self._last_fix_rx = -math.inf
         self._last_heading_rx = -math.inf
@@ -271,7 +271,7 @@ class Localization:
         return x + self._bx, y + self._by, raw[2] + self._theta
 
     def _anchor(self, t: float, raw: tuple[float, float, float], est: tuple[float, float, float],
-                P: np.ndarray) -> None:
+                P: Cov) -> None:
         """Make ``est`` the estimate at t: new raw -> estimate transform, new filter anchor."""
         raw = (float(raw[0]), float(raw[1]), float(raw[2]))
         ex, ey, epsi = float(est[0]), float(est[1]), float(est[2])
@@ -362,21 +362,20 @@ class Localization:
                 st.headings_fused += 1
             else:
                 st.rejected_heading += 1
-        x, P = _kalman(np.array(est), P, np.array(innov), np.array(rows), np.diag(var))
-        self._anchor(t_m, raw, (x[0], x[1], x[2]), P)
+        x, P = kalman_update(est, P, rows, innov, var)
+        self._anchor(t_m, raw, x, P)
         st.fixes_fused += 1
         return True
 
-    def _propagate(self, t_m: float, est: tuple[float, float, float]) -> np.ndarray:
+    def _propagate(self, t_m: float, est: tuple[float, float, float]) -> Cov:
         """Covariance of the estimate at t_m from the one at the last update (closed-form over the gap)."""
         cfg = self.cfg
         dt = t_m - self._t_k
         dx, dy = est[0] - self._p_k[0], est[1] - self._p_k[1]
-        # a heading error at t_k displaces the pose at t_m by the travelled vector turned by 90 deg
-        F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
+        # a heading error at t_k displaces the pose at t_m by the travelled vector turned by 90 deg:
+        # F = [[1, 0, -dy], [0, 1, dx], [0, 0, 1]], P' = F P F^T + diag(q_pos, q_pos, q_psi)
         q_pos = cfg.pos_noise_m2ps * dt + (cfg.speed_scale_std**2) * (dx * dx + dy * dy)
-        Q = np.diag([q_pos, q_pos, cfg.yaw_noise_rad2ps * dt])
-        return F @ self._P @ F.T + Q
+        return propagate_cov(self._P, dx, dy, q_pos, cfg.yaw_noise_rad2ps * dt)
 
     def _fuse_heading(self, t_m: float, psi_meas: float) -> None:
         cfg = self.cfg
@@ -394,9 +393,8 @@ class Localization:
         if abs(nu) > cfg.gate_heading_rad:
             self.stats.rejected_heading += 1
             return
-        H = np.array([[0.0, 0.0, 1.0]])
-        x, P = _kalman(np.array(est), P, np.array([nu]), H, np.array([[cfg.heading_std_rad**2]]))
-        self._anchor(t_m, raw, (x[0], x[1], x[2]), P)
+        x, P = kalman_update(est, P, [(0.0, 0.0, 1.0)], [nu], [cfg.heading_std_rad**2])
+        self._anchor(t_m, raw, x, P)
         self.stats.headings_fused += 1
 
     def _initialise(self, t_m: float, raw: tuple[float, float, float], zx: float, zy: float,
@@ -411,14 +409,14 @@ class Localization:
             psi, psi_var = enu_yaw_from_true_heading(velocity.course_deg), cfg.course_init_std_rad**2
         elif self._initialised:  # re-initialisation: keep the dead-reckoned heading
             est = self._estimate_from_raw(raw)
-            psi, psi_var = est[2], float(self._propagate(t_m, est)[2, 2])
+            psi, psi_var = est[2], self._propagate(t_m, est)[2][2]
         else:
             self.stats.waiting_heading += 1  # no heading to start from yet: wait for HDT or motion
             return False
         lf, ll = self._arm
         c, s = math.cos(psi), math.sin(psi)
         est = (zx - (c * lf - s * ll), zy - (s * lf + c * ll), psi)
-        self._anchor(t_m, raw, est, np.diag([std_e**2, std_n**2, psi_var]))
+        self._anchor(t_m, raw, est, ((std_e**2, 0.0, 0.0), (0.0, std_n**2, 0.0), (0.0, 0.0, psi_var)))
         self._initialised = True
         self._consecutive_rejections = 0
         st = self.stats
@@ -454,14 +452,42 @@ class Localization:
     @property
     def covariance(self) -> np.ndarray:
         """Covariance of [x, y, psi] at the last GNSS update (m^2, m rad, rad^2)."""
-        return self._P.copy()
+        return np.array(self._P)
 
 
-def _kalman(x: np.ndarray, P: np.ndarray, nu: np.ndarray, H: np.ndarray,
-            R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kalman measurement update with innovation nu (optimal gain; P symmetrised)."""
-    PHt = P @ H.T
-    S = H @ PHt + R
-    K = PHt @ np.linalg.inv(S)
-    P = P - K @ S @ K.T
-    return x + K @ nu, 0.5 * (P + P.T)
+Cov = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+"""A 3x3 covariance of [x, y, psi] as nested tuples: the filter's matrices are tiny, and plain floats
+cost a fraction of numpy's per-call overhead in the 20 Hz cycle."""
+
+
+def _zero_cov() -> Cov:
+    return ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def propagate_cov(P: Cov, dx: float, dy: float, q_pos: float, q_psi: float) -> Cov:
+    """F P F^T + diag(q_pos, q_pos, q_psi) with F = [[1, 0, -dy], [0, 1, dx], [0, 0, 1]]."""
+    fp = [[P[0][j] - dy * P[2][j] for j in range(3)], [P[1][j] + dx * P[2][j] for j in range(3)], list(P[2])]
+    out = [(r[0] - dy * r[2], r[1] + dx * r[2], r[2]) for r in fp]
+    return ((out[0][0] + q_pos, out[0][1], out[0][2]), (out[1][0], out[1][1] + q_pos, out[1][2]),
+            (out[2][0], out[2][1], out[2][2] + q_psi))
+
+
+def kalman_update(x: tuple[float, float, float], P: Cov, rows, innov, var) -> tuple[tuple[float, float, float], Cov]:
+    """Kalman measurement update with independent measurements (R diagonal), one at a time.
+
+    ``rows[i]`` is H's row i, ``innov[i]`` its innovation against the prior ``x``, ``var[i]`` its
+    variance. With R diagonal the sequential scalar updates equal the joint update; each innovation
+    is corrected for what the earlier ones already moved (H linear). P symmetrised at the end.
+    """
+    x0 = x
+    xs = list(x)
+    Pm = [list(r) for r in P]
+    for h, nu0, r in zip(rows, innov, var, strict=True):
+        ph = [Pm[i][0] * h[0] + Pm[i][1] * h[1] + Pm[i][2] * h[2] for i in range(3)]
+        s = h[0] * ph[0] + h[1] * ph[1] + h[2] * ph[2] + r
+        nu = nu0 - sum(h[i] * (xs[i] - x0[i]) for i in range(3))
+        k = [v / s for v in ph]
+        xs = [xs[i] + k[i] * nu for i in range(3)]
+        Pm = [[Pm[i][j] - k[i] * ph[j] for j in range(3)] for i in range(3)]
+    sym = tuple(tuple(0.5 * (Pm[i][j] + Pm[j][i]) for j in range(3)) for i in range(3))
+    return (xs[0], xs[1], xs[2]), sym
