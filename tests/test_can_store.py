@@ -302,3 +302,27 @@ def test_add_can_args_follows_python_can() -> None:
         bus.shutdown()
     with pytest.raises(SystemExit):
         parser.parse_args(["-i", "no_such_interface"])
+
+
+def test_own_echo_filter_drops_own_ids_and_drains_through_them():
+    import can
+
+    from vehicle_io.can_bus import OwnEchoFilter
+
+    inner = can.Bus(interface="virtual", channel="echo-test")
+    other = can.Bus(interface="virtual", channel="echo-test")
+    bus = OwnEchoFilter(inner, own_ids=[0x200, 0x210])
+    try:
+        # what an echoing interface delivers: own frames interleaved with another node's
+        for fid in (0x200, 0x210, 0x100, 0x200, 0x110, 0x210):
+            other.send(can.Message(arbitration_id=fid, data=b"\x01", is_extended_id=False))
+        other.send(can.Message(arbitration_id=0x200, data=b"\x02", is_extended_id=True))
+        got = []
+        while (m := bus.recv(0.0)) is not None:  # a tick's non-blocking drain
+            got.append((m.arbitration_id, m.is_extended_id))
+        assert got == [(0x100, False), (0x110, False), (0x200, True)]
+        assert bus.echoes_dropped == 4
+        assert bus.recv(0.05) is None
+    finally:
+        bus.shutdown()
+        other.shutdown()

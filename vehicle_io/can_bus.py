@@ -11,10 +11,16 @@ python-can interface works unchanged.
 from __future__ import annotations
 
 import argparse
+import time
 from typing import Any
 
 import can
 import can.cli
+
+ECHOING_INTERFACES = frozenset({"udp_multicast"})
+"""Interfaces that deliver a bus's own frames back to it (udp_multicast: the multicast loopback that
+carries frames between processes of one host also returns each sender's frames; python-can cannot
+turn that off). ``open_bus(own_ids=...)`` drops those ids on reception for them."""
 
 # Namespace attributes that can.cli.add_bus_arguments may set (absent when not given).
 _CLI_KEYS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing", "can_filters")
@@ -25,15 +31,53 @@ def add_can_args(parser: argparse.ArgumentParser) -> None:
     can.cli.add_bus_arguments(parser)
 
 
+class OwnEchoFilter(can.BusABC):
+    """A bus that drops received standard frames with the ids its node transmits (``own_ids``).
+
+    For the ``ECHOING_INTERFACES``. Not python-can's acceptance filters: with software filtering,
+    ``recv(timeout=0)`` returns None at the first filtered frame even when more wait behind it, and
+    a node that drains its queue each tick would fall behind its own echoes. Here ``recv`` reads
+    on through echoes (with no wait) until a frame of another node or an empty queue.
+    """
+
+    def __init__(self, inner: can.BusABC, own_ids) -> None:
+        self._inner = inner
+        self._own = frozenset(int(i) for i in own_ids)
+        self.channel_info = f"{inner.channel_info} (own ids dropped on reception)"
+        self.echoes_dropped = 0
+        super().__init__(channel=getattr(inner, "channel", None) or "echo-filter")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg = self._inner.recv(left)
+            if msg is None or msg.is_extended_id or msg.arbitration_id not in self._own:
+                return msg, False
+            self.echoes_dropped += 1
+
+    def shutdown(self) -> None:
+        try:
+            self._inner.shutdown()
+        finally:
+            super().shutdown()
+
+
 def open_bus(
     interface: str | None = None,
     channel: str | int | None = None,
     bitrate: int | None = None,
+    own_ids=(),
     **kw: Any,
 ) -> can.BusABC:
     """A python-can bus; arguments left None come from python-can's config file / environment.
 
-    Frames this bus sends are never delivered back to it (``receive_own_messages=False``).
+    Frames this bus sends are never delivered back to it (``receive_own_messages=False``); on the
+    ``ECHOING_INTERFACES``, which cannot honour that, received frames with the ``own_ids`` (the ids
+    this node transmits) are dropped instead (``OwnEchoFilter``).
     Raises ValueError with a one-line message if the interface is unknown or the channel unusable.
     """
     config: dict[str, Any] = {k: v for k, v in kw.items() if v is not None}
@@ -45,7 +89,8 @@ def open_bus(
         config["bitrate"] = int(bitrate)
     config["receive_own_messages"] = False
     try:
-        return can.Bus(**config)
+        bus = can.Bus(**config)
+        return OwnEchoFilter(bus, own_ids) if interface in ECHOING_INTERFACES and own_ids else bus
     except can.CanInterfaceNotImplementedError as exc:
         if interface is None and "None" in str(exc):
             raise ValueError(
