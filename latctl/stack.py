@@ -24,6 +24,7 @@ from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
 from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, LoopConfig
 from vehicle_io.mcap_log import DriveLogger, run_metadata
 from vehicle_io.monitors import FROZEN_SIGNALS
+from vehicle_io.safety_gate import TX_MESSAGES
 
 
 def default_log_path(kind: str) -> Path:
@@ -44,6 +45,18 @@ class Stack:
         self.notifier.stop()
         if self.logger is not None:
             self.logger.close()
+
+
+def stack_tx_ids(codec: CanCodec | None = None) -> list[int]:
+    """Frame ids the stack transmits (its commands): filtered out on reception on echoing interfaces."""
+    codec = codec or CanCodec()
+    return [codec.spec(n).frame_id for n in TX_MESSAGES]
+
+
+def node_tx_ids(codec: CanCodec | None = None) -> list[int]:
+    """Frame ids the simulator node transmits: every DBC message but the stack's commands."""
+    codec = codec or CanCodec()
+    return [codec.spec(n).frame_id for n in codec.message_names if n not in TX_MESSAGES]
 
 
 def build_stack(

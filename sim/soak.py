@@ -2,10 +2,15 @@
 time on one accelerated clock, with its memory sampled, its deadline misses counted and its drive
 log checked for completeness at the end.
 
-One process, as ``latctl demo``: the node in a thread, the stack (CAN store, GNSS reader, the 20 Hz
-loop, the MCAP logger) on python-can's virtual bus and a pseudo-terminal, all on one
+One process by default, as ``latctl demo``: the node in a thread, the stack (CAN store, GNSS reader,
+the 20 Hz loop, the MCAP logger) on python-can's virtual bus and a pseudo-terminal, all on one
 ``ScaledClock`` running ``rate`` times faster than real time (CAN timeouts shrink with it: at
-rate K the 100 ms timeout is 100/K ms of wall time, so the machine must sustain the rate).
+rate K the 100 ms timeout is 100/K ms of wall time, so the machine must sustain the rate). In one
+interpreter the node's ticks (~1 ms of CPU per 10 ms tick) and the loop share the GIL, which caps
+the rate the pair sustains. With an ``interface`` (any python-can interface but ``virtual``, e.g.
+``udp_multicast`` on a kernel without CAN), the node is a ``latctl sim`` child process on its own
+clock of the same rate, as on a real car: then the memory measured is the stack's alone, and the
+node's frame counts come from its summary (the per-message log check is left out).
 
 Why the soak drives ``ControlLoop.cycle`` itself instead of ``ControlLoop.run``: ``run`` keeps every
 cycle's record for its DriveResult (~0.9 kB a cycle by tracemalloc, ~60 MB an hour), which is growth by
@@ -38,6 +43,7 @@ from __future__ import annotations
 
 import gc
 import math
+import re
 import sys
 import threading
 import time
@@ -92,6 +98,9 @@ class SoakConfig:
     max_lateral_error_m: float = 3.0
     """Largest |e_y| while engaged (§5.3's success criterion)."""
     log_path: Path | None = None
+    interface: str | None = None
+    """python-can interface of a two-process soak (None or "virtual": one process)."""
+    channel: str | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -204,59 +213,32 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
              trajectory: Trajectory | None = None) -> SoakResult:
     """Run the soak of ``config``; ``progress(sample)`` is called at every memory sample;
     ``trajectory`` replaces ``config.trajectory`` (e.g. a small circuit for tests)."""
-    from latctl.stack import build_stack
-    from sim.pty_port import PtyPort
-    from sim.sim_node import SimulatorNode
-    from vehicle_io.can_bus import open_bus
-
     cfg = config
     vehicle = vehicle or default_vehicle()
     traj = trajectory if trajectory is not None else get_trajectory(cfg.trajectory)
-    setup = get_setup(cfg.controller)
     res = SoakResult(cfg)
     tracing = cfg.trace_memory and not tracemalloc.is_tracing()
     if tracing:
         tracemalloc.start()
-    clock = ScaledClock(cfg.rate)
-    channel = f"latctl-soak-{uuid.uuid4().hex[:8]}"
-    node_bus, stack_bus = open_bus("virtual", channel), open_bus("virtual", channel)
-    port = PtyPort()
-    node = SimulatorNode(node_bus, traj, vehicle=vehicle, sensors=SensorConfig(enabled=cfg.noise), seed=cfg.seed,
-                         clock=clock, gnss_port=port, record_truth=False)
-    stop = threading.Event()
-    stack = None
     wall0 = time.monotonic()
     try:
-        node.start(stop)
-        stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=traj, setup=setup,
-                            vehicle=vehicle, clock=clock, log_path=cfg.log_path, t_max_s=cfg.duration_s,
-                            argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}"], frozen_check=cfg.noise)
-        if stack.logger is not None:
-            node.attach_logger(stack.logger)
-        _drive(stack, node, cfg, res, clock, wall0, progress)
+        if cfg.interface in (None, "virtual"):
+            stack, node = _one_process(cfg, traj, vehicle, res, wall0, progress)
+            sent = node.frames_by_message
+        else:
+            if trajectory is not None:
+                raise ValueError("soak: a two-process soak drives a named circuit (the child loads it by name)")
+            stack, sent = _two_process(cfg, traj, vehicle, res, wall0, progress)
     finally:
-        stop.set()
-        try:
-            node.join(10.0)
-        finally:
-            if stack is not None:
-                time.sleep(0.2)  # let the Notifier deliver what the node sent last
-                stack.close()
-            port.close()
-            node_bus.shutdown()
-            stack_bus.shutdown()
-            if tracing:
-                tracemalloc.stop()
+        if tracing:
+            tracemalloc.stop()
     res.wall_s = time.monotonic() - wall0
-    st = node.stats()
-    res.node_unpublished_ticks, res.node_late_ticks = st.unpublished_ticks, st.late_ticks
-    res.laps, res.distance_m = node.laps, node.distance_m
     res.rss_growth_mb = memory_growth(res.samples, cfg.warmup_s, "rss_kb") / 1024.0
     res.blocks_growth = memory_growth(res.samples, cfg.warmup_s, "py_blocks")
     res.traced_growth_mb = memory_growth(res.samples, cfg.warmup_s, "traced_kb") / 1024.0
     if stack is not None and stack.logger is not None:
         res.log = check_log(stack.logger.path, res.cycles, stack.loop.gate.passed,
-                            len(stack.loop.engage.transitions), node, res.deadline_misses, stack.loop.cfg.period_s)
+                            len(stack.loop.engage.transitions), sent, res.deadline_misses, stack.loop.cfg.period_s)
         res.log_index_blocks = log_index_blocks(res.samples, cfg.warmup_s, res.log.get("chunks", 0), res.wall_s)
     res.blocks_leak = res.blocks_growth - res.log_index_blocks
     checks = {
@@ -274,8 +256,104 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
     return res
 
 
-def _drive(stack, node, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: float, progress) -> None:
-    """``ControlLoop.run``'s schedule with streaming statistics (module docstring)."""
+def _build(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, bus, gnss_port: str, clock: ScaledClock):
+    from latctl.stack import build_stack
+
+    return build_stack(bus=bus, gnss_port=gnss_port, trajectory=traj, setup=get_setup(cfg.controller),
+                       vehicle=vehicle, clock=clock, log_path=cfg.log_path, t_max_s=cfg.duration_s,
+                       argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}",
+                             f"interface={cfg.interface or 'virtual'}"], frozen_check=cfg.noise)
+
+
+def _one_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res: SoakResult, wall0: float,
+                 progress):
+    import latctl.stack  # noqa: F401 - imported before the clock starts (it takes a second)
+    from sim.pty_port import PtyPort
+    from sim.sim_node import SimulatorNode
+    from vehicle_io.can_bus import open_bus
+
+    clock = ScaledClock(cfg.rate)
+    channel = f"latctl-soak-{uuid.uuid4().hex[:8]}"
+    node_bus, stack_bus = open_bus("virtual", channel), open_bus("virtual", channel)
+    port = PtyPort()
+    node = SimulatorNode(node_bus, traj, vehicle=vehicle, sensors=SensorConfig(enabled=cfg.noise), seed=cfg.seed,
+                         clock=clock, gnss_port=port, record_truth=False)
+    stop = threading.Event()
+    stack = None
+    try:
+        node.start(stop)
+        stack = _build(cfg, traj, vehicle, stack_bus, port.slave_path, clock)
+        if stack.logger is not None:
+            node.attach_logger(stack.logger)
+        _drive(stack, cfg, res, clock, wall0, progress, lambda: node.error)
+    finally:
+        stop.set()
+        try:
+            node.join(10.0)
+        finally:
+            if stack is not None:
+                time.sleep(0.2)  # let the Notifier deliver what the node sent last
+                stack.close()
+            port.close()
+            node_bus.shutdown()
+            stack_bus.shutdown()
+    st = node.stats()
+    res.node_unpublished_ticks, res.node_late_ticks = st.unpublished_ticks, st.late_ticks
+    res.laps, res.distance_m = node.laps, node.distance_m
+    return stack, node
+
+
+_TICKS_LINE = re.compile(r"late (\d+), unpublished (\d+)")
+
+
+def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res: SoakResult, wall0: float,
+                 progress):
+    """The node as a ``latctl sim`` child on ``cfg.interface``/``cfg.channel``; returns (stack, None)."""
+    import os
+    import signal
+    import subprocess
+
+    import latctl.stack  # noqa: F401 - imported before the clock starts (it takes a second)
+    from vehicle_io.can_bus import open_bus
+
+    bus = open_bus(cfg.interface, cfg.channel, own_ids=latctl.stack.stack_tx_ids())  # first: a bad interface
+    # is one error line, no child
+    cmd = [sys.executable, "-m", "latctl.cli", "sim", "-i", cfg.interface,
+           *(["-c", str(cfg.channel)] if cfg.channel is not None else []), "-t", cfg.trajectory,
+           "--rate", repr(cfg.rate), "--seed", str(cfg.seed), "--max-time", repr(cfg.duration_s + 60.0)]
+    if not cfg.noise:
+        cmd.append("--no-noise")
+    stack = None
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
+    try:
+        first = child.stdout.readline().strip()
+        if not first.startswith("GNSS pty:"):
+            raise ValueError(f"soak: latctl sim did not start: {first or 'no output'}")
+        clock = ScaledClock(cfg.rate)
+        stack = _build(cfg, traj, vehicle, bus, first.split(":", 1)[1].strip(), clock)
+        _drive(stack, cfg, res, clock, wall0, progress,
+               lambda: None if child.poll() is None else RuntimeError(f"exited with {child.returncode}"))
+    finally:
+        if child.poll() is None:
+            child.send_signal(signal.SIGTERM)  # a supervisor's stop: the child prints its summary
+        try:
+            out, _ = child.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            out, _ = child.communicate()
+        if stack is not None:
+            stack.close()
+        bus.shutdown()
+    m = _TICKS_LINE.search(out or "")
+    if m:
+        res.node_late_ticks, res.node_unpublished_ticks = int(m.group(1)), int(m.group(2))
+    return stack, None
+
+
+def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: float, progress,
+           node_error) -> None:
+    """``ControlLoop.run``'s schedule with streaming statistics (module docstring); ``node_error()``
+    is the simulator's failure, if any (checked every cycle)."""
     loop = stack.loop
     hist = np.zeros(COMPUTE_BINS + 1, dtype=np.int64)
     abs_sum, abs_n, mle = 0.0, 0, 0.0
@@ -285,7 +363,8 @@ def _drive(stack, node, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wa
     gc.freeze()
     gc.disable()
     keeper = RateKeeper(clock, loop.cfg.period_s)
-    n = 0
+    n, dist, s_last, err = 0, 0.0, math.nan, None
+    lap_m = loop.path.length_m
     try:
         while not loop.stop_event.is_set():
             jitter = keeper.wait()
@@ -309,7 +388,12 @@ def _drive(stack, node, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wa
                 if progress is not None:
                     progress(s)
                 next_sample += cfg.sample_every_s
-            if node.error is not None or t - keeper.start_s >= cfg.duration_s:
+            s_now = rec.get("s_m", math.nan)
+            if math.isfinite(s_now):
+                if math.isfinite(s_last):  # progress along the circuit, across its start
+                    dist += (s_now - s_last + 0.5 * lap_m) % lap_m - 0.5 * lap_m
+                s_last = s_now
+            if (err := node_error()) is not None or t - keeper.start_s >= cfg.duration_s:
                 break
     finally:
         gc.unfreeze()
@@ -327,8 +411,9 @@ def _drive(stack, node, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wa
         res.compute_p99_ms = float(np.searchsorted(cum, 0.99 * n) + 0.5) * COMPUTE_BIN_MS
     res.iae_mean_m = abs_sum / abs_n if abs_n else math.nan
     res.mle_m = mle if abs_n else math.nan
-    if node.error is not None:
-        raise RuntimeError(f"simulator node failed: {type(node.error).__name__}: {node.error}")
+    res.laps, res.distance_m = int(dist // lap_m), dist
+    if err is not None:
+        raise RuntimeError(f"simulator node failed: {type(err).__name__}: {err}")
 
 
 def _sample(t: float, wall0: float, stack) -> MemorySample:
@@ -338,11 +423,12 @@ def _sample(t: float, wall0: float, stack) -> MemorySample:
                         cur / 1024.0, peak / 1024.0, q)
 
 
-def check_log(path, cycles: int, commands_passed: int, transitions: int, node, misses: int = 0,
-              period_s: float = 0.05) -> dict:
+def check_log(path, cycles: int, commands_passed: int, transitions: int, sent: dict[str, int] | None,
+              misses: int = 0, period_s: float = 0.05) -> dict:
     """Open the finished drive log: complete, nothing dropped, and its message counts equal what the
-    loop and the node counted (cycles, command frames, engage transitions, sensor frames), and the
-    deadline misses its cycle records imply equal the loop's count."""
+    loop and the node counted (cycles, command frames, engage transitions, and the sensor frames the
+    node sent per message, ``sent``; None: not known, not checked), and the deadline misses its cycle
+    records imply equal the loop's count."""
     from mcap.reader import make_reader
 
     from vehicle_io.mcap_read import DriveLog
@@ -357,7 +443,6 @@ def check_log(path, cycles: int, commands_passed: int, transitions: int, node, m
     topic = {c.id: c.topic for c in summary.channels.values()}
     counts = {topic[i]: n for i, n in summary.statistics.channel_message_counts.items()}
     stats = log.metadata.get("latctl.log_stats", {})
-    sent = node.frames_by_message
     expected = {
         "/control/cycle": cycles,
         "commands": commands_passed,
@@ -371,10 +456,11 @@ def check_log(path, cycles: int, commands_passed: int, transitions: int, node, m
         "deadline_misses": misses_from_jitter(log.columns("/control/cycle", ["jitter_ms"])["jitter_ms"], period_s),
     }
     # Sensor frames: the stack logs every frame the node sent, up to the ones still in flight at the end.
-    frames = {n: counts.get(f"/can/decoded/{n}", 0) for n in sent}
-    frames_ok = all(sent[n] - 10 <= frames[n] <= sent[n] for n in sent)
+    frames = {n: counts.get(f"/can/decoded/{n}", 0) for n in sent or ()}
+    frames_ok = sent is None or all(sent[n] - 10 <= frames[n] <= sent[n] for n in sent)
     out.update(complete=log.complete, dropped_total=int(stats.get("dropped_total", "0")), counts=counts,
                chunks=int(summary.statistics.chunk_count),
-               expected=expected, got=got, sensor_frames_sent=dict(sent), sensor_frames_logged=frames,
+               expected=expected, got=got, sensor_frames_sent=dict(sent) if sent is not None else None,
+               sensor_frames_logged=frames,
                counts_match=got == expected and frames_ok and int(stats.get("dropped_total", "0")) == 0)
     return out

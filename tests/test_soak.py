@@ -126,3 +126,30 @@ def test_a_sample_reads_rss_blocks_and_tracemalloc_when_tracing():
     assert smp.traced_kb >= 1000 * 1000 / 1024 and smp.traced_peak_kb >= smp.traced_kb
     assert smp.rss_kb == pytest.approx(read_rss_kb(), rel=0.2) and smp.py_blocks > 0
     del keep
+
+
+def _udp_multicast_group() -> str:
+    """A random administratively scoped group, so concurrent runs do not hear each other."""
+    import random
+
+    import can
+
+    group = f"239.74.{random.randint(0, 255)}.{random.randint(1, 254)}"
+    try:
+        can.Bus(interface="udp_multicast", channel=group).shutdown()
+    except Exception as exc:  # noqa: BLE001 - any failure means: not on this machine
+        pytest.skip(f"python-can udp_multicast unavailable here: {exc}")
+    return group
+
+
+def test_two_process_soak_runs_the_simulator_as_a_child(tmp_path):
+    log = tmp_path / "soak2.mcap"
+    cfg = SoakConfig(duration_s=12.0, rate=1.0, sample_every_s=4.0, warmup_s=4.0, log_path=log,
+                     interface="udp_multicast", channel=_udp_multicast_group())
+    res = run_soak(cfg)
+    assert abs(res.cycles - 240) <= 2
+    assert res.engaged_cycles > 0.7 * res.cycles and not res.disengagements
+    assert res.distance_m > 30.0  # C1 from standstill: ~60 m in 12 s, counted from the loop's own s
+    # the log holds every cycle and command; the node's per-message counts are not known here
+    assert res.log["complete"] and res.log["counts_match"] and res.log["sensor_frames_sent"] is None, res.log
+    assert res.node_late_ticks >= 0 and len(res.samples) >= 3

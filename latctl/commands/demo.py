@@ -102,7 +102,10 @@ def _two_process(args, setup, vehicle, traj, faults) -> int:
         cmd.append("--no-noise")
     for f in faults:
         cmd += ["--fault", f.text]
-    bus = open_bus_from_args(args)  # first: a bad interface or channel is one error line, not the child's too
+    from latctl.stack import stack_tx_ids
+
+    # first: a bad interface or channel is one error line, not the child's too
+    bus = open_bus_from_args(args, own_ids=stack_tx_ids())
     try:
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
         try:

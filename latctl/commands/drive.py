@@ -48,7 +48,9 @@ def run(args) -> int:
     setup, vehicle = setup_and_vehicle(args)
     traj = get_trajectory(args.trajectory)
     t_max = max_time(args)
-    bus = open_bus_from_args(args)
+    from latctl.stack import stack_tx_ids
+
+    bus = open_bus_from_args(args, own_ids=stack_tx_ids())
     stack = None
     try:
         try:

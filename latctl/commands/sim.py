@@ -119,7 +119,9 @@ def run(args) -> int:
     traj = get_trajectory(args.trajectory)
     codec = CanCodec()
     faults = faults_from_args(args, codec.message_names)
-    bus = open_bus_from_args(args)
+    from latctl.stack import node_tx_ids
+
+    bus = open_bus_from_args(args, own_ids=node_tx_ids(codec))
     stop = threading.Event()
     got: list[int] = []
 

@@ -2,7 +2,9 @@
 and drive-log checks (sim.soak). Exit status 0 when every bound holds, 1 when one does not.
 
 ``latctl soak --hours 1 --rate 10`` drives one simulated hour in six wall minutes if the machine
-sustains rate 10: the summary says how far behind the clock the node and the loop fell.
+sustains rate 10: the summary says how far behind the clock the node and the loop fell. With
+``-i udp_multicast -c 239.74.163.2`` (or ``-i socketcan -c vcan0``) the simulator runs as a separate
+``latctl sim`` process, so the two do not share one interpreter.
 """
 
 from __future__ import annotations
@@ -31,6 +33,9 @@ def add_parser(sub) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--log", type=Path, help="MCAP drive log (default: logs/soak-<time>.mcap)")
     g.add_argument("--no-log", action="store_true", help="no drive log (and no log check)")
+    p.add_argument("-i", "--interface", help="two processes: the simulator as a `latctl sim` child on this "
+                   "python-can interface (e.g. udp_multicast, socketcan); default: one process on virtual CAN")
+    p.add_argument("-c", "--channel", help="channel of --interface (e.g. 239.74.163.2, vcan0)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.set_defaults(func=run)
 
@@ -58,7 +63,7 @@ def run(args) -> int:
                      warmup_s=args.warmup, trace_memory=args.tracemalloc, rss_growth_bound_mb=args.rss_bound,
                      blocks_growth_bound=args.blocks_bound,
                      traced_growth_bound_mb=args.traced_bound, max_miss_fraction=args.max_miss_fraction,
-                     log_path=log)
+                     log_path=log, interface=args.interface, channel=args.channel)
     if not args.json:
         print(f"soak: {cfg.duration_s:.0f} s of {cfg.trajectory} at rate {cfg.rate:g} "
               f"(~{cfg.duration_s / cfg.rate / 60:.1f} min); memory every {cfg.sample_every_s:g} s", flush=True)
