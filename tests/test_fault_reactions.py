@@ -29,9 +29,9 @@ from steer_checks import assert_wheel_ramps_out_bounded
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
+from latctl.soak import misses_from_jitter
 from latctl.stack import run_virtual_demo
 from sim.faults import UNKNOWN_ID, parse_fault
-from sim.soak import misses_from_jitter
 from sim.steering_ecu import SteerMode
 from sim.trajectories import get_trajectory
 from vehicle_io.can_store import UNKNOWN_MESSAGE

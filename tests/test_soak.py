@@ -1,4 +1,4 @@
-"""The soak machinery (sim/soak.py) on a short drive: laps of a small closed circuit at real time,
+"""The soak machinery (latctl/soak.py) on a short drive: laps of a small closed circuit at real time,
 memory sampled, the bounds evaluated from the samples, the drive log complete and its counts equal
 to the loop's. The hour-long run is ``latctl soak``; its figures are measured, not asserted here.
 """
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from controllers.speed_control import SpeedPlan
-from sim.soak import (
+from latctl.soak import (
     BLOCKS_PER_CHUNK_INDEX,
     MemorySample,
     SoakConfig,

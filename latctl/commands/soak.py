@@ -1,5 +1,5 @@
 """``latctl soak``: an accelerated long drive (laps of a closed circuit) with memory, deadline-miss
-and drive-log checks (sim.soak). Exit status 0 when every bound holds, 1 when one does not.
+and drive-log checks (latctl.soak). Exit status 0 when every bound holds, 1 when one does not.
 
 ``latctl soak --hours 1 --rate 10`` drives one simulated hour in six wall minutes if the machine
 sustains rate 10: the summary says how far behind the clock the node and the loop fell. With
@@ -41,8 +41,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from latctl.soak import SoakConfig, run_soak
     from latctl.stack import default_log_path
-    from sim.soak import SoakConfig, run_soak
     from sim.trajectories import get_trajectory
 
     if not (math.isfinite(args.hours) and args.hours > 0):
