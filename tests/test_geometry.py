@@ -179,3 +179,27 @@ def test_projection_exact_on_arc_and_clothoid_from_near_and_far_guesses(guess_of
     np.testing.assert_allclose(pr.s_m, sq, atol=1e-9)
     np.testing.assert_allclose(pr.e_y_m, off, atol=1e-9)
     np.testing.assert_allclose(pr.kappa_1pm, c * sq, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["T1", "T3", "T4", "T5", "C1"])
+def test_two_newton_iterations_are_converged(name):
+    """The default two iterations against four (converged to rounding) on the benchmark paths, and
+    the foot point against the path evaluated at the returned s (orthogonality: the offset is
+    perpendicular to the path's heading there)."""
+    from sim.trajectories import get_trajectory
+
+    p = get_trajectory(name).path
+    rng = np.random.default_rng(11)
+    m = 20000
+    s = rng.uniform(p.s_m[0], p.s_m[-1], m)
+    x0, y0, psi, _ = p.evaluate(s)
+    off = rng.uniform(-3.5, 3.5, m)
+    x, y = x0 - off * np.sin(psi), y0 + off * np.cos(psi)
+    guess = s + rng.uniform(-2.5, 2.5, m)
+    two, four = p.project(x, y, guess), p.project(x, y, guess, newton_iterations=4)
+    np.testing.assert_allclose(two.s_m, four.s_m, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(two.e_y_m, four.e_y_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(two.e_y_m, off, rtol=0, atol=1e-9)
+    fx, fy, fpsi, _ = p.evaluate(two.s_m)
+    along = (x - fx) * np.cos(fpsi) + (y - fy) * np.sin(fpsi)
+    np.testing.assert_allclose(along, 0.0, atol=1e-9)
