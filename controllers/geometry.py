@@ -254,20 +254,22 @@ def tracking_errors(
     preview_m: np.ndarray,
     s_guess: np.ndarray | None = None,
     window_m: float = 10.0,
+    fast_window_m: float | None = FAST_WINDOW_M,
 ) -> TrackingErrors:
     """Lateral error at the CoG and at the preview point P_p = CoG + d_p*(cos psi, sin psi) (Fig. 2).
 
     d_p = d_p0 + v_x*t_p (§5.1.1) is passed in as ``preview_m``. Heading error is taken at the CoG
-    projection.
+    projection. ``fast_window_m``: the projections' narrow first search (Path.nearest_sample); a
+    caller whose guess is good to a few centimetres (predicted) may narrow it.
     """
     x_m = np.atleast_1d(np.asarray(x_m, dtype=float))
     y_m = np.atleast_1d(np.asarray(y_m, dtype=float))
     psi_rad = np.atleast_1d(np.asarray(psi_rad, dtype=float))
     preview_m = np.broadcast_to(np.asarray(preview_m, dtype=float), x_m.shape)
-    cog = path.project(x_m, y_m, s_guess, window_m)
+    cog = path.project(x_m, y_m, s_guess, window_m, fast_window_m=fast_window_m)
     xp = x_m + preview_m * np.cos(psi_rad)
     yp = y_m + preview_m * np.sin(psi_rad)
-    pre = path.project(xp, yp, cog.s_m + preview_m, window_m)
+    pre = path.project(xp, yp, cog.s_m + preview_m, window_m, fast_window_m=fast_window_m)
     return TrackingErrors(
         s_m=cog.s_m,
         e_y_cog_m=cog.e_y_m,

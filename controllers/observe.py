@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.geometry import Path, TrackingErrors, feedforward, tracking_errors
+from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors
 from controllers.interface import Observation
 from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import VehicleParams
@@ -26,6 +26,7 @@ def observe(
     s_guess: np.ndarray | None,
     dt_s: float,
     ahead_samples: int = AHEAD_SAMPLES,
+    fast_window_m: float | None = FAST_WINDOW_M,
 ) -> tuple[Observation, TrackingErrors]:
     """Errors at the CoG and the preview point (Fig. 2), the feedforward of Eq. 25 at the preview
     point's curvature, the measured error rates, and the curvature along the path ahead.
@@ -33,11 +34,12 @@ def observe(
     e_y_rate = v_y cos(e_psi) + v_x sin(e_psi), e_psi_rate = r - kappa * s_dot with
     s_dot = (v_x cos e_psi - v_y sin e_psi) / (1 - kappa e_y): the Frenet kinematics of the CoG,
     v_y from ``lateral_speed_estimate`` (the car measures no lateral speed). ``ahead_samples`` is
-    the length of the curvature profile (a caller whose controllers do not read it may ask for 1).
+    the length of the curvature profile (a caller whose controllers do not read it may ask for 1);
+    ``fast_window_m`` the projections' narrow first search (controllers.geometry.tracking_errors).
     """
     v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)
     r = np.asarray(yaw_rate_radps, dtype=float)
-    err = tracking_errors(path, x_m, y_m, psi_rad, preview_m, s_guess=s_guess)
+    err = tracking_errors(path, x_m, y_m, psi_rad, preview_m, s_guess=s_guess, fast_window_m=fast_window_m)
     u_ff = feedforward(err.kappa_preview_1pm, params.wheelbase_m, params.steering_ratio,
                        params.max_steering_wheel_angle_rad)
     vy = lateral_speed_estimate(params, v, r)

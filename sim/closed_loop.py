@@ -37,6 +37,10 @@ CONTROL_PERIOD_S = 0.05  # 20 Hz, §5.1.3 / §6.1
 FAIL_LATERAL_ERROR_M = 3.0  # §5.3
 END_TOLERANCE_M = 1.0
 """The car stops at the path's end: reaching within 1 m of it counts as the end reached."""
+GUESS_WINDOW_M = 1.0
+"""Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
+guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
+a miss only widens the search to the usual +-10 m."""
 PROFILE_FREE_KINDS = frozenset({"p", "pid", "lqr", "mfc", "samfc"})
 """Families whose law does not read Observation.kappa_ahead_1pm (tests/test_closed_loop_speed.py
 pins it): a batch of only these gets a one-sample profile instead of AHEAD_SAMPLES (the (N, 32)
@@ -210,12 +214,13 @@ def simulate_groups(
         if meas.gnss_new or not pose.initialised:
             pose.correct(meas.gnss_x_m, meas.gnss_y_m, meas.gnss_psi_rad, meas.gnss_age_s, v_hat, r_hat)
         x_hat, y_hat, psi_hat = pose.x, pose.y, pose.psi
-        obs_all, err = observe(path, p, x_hat, y_hat, psi_hat, v_hat, r_hat, d_p0 + v_hat * t_p, s_est, dt,
-                               ahead)
+        s_guess = s_est + v_hat * dt if k > 0 else s_est
+        obs_all, err = observe(path, p, x_hat, y_hat, psi_hat, v_hat, r_hat, d_p0 + v_hat * t_p, s_guess, dt,
+                               ahead, GUESS_WINDOW_M)
         s_est = err.s_m
         u_ff = obs_all.u_ff
         # Truth for the success criterion and the recorded e_y (the evaluation uses the real error).
-        true_err = path.project(st.x_m, st.y_m, s_est)
+        true_err = path.project(st.x_m, st.y_m, s_est, fast_window_m=GUESS_WINDOW_M)
         e_true = true_err.e_y_m
         u_fb = np.zeros(n)
         for g, sl in zip(groups, slices, strict=True):

@@ -129,11 +129,13 @@ def test_bad_paths_rejected():
         Path(np.array([0.0, 1.0]), np.array([0.0, np.nan]), np.zeros(2), np.zeros(2), np.zeros(2))
 
 
+@pytest.mark.parametrize("narrow_m", [2.5, 1.0])
 @pytest.mark.parametrize("name", ["T1", "T2", "T3", "T4", "T5", "T6", "C1"])
-def test_narrow_first_search_finds_the_wide_searchs_sample(name):
+def test_narrow_first_search_finds_the_wide_searchs_sample(name, narrow_m):
     """The narrow-then-wide nearest-sample search against the plain +-10 m search, on the benchmark
-    paths: points up to 3.5 m off the path (beyond the 3 m failure bound), guesses up to one 20 Hz
-    step at 50 m/s off (and some far off, which must widen)."""
+    paths: points up to 3.5 m off the path (beyond the 3 m failure bound), guesses mostly within
+    the narrow window (2.5 m: one 20 Hz step at 50 m/s; 1 m: the lockstep loop's predicted
+    guesses), some far off, which must widen."""
     from sim.trajectories import get_trajectory
 
     p = get_trajectory(name).path
@@ -143,11 +145,12 @@ def test_narrow_first_search_finds_the_wide_searchs_sample(name):
     x0, y0, psi, _ = p.evaluate(s)
     off = rng.uniform(-3.5, 3.5, m)
     x, y = x0 - off * np.sin(psi), y0 + off * np.cos(psi)
-    guess = s + np.where(rng.uniform(size=m) < 0.9, rng.uniform(-2.5, 2.5, m), rng.uniform(-9.0, 9.0, m))
-    fast = p.nearest_sample(x, y, guess, 10.0)
+    near = rng.uniform(-narrow_m, narrow_m, m)
+    guess = s + np.where(rng.uniform(size=m) < 0.9, near, rng.uniform(-9.0, 9.0, m))
+    fast = p.nearest_sample(x, y, guess, 10.0, fast_window_m=narrow_m)
     wide = p.nearest_sample(x, y, guess, 10.0, fast_window_m=None)
     np.testing.assert_array_equal(fast, wide)
-    pf, pw = p.project(x, y, guess), p.project(x, y, guess, fast_window_m=None)
+    pf, pw = p.project(x, y, guess, fast_window_m=narrow_m), p.project(x, y, guess, fast_window_m=None)
     for a, b in ((pf.s_m, pw.s_m), (pf.e_y_m, pw.e_y_m), (pf.psi_path_rad, pw.psi_path_rad)):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_allclose(pf.e_y_m, off, rtol=0, atol=1e-9)
