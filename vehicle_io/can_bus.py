@@ -66,6 +66,25 @@ class OwnEchoFilter(can.BusABC):
             super().shutdown()
 
 
+_IP_MULTICAST_ALL = 49  # Linux <netinet/in.h>; Python's socket module does not export it
+
+
+def _this_group_only(bus: can.BusABC) -> None:
+    """Linux hands a socket bound to a port the datagrams of every group any socket joined on that
+    port (IP_MULTICAST_ALL defaults to 1): two udp_multicast buses with different channels (groups)
+    but python-can's one default port would hear each other. Turn it off on the bus's socket (a
+    private attribute of python-can's UdpMulticastBus: skipped silently if it is not there)."""
+    import socket
+
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is None or sock.family != socket.AF_INET:
+        return
+    try:
+        sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
+    except OSError:
+        pass
+
+
 def open_bus(
     interface: str | None = None,
     channel: str | int | None = None,
@@ -90,6 +109,8 @@ def open_bus(
     config["receive_own_messages"] = False
     try:
         bus = can.Bus(**config)
+        if interface == "udp_multicast":
+            _this_group_only(bus)
         return OwnEchoFilter(bus, own_ids) if interface in ECHOING_INTERFACES and own_ids else bus
     except can.CanInterfaceNotImplementedError as exc:
         if interface is None and "None" in str(exc):
