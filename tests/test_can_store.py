@@ -326,3 +326,31 @@ def test_own_echo_filter_drops_own_ids_and_drains_through_them():
     finally:
         bus.shutdown()
         other.shutdown()
+
+
+def test_udp_multicast_buses_on_two_groups_do_not_hear_each_other():
+    import can
+
+    from vehicle_io.can_bus import open_bus
+
+    try:
+        a1, a2 = open_bus("udp_multicast", "239.74.201.1"), open_bus("udp_multicast", "239.74.201.1")
+        b1, b2 = open_bus("udp_multicast", "239.74.201.2"), open_bus("udp_multicast", "239.74.201.2")
+    except ValueError as exc:
+        pytest.skip(f"udp_multicast unavailable here: {exc}")
+    try:
+        a1.send(can.Message(arbitration_id=0x11, data=b"a", is_extended_id=False))
+        b1.send(can.Message(arbitration_id=0x22, data=b"b", is_extended_id=False))
+
+        def drain(bus):
+            out = []
+            while (m := bus.recv(0.3)) is not None:
+                out.append(m.arbitration_id)
+            return out
+
+        # each group's peer gets its group's frame only (same port: Linux would deliver both)
+        assert drain(a2) == [0x11]
+        assert drain(b2) == [0x22]
+    finally:
+        for bus in (a1, a2, b1, b2):
+            bus.shutdown()
