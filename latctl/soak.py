@@ -97,6 +97,9 @@ class SoakConfig:
     """Allowed deadline misses as a fraction of the cycles."""
     max_lateral_error_m: float = 3.0
     """Largest |e_y| while engaged (§5.3's success criterion)."""
+    min_engaged_fraction: float = 0.95
+    """Engaged cycles / cycles from the first engagement on: a soak whose car stopped being driven
+    (a disengagement it never recovered from, e.g. after drifting off the path) has not passed."""
     log_path: Path | None = None
     interface: str | None = None
     """python-can interface of a two-process soak (None or "virtual": one process)."""
@@ -132,6 +135,8 @@ class SoakResult:
     cycles: int = 0
     deadline_misses: int = 0
     engaged_cycles: int = 0
+    engaged_fraction: float = math.nan
+    """engaged_cycles / cycles from the first engaged cycle on."""
     laps: int = 0
     distance_m: float = 0.0
     disengagements: list[dict] = field(default_factory=list)
@@ -247,6 +252,7 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
         "deadline_misses": res.deadline_misses <= cfg.max_miss_fraction * max(res.cycles, 1),
         "samples": len(res.samples) >= 2,
         "lateral_error": not res.mle_m > cfg.max_lateral_error_m,
+        "engaged": res.engaged_fraction >= cfg.min_engaged_fraction,
     }
     if cfg.trace_memory:
         checks["traced_growth"] = not res.traced_growth_mb > cfg.traced_growth_bound_mb
@@ -363,7 +369,7 @@ def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: f
     gc.freeze()
     gc.disable()
     keeper = RateKeeper(clock, loop.cfg.period_s)
-    n, dist, s_last, err = 0, 0.0, math.nan, None
+    n, dist, s_last, err, first_engaged = 0, 0.0, math.nan, None, None
     lap_m = loop.path.length_m
     try:
         while not loop.stop_event.is_set():
@@ -378,6 +384,8 @@ def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: f
             res.compute_max_ms = max(res.compute_max_ms, ms)
             res.jitter_max_ms = max(res.jitter_max_ms, rec["jitter_ms"])
             if rec["engaged"]:
+                if first_engaged is None:
+                    first_engaged = n - 1
                 res.engaged_cycles += 1
                 e = abs(rec.get("e_y_cog_m", math.nan))
                 if math.isfinite(e):
@@ -400,6 +408,7 @@ def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: f
         if gc_was_enabled:
             gc.enable()
     res.cycles = n
+    res.engaged_fraction = res.engaged_cycles / (n - first_engaged) if first_engaged is not None else 0.0
     res.deadline_misses = keeper.misses
     if res.samples and res.samples[-1].t_s < t - 1e-9:
         res.samples.append(_sample(t, wall0, stack))

@@ -85,6 +85,7 @@ def test_laps_are_driven(soak):
     res, _ = soak
     assert res.laps >= 1 and res.distance_m > MINI.length_m
     assert res.engaged_cycles > 0.5 * res.cycles
+    assert res.engaged_fraction >= 0.95 and res.checks["engaged"]
     assert res.mle_m < 3.0  # the success criterion of §5.3
 
 
