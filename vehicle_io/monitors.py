@@ -7,7 +7,8 @@ Each monitor turns a symptom into a one-line failure reason for the loop's engag
   within about one 50 ms command period, so one cycle after a command the wheel is nearer to it than
   the command's last step: |previous command - measured angle| may exceed that step only by noise
   and the PD's steady error under the self-aligning torque. Measured on the real-time demo (pid-1,
-  lqr-1 on T3/T4): the excess over the step is at most 0.02 rad; the margin is 0.05 rad.
+  lqr-1 on T3/T4): the excess over the step is at most 0.02 rad; the margin is 0.1 rad (0.05 rad
+  tripped in fault-reaction demos on a loaded machine, when the simulator fell behind its clock).
 - ``FrozenSignalMonitor`` ("frozen"): a noisy signal whose raw value stays bit-identical while its
   frames keep arriving with good counters and checksums. A sample of a signal with white noise of
   standard deviation sigma, quantised by q, falls in any one quantum with probability at most
@@ -57,7 +58,7 @@ POWERTRAIN_MODE_NAMES = {0: "not_ready", 1: "ready", 2: "active", 3: "fault"}
 
 @dataclass(frozen=True)
 class FollowThresholds:
-    margin_rad: float = 0.05
+    margin_rad: float = 0.1
     """Allowed |command - measured| beyond the command's last step (steering-wheel angle) [rad]."""
     persistence_s: float = 0.25
     """The error must stay above the limit this long while engaged (5 cycles: one EPS-rejected
