@@ -10,33 +10,58 @@ and paths that pass near themselves are handled. Everything is batched over N po
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops, wrap
+
 # 5-point Gauss-Legendre on [0, 1]: integrates the clothoid's cos/sin to ~1e-12 over a 1 m step.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
-_GL_X = 0.5 * (_GL_X + 1.0)
-_GL_W = 0.5 * _GL_W
+_GL_NODES = tuple(zip((0.5 * (_GL_X + 1.0)).tolist(), (0.5 * _GL_W).tolist(), strict=True))
 FAST_WINDOW_M = 2.5
 """Narrow first search of the projection [m]: covers a 20 Hz step at 50 m/s (see Path.nearest_sample)."""
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Wrap to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+    return wrap(np.asarray(a))
 
 
-def _clothoid_point(x0, y0, psi0, k0, sigma, dk):
+def _clothoid_point(x0, y0, psi0, k0, sigma, dk, ops: Ops = ARRAY_OPS):
     """Point, heading and curvature at offset sigma on the clothoid through (x0, y0) with heading psi0,
     curvature k0 and curvature slope dk (5-point Gauss-Legendre on cos/sin of the heading)."""
-    tau = sigma[..., None] * _GL_X  # quadrature nodes on [0, sigma]
-    ang = psi0[..., None] + k0[..., None] * tau + 0.5 * dk[..., None] * tau * tau
-    x = x0 + sigma * (np.cos(ang) @ _GL_W)
-    y = y0 + sigma * (np.sin(ang) @ _GL_W)
-    psi = psi0 + k0 * sigma + 0.5 * dk * sigma * sigma
-    kappa = k0 + dk * sigma
-    return x, y, psi, kappa
+    cx = cy = 0.0
+    for node, weight in _GL_NODES:
+        tau = sigma * node
+        ang = psi0 + tau * (k0 + 0.5 * dk * tau)
+        cx = cx + weight * ops.cos(ang)
+        cy = cy + weight * ops.sin(ang)
+    return x0 + sigma * cx, y0 + sigma * cy, psi0 + sigma * (k0 + 0.5 * dk * sigma), k0 + dk * sigma
+
+
+def _foot_point(x, y, x0, y0, psi0, k0, dk_fwd, dk_bwd, lo, hi, iterations: int, ops: Ops):
+    """Newton's method for the foot point of (x, y) on the clothoids around one anchor sample.
+
+    Starts at the anchor (sigma = 0) and keeps sigma in [lo, hi] (the two segments around it).
+    Returns (sigma, e_y, psi, kappa) at the foot point; floats or arrays alike (``ops``).
+    """
+    sigma = 0.0
+    px, py, psi, kappa = x0, y0, psi0, k0  # sigma = 0: the clothoid point is the sample itself
+    for it in range(iterations):
+        if it:
+            px, py, psi, kappa = _clothoid_point(x0, y0, psi0, k0, sigma, ops.where(sigma >= 0.0, dk_fwd, dk_bwd),
+                                                 ops)
+        dx, dy = x - px, y - py
+        c, s = ops.cos(psi), ops.sin(psi)
+        f = dx * c + dy * s  # along-track residual; its sigma-derivative is -fp below
+        fp = 1.0 + (dx * s - dy * c) * kappa
+        step = f / ops.where(abs(fp) > 1e-9, fp, 1.0)
+        sigma = ops.minimum(ops.maximum(sigma + step, lo), hi)
+    px, py, psi, kappa = _clothoid_point(x0, y0, psi0, k0, sigma, ops.where(sigma >= 0.0, dk_fwd, dk_bwd), ops)
+    e_y = -(x - px) * ops.sin(psi) + (y - py) * ops.cos(psi)
+    return sigma, e_y, psi, kappa
 
 
 @dataclass(frozen=True)
@@ -64,6 +89,23 @@ class Path:
         object.__setattr__(self, "_dkappa", dk)
         # Unwrapped heading so interpolation never jumps by 2 pi.
         object.__setattr__(self, "_psi_u", np.unwrap(self.psi_rad))
+        object.__setattr__(self, "_anchors", self._anchor_table())
+
+    def _anchor_table(self) -> np.ndarray:
+        """Per sample i, what a projection anchored there needs, (n, 9): x, y, psi (unwrapped), kappa,
+        curvature slope forward and backward, the sigma bounds lo, hi (1.5 segments back and
+        forward; 0 past an open path's ends) and s. One gather per projection instead of nine."""
+        n, ds, dk = self.n_samples, self._ds, self._dkappa
+        if self.closed:  # sample n-1 duplicates sample 0
+            dk_fwd, dk_bwd = np.append(dk, dk[0]), np.insert(dk, 0, dk[-1])
+            ds_fwd, ds_bwd = np.append(ds, ds[0]), np.insert(ds, 0, ds[-1])
+            lo, hi = -1.5 * ds_bwd, 1.5 * ds_fwd
+        else:
+            dk_fwd, dk_bwd = np.append(dk, dk[-1]), np.insert(dk, 0, dk[0])
+            lo, hi = -1.5 * np.insert(ds, 0, 0.0), 1.5 * np.append(ds, 0.0)
+        table = np.column_stack([self.x_m, self.y_m, self._psi_u, self.kappa_1pm, dk_fwd, dk_bwd, lo, hi, self.s_m])
+        assert table.shape == (n, 9)
+        return table
 
     @property
     def length_m(self) -> float:
@@ -149,6 +191,9 @@ class Path:
         if s_guess is None:
             d2 = (self.x_m[None, :] - x[:, None]) ** 2 + (self.y_m[None, :] - y[:, None]) ** 2
             return np.argmin(d2, axis=1)
+        if len(x) == 1:
+            return np.array([self._nearest_one(float(x[0]), float(y[0]), float(np.ravel(s_guess)[0]), window_m,
+                                               fast_window_m)])
         i0, _ = self._segment(np.atleast_1d(s_guess))
         wide = self._offsets(window_m)
         if fast_window_m is None or fast_window_m >= window_m:
@@ -159,6 +204,39 @@ class Path:
         if edge.any():
             best[edge] = self._window_argmin(x[edge], y[edge], i0[edge], wide)[0]
         return best
+
+    def _nearest_one(self, x: float, y: float, s_guess: float, window_m: float, fast_window_m: float | None) -> int:
+        """nearest_sample for one point on plain floats: the same windows, the same first-minimum
+        index (tests/test_geometry.py), without numpy's per-call cost on one-element arrays."""
+        sl, xl, yl = self._sample_lists()
+        n, s_first = len(sl), sl[0]
+        s = s_first + (s_guess - s_first) % (sl[-1] - s_first) if self.closed else min(max(s_guess, s_first), sl[-1])
+        i0 = min(bisect.bisect_right(sl, s) - 1, n - 2)
+
+        def argmin(w: int) -> tuple[int, int]:
+            if 0 <= i0 - w and i0 + w < n - 1:
+                idx = range(i0 - w, i0 + w + 1)
+                d2 = [(a - x) * (a - x) + (b - y) * (b - y) for a, b in zip(xl[i0 - w : i0 + w + 1],
+                                                                        yl[i0 - w : i0 + w + 1], strict=True)]
+            else:  # past an end: wrap a closed path over its n - 1 distinct samples, clip an open one
+                idx = [k % (n - 1) if self.closed else min(max(k, 0), n - 1) for k in range(i0 - w, i0 + w + 1)]
+                d2 = [(xl[k] - x) * (xl[k] - x) + (yl[k] - y) * (yl[k] - y) for k in idx]
+            col = d2.index(min(d2))  # the first minimum, as np.argmin
+            return idx[col], col
+
+        w_wide = self._offsets(window_m).shape[1] // 2
+        if fast_window_m is None or fast_window_m >= window_m:
+            return argmin(w_wide)[0]
+        w_narrow = self._offsets(fast_window_m).shape[1] // 2
+        best, col = argmin(w_narrow)
+        return argmin(w_wide)[0] if col in (0, 2 * w_narrow) else best
+
+    def _sample_lists(self) -> tuple[list[float], list[float], list[float]]:
+        """s, x, y as Python lists (cached) for the one-point search."""
+        lists = self.__dict__.get("_lists")
+        if lists is None:
+            lists = self.__dict__["_lists"] = (self.s_m.tolist(), self.x_m.tolist(), self.y_m.tolist())
+        return lists
 
     def project(
         self,
@@ -178,44 +256,30 @@ class Path:
         """
         x = np.atleast_1d(np.asarray(x, dtype=float))
         y = np.atleast_1d(np.asarray(y, dtype=float))
-        i = self.nearest_sample(x, y, s_guess, window_m, fast_window_m)
-        n = self.n_samples
-        # Curvature slope for sigma >= 0 (forward segment) and sigma < 0 (backward segment).
-        last = n - 2
-        dk_fwd = self._dkappa[np.minimum(i, last)]
-        if self.closed:
-            dk_bwd = self._dkappa[np.where(i == 0, last, i - 1)]
-        else:
-            dk_bwd = self._dkappa[np.maximum(i - 1, 0)]
-        ds_fwd = np.where(i <= last, self._ds[np.minimum(i, last)], 0.0)
-        ds_bwd = np.where(i >= 1, self._ds[np.maximum(i - 1, 0)], 0.0)
-        if self.closed:
-            ds_fwd = np.where(i == n - 1, self._ds[0], ds_fwd)
-            ds_bwd = np.where(i == 0, self._ds[last], ds_bwd)
-        sigma = np.zeros_like(x)
-        lo, hi = -1.5 * np.maximum(ds_bwd, 1e-9), 1.5 * np.maximum(ds_fwd, 1e-9)
-        anchor = self.x_m[i], self.y_m[i], self._psi_u[i], self.kappa_1pm[i]
-        for it in range(newton_iterations):
-            if it == 0:  # sigma = 0: the clothoid point is the sample itself (what _clothoid_point gives)
-                px, py, psi, kappa = anchor
+        if len(x) == 1:
+            g = None if s_guess is None else float(np.ravel(s_guess)[0])
+            one = self.project_point(float(x[0]), float(y[0]), g, window_m, newton_iterations, fast_window_m, FLOAT_OPS)
+            return Projection(*(np.array([v]) for v in one))
+        return Projection(*self.project_point(x, y, s_guess, window_m, newton_iterations, fast_window_m, ARRAY_OPS))
+
+    def project_point(self, x, y, s_guess, window_m: float = 10.0, newton_iterations: int = 2,
+                      fast_window_m: float | None = FAST_WINDOW_M, ops: Ops = ARRAY_OPS):
+        """``project`` as a tuple (s, e_y, psi_path, kappa), on (N,) arrays or, with FLOAT_OPS, on floats."""
+        if ops is FLOAT_OPS:
+            if s_guess is None:
+                i = int(self.nearest_sample(np.array([x]), np.array([y]), None, window_m)[0])
             else:
-                px, py, psi, kappa = _clothoid_point(*anchor, sigma, np.where(sigma >= 0.0, dk_fwd, dk_bwd))
-            dx, dy = x - px, y - py
-            c, s = np.cos(psi), np.sin(psi)
-            f = dx * c + dy * s  # along-track residual
-            fp = -1.0 + (-dx * s + dy * c) * kappa
-            step = f / np.where(np.abs(fp) > 1e-9, -fp, 1.0)
-            # Stay on the two segments around the anchor (a larger move means a wrong anchor).
-            sigma = np.minimum(np.maximum(sigma + step, lo), hi)
-            if not self.closed:
-                sigma = np.where(i == 0, np.maximum(sigma, 0.0), sigma)
-                sigma = np.where(i == n - 1, np.minimum(sigma, 0.0), sigma)
-        px, py, psi, kappa = _clothoid_point(*anchor, sigma, np.where(sigma >= 0.0, dk_fwd, dk_bwd))
-        e_y = -(x - px) * np.sin(psi) + (y - py) * np.cos(psi)
-        s_proj = self.s_m[i] + sigma
+                i = self._nearest_one(x, y, s_guess, window_m, fast_window_m)
+            x0, y0, psi0, k0, dk_f, dk_b, lo, hi, s0 = self._anchors[i].tolist()
+        else:
+            i = self.nearest_sample(x, y, s_guess, window_m, fast_window_m)
+            x0, y0, psi0, k0, dk_f, dk_b, lo, hi, s0 = self._anchors[i].T
+        sigma, e_y, psi, kappa = _foot_point(x, y, x0, y0, psi0, k0, dk_f, dk_b, lo, hi, newton_iterations, ops)
+        s_proj = s0 + sigma
         if self.closed:
-            s_proj = self.s_m[0] + np.mod(s_proj - self.s_m[0], self.length_m)
-        return Projection(s_m=s_proj, e_y_m=e_y, psi_path_rad=wrap_angle(psi), kappa_1pm=kappa)
+            s_first = float(self.s_m[0])
+            s_proj = s_first + (s_proj - s_first) % self.length_m
+        return s_proj, e_y, wrap(psi), kappa
 
 
 @dataclass(frozen=True)
@@ -266,22 +330,28 @@ def tracking_errors(
     y_m = np.atleast_1d(np.asarray(y_m, dtype=float))
     psi_rad = np.atleast_1d(np.asarray(psi_rad, dtype=float))
     preview_m = np.broadcast_to(np.asarray(preview_m, dtype=float), x_m.shape)
-    cog = path.project(x_m, y_m, s_guess, window_m, fast_window_m=fast_window_m)
-    xp = x_m + preview_m * np.cos(psi_rad)
-    yp = y_m + preview_m * np.sin(psi_rad)
-    pre = path.project(xp, yp, cog.s_m + preview_m, window_m, fast_window_m=fast_window_m)
-    return TrackingErrors(
-        s_m=cog.s_m,
-        e_y_cog_m=cog.e_y_m,
-        e_psi_rad=wrap_angle(psi_rad - cog.psi_path_rad),
-        kappa_1pm=cog.kappa_1pm,
-        s_preview_m=pre.s_m,
-        e_y_preview_m=pre.e_y_m,
-        kappa_preview_1pm=pre.kappa_1pm,
-        preview_m=np.asarray(preview_m),
-    )
+    if len(x_m) == 1:
+        g = None if s_guess is None else float(np.ravel(s_guess)[0])
+        one = tracking_errors_point(path, float(x_m[0]), float(y_m[0]), float(psi_rad[0]), float(preview_m[0]), g,
+                                    window_m, fast_window_m, FLOAT_OPS)
+        return TrackingErrors(*(np.array([v]) for v in one))
+    return TrackingErrors(*tracking_errors_point(path, x_m, y_m, psi_rad, preview_m, s_guess, window_m, fast_window_m))
 
 
-def feedforward(kappa_1pm: np.ndarray, wheelbase_m: float, steering_ratio: float, max_sw_angle_rad: float):
-    """u_ff = R_S/delta_max * atan(L*kappa) (Eq. 25), clipped to [-1, 1]."""
-    return np.clip(steering_ratio / max_sw_angle_rad * np.arctan(wheelbase_m * np.asarray(kappa_1pm)), -1, 1)
+def tracking_errors_point(path: Path, x_m, y_m, psi_rad, preview_m, s_guess, window_m: float = 10.0,
+                          fast_window_m: float | None = FAST_WINDOW_M, ops: Ops = ARRAY_OPS) -> tuple:
+    """``tracking_errors`` as a tuple in TrackingErrors' field order, on arrays or, with FLOAT_OPS, floats."""
+    s, e_y, psi_path, kappa = path.project_point(x_m, y_m, s_guess, window_m, fast_window_m=fast_window_m, ops=ops)
+    xp = x_m + preview_m * ops.cos(psi_rad)
+    yp = y_m + preview_m * ops.sin(psi_rad)
+    s_p, e_y_p, _, kappa_p = path.project_point(xp, yp, s + preview_m, window_m, fast_window_m=fast_window_m,
+                                                ops=ops)
+    return s, e_y, wrap(psi_rad - psi_path), kappa, s_p, e_y_p, kappa_p, preview_m
+
+
+def feedforward(kappa_1pm, wheelbase_m: float, steering_ratio: float, max_sw_angle_rad: float,
+                ops: Ops = ARRAY_OPS):
+    """u_ff = R_S/delta_max * atan(L*kappa) (Eq. 25), clipped to [-1, 1]; arrays, or floats with FLOAT_OPS."""
+    if ops is ARRAY_OPS:
+        kappa_1pm = np.asarray(kappa_1pm)
+    return ops.minimum(ops.maximum(steering_ratio / max_sw_angle_rad * ops.atan(wheelbase_m * kappa_1pm), -1.0), 1.0)

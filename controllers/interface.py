@@ -91,5 +91,7 @@ class Setup:
     preview_time_s: float = 0.0
     """t_p of §5.1.1: preview time, d_p = d_p0 + v_x*t_p [s]."""
 
-    def preview_m(self, v_x_mps: np.ndarray) -> np.ndarray:
-        return self.preview_distance_m + np.asarray(v_x_mps) * self.preview_time_s
+    def preview_m(self, v_x_mps):
+        """d_p = d_p0 + v_x t_p (§5.1.1) [m], for an array of speeds or one float."""
+        v = v_x_mps if type(v_x_mps) is float else np.asarray(v_x_mps)
+        return self.preview_distance_m + v * self.preview_time_s

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors
+from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops
+from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors_point
 from controllers.interface import Observation
 from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import VehicleParams
@@ -36,19 +37,46 @@ def observe(
     v_y from ``lateral_speed_estimate`` (the car measures no lateral speed). ``ahead_samples`` is
     the length of the curvature profile (a caller whose controllers do not read it may ask for 1);
     ``fast_window_m`` the projections' narrow first search (controllers.geometry.tracking_errors).
+    Poses are (N,) arrays; one pose may come as floats or (1,) arrays and is computed on floats
+    (the same formulas, controllers.elementwise); the Observation holds arrays either way.
     """
-    v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)
-    r = np.asarray(yaw_rate_radps, dtype=float)
-    err = tracking_errors(path, x_m, y_m, psi_rad, preview_m, s_guess=s_guess, fast_window_m=fast_window_m)
-    u_ff = feedforward(err.kappa_preview_1pm, params.wheelbase_m, params.steering_ratio,
-                       params.max_steering_wheel_angle_rad)
-    vy = lateral_speed_estimate(params, v, r)
-    c, s = np.cos(err.e_psi_rad), np.sin(err.e_psi_rad)
-    s_dot = (v * c - vy * s) / np.maximum(1.0 - err.kappa_1pm * err.e_y_cog_m, 0.1)
+    if type(x_m) is float or np.shape(x_m) == (1,):  # one pose (the 20 Hz loop): the same formulas on floats
+        x, y, psi, v, r, d_p = (_one(a) for a in (x_m, y_m, psi_rad, v_mps, yaw_rate_radps, preview_m))
+        v = max(v, 0.0)
+        errs, rates = _observe_point(path, params, x, y, psi, v, r, d_p, None if s_guess is None else _one(s_guess),
+                                     fast_window_m, FLOAT_OPS)
+        err = TrackingErrors(*(np.array([e]) for e in errs))
+        e_y_rate, e_psi_rate, vy, u_ff = (np.array([q]) for q in rates)
+        v, r = np.array([v]), np.array([r])
+    else:
+        x = np.asarray(x_m, dtype=float)
+        v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)
+        r = np.asarray(yaw_rate_radps, dtype=float)
+        preview = np.broadcast_to(np.asarray(preview_m, dtype=float), x.shape)
+        errs, (e_y_rate, e_psi_rate, vy, u_ff) = _observe_point(
+            path, params, x, np.asarray(y_m, dtype=float), np.asarray(psi_rad, dtype=float), v, r, preview, s_guess,
+            fast_window_m, ARRAY_OPS)
+        err = TrackingErrors(*errs)
     ahead = path.curvature_at(err.s_m[:, None] + (v * dt_s)[:, None] * np.arange(ahead_samples)[None, :])
     obs = Observation(
         e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
-        e_y_rate_mps=vy * c + v * s, e_psi_rate_radps=r - err.kappa_1pm * s_dot, v_x_mps=v, v_y_mps=vy,
+        e_y_rate_mps=e_y_rate, e_psi_rate_radps=e_psi_rate, v_x_mps=v, v_y_mps=vy,
         yaw_rate_radps=r, kappa_1pm=err.kappa_1pm, kappa_preview_1pm=err.kappa_preview_1pm,
         kappa_ahead_1pm=ahead, u_ff=u_ff, dt_s=dt_s)
     return obs, err
+
+
+def _one(a) -> float:
+    return a if type(a) is float else float(np.ravel(a)[0])
+
+
+def _observe_point(path: Path, params: VehicleParams, x, y, psi, v, r, preview, s_guess, fast_window_m, ops: Ops):
+    """The errors (TrackingErrors' field order) and (e_y rate, e_psi rate, v_y, u_ff): arrays or floats."""
+    errs = tracking_errors_point(path, x, y, psi, preview, s_guess, fast_window_m=fast_window_m, ops=ops)
+    _, e_y, e_psi, kappa, _, _, kappa_preview, _ = errs
+    u_ff = feedforward(kappa_preview, params.wheelbase_m, params.steering_ratio, params.max_steering_wheel_angle_rad,
+                       ops)
+    vy = lateral_speed_estimate(params, v, r)
+    c, s = ops.cos(e_psi), ops.sin(e_psi)
+    s_dot = (v * c - vy * s) / ops.maximum(1.0 - kappa * e_y, 0.1)
+    return errs, (vy * c + v * s, r - kappa * s_dot, vy, u_ff)

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.elementwise import FLOAT_OPS, clip, ops_for
+
 
 @dataclass
 class SpeedController:
@@ -26,15 +28,26 @@ class SpeedController:
     def reset(self) -> None:
         self.integral[:] = 0.0
 
-    def step(self, v_ref_mps, a_ff_mps2, v_mps, dt_s: float) -> np.ndarray:
-        err = np.asarray(v_ref_mps) - np.asarray(v_mps)
-        self.integral = np.clip(self.integral + self.ki_1ps2 * err * dt_s,
-                                -self.integral_limit_mps2, self.integral_limit_mps2)
+    def step(self, v_ref_mps, a_ff_mps2, v_mps, dt_s: float):
+        """The acceleration request: (n,) arrays, or floats for a controller of n = 1."""
+        ops = ops_for(v_ref_mps, a_ff_mps2, v_mps)
+        if ops is FLOAT_OPS:
+            integral = float(self.integral[0])
+        else:
+            v_ref_mps, a_ff_mps2, v_mps = np.asarray(v_ref_mps), np.asarray(a_ff_mps2), np.asarray(v_mps)
+            integral = self.integral
+        err = v_ref_mps - v_mps
+        lim = self.integral_limit_mps2
+        integral = clip(integral + self.ki_1ps2 * err * dt_s, -lim, lim, ops)
         # Held at standstill but asked to move: a negative integral (left from braking) must not keep
         # the car parked.
-        parked = (np.asarray(v_mps) < 0.3) & (np.asarray(v_ref_mps) > 0.0)
-        self.integral = np.where(parked, np.maximum(self.integral, 0.0), self.integral)
-        return np.asarray(a_ff_mps2) + self.kp_1ps * err + self.integral
+        parked = (v_mps < 0.3) & (v_ref_mps > 0.0)
+        integral = ops.where(parked, ops.maximum(integral, 0.0), integral)
+        if ops is FLOAT_OPS:
+            self.integral[0] = integral
+        else:
+            self.integral = integral
+        return a_ff_mps2 + self.kp_1ps * err + integral
 
 
 @dataclass(frozen=True)
@@ -59,17 +72,21 @@ class SpeedPlan:
         return float(self.s_m[-1] - self.s_m[0])
 
     def reference(self, s_m: np.ndarray, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(v_ref, a_ff) at arc lengths s for speeds v.
+        """(v_ref, a_ff) at arc lengths s for speeds v (arrays, or floats).
 
         The profile is read a little ahead (1 m + 0.5 s) so the car leaves standstill, with a 1 m/s
         creep floor until the end; braking feedforward only while faster than the reference, or the
         plan's deceleration into the final stop would park the car short of the end.
         """
+        ops = ops_for(s_m, v_mps)
         s_look = s_m + 1.0 + 0.5 * v_mps
         if self.closed:
-            s_look = self.s_m[0] + np.mod(s_look - self.s_m[0], self.length_m)
+            s_first = float(self.s_m[0])
+            s_look = s_first + (s_look - s_first) % self.length_m
         v_ref = np.interp(s_look, self.s_m, self.speed_mps)
-        v_ref = np.where(s_m < self.s_m[-1] - self.end_tolerance_m, np.maximum(v_ref, 1.0), 0.0)
         a_ff = np.interp(s_look, self.s_m, self._accel)
-        a_ff = np.where((a_ff < 0.0) & (v_mps <= v_ref), 0.0, a_ff)
+        if ops is FLOAT_OPS:
+            v_ref, a_ff = float(v_ref), float(a_ff)
+        v_ref = ops.where(s_m < float(self.s_m[-1]) - self.end_tolerance_m, ops.maximum(v_ref, 1.0), 0.0)
+        a_ff = ops.where((a_ff < 0.0) & (v_mps <= v_ref), 0.0, a_ff)
         return v_ref, a_ff

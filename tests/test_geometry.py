@@ -206,3 +206,31 @@ def test_two_newton_iterations_are_converged(name):
     fx, fy, fpsi, _ = p.evaluate(two.s_m)
     along = (x - fx) * np.cos(fpsi) + (y - fy) * np.sin(fpsi)
     np.testing.assert_allclose(along, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["T1", "T6", "C1"])
+def test_one_point_projection_equals_the_batch(name):
+    """A single pose (the 20 Hz loop's case, run on plain floats) gets the batch's nearest sample
+    exactly and its projection to rounding, for guesses inside the narrow window, outside it (the
+    search widens), none (whole path), and near the ends of open paths and the seam of C1."""
+    from sim.trajectories import get_trajectory
+
+    p = get_trajectory(name).path
+    rng = np.random.default_rng(7)
+    m = 300
+    s = np.concatenate([rng.uniform(p.s_m[0], p.s_m[-1], m - 6), p.s_m[[0, 1, 2, -3, -2, -1]]])
+    x0, y0, psi, _ = p.evaluate(s)
+    off = rng.uniform(-3.5, 3.5, m)
+    x, y = x0 - off * np.sin(psi), y0 + off * np.cos(psi)
+    guess = s + np.where(rng.uniform(size=m) < 0.7, rng.uniform(-2.5, 2.5, m), rng.uniform(-9.0, 9.0, m))
+    for g in (guess, None):
+        batch_i = p.nearest_sample(x, y, g, 10.0)
+        batch = p.project(x, y, g)
+        for k in range(m):
+            gk = None if g is None else g[k : k + 1]
+            assert p.nearest_sample(x[k : k + 1], y[k : k + 1], gk, 10.0)[0] == batch_i[k]
+            one = p.project(x[k : k + 1], y[k : k + 1], gk)
+            for a, b in ((one.s_m, batch.s_m), (one.e_y_m, batch.e_y_m), (one.psi_path_rad, batch.psi_path_rad),
+                         (one.kappa_1pm, batch.kappa_1pm)):
+                assert a.shape == (1,)
+                np.testing.assert_allclose(a[0], b[k], rtol=0, atol=1e-12)

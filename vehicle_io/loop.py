@@ -175,7 +175,7 @@ class ControlLoop:
         self.straight_sections = list(straight_sections)
         self.gate = gate or SafetyGate(codec, GateLimits.for_vehicle(vehicle))
         self.speed = SpeedController(1)
-        self._s_est: np.ndarray | None = None
+        self._s_est: float | None = None
         self._cmd_prev = 0.0
         self._tx_count = 0
         self._last_fix_rx = -math.inf
@@ -249,24 +249,23 @@ class ControlLoop:
         u_ff = u_fb = 0.0
         a_req = 0.0
         if pose.valid:
-            p = self.p
-            v = np.array([max(pose.v_mps, 0.0)])
-            r = np.array([pose.yaw_rate_radps])
-            obs, err = observe(self.path, p, pose.x_m, pose.y_m, pose.psi_rad, v, r, self.setup.preview_m(v),
-                               self._s_est, self.cfg.period_s)
-            self._s_est = err.s_m
-            uff = obs.u_ff
-            u_ff = float(uff[0])
-            v_ref, a_ff = self.plan.reference(err.s_m, v)
-            a_req = float(self.speed.step(v_ref, a_ff, v, self.cfg.period_s)[0])
+            p, dt = self.p, self.cfg.period_s
+            v, r = max(float(pose.v_mps), 0.0), float(pose.yaw_rate_radps)
+            # The guess is the last projection moved on by one period (the lockstep's rule).
+            guess = None if self._s_est is None else self._s_est + v * dt
+            obs, err = observe(self.path, p, float(pose.x_m), float(pose.y_m), float(pose.psi_rad), v, r,
+                               self.setup.preview_m(v), guess, dt)
+            s_m = float(err.s_m[0])
+            self._s_est = s_m
+            u_ff = float(obs.u_ff[0])
+            v_ref, a_ff = self.plan.reference(s_m, v)
+            a_req = self.speed.step(v_ref, a_ff, v, dt)
             a_req = min(max(a_req, -self.p.max_decel_mps2), self.p.max_accel_mps2)  # the powertrain's limits
             e_y0, e_psi0 = float(err.e_y_cog_m[0]), float(err.e_psi_rad[0])
             if abs(e_y0) > MAX_ENGAGED_LATERAL_ERROR_M or abs(e_psi0) > MAX_ENGAGED_HEADING_ERROR_RAD:
-                failures["tracking"] = (f"off the path (e_y {err.e_y_cog_m[0]:+.2f} m, "
-                                        f"e_psi {err.e_psi_rad[0]:+.2f} rad)")
-            rec.update(s_m=float(err.s_m[0]), e_y_cog_m=float(err.e_y_cog_m[0]),
-                       e_y_preview_m=float(err.e_y_preview_m[0]), e_psi_rad=float(err.e_psi_rad[0]),
-                       kappa_1pm=float(err.kappa_1pm[0]), v_mps=float(v[0]))
+                failures["tracking"] = f"off the path (e_y {e_y0:+.2f} m, e_psi {e_psi0:+.2f} rad)"
+            rec.update(s_m=s_m, e_y_cog_m=e_y0, e_y_preview_m=float(err.e_y_preview_m[0]), e_psi_rad=e_psi0,
+                       kappa_1pm=float(err.kappa_1pm[0]), v_mps=v)
         tr = self.engage.update(t, failures)
         if tr is not None:
             if tr.to_state == "engaged":
@@ -280,7 +279,7 @@ class ControlLoop:
             for k, val in self.ctrl.diagnostics.items():
                 rec[k] = float(np.asarray(val)[0])
             delta_t = self.p.max_steering_wheel_angle_rad * (u_ff + u_fb)  # Eq. 24
-            cmd = float(limit_command(self.p, delta_t, self._cmd_prev, rec.get("v_mps", 0.0), self.cfg.period_s))
+            cmd = limit_command(self.p, delta_t, self._cmd_prev, rec.get("v_mps", 0.0), self.cfg.period_s)
         else:
             cmd = sw_meas  # follow the wheel: engaging causes no step
             a_req = 0.0
