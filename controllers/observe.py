@@ -3,6 +3,8 @@ real-time loop, so both feed the controllers exactly the same quantities)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
 from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops
@@ -13,6 +15,15 @@ from controllers.vehicle_params import VehicleParams
 
 AHEAD_SAMPLES = 32
 """Curvature samples ahead in an Observation (>= the longest MPC horizon of Table 3, 21)."""
+PROFILE_FREE_KINDS = frozenset({"p", "pid", "lqr", "mfc", "samfc"})
+"""Families whose law does not read Observation.kappa_ahead_1pm (tests/test_closed_loop_speed.py
+pins it): they get a one-sample profile instead of AHEAD_SAMPLES (the (N, 32) curvature look-up is
+a tenth of a lockstep step's cost)."""
+
+
+def ahead_samples_for(kinds: Iterable[str]) -> int:
+    """Length of the curvature profile that controllers of these kinds need."""
+    return 1 if all(k in PROFILE_FREE_KINDS for k in kinds) else AHEAD_SAMPLES
 
 
 def observe(
@@ -57,7 +68,10 @@ def observe(
             path, params, x, np.asarray(y_m, dtype=float), np.asarray(psi_rad, dtype=float), v, r, preview, s_guess,
             fast_window_m, ARRAY_OPS)
         err = TrackingErrors(*errs)
-    ahead = path.curvature_at(err.s_m[:, None] + (v * dt_s)[:, None] * np.arange(ahead_samples)[None, :])
+    if ahead_samples == 1:  # the curvature at s itself: the projection's
+        ahead = err.kappa_1pm[:, None]
+    else:
+        ahead = path.curvature_at(err.s_m[:, None] + (v * dt_s)[:, None] * np.arange(ahead_samples)[None, :])
     obs = Observation(
         e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
         e_y_rate_mps=e_y_rate, e_psi_rate_radps=e_psi_rate, v_x_mps=v, v_y_mps=vy,

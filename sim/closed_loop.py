@@ -24,7 +24,7 @@ import numpy as np
 from controllers.command_limits import limit_command
 from controllers.geometry import wrap_angle
 from controllers.interface import Controller, Setup
-from controllers.observe import AHEAD_SAMPLES, observe
+from controllers.observe import ahead_samples_for, observe
 from controllers.registry import make_controller
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
@@ -41,12 +41,6 @@ GUESS_WINDOW_M = 1.0
 """Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
 guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
 a miss only widens the search to the usual +-10 m."""
-PROFILE_FREE_KINDS = frozenset({"p", "pid", "lqr", "mfc", "samfc"})
-"""Families whose law does not read Observation.kappa_ahead_1pm (tests/test_closed_loop_speed.py
-pins it): a batch of only these gets a one-sample profile instead of AHEAD_SAMPLES (the (N, 32)
-curvature look-up is a tenth of a step's cost)."""
-
-
 @dataclass
 class Group:
     """One setup driving a slice of the vehicle batch."""
@@ -164,7 +158,7 @@ def simulate_groups(
         if g.controller is None:
             g.controller = make_controller(g.setup, p, g.variants.n, dt)
         g.controller.reset()
-    ahead = 1 if all(g.setup.kind in PROFILE_FREE_KINDS for g in groups) else AHEAD_SAMPLES
+    ahead = ahead_samples_for(g.setup.kind for g in groups)
     names = [g.setup.name for g in groups for _ in range(g.variants.n)]
     d_p0 = np.concatenate([np.full(g.variants.n, g.setup.preview_distance_m) for g in groups])
     t_p = np.concatenate([np.full(g.variants.n, g.setup.preview_time_s) for g in groups])

@@ -40,7 +40,9 @@ def test_spec_vectors(data: bytes, expected: int) -> None:
 
 @given(st.binary(max_size=64))
 def test_matches_bitwise_reference(data: bytes) -> None:
-    assert crc8_sae_j1850(data) == crc8_bitwise(data)
+    from crccheck.crc import Crc8SaeJ1850
+
+    assert crc8_sae_j1850(data) == crc8_bitwise(data) == Crc8SaeJ1850.calc(data)
     assert crc8_sae_j1850(bytearray(data)) == crc8_sae_j1850(memoryview(data))
 
 

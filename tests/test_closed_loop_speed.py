@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from controllers.interface import Observation
+from controllers.observe import PROFILE_FREE_KINDS
 from controllers.registry import get_setup, load_setups, make_controller
 from controllers.vehicle_params import default_vehicle
-from sim.closed_loop import PROFILE_FREE_KINDS
 
 
 def _obs(rng: np.random.Generator, n: int, k: int) -> Observation:

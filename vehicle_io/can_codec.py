@@ -184,7 +184,7 @@ class CanCodec:
         Values outside the DBC range raise ValueError, unless ``clip`` clamps them to the range.
         """
         spec = self.spec(name)
-        msg = self.db.get_message_by_name(name)
+        msg = self._by_id[spec.frame_id]
         values: dict[str, SignalValue | str] = dict(signals)
         if clip:
             for sig, lo, hi, _ in self._ranges[name]:
@@ -199,7 +199,8 @@ class CanCodec:
                     raise ValueError(f"signal {sig!r} is {v}")
             data = msg.encode(values, scaling=True, padding=False, strict=True)
             values[CHECKSUM_SIGNAL] = frame_checksum(spec.frame_id, data, spec.checksum_byte)
-            data = msg.encode(values, scaling=True, padding=False, strict=True)
+            # the same values but a checksum (0..255 fills its 8-bit signal): nothing left to check
+            data = msg.encode(values, scaling=True, padding=False, strict=False)
         except (cantools.database.errors.EncodeError, ValueError, TypeError, KeyError) as exc:
             raise ValueError(f"cannot encode CAN message {name}: {exc}") from None
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data)

@@ -31,7 +31,7 @@ import numpy as np
 from controllers.command_limits import limit_command
 from controllers.geometry import Path
 from controllers.interface import Controller, Setup
-from controllers.observe import observe
+from controllers.observe import ahead_samples_for, observe
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams
 from vehicle_io import monitors
@@ -176,6 +176,7 @@ class ControlLoop:
         self.gate = gate or SafetyGate(codec, GateLimits.for_vehicle(vehicle))
         self.speed = SpeedController(1)
         self._s_est: float | None = None
+        self._ahead = ahead_samples_for([setup.kind])
         self._cmd_prev = 0.0
         self._tx_count = 0
         self._last_fix_rx = -math.inf
@@ -254,7 +255,7 @@ class ControlLoop:
             # The guess is the last projection moved on by one period (the lockstep's rule).
             guess = None if self._s_est is None else self._s_est + v * dt
             obs, err = observe(self.path, p, float(pose.x_m), float(pose.y_m), float(pose.psi_rad), v, r,
-                               self.setup.preview_m(v), guess, dt)
+                               self.setup.preview_m(v), guess, dt, self._ahead)
             s_m = float(err.s_m[0])
             self._s_est = s_m
             u_ff = float(obs.u_ff[0])
