@@ -42,6 +42,10 @@ from vehicle_io.nmea import (
     wrap_pi,
 )
 
+_WGS84_A_M = 6378137.0
+_WGS84_B_M = 6356752.31424518
+"""WGS84 semi-axes, as pymap3d.Ellipsoid("wgs84") has them (tests compare the two)."""
+
 
 @dataclass(frozen=True)
 class LocalFrame:
@@ -55,13 +59,34 @@ class LocalFrame:
         if not (abs(self.lat0_deg) < 90.0 and abs(self.lon0_deg) <= 180.0):
             raise ValueError(f"origin ({self.lat0_deg}, {self.lon0_deg}) is not a valid lat/lon")
         # the origin's ECEF once (pymap3d.geodetic2enu recomputes it on every call)
-        object.__setattr__(self, "_ecef0", pymap3d.geodetic2ecef(self.lat0_deg, self.lon0_deg, self.h0_m))
+        object.__setattr__(self, "_ecef0", tuple(float(c) for c in pymap3d.geodetic2ecef(
+            self.lat0_deg, self.lon0_deg, self.h0_m)))
+        lat0, lon0 = math.radians(self.lat0_deg), math.radians(self.lon0_deg)
+        object.__setattr__(self, "_trig0", (math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)))
 
     def to_enu(self, lat_deg, lon_deg, h_m=0.0):
         """Geodetic (deg, deg, m above the ellipsoid) -> (x East, y North, z Up) [m]; arrays broadcast."""
+        if type(lat_deg) is float and type(lon_deg) is float and type(h_m) in (float, int):
+            return self._to_enu_point(lat_deg, lon_deg, float(h_m))
         x, y, z = pymap3d.geodetic2ecef(lat_deg, lon_deg, h_m)
         x0, y0, z0 = self._ecef0
         return pymap3d.ecef2enuv(x - x0, y - y0, z - z0, self.lat0_deg, self.lon0_deg)
+
+    def _to_enu_point(self, lat_deg: float, lon_deg: float, h_m: float) -> tuple[float, float, float]:
+        """One fix on floats: pymap3d's geodetic2ecef and ecef2enuv formulas with math instead of
+        numpy (which pymap3d uses whenever it is installed: ~20 ufunc calls on scalars a fix).
+        Equal to pymap3d.geodetic2enu to 1e-8 m (tests/test_localization.py)."""
+        a, b = _WGS84_A_M, _WGS84_B_M
+        lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+        c_lat, s_lat = math.cos(lat), math.sin(lat)
+        n = a * a / math.hypot(a * c_lat, b * s_lat)  # prime-vertical radius of curvature
+        x0, y0, z0 = self._ecef0
+        dx = (n + h_m) * c_lat * math.cos(lon) - x0
+        dy = (n + h_m) * c_lat * math.sin(lon) - y0
+        dz = (n * (b / a) ** 2 + h_m) * s_lat - z0
+        s0, c0, sl0, cl0 = self._trig0
+        t = cl0 * dx + sl0 * dy
+        return -sl0 * dx + cl0 * dy, -s0 * t + c0 * dz, c0 * t + s0 * dz
 
     def to_geodetic(self, x_m, y_m, z_m=0.0):
         """(x East, y North, z Up) [m] -> (lat deg, lon deg, h m above the ellipsoid)."""
