@@ -127,7 +127,8 @@ def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dic
         "success": bool(res.end_reached and np.isfinite(mle) and mle < 3.0),
         "cycle_compute_p50_ms": t["cycle_compute_p50_ms"], "cycle_compute_p99_ms": t["cycle_compute_p99_ms"],
         "cycle_compute_max_ms": t["cycle_compute_max_ms"], "cycle_cpu_p50_ms": t["cycle_cpu_p50_ms"],
-        "cycle_cpu_p99_ms": t["cycle_cpu_p99_ms"], "jitter_p50_ms": t["jitter_p50_ms"],
+        "cycle_cpu_p99_ms": t["cycle_cpu_p99_ms"], "cycle_sent_p50_ms": t["cycle_sent_p50_ms"],
+        "cycle_sent_p99_ms": t["cycle_sent_p99_ms"], "jitter_p50_ms": t["jitter_p50_ms"],
         "jitter_p99_ms": t["jitter_p99_ms"], "deadline_misses": t["deadline_misses"], "cycles": t["cycles"],
         "engaged_fraction": float(res.engaged.mean()) if len(res.engaged) else 0.0,
         "max_cmd_rate_radps": res.max_cmd_rate_radps, "disengagements": res.disengagements,
@@ -140,7 +141,8 @@ def print_summary(row: dict) -> None:
     print(f"  IAE {row['iae_m']:.3f} m  MLE {row['mle_m']:.3f} m  M_eps {row['m_eps']:.3f}  M_zeta {row['m_zeta']:.3f}")
     print(f"  cycle compute p50 {row['cycle_compute_p50_ms']:.2f} ms, p99 {row['cycle_compute_p99_ms']:.2f} ms, "
           f"max {row['cycle_compute_max_ms']:.2f} ms (CPU p50 {row['cycle_cpu_p50_ms']:.2f}, p99 "
-          f"{row['cycle_cpu_p99_ms']:.2f} ms); start jitter p99 {row['jitter_p99_ms']:.2f} ms; "
+          f"{row['cycle_cpu_p99_ms']:.2f} ms); to the last frame sent p99 {row['cycle_sent_p99_ms']:.2f} ms; "
+          f"start jitter p99 {row['jitter_p99_ms']:.2f} ms; "
           f"deadline misses {row['deadline_misses']}")
     dis = row["disengagements"]
     print(f"  disengagements: {len(dis)}" + "".join(f"\n    t={d['t_s']:.2f} s: {d['reason']}" for d in dis))

@@ -183,8 +183,11 @@ def test_under_a_cpu_stress_neighbour_misses_are_counted_and_logged(tmp_path):
             p.kill()
             p.wait(5)
     res = demo.result
-    cyc = DriveLog(tmp_path / "s.mcap").columns("/control/cycle", ["t_s", "jitter_ms"])
+    cyc = DriveLog(tmp_path / "s.mcap").columns("/control/cycle", ["t_s", "jitter_ms", "compute_ms", "cycle_ms"])
     assert len(cyc["t_s"]) == len(res.t_s)
     assert misses_from_jitter(cyc["jitter_ms"], CYCLE_S) == res.deadline_misses
+    # compute ends when the frames are encoded, the cycle when they are sent: never before
+    np.testing.assert_array_equal(cyc["cycle_ms"], res.cycle_ms)
+    assert np.all(res.compute_ms > 0.0) and np.all(res.cycle_ms >= res.compute_ms)
     print(f"stress: {res.deadline_misses} deadline misses in {len(res.t_s)} cycles, "
           f"jitter p99 {np.percentile(cyc['jitter_ms'], 99):.1f} ms")

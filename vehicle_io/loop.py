@@ -99,9 +99,13 @@ class DriveResult:
     engaged: np.ndarray
     pose_valid: np.ndarray
     compute_ms: np.ndarray
-    """Wall time from the cycle's start to its last frame sent [ms]."""
+    """Wall time from the cycle's start to its frames encoded and gated (receive, localize,
+    control, encode) [ms]."""
     compute_cpu_ms: np.ndarray
     """The same in the loop thread's CPU time: without preemption and other threads' GIL time [ms]."""
+    cycle_ms: np.ndarray
+    """Wall time from the cycle's start to its last frame sent: compute plus the bus's send calls
+    (the interface's cost: a loopback multicast send wakes every listener of the host) [ms]."""
     jitter_ms: np.ndarray
     deadline_misses: int
     transitions: list[Transition]
@@ -121,6 +125,7 @@ class DriveResult:
                 "cycle_compute_p99_ms": p(self.compute_ms, 99),
                 "cycle_compute_max_ms": float(self.compute_ms.max()) if len(self.t_s) else math.nan,
                 "cycle_cpu_p50_ms": p(self.compute_cpu_ms, 50), "cycle_cpu_p99_ms": p(self.compute_cpu_ms, 99),
+                "cycle_sent_p50_ms": p(self.cycle_ms, 50), "cycle_sent_p99_ms": p(self.cycle_ms, 99),
                 "jitter_p50_ms": p(self.jitter_ms, 50), "jitter_p99_ms": p(self.jitter_ms, 99),
                 "deadline_misses": self.deadline_misses}
 
@@ -304,15 +309,17 @@ class ControlLoop:
             accel = self.codec.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": 0.0, "ENABLE": 0}, self._tx_count, clip=True)
             if self.gate.check(steer, ctx) is not None or self.gate.check(accel, ctx) is not None:
                 steer = accel = None  # nothing that passes: the ECUs time out to manual
-        rec["cmd_rate_radps"] = (cmd - self._cmd_prev) / self.cfg.period_s
-        self._cmd_prev = cmd
+        t_ready, c_ready = time.perf_counter(), time.thread_time()  # frames encoded and gated
         for msg in (steer, accel):
             if msg is not None:
                 self._send(msg)
+        t_sent = time.perf_counter()
+        rec["cmd_rate_radps"] = (cmd - self._cmd_prev) / self.cfg.period_s
+        self._cmd_prev = cmd
         self._tx_count += 1
         rec.update(engaged=engaged, u_ff=u_ff, u_fb=u_fb, sw_angle_cmd_rad=cmd, accel_req_mps2=a_req,
-                   compute_ms=(time.perf_counter() - t_start) * 1e3,
-                   compute_cpu_ms=(time.thread_time() - c_start) * 1e3, jitter_ms=jitter_s * 1e3,
+                   compute_ms=(t_ready - t_start) * 1e3, compute_cpu_ms=(c_ready - c_start) * 1e3,
+                   cycle_ms=(t_sent - t_start) * 1e3, jitter_ms=jitter_s * 1e3,
                    straight=self._straight(rec.get("s_m", math.nan)), failures="; ".join(
                        f"{k}: {v}" for k, v in sorted(failures.items())))
         if self.logger is not None:
@@ -375,7 +382,8 @@ class ControlLoop:
             e_psi_rad=col("e_psi_rad"), kappa_1pm=col("kappa_1pm"), u_ff=col("u_ff"), u_fb=col("u_fb"),
             sw_angle_cmd_rad=col("sw_angle_cmd_rad"), sw_angle_meas_rad=col("sw_angle_meas_rad"),
             v_mps=col("v_mps"), engaged=eng, pose_valid=col("pose_valid", 0.0).astype(bool),
-            compute_ms=col("compute_ms"), compute_cpu_ms=col("compute_cpu_ms"), jitter_ms=col("jitter_ms"),
+            compute_ms=col("compute_ms"), compute_cpu_ms=col("compute_cpu_ms"), cycle_ms=col("cycle_ms"),
+            jitter_ms=col("jitter_ms"),
             deadline_misses=misses,
             transitions=list(self.engage.transitions), end_reached=end_reached,
             max_cmd_rate_radps=float(rates[eng].max()) if eng.any() else 0.0,
