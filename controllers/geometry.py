@@ -5,7 +5,9 @@ curvature varies linearly from kappa_i to kappa_{i+1}: exact for paths built fro
 and clothoids (the benchmark trajectories), and second-order accurate for any recorded path. The
 projection is continuous: a pose is projected with Newton's method on the local clothoid, after a
 nearest-sample search restricted to a window around the previous projection, so closed circuits
-and paths that pass near themselves are handled. Everything is batched over N poses.
+and paths that pass near themselves are handled. Everything is batched over N poses; one pose
+(the 20 Hz loop) runs the same Newton kernel on plain floats (controllers.elementwise) and a
+list-based search with the batch's windows, tested equal to the batch.
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ class Path:
         """Per sample i, what a projection anchored there needs, (n, 9): x, y, psi (unwrapped), kappa,
         curvature slope forward and backward, the sigma bounds lo, hi (1.5 segments back and
         forward; 0 past an open path's ends) and s. One gather per projection instead of nine."""
-        n, ds, dk = self.n_samples, self._ds, self._dkappa
+        ds, dk = self._ds, self._dkappa
         if self.closed:  # sample n-1 duplicates sample 0
             dk_fwd, dk_bwd = np.append(dk, dk[0]), np.insert(dk, 0, dk[-1])
             ds_fwd, ds_bwd = np.append(ds, ds[0]), np.insert(ds, 0, ds[-1])
@@ -103,9 +105,7 @@ class Path:
         else:
             dk_fwd, dk_bwd = np.append(dk, dk[-1]), np.insert(dk, 0, dk[0])
             lo, hi = -1.5 * np.insert(ds, 0, 0.0), 1.5 * np.append(ds, 0.0)
-        table = np.column_stack([self.x_m, self.y_m, self._psi_u, self.kappa_1pm, dk_fwd, dk_bwd, lo, hi, self.s_m])
-        assert table.shape == (n, 9)
-        return table
+        return np.column_stack([self.x_m, self.y_m, self._psi_u, self.kappa_1pm, dk_fwd, dk_bwd, lo, hi, self.s_m])
 
     @property
     def length_m(self) -> float:

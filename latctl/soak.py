@@ -59,6 +59,7 @@ from controllers.vehicle_params import VehicleParams, default_vehicle
 from sim.sensors import SensorConfig
 from sim.trajectories import Trajectory, get_trajectory
 from vehicle_io.clock import RateKeeper, ScaledClock
+from vehicle_io.cpu_steal import StealMonitor
 
 BLOCKS_PER_CHUNK_INDEX = 22
 """Python allocator blocks one mcap ChunkIndex holds: 11 for the record (dataclass, offsets dict, its
@@ -134,6 +135,10 @@ class SoakResult:
     config: SoakConfig
     cycles: int = 0
     deadline_misses: int = 0
+    deadline_misses_in_steal: int = 0
+    """Misses that came with at least one period of hypervisor steal (vehicle_io.cpu_steal)."""
+    cpu_steal_s: float | None = None
+    """CPU time the hypervisor took from the machine during the soak, all CPUs [s]."""
     engaged_cycles: int = 0
     engaged_fraction: float = math.nan
     """engaged_cycles / cycles from the first engaged cycle on."""
@@ -369,16 +374,22 @@ def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: f
     gc.freeze()
     gc.disable()
     keeper = RateKeeper(clock, loop.cfg.period_s)
+    steal = StealMonitor(loop.cfg.period_s / clock.rate)
+    steal.sample()
     n, dist, s_last, err, first_engaged = 0, 0.0, math.nan, None, None
     lap_m = loop.path.length_m
     try:
         while not loop.stop_event.is_set():
+            misses = keeper.misses
             jitter = keeper.wait()
             t = clock.now() - jitter
             rec = loop.cycle(t, jitter)
             n += 1
+            if keeper.misses > misses:
+                steal.on_miss(keeper.misses - misses)
             if n % loop.cfg.gc_every_cycles == 0:
                 gc.collect(0)
+                steal.sample()
             ms = rec["compute_ms"]
             hist[min(int(ms / COMPUTE_BIN_MS), COMPUTE_BINS)] += 1
             res.compute_max_ms = max(res.compute_max_ms, ms)
@@ -410,6 +421,8 @@ def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: f
     res.cycles = n
     res.engaged_fraction = res.engaged_cycles / (n - first_engaged) if first_engaged is not None else 0.0
     res.deadline_misses = keeper.misses
+    steal.sample()
+    res.deadline_misses_in_steal, res.cpu_steal_s = steal.misses_in_steal, steal.total_s
     if res.samples and res.samples[-1].t_s < t - 1e-9:
         res.samples.append(_sample(t, wall0, stack))
     res.disengagements = [{"t_s": round(tr.t_s, 3), "reason": tr.reason} for tr in loop.engage.transitions

@@ -129,10 +129,19 @@ def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dic
         "cycle_compute_max_ms": t["cycle_compute_max_ms"], "cycle_cpu_p50_ms": t["cycle_cpu_p50_ms"],
         "cycle_cpu_p99_ms": t["cycle_cpu_p99_ms"], "cycle_sent_p50_ms": t["cycle_sent_p50_ms"],
         "cycle_sent_p99_ms": t["cycle_sent_p99_ms"], "jitter_p50_ms": t["jitter_p50_ms"],
-        "jitter_p99_ms": t["jitter_p99_ms"], "deadline_misses": t["deadline_misses"], "cycles": t["cycles"],
+        "jitter_p99_ms": t["jitter_p99_ms"], "deadline_misses": t["deadline_misses"],
+        "deadline_misses_in_steal": t["deadline_misses_in_steal"], "cpu_steal_s": t["cpu_steal_s"],
+        "cycles": t["cycles"],
         "engaged_fraction": float(res.engaged.mean()) if len(res.engaged) else 0.0,
         "max_cmd_rate_radps": res.max_cmd_rate_radps, "disengagements": res.disengagements,
     }
+
+
+def _steal_note(row: dict) -> str:
+    steal = row.get("cpu_steal_s")
+    if steal is None or (steal < 0.005 and not row["deadline_misses"]):
+        return ""
+    return f" ({row['deadline_misses_in_steal']} during hypervisor steal; {steal:.2f} s stolen over the drive)"
 
 
 def print_summary(row: dict) -> None:
@@ -143,7 +152,7 @@ def print_summary(row: dict) -> None:
           f"max {row['cycle_compute_max_ms']:.2f} ms (CPU p50 {row['cycle_cpu_p50_ms']:.2f}, p99 "
           f"{row['cycle_cpu_p99_ms']:.2f} ms); to the last frame sent p99 {row['cycle_sent_p99_ms']:.2f} ms; "
           f"start jitter p99 {row['jitter_p99_ms']:.2f} ms; "
-          f"deadline misses {row['deadline_misses']}")
+          f"deadline misses {row['deadline_misses']}{_steal_note(row)}")
     dis = row["disengagements"]
     print(f"  disengagements: {len(dis)}" + "".join(f"\n    t={d['t_s']:.2f} s: {d['reason']}" for d in dis))
 

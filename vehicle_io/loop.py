@@ -38,6 +38,7 @@ from vehicle_io import monitors
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
 from vehicle_io.clock import RateKeeper, ScaledClock
+from vehicle_io.cpu_steal import StealMonitor
 from vehicle_io.engage import EngageMachine, Transition
 from vehicle_io.localization import Localization
 from vehicle_io.safety_gate import GateContext, GateLimits, SafetyGate
@@ -111,6 +112,10 @@ class DriveResult:
     transitions: list[Transition]
     end_reached: bool
     max_cmd_rate_radps: float = 0.0
+    deadline_misses_in_steal: int = 0
+    """Misses that came with at least one period of hypervisor steal (vehicle_io.cpu_steal)."""
+    cpu_steal_s: float | None = None
+    """CPU time the hypervisor took from the machine during the drive, all CPUs [s] (None: unknown)."""
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
@@ -127,7 +132,8 @@ class DriveResult:
                 "cycle_cpu_p50_ms": p(self.compute_cpu_ms, 50), "cycle_cpu_p99_ms": p(self.compute_cpu_ms, 99),
                 "cycle_sent_p50_ms": p(self.cycle_ms, 50), "cycle_sent_p99_ms": p(self.cycle_ms, 99),
                 "jitter_p50_ms": p(self.jitter_ms, 50), "jitter_p99_ms": p(self.jitter_ms, 99),
-                "deadline_misses": self.deadline_misses}
+                "deadline_misses": self.deadline_misses, "deadline_misses_in_steal": self.deadline_misses_in_steal,
+                "cpu_steal_s": self.cpu_steal_s}
 
 
 def request_realtime(priority: int, cpu: int | None) -> list[str]:
@@ -349,15 +355,21 @@ class ControlLoop:
         gc.freeze()  # everything alive now is never scanned again
         gc.disable()
         keeper = RateKeeper(self.clock, cfg.period_s)
+        steal = StealMonitor(cfg.period_s / self.clock.rate)
+        steal.sample()
         end_reached = False
         try:
             while not self.stop_event.is_set():
+                misses = keeper.misses
                 jitter = keeper.wait()
                 t = self.clock.now() - jitter  # the cycle's own (scheduled) time
                 rec = self.cycle(t, jitter)
                 rows.append(rec)
+                if keeper.misses > misses:  # in the slack: was the machine stolen from?
+                    steal.on_miss(keeper.misses - misses)
                 if len(rows) % cfg.gc_every_cycles == 0:
                     gc.collect(0)
+                    steal.sample()
                 s = rec.get("s_m", math.nan)
                 if s >= self.plan.s_m[-1] - self.plan.end_tolerance_m and rec.get("v_mps", 1.0) < 0.2:
                     end_reached = True
@@ -368,9 +380,11 @@ class ControlLoop:
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
-        return self._result(rows, keeper.misses, end_reached)
+        steal.sample()
+        return self._result(rows, keeper.misses, end_reached, steal)
 
-    def _result(self, rows: list[dict], misses: int, end_reached: bool) -> DriveResult:
+    def _result(self, rows: list[dict], misses: int, end_reached: bool,
+                steal: StealMonitor | None = None) -> DriveResult:
         def col(key, default=math.nan):
             return np.array([r.get(key, default) for r in rows], dtype=float)
 
@@ -384,7 +398,8 @@ class ControlLoop:
             v_mps=col("v_mps"), engaged=eng, pose_valid=col("pose_valid", 0.0).astype(bool),
             compute_ms=col("compute_ms"), compute_cpu_ms=col("compute_cpu_ms"), cycle_ms=col("cycle_ms"),
             jitter_ms=col("jitter_ms"),
-            deadline_misses=misses,
+            deadline_misses=misses, deadline_misses_in_steal=steal.misses_in_steal if steal else 0,
+            cpu_steal_s=steal.total_s if steal else None,
             transitions=list(self.engage.transitions), end_reached=end_reached,
             max_cmd_rate_radps=float(rates[eng].max()) if eng.any() else 0.0,
             diagnostics={k: col(k) for k in diag_keys},
