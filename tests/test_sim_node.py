@@ -346,6 +346,7 @@ def test_torque_is_the_pd_motor_torque_within_the_dbc_range():
 def test_every_sensor_message_at_its_cycle_time_with_valid_counters_and_checksums(rig_factory):
     rig = rig_factory().run(max_duration_s=4.0)
     stats = rig.node.join(10.0)
+    rig.settle()  # the last frames may still be in the receive thread when the node stops
     # Every frame passed the stack's receiver rules (checksum, counter sequence, ranges).
     assert rig.store.rejected_counts() == {}
     accepted = rig.store.accepted_counts()
