@@ -124,7 +124,7 @@ def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dic
     return {
         "trajectory": trajectory.name, "controller": setup.name, **met,
         "duration_s": float(res.t_s[-1] - res.t_s[0]) if len(res.t_s) else 0.0,
-        "success": bool(res.end_reached and np.isfinite(mle) and mle < 3.0),
+        "success": bool(res.end_reached and np.isfinite(mle) and mle < 3.0), "end_reached": bool(res.end_reached),
         "cycle_compute_p50_ms": t["cycle_compute_p50_ms"], "cycle_compute_p99_ms": t["cycle_compute_p99_ms"],
         "cycle_compute_max_ms": t["cycle_compute_max_ms"], "cycle_cpu_p50_ms": t["cycle_cpu_p50_ms"],
         "cycle_cpu_p99_ms": t["cycle_cpu_p99_ms"], "cycle_sent_p50_ms": t["cycle_sent_p50_ms"],
@@ -145,7 +145,13 @@ def _steal_note(row: dict) -> str:
 
 
 def print_summary(row: dict) -> None:
-    print(f"{row['controller']} on {row['trajectory']}: {'end reached' if row['success'] else 'NOT successful'} "
+    if row["success"]:
+        outcome = "end reached"
+    elif row.get("end_reached"):
+        outcome = "end reached but NOT successful (MLE >= 3 m)"
+    else:
+        outcome = "stopped before the path's end (time limit)"
+    print(f"{row['controller']} on {row['trajectory']}: {outcome} "
           f"in {row['duration_s']:.1f} s, engaged {100 * row['engaged_fraction']:.0f} % of {row['cycles']} cycles")
     print(f"  IAE {row['iae_m']:.3f} m  MLE {row['mle_m']:.3f} m  M_eps {row['m_eps']:.3f}  M_zeta {row['m_zeta']:.3f}")
     print(f"  cycle compute p50 {row['cycle_compute_p50_ms']:.2f} ms, p99 {row['cycle_compute_p99_ms']:.2f} ms, "
