@@ -38,6 +38,11 @@ def ops_for(*values) -> Ops:
     return FLOAT_OPS if all(type(v) in (float, int) for v in values) else ARRAY_OPS
 
 
+def first_float(a) -> float:
+    """One pose's value as a float: a float itself, or the element of a (1,) array."""
+    return a if type(a) is float else float(np.ravel(a)[0])
+
+
 def clip(x, lo, hi, ops: Ops):
     """min(max(x, lo), hi) elementwise (np.clip's result, also for floats)."""
     return ops.minimum(ops.maximum(x, lo), hi)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops, wrap
+from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops, clip, first_float, wrap
 
 # 5-point Gauss-Legendre on [0, 1]: integrates the clothoid's cos/sin to ~1e-12 over a 1 m step.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
@@ -60,7 +60,7 @@ def _foot_point(x, y, x0, y0, psi0, k0, dk_fwd, dk_bwd, lo, hi, iterations: int,
         f = dx * c + dy * s  # along-track residual; its sigma-derivative is -fp below
         fp = 1.0 + (dx * s - dy * c) * kappa
         step = f / ops.where(abs(fp) > 1e-9, fp, 1.0)
-        sigma = ops.minimum(ops.maximum(sigma + step, lo), hi)
+        sigma = clip(sigma + step, lo, hi, ops)
     px, py, psi, kappa = _clothoid_point(x0, y0, psi0, k0, sigma, ops.where(sigma >= 0.0, dk_fwd, dk_bwd), ops)
     e_y = -(x - px) * ops.sin(psi) + (y - py) * ops.cos(psi)
     return sigma, e_y, psi, kappa
@@ -192,7 +192,7 @@ class Path:
             d2 = (self.x_m[None, :] - x[:, None]) ** 2 + (self.y_m[None, :] - y[:, None]) ** 2
             return np.argmin(d2, axis=1)
         if len(x) == 1:
-            return np.array([self._nearest_one(float(x[0]), float(y[0]), float(np.ravel(s_guess)[0]), window_m,
+            return np.array([self._nearest_one(float(x[0]), float(y[0]), first_float(s_guess), window_m,
                                                fast_window_m)])
         i0, _ = self._segment(np.atleast_1d(s_guess))
         wide = self._offsets(window_m)
@@ -257,7 +257,7 @@ class Path:
         x = np.atleast_1d(np.asarray(x, dtype=float))
         y = np.atleast_1d(np.asarray(y, dtype=float))
         if len(x) == 1:
-            g = None if s_guess is None else float(np.ravel(s_guess)[0])
+            g = None if s_guess is None else first_float(s_guess)
             one = self.project_point(float(x[0]), float(y[0]), g, window_m, newton_iterations, fast_window_m, FLOAT_OPS)
             return Projection(*(np.array([v]) for v in one))
         return Projection(*self.project_point(x, y, s_guess, window_m, newton_iterations, fast_window_m, ARRAY_OPS))
@@ -331,7 +331,7 @@ def tracking_errors(
     psi_rad = np.atleast_1d(np.asarray(psi_rad, dtype=float))
     preview_m = np.broadcast_to(np.asarray(preview_m, dtype=float), x_m.shape)
     if len(x_m) == 1:
-        g = None if s_guess is None else float(np.ravel(s_guess)[0])
+        g = None if s_guess is None else first_float(s_guess)
         one = tracking_errors_point(path, float(x_m[0]), float(y_m[0]), float(psi_rad[0]), float(preview_m[0]), g,
                                     window_m, fast_window_m, FLOAT_OPS)
         return TrackingErrors(*(np.array([v]) for v in one))
@@ -354,4 +354,4 @@ def feedforward(kappa_1pm, wheelbase_m: float, steering_ratio: float, max_sw_ang
     """u_ff = R_S/delta_max * atan(L*kappa) (Eq. 25), clipped to [-1, 1]; arrays, or floats with FLOAT_OPS."""
     if ops is ARRAY_OPS:
         kappa_1pm = np.asarray(kappa_1pm)
-    return ops.minimum(ops.maximum(steering_ratio / max_sw_angle_rad * ops.atan(wheelbase_m * kappa_1pm), -1.0), 1.0)
+    return clip(steering_ratio / max_sw_angle_rad * ops.atan(wheelbase_m * kappa_1pm), -1.0, 1.0, ops)

@@ -7,7 +7,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops
+from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops, first_float
 from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors_point
 from controllers.interface import Observation
 from controllers.state_estimate import lateral_speed_estimate
@@ -52,10 +52,9 @@ def observe(
     (the same formulas, controllers.elementwise); the Observation holds arrays either way.
     """
     if type(x_m) is float or np.shape(x_m) == (1,):  # one pose (the 20 Hz loop): the same formulas on floats
-        x, y, psi, v, r, d_p = (_one(a) for a in (x_m, y_m, psi_rad, v_mps, yaw_rate_radps, preview_m))
-        v = max(v, 0.0)
-        errs, rates = _observe_point(path, params, x, y, psi, v, r, d_p, None if s_guess is None else _one(s_guess),
-                                     fast_window_m, FLOAT_OPS)
+        x, y, psi, v, r, d_p = (first_float(a) for a in (x_m, y_m, psi_rad, v_mps, yaw_rate_radps, preview_m))
+        v, g = max(v, 0.0), None if s_guess is None else first_float(s_guess)
+        errs, rates = _observe_point(path, params, x, y, psi, v, r, d_p, g, fast_window_m, FLOAT_OPS)
         err = TrackingErrors(*(np.array([e]) for e in errs))
         e_y_rate, e_psi_rate, vy, u_ff = (np.array([q]) for q in rates)
         v, r = np.array([v]), np.array([r])
@@ -78,10 +77,6 @@ def observe(
         yaw_rate_radps=r, kappa_1pm=err.kappa_1pm, kappa_preview_1pm=err.kappa_preview_1pm,
         kappa_ahead_1pm=ahead, u_ff=u_ff, dt_s=dt_s)
     return obs, err
-
-
-def _one(a) -> float:
-    return a if type(a) is float else float(np.ravel(a)[0])
 
 
 def _observe_point(path: Path, params: VehicleParams, x, y, psi, v, r, preview, s_guess, fast_window_m, ops: Ops):

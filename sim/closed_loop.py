@@ -41,6 +41,8 @@ GUESS_WINDOW_M = 1.0
 """Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
 guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
 a miss only widens the search to the usual +-10 m."""
+
+
 @dataclass
 class Group:
     """One setup driving a slice of the vehicle batch."""

@@ -3,6 +3,7 @@ scipy's Fresnel integrals)."""
 
 import numpy as np
 import pytest
+from path_points import points_off_path
 from scipy.special import fresnel
 
 from controllers.geometry import Path, feedforward, tracking_errors, wrap_angle
@@ -142,9 +143,8 @@ def test_narrow_first_search_finds_the_wide_searchs_sample(name, narrow_m):
     rng = np.random.default_rng(len(name) + ord(name[-1]))
     m = 4000
     s = rng.uniform(p.s_m[0], p.s_m[-1], m)
-    x0, y0, psi, _ = p.evaluate(s)
     off = rng.uniform(-3.5, 3.5, m)
-    x, y = x0 - off * np.sin(psi), y0 + off * np.cos(psi)
+    x, y, _ = points_off_path(p, s, off)
     near = rng.uniform(-narrow_m, narrow_m, m)
     guess = s + np.where(rng.uniform(size=m) < 0.9, near, rng.uniform(-9.0, 9.0, m))
     fast = p.nearest_sample(x, y, guess, 10.0, fast_window_m=narrow_m)
@@ -195,9 +195,8 @@ def test_two_newton_iterations_are_converged(name):
     rng = np.random.default_rng(11)
     m = 20000
     s = rng.uniform(p.s_m[0], p.s_m[-1], m)
-    x0, y0, psi, _ = p.evaluate(s)
     off = rng.uniform(-3.5, 3.5, m)
-    x, y = x0 - off * np.sin(psi), y0 + off * np.cos(psi)
+    x, y, _ = points_off_path(p, s, off)
     guess = s + rng.uniform(-2.5, 2.5, m)
     two, four = p.project(x, y, guess), p.project(x, y, guess, newton_iterations=4)
     np.testing.assert_allclose(two.s_m, four.s_m, rtol=0, atol=1e-9)
@@ -219,9 +218,8 @@ def test_one_point_projection_equals_the_batch(name):
     rng = np.random.default_rng(7)
     m = 300
     s = np.concatenate([rng.uniform(p.s_m[0], p.s_m[-1], m - 6), p.s_m[[0, 1, 2, -3, -2, -1]]])
-    x0, y0, psi, _ = p.evaluate(s)
     off = rng.uniform(-3.5, 3.5, m)
-    x, y = x0 - off * np.sin(psi), y0 + off * np.cos(psi)
+    x, y, _ = points_off_path(p, s, off)
     guess = s + np.where(rng.uniform(size=m) < 0.7, rng.uniform(-2.5, 2.5, m), rng.uniform(-9.0, 9.0, m))
     for g in (guess, None):
         batch_i = p.nearest_sample(x, y, g, 10.0)

@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from vehicle_io import localization as loc
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig, Pose
 from vehicle_io.nmea import GnssFix, GnssHeading, GnssVelocity, true_heading_from_enu_yaw
 
@@ -57,8 +56,6 @@ def test_enu_equals_pymap3d_geodetic2enu() -> None:
     # one fix at a time (plain floats: the loop's case, computed without numpy)
     one = np.array([frame.to_enu(float(a), float(b), float(c)) for a, b, c in zip(lat, lon, h, strict=True)]).T
     np.testing.assert_allclose(one, ref, rtol=0, atol=1e-8)
-    e = pymap3d.Ellipsoid.from_name("wgs84")
-    assert (loc._WGS84_A_M, loc._WGS84_B_M) == (e.semimajor_axis, e.semiminor_axis)
 
 
 def test_enu_round_trip_below_1mm_over_3km() -> None:

@@ -5,8 +5,11 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
+from path_points import points_off_path
 
+from controllers.geometry import Path, wrap_angle
 from controllers.observe import observe
+from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import default_vehicle
 
 
@@ -18,9 +21,8 @@ def test_one_pose_equals_its_row_of_the_batch(name):
     rng = np.random.default_rng(5)
     m = 200
     s = rng.uniform(path.s_m[0], path.s_m[-1], m)
-    x0, y0, psi_path, _ = path.evaluate(s)
     off = rng.uniform(-2, 2, m)
-    x, y = x0 - off * np.sin(psi_path), y0 + off * np.cos(psi_path)
+    x, y, psi_path = points_off_path(path, s, off)
     psi = psi_path + rng.uniform(-0.3, 0.3, m)
     v, r, d_p = rng.uniform(0, 30, m), rng.uniform(-0.4, 0.4, m), rng.uniform(0, 8, m)
     guess = s + rng.uniform(-2, 2, m)
@@ -41,27 +43,19 @@ def test_one_pose_equals_its_row_of_the_batch(name):
 def test_rates_match_finite_differences_on_an_arc():
     """A car on a circle of radius 30 m around the path's arc, at constant speed and yaw rate: the
     observed e_y and e_psi rates equal the change of the observed errors over a short step."""
-    from controllers.geometry import Path, wrap_angle
-
     radius, n = 30.0, 2000
     s = np.linspace(0, 2 * np.pi * radius * 0.9, n)
     th = s / radius
     path = Path(s, radius * np.sin(th), radius - radius * np.cos(th), wrap_angle(th), np.full(n, 1 / radius))
     p = default_vehicle()
     v = 10.0
-    from controllers.state_estimate import lateral_speed_estimate
-
     r = v / 29.0  # a slightly tighter circle: e_y and e_psi change
     vy = lateral_speed_estimate(p, v, r)
     h = 1e-4
 
-    def pose(t):  # CoG on a circle of radius v/r about a centre, body heading = course - atan(vy/v)
-        rho = np.hypot(v, vy) / r
-        ang = r * t
-        cx, cy = 0.0, rho
-        course = ang
-        x, y = cx + rho * np.sin(ang), cy - rho * np.cos(ang)
-        return x, y, course - np.arctan2(vy, v)
+    def pose(t):  # CoG on a circle of radius |v|/r through the origin: course r t, heading course - sideslip
+        rho, course = np.hypot(v, vy) / r, r * t
+        return rho * np.sin(course), rho - rho * np.cos(course), course - np.arctan2(vy, v)
 
     outs = []
     for t in (1.0 - h, 1.0, 1.0 + h):

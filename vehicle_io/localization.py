@@ -42,9 +42,7 @@ from vehicle_io.nmea import (
     wrap_pi,
 )
 
-_WGS84_A_M = 6378137.0
-_WGS84_B_M = 6356752.31424518
-"""WGS84 semi-axes, as pymap3d.Ellipsoid("wgs84") has them (tests compare the two)."""
+_WGS84 = pymap3d.Ellipsoid.from_name("wgs84")
 
 
 @dataclass(frozen=True)
@@ -76,7 +74,7 @@ class LocalFrame:
         """One fix on floats: pymap3d's geodetic2ecef and ecef2enuv formulas with math instead of
         numpy (which pymap3d uses whenever it is installed: ~20 ufunc calls on scalars a fix).
         Equal to pymap3d.geodetic2enu to 1e-8 m (tests/test_localization.py)."""
-        a, b = _WGS84_A_M, _WGS84_B_M
+        a, b = _WGS84.semimajor_axis, _WGS84.semiminor_axis
         lat, lon = math.radians(lat_deg), math.radians(lon_deg)
         c_lat, s_lat = math.cos(lat), math.sin(lat)
         n = a * a / math.hypot(a * c_lat, b * s_lat)  # prime-vertical radius of curvature
