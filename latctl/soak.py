@@ -374,22 +374,19 @@ def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: f
     gc.freeze()
     gc.disable()
     keeper = RateKeeper(clock, loop.cfg.period_s)
-    steal = StealMonitor(loop.cfg.period_s / clock.rate)
+    steal = StealMonitor(loop.cfg.period_s / clock.rate, sample_every_cycles=loop.cfg.gc_every_cycles)
     steal.sample()
     n, dist, s_last, err, first_engaged = 0, 0.0, math.nan, None, None
     lap_m = loop.path.length_m
     try:
         while not loop.stop_event.is_set():
-            misses = keeper.misses
             jitter = keeper.wait()
             t = clock.now() - jitter
             rec = loop.cycle(t, jitter)
             n += 1
-            if keeper.misses > misses:
-                steal.on_miss(keeper.misses - misses)
             if n % loop.cfg.gc_every_cycles == 0:
                 gc.collect(0)
-                steal.sample()
+            steal.after_cycle(keeper.misses)
             ms = rec["compute_ms"]
             hist[min(int(ms / COMPUTE_BIN_MS), COMPUTE_BINS)] += 1
             res.compute_max_ms = max(res.compute_max_ms, ms)

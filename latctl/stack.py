@@ -18,6 +18,7 @@ from sim.trajectories import Trajectory
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore, start_notifier
 from vehicle_io.clock import ScaledClock
+from vehicle_io.cpu_steal import steal_note
 from vehicle_io.engage import EngageMachine
 from vehicle_io.gnss_serial import GnssSerialReader
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
@@ -137,13 +138,6 @@ def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dic
     }
 
 
-def _steal_note(row: dict) -> str:
-    steal = row.get("cpu_steal_s")
-    if steal is None or (steal < 0.005 and not row["deadline_misses"]):
-        return ""
-    return f" ({row['deadline_misses_in_steal']} during hypervisor steal; {steal:.2f} s stolen over the drive)"
-
-
 def print_summary(row: dict) -> None:
     if row["success"]:
         outcome = "end reached"
@@ -151,6 +145,7 @@ def print_summary(row: dict) -> None:
         outcome = "end reached but NOT successful (MLE >= 3 m)"
     else:
         outcome = "stopped before the path's end (time limit)"
+    steal = steal_note(row["deadline_misses_in_steal"], row["cpu_steal_s"])
     print(f"{row['controller']} on {row['trajectory']}: {outcome} "
           f"in {row['duration_s']:.1f} s, engaged {100 * row['engaged_fraction']:.0f} % of {row['cycles']} cycles")
     print(f"  IAE {row['iae_m']:.3f} m  MLE {row['mle_m']:.3f} m  M_eps {row['m_eps']:.3f}  M_zeta {row['m_zeta']:.3f}")
@@ -158,7 +153,7 @@ def print_summary(row: dict) -> None:
           f"max {row['cycle_compute_max_ms']:.2f} ms (CPU p50 {row['cycle_cpu_p50_ms']:.2f}, p99 "
           f"{row['cycle_cpu_p99_ms']:.2f} ms); to the last frame sent p99 {row['cycle_sent_p99_ms']:.2f} ms; "
           f"start jitter p99 {row['jitter_p99_ms']:.2f} ms; "
-          f"deadline misses {row['deadline_misses']}{_steal_note(row)}")
+          f"deadline misses {row['deadline_misses']}{f' ({steal})' if steal else ''}")
     dis = row["disengagements"]
     print(f"  disengagements: {len(dis)}" + "".join(f"\n    t={d['t_s']:.2f} s: {d['reason']}" for d in dis))
 

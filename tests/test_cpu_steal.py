@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from vehicle_io.cpu_steal import StealMonitor, read_steal_s
+from vehicle_io.cpu_steal import StealMonitor, read_steal_s, steal_note
 
 HZ = os.sysconf("SC_CLK_TCK")
 
@@ -58,3 +58,25 @@ def test_the_real_counter_is_monotonic():
     a = read_steal_s()
     b = read_steal_s()
     assert a is not None and b is not None and b >= a >= 0.0
+
+
+def test_after_cycle_samples_on_its_cadence_and_attributes_new_misses(tmp_path):
+    f = tmp_path / "stat"
+    _stat(f, 0)
+    mon = StealMonitor(0.05, str(f), sample_every_cycles=3)
+    mon.sample()
+    big = int(round(0.2 * HZ))  # 200 ms
+    _stat(f, big)
+    mon.after_cycle(0)
+    mon.after_cycle(0)
+    assert mon.last_s == 0.0  # not sampled yet: two cycles of three
+    mon.after_cycle(0)
+    assert mon.last_s == pytest.approx(big / HZ)  # third cycle: sampled, no miss to attribute
+    assert mon.misses_in_steal == 0
+    _stat(f, 2 * big)
+    mon.after_cycle(2)  # two misses reported by the rate keeper, with 200 ms stolen since
+    assert mon.misses_in_steal == 2
+    mon.after_cycle(2)  # the same count again: nothing new
+    assert mon.misses_in_steal == 2
+    assert steal_note(mon.misses_in_steal, mon.total_s) == f"2 during hypervisor steal, {2 * big / HZ:.2f} s stolen"
+    assert steal_note(0, None) == ""

@@ -30,11 +30,25 @@ class StealMonitor:
     """Steal over a drive, and how many deadline misses came with at least one period of it."""
 
     period_s: float
+    """The loop's period in wall time [s]: a miss is the host's if at least this much was stolen."""
     path: str = PROC_STAT
+    sample_every_cycles: int = 20
     start_s: float | None = None
     last_s: float | None = None
     misses_in_steal: int = 0
     _available: bool = field(default=True, repr=False)
+    _cycles: int = field(default=0, repr=False)
+    _misses: int = field(default=0, repr=False)
+
+    def after_cycle(self, misses: int) -> None:
+        """Call in the slack after each cycle with the rate keeper's miss count so far: new misses
+        are attributed at once, and the counter is read every ``sample_every_cycles`` cycles."""
+        if misses > self._misses:
+            self.on_miss(misses - self._misses)
+            self._misses = misses
+        self._cycles += 1
+        if self._cycles % self.sample_every_cycles == 0:
+            self.sample()
 
     def sample(self) -> None:
         """Read the counter (in the loop's slack, about once a second)."""
@@ -62,3 +76,10 @@ class StealMonitor:
         if self.start_s is None or self.last_s is None:
             return None
         return self.last_s - self.start_s
+
+
+def steal_note(misses_in_steal: int, steal_s: float | None) -> str:
+    """``"3 during hypervisor steal, 0.42 s stolen"``, or "" where the system has no steal counter."""
+    if steal_s is None:
+        return ""
+    return f"{misses_in_steal} during hypervisor steal, {steal_s:.2f} s stolen"

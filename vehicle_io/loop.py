@@ -355,21 +355,18 @@ class ControlLoop:
         gc.freeze()  # everything alive now is never scanned again
         gc.disable()
         keeper = RateKeeper(self.clock, cfg.period_s)
-        steal = StealMonitor(cfg.period_s / self.clock.rate)
+        steal = StealMonitor(cfg.period_s / self.clock.rate, sample_every_cycles=cfg.gc_every_cycles)
         steal.sample()
         end_reached = False
         try:
             while not self.stop_event.is_set():
-                misses = keeper.misses
                 jitter = keeper.wait()
                 t = self.clock.now() - jitter  # the cycle's own (scheduled) time
                 rec = self.cycle(t, jitter)
                 rows.append(rec)
-                if keeper.misses > misses:  # in the slack: was the machine stolen from?
-                    steal.on_miss(keeper.misses - misses)
                 if len(rows) % cfg.gc_every_cycles == 0:
                     gc.collect(0)
-                    steal.sample()
+                steal.after_cycle(keeper.misses)  # in the slack: was a miss the host's?
                 s = rec.get("s_m", math.nan)
                 if s >= self.plan.s_m[-1] - self.plan.end_tolerance_m and rec.get("v_mps", 1.0) < 0.2:
                     end_reached = True

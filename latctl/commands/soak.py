@@ -82,23 +82,20 @@ def run(args) -> int:
     return 0 if res.passed else 1
 
 
-def _steal(res) -> str:
-    if res.cpu_steal_s is None:
-        return ""
-    return f"; {res.deadline_misses_in_steal} during hypervisor steal, {res.cpu_steal_s:.2f} s stolen"
-
-
 def summary(res) -> str:
+    from vehicle_io.cpu_steal import steal_note
+
     cfg = res.config
     achieved = res.cycles * 0.05 / max(res.wall_s, 1e-9)
     engaged = 100 * res.engaged_fraction
     dis = "".join(f"\n  t={d['t_s']:.2f} s: {d['reason']}" for d in res.disengagements[:20])
+    steal = steal_note(res.deadline_misses_in_steal, res.cpu_steal_s)
     lines = [
         f"{res.cycles} cycles in {res.wall_s:.0f} s wall (rate achieved {achieved:.1f}); "
         f"{res.laps} laps, {res.distance_m / 1000:.2f} km; engaged {engaged:.1f} % from the first engagement "
         f"(bound {100 * cfg.min_engaged_fraction:g} %)",
         f"deadline misses {res.deadline_misses} (bound {cfg.max_miss_fraction * res.cycles:.0f}"
-        f"{_steal(res)}); compute p50 "
+        f"{'; ' + steal if steal else ''}); compute p50 "
         f"{res.compute_p50_ms:.2f} ms p99 {res.compute_p99_ms:.2f} ms max {res.compute_max_ms:.1f} ms; jitter max "
         f"{res.jitter_max_ms:.1f} ms; node unpublished ticks {res.node_unpublished_ticks}",
         f"e_y while engaged: mean {res.iae_mean_m:.3f} m, max {res.mle_m:.3f} m; "
