@@ -304,27 +304,117 @@ def test_add_can_args_follows_python_can() -> None:
         parser.parse_args(["-i", "no_such_interface"])
 
 
-def test_own_echo_filter_drops_own_ids_and_drains_through_them():
+class _EchoingBus:
+    """A fake inner bus: what an echoing interface does (every frame sent comes back), plus frames
+    of other senders queued with ``inject``."""
+
+    channel_info = "fake echoing bus"
+    channel = "fake"
+
+    def __init__(self) -> None:
+        self.queue: list = []
+
+    def send(self, msg, timeout=None) -> None:
+        self.queue.append(msg)
+
+    def inject(self, msg) -> None:
+        self.queue.append(msg)
+
+    def recv(self, timeout=None):
+        return self.queue.pop(0) if self.queue else None
+
+    def shutdown(self) -> None:
+        pass
+
+
+def _m(fid, data, ext=False):
+    import can
+
+    return can.Message(arbitration_id=fid, data=bytes(data), is_extended_id=ext)
+
+
+def test_own_echo_filter_drops_only_the_echoes_of_what_it_sent_and_drains_through_them():
+    from vehicle_io.can_bus import OwnEchoFilter
+
+    inner = _EchoingBus()
+    bus = OwnEchoFilter(inner, own_ids=[0x100, 0x110])
+    try:
+        bus.send(_m(0x100, b"\x01"))
+        bus.send(_m(0x110, b"\x01"))
+        inner.inject(_m(0x200, b"\x07"))       # another node's id
+        bus.send(_m(0x100, b"\x02"))
+        inner.inject(_m(0x100, b"\x09"))       # our id, content we never sent: another sender
+        inner.inject(_m(0x100, b"\x01", True))  # same data and number, extended id: not ours
+        inner.inject(_m(0x100, b"\x02"))       # a copy of our last frame after its echo: another sender
+        got = []
+        while (m := bus.recv(0.0)) is not None:  # a tick's non-blocking drain
+            got.append((m.arbitration_id, bytes(m.data), m.is_extended_id))
+        assert got == [(0x200, b"\x07", False), (0x100, b"\x09", False), (0x100, b"\x01", True),
+                       (0x100, b"\x02", False)]
+        assert bus.echoes_dropped == 3 and bus.foreign_own_id_frames == 2 and bus.echoes_missed == 0
+    finally:
+        bus.shutdown()
+
+
+def test_own_echo_filter_matches_in_order_and_forgets_echoes_that_never_came(monkeypatch):
+    from vehicle_io import can_bus
+    from vehicle_io.can_bus import OwnEchoFilter
+
+    now = [100.0]
+    monkeypatch.setattr(can_bus.time, "monotonic", lambda: now[0])
+    inner = _EchoingBus()
+    bus = OwnEchoFilter(inner, window_s=1.0)
+    bus.send(_m(0x100, b"\x05"))
+    bus.send(_m(0x100, b"\x05"))  # the same content twice (a counter wraps every 16 frames)
+    inner.queue.clear()           # both echoes lost
+    now[0] += 0.5
+    # a foreign frame equal to a pending one is taken for its echo (the real echo would then pass)
+    inner.inject(_m(0x100, b"\x05"))
+    assert bus.recv(0.0) is None and bus.echoes_dropped == 1
+    now[0] += 0.6  # past the window: the second one is forgotten
+    inner.inject(_m(0x100, b"\x05"))
+    assert bus.recv(0.0) is not None
+    assert bus.echoes_missed == 1
+
+
+def test_a_frame_that_failed_to_send_leaves_no_echo_to_wait_for():
     import can
 
     from vehicle_io.can_bus import OwnEchoFilter
 
-    inner = can.Bus(interface="virtual", channel="echo-test")
-    other = can.Bus(interface="virtual", channel="echo-test")
-    bus = OwnEchoFilter(inner, own_ids=[0x200, 0x210])
+    class Full(_EchoingBus):
+        def send(self, msg, timeout=None):
+            raise can.CanOperationError("tx queue full")
+
+    inner = Full()
+    bus = OwnEchoFilter(inner)
+    with pytest.raises(can.CanError):
+        bus.send(_m(0x100, b"\x03"))
+    inner.inject(_m(0x100, b"\x03"))
+    assert bus.recv(0.0) is not None and bus.echoes_dropped == 0
+
+
+def test_over_udp_multicast_a_second_sender_of_our_id_is_received_and_our_echoes_are_not():
+    import can
+
+    from vehicle_io.can_bus import open_bus
+
+    group = "239.74.201.3"
     try:
-        # what an echoing interface delivers: own frames interleaved with another node's
-        for fid in (0x200, 0x210, 0x100, 0x200, 0x110, 0x210):
-            other.send(can.Message(arbitration_id=fid, data=b"\x01", is_extended_id=False))
-        other.send(can.Message(arbitration_id=0x200, data=b"\x02", is_extended_id=True))
+        stack, other = open_bus("udp_multicast", group, own_ids=[0x100]), open_bus("udp_multicast", group)
+    except ValueError as exc:
+        pytest.skip(f"udp_multicast unavailable here: {exc}")
+    try:
+        for i in range(5):
+            stack.send(can.Message(arbitration_id=0x100, data=bytes([i] * 8), is_extended_id=False))
+        other.send(can.Message(arbitration_id=0x100, data=bytes([9] * 8), is_extended_id=False))
         got = []
-        while (m := bus.recv(0.0)) is not None:  # a tick's non-blocking drain
-            got.append((m.arbitration_id, m.is_extended_id))
-        assert got == [(0x100, False), (0x110, False), (0x200, True)]
-        assert bus.echoes_dropped == 4
-        assert bus.recv(0.05) is None
+        while (m := stack.recv(0.3)) is not None:
+            got.append(bytes(m.data))
+        assert got == [bytes([9] * 8)]  # the other sender's frame, none of our five echoes
+        assert stack.echoes_dropped == 5 and stack.foreign_own_id_frames == 1
     finally:
-        bus.shutdown()
+        stack.shutdown()
         other.shutdown()
 
 

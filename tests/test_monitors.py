@@ -16,6 +16,7 @@ from vehicle_io.monitors import (
     ArrivalThresholds,
     FollowMonitor,
     FollowThresholds,
+    ForeignSenderMonitor,
     FrozenSignal,
     FrozenSignalMonitor,
     frozen_samples,
@@ -198,3 +199,49 @@ def test_rejected_frames_do_not_count():
         mon.on_frame(_rx("IMU", k * 0.01))
         mon.on_frame(_rx("IMU", k * 0.01 + 0.3, reason="checksum"))
     assert mon.failure() is None and mon.max_gaps_s()["IMU"] == pytest.approx(0.01)
+
+
+# --- foreign sender -------------------------------------------------------------------------------
+
+
+def test_a_frame_of_a_stack_command_id_trips_the_foreign_sender_monitor_and_it_stays_latched():
+    from vehicle_io.can_store import CanStore
+
+    store = CanStore(CODEC, node="STACK")
+    mon = ForeignSenderMonitor(CODEC)
+    store.add_frame_callback(mon.on_frame)
+    # Sensor traffic and an extended-id frame with the command's number: not ours to send, no trip.
+    for k in range(20):
+        store.feed(CODEC.encode("IMU", {"YAW_RATE_RADPS": 0.0, "ACCEL_LONG_MPS2": 0.0, "ACCEL_LAT_MPS2": 0.0}, k),
+                   now=k * 0.01)
+    store.feed(can.Message(arbitration_id=CODEC.spec("STEER_CMD").frame_id, data=bytes(8), is_extended_id=True),
+               now=0.2)
+    assert mon.failure() is None and not mon.first_report()
+    # One STEER_CMD that passes every E2E check: another node sends the stack's command.
+    store.feed(CODEC.encode("STEER_CMD", {"ANGLE_REQ_RAD": 2.0, "ENABLE": 1}, 7), now=0.25)
+    why = mon.failure()
+    assert why is not None and "STEER_CMD" in why and "another sender" in why and "t=0.250" in why
+    assert mon.first_report() and not mon.first_report()  # the loop logs it once
+    # A corrupted ACCEL_CMD counts too (someone sends the id), the reason stays the first one.
+    bad = CODEC.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": 1.0, "ENABLE": 1}, 3)
+    bad.data[0] ^= 0xFF
+    store.feed(bad, now=0.3)
+    assert mon.counts() == {"STEER_CMD": 1, "ACCEL_CMD": 1}
+    # Latched: nothing more arrives for an hour, and it still fails.
+    for k in range(1000):
+        store.feed(CODEC.encode("IMU", {"YAW_RATE_RADPS": 0.0, "ACCEL_LONG_MPS2": 0.0, "ACCEL_LAT_MPS2": 0.0},
+                                20 + k), now=3600.0 + k * 0.01)
+    assert mon.failure() == why
+
+
+def test_a_corrupted_foreign_frame_alone_trips_it_with_the_store_verdict():
+    mon = ForeignSenderMonitor(CODEC, messages=["ACCEL_CMD"])
+    bad = CODEC.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": 1.0, "ENABLE": 1}, 3)
+    bad.data[7] ^= 0x01
+    frame = CODEC.decode(bad)
+    mon.on_frame(RxEvent(bad, frame, 1.5, frame.reason))
+    assert "ACCEL_CMD" in mon.failure() and "checksum" in mon.failure()
+    # STEER_CMD is not watched by this one
+    steer = CODEC.encode("STEER_CMD", {"ANGLE_REQ_RAD": 0.0, "ENABLE": 0}, 0)
+    mon.on_frame(RxEvent(steer, CODEC.decode(steer), 1.6, None))
+    assert mon.counts() == {"ACCEL_CMD": 1}

@@ -11,7 +11,9 @@ python-can interface works unchanged.
 from __future__ import annotations
 
 import argparse
+import threading
 import time
+from collections import deque
 from typing import Any
 
 import can
@@ -20,7 +22,10 @@ import can.cli
 ECHOING_INTERFACES = frozenset({"udp_multicast"})
 """Interfaces that deliver a bus's own frames back to it (udp_multicast: the multicast loopback that
 carries frames between processes of one host also returns each sender's frames; python-can cannot
-turn that off). ``open_bus(own_ids=...)`` drops those ids on reception for them."""
+turn that off). ``open_bus`` drops those echoes on reception for them, by content (``OwnEchoFilter``)."""
+ECHO_WINDOW_S = 2.0
+"""A sent frame's echo is expected this long (a loopback echo takes microseconds; a receive thread
+that a loaded machine starves for ~100 ms must not make a late echo look foreign)."""
 
 # Namespace attributes that can.cli.add_bus_arguments may set (absent when not given).
 _CLI_KEYS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing", "can_filters")
@@ -32,30 +37,93 @@ def add_can_args(parser: argparse.ArgumentParser) -> None:
 
 
 class OwnEchoFilter(can.BusABC):
-    """A bus that drops received standard frames with the ids its node transmits (``own_ids``).
+    """A bus that drops the echoes of the frames it sent itself, recognised by content.
 
-    For the ``ECHOING_INTERFACES``. Not python-can's acceptance filters: with software filtering,
-    ``recv(timeout=0)`` returns None at the first filtered frame even when more wait behind it, and
-    a node that drains its queue each tick would fall behind its own echoes. Here ``recv`` reads
-    on through echoes (with no wait) until a frame of another node or an empty queue.
+    For the ``ECHOING_INTERFACES``. A received frame is an echo when it equals (id, id format, data)
+    a frame this bus sent within the last ``window_s``, and it consumes the oldest such frame (echoes
+    come back in sending order); every other frame passes, also one with an id this node transmits:
+    another sender of that id is exactly what the foreign-sender monitor (vehicle_io.monitors) must
+    see. Dropping by id would hide it. A foreign frame identical to one of ours whose echo is still
+    pending is taken for the echo, and then that echo passes: one of the two is seen either way.
+    ``foreign_own_id_frames`` counts passed frames with one of the ``own_ids``.
+
+    Not python-can's acceptance filters: with software filtering, ``recv(timeout=0)`` returns None
+    at the first filtered frame even when more wait behind it, and a node that drains its queue each
+    tick would fall behind its own echoes. Here ``recv`` reads on through echoes (with no wait)
+    until another frame or an empty queue.
     """
 
-    def __init__(self, inner: can.BusABC, own_ids) -> None:
+    def __init__(self, inner: can.BusABC, own_ids=(), window_s: float = ECHO_WINDOW_S) -> None:
+        if not window_s > 0:
+            raise ValueError("OwnEchoFilter: window_s must be > 0")
         self._inner = inner
         self._own = frozenset(int(i) for i in own_ids)
-        self.channel_info = f"{inner.channel_info} (own ids dropped on reception)"
+        self.window_s = float(window_s)
+        self._pending: dict[tuple[int, bool, bytes], deque[int]] = {}
+        """Content -> sequence numbers of the frames sent with it whose echo has not come back."""
+        self._order: deque[tuple[float, int, tuple[int, bool, bytes]]] = deque()
+        """(send time, sequence number, content) in sending order, for expiry."""
+        self._seq = 0
+        self._lock = threading.Lock()
+        self.channel_info = f"{inner.channel_info} (own echoes dropped by content)"
         self.echoes_dropped = 0
+        self.echoes_missed = 0
+        """Frames sent whose echo did not come back within ``window_s``."""
+        self.foreign_own_id_frames = 0
         super().__init__(channel=getattr(inner, "channel", None) or "echo-filter")
 
+    @staticmethod
+    def _key(msg: can.Message) -> tuple[int, bool, bytes]:
+        return int(msg.arbitration_id), bool(msg.is_extended_id), bytes(msg.data or b"")
+
+    def _expire(self, now: float) -> None:
+        order, pending = self._order, self._pending
+        while order and order[0][0] < now - self.window_s:
+            _, seq, key = order.popleft()
+            seqs = pending.get(key)
+            if seqs and seqs[0] == seq:  # never echoed (consumed ones left ``pending`` already)
+                seqs.popleft()
+                self.echoes_missed += 1
+            if seqs is not None and not seqs:
+                del pending[key]
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._inner.send(msg, timeout)
+        key = self._key(msg)
+        now = time.monotonic()
+        with self._lock:  # before sending: the echo may be received before send() returns
+            self._expire(now)
+            self._seq += 1
+            self._pending.setdefault(key, deque()).append(self._seq)
+            self._order.append((now, self._seq, key))
+        try:
+            self._inner.send(msg, timeout)
+        except BaseException:
+            with self._lock:  # not sent: no echo to expect
+                seqs = self._pending.get(key)
+                if seqs:
+                    seqs.pop()
+            raise
+
+    def _is_echo(self, msg: can.Message) -> bool:
+        key = self._key(msg)
+        with self._lock:
+            self._expire(time.monotonic())
+            seqs = self._pending.get(key)
+            if not seqs:
+                return False
+            seqs.popleft()
+            if not seqs:
+                del self._pending[key]
+            return True
 
     def _recv_internal(self, timeout: float | None):
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
             msg = self._inner.recv(left)
-            if msg is None or msg.is_extended_id or msg.arbitration_id not in self._own:
+            if msg is None or not self._is_echo(msg):
+                if msg is not None and not msg.is_extended_id and msg.arbitration_id in self._own:
+                    self.foreign_own_id_frames += 1
                 return msg, False
             self.echoes_dropped += 1
 
@@ -95,8 +163,10 @@ def open_bus(
     """A python-can bus; arguments left None come from python-can's config file / environment.
 
     Frames this bus sends are never delivered back to it (``receive_own_messages=False``); on the
-    ``ECHOING_INTERFACES``, which cannot honour that, received frames with the ``own_ids`` (the ids
-    this node transmits) are dropped instead (``OwnEchoFilter``).
+    ``ECHOING_INTERFACES``, which cannot honour that, the echoes of the frames it sent are dropped
+    instead, recognised by content (``OwnEchoFilter``): a frame with one of the ``own_ids`` (the
+    ids this node transmits) that this bus did not send still arrives, so on every interface a
+    received frame with an own id comes from another sender.
     Raises ValueError with a one-line message if the interface is unknown or the channel unusable.
     """
     config: dict[str, Any] = {k: v for k, v in kw.items() if v is not None}
@@ -111,7 +181,7 @@ def open_bus(
         bus = can.Bus(**config)
         if interface == "udp_multicast":
             _this_group_only(bus)
-        return OwnEchoFilter(bus, own_ids) if interface in ECHOING_INTERFACES and own_ids else bus
+        return OwnEchoFilter(bus, own_ids) if interface in ECHOING_INTERFACES else bus
     except can.CanInterfaceNotImplementedError as exc:
         if interface is None and "None" in str(exc):
             raise ValueError(

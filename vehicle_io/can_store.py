@@ -18,6 +18,10 @@ Rules (modelled on openpilot's CANParser and the AUTOSAR E2E profile 1 check + s
 - A message is *valid* at ``now`` when its last accepted frame is at most ``timeout_cycles`` cycle
   times (GenMsgCycleTime) old and at most ``max_window_errors`` of its last ``window_frames``
   frames were rejected (a sliding window as in the E2E state machine).
+- Frames of a message the node transmits itself (the stack's STEER_CMD / ACCEL_CMD) are judged and
+  counted like the others but never read: no interface hands a node its own frames (see
+  vehicle_io.can_bus), so one that arrives comes from a second sender, which
+  ``vehicle_io.monitors.ForeignSenderMonitor`` (a frame callback) turns into a disengagement.
 - ``can_valid(now)`` (all required messages valid) drops at once and comes back only after every
   required message has been seen valid at every check for ``recover_s`` seconds.
 

@@ -197,6 +197,8 @@ class ControlLoop:
         self.frozen = monitors.FrozenSignalMonitor(codec, frozen_signals)
         self.arrival = monitors.ArrivalMonitor(codec, REQUIRED_MESSAGES)
         store.add_frame_callback(self.arrival.on_frame)
+        self.foreign = monitors.ForeignSenderMonitor(codec)  # latched: never re-engages after it
+        store.add_frame_callback(self.foreign.on_frame)
 
     # -- one cycle --------------------------------------------------------------------------------
 
@@ -233,6 +235,10 @@ class ControlLoop:
             failures["frozen"] = frozen
         if (late := self.arrival.failure()) is not None:
             failures["can_timing"] = late
+        if (foreign := self.foreign.failure()) is not None:
+            failures["foreign_sender"] = foreign
+            if self.foreign.first_report() and self.logger is not None:
+                self.logger.log_event("foreign_sender", foreign, "fault", t_s=t, counts=self.foreign.counts())
         return vals, failures
 
     def cycle(self, t: float, jitter_s: float) -> dict:

@@ -21,6 +21,15 @@ Each monitor turns a symptom into a one-line failure reason for the loop's engag
   construct the loop's monitors with ``frozen_signals=()`` for it.
 - ``powertrain_failure`` ("powertrain"): POWERTRAIN_STATUS must be ready or active; the speed
   controller's ACCEL_CMD is executed by it.
+- ``ForeignSenderMonitor`` ("foreign_sender"): a frame with an id only the stack may send (its
+  commands, vehicle_io.safety_gate.TX_MESSAGES) received by the stack. No interface delivers the
+  stack's own frames to it (``receive_own_messages=False``; on udp_multicast the echo filter drops
+  its echoes by content, vehicle_io.can_bus), so any such frame comes from a second sender: a node
+  that can make the EPS or the powertrain obey it (E2E counter and CRC are unkeyed; a sender that
+  continues the counter passes them). One frame suffices: CAN's CRC-15 guards the id, so bus noise
+  cannot make one. Latched for the rest of the drive: the second sender is a defect of the vehicle
+  (a misconfigured or compromised node, a second stack) that no timeout makes safe again, so the
+  stack never re-engages; it is found and removed before the next drive.
 - ``ArrivalMonitor`` ("can_timing"): frames that arrive in bursts with long gaps although none was
   lost (a gateway forwarding in batches, a sender stalling): more than ``max_late - 1`` of the last
   ``window_frames`` accepted frames of a message came more than ``gap_cycles`` cycle times after the
@@ -48,6 +57,7 @@ from dataclasses import dataclass
 
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import Latest, RxEvent
+from vehicle_io.safety_gate import TX_MESSAGES
 
 POWERTRAIN_READY_MODES = (1, 2)  # POWERTRAIN_STATUS.MODE ready, active (DBC VAL_ table)
 POWERTRAIN_MODE_NAMES = {0: "not_ready", 1: "ready", 2: "active", 3: "fault"}
@@ -242,3 +252,53 @@ class ArrivalMonitor:
         """The longest gap seen per message (for reports)."""
         with self._lock:
             return dict(self._max_gap)
+
+
+# --- foreign sender -------------------------------------------------------------------------------
+
+
+class ForeignSenderMonitor:
+    """Frames of the stack's own transmit ids from another sender (module docstring); latched.
+
+    Fed by ``CanStore.add_frame_callback`` (receive thread) with every frame, whatever the store's
+    verdict: a frame with a bad checksum or counter still shows that another node sends the id.
+    """
+
+    def __init__(self, codec: CanCodec, messages: Iterable[str] = TX_MESSAGES) -> None:
+        self._ids = {codec.spec(m).frame_id: codec.spec(m).name for m in messages}
+        self._counts: dict[str, int] = dict.fromkeys(self._ids.values(), 0)
+        self._reason: str | None = None
+        self._reported = False
+        self._lock = threading.Lock()
+
+    def on_frame(self, event: RxEvent) -> None:
+        msg = event.msg
+        name = None if msg.is_extended_id else self._ids.get(msg.arbitration_id)
+        if name is None:
+            return
+        with self._lock:
+            self._counts[name] += 1
+            if self._reason is None:
+                f = event.frame
+                what = (f"counter {f.counter}, ENABLE {f.signals.get('ENABLE')}" if f.valid_checksum
+                        else f"rejected: {f.reason}")
+                self._reason = (f"{name} frame from another sender at t={event.rx_time_s:.3f} s ({what}); "
+                                "latched for the rest of the drive")
+
+    def failure(self) -> str | None:
+        """The first foreign frame, once one has come (for ever after), or None."""
+        with self._lock:
+            return self._reason
+
+    def first_report(self) -> bool:
+        """True once: at the first call after the monitor has tripped (the loop logs the event then)."""
+        with self._lock:
+            if self._reason is None or self._reported:
+                return False
+            self._reported = True
+            return True
+
+    def counts(self) -> dict[str, int]:
+        """Foreign frames received so far, per message."""
+        with self._lock:
+            return dict(self._counts)
