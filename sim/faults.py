@@ -27,7 +27,12 @@ quantised to it) and frames keep their relative order only without jitter (``can
 a corrupted frame has one payload byte (0..6) XORed with a non-zero value, which the CRC-8 always detects (a burst of at
 most 8 bits); counter skips apply to the node's own messages only (it numbers them); frozen
 signals hold the value of the first frame sent after the start; while ``can_silence`` is active
-nothing is sent or received (garbage included).
+nothing is sent or received (garbage included). ``steer_hijack`` is a second node sending STEER_CMD
+(an attacker or a second stack): one frame per 10 ms tick, counter = the last STEER_CMD counter the
+node has seen + 1, a valid CRC, ENABLE=1; with the stack's frames interleaved four of every five
+frames continue the sequence, inside the receiver's 2-in-10 error window, so the unkeyed E2E check
+alone lets it steer (the EPS's one-sender rule does not: sim.steering_ecu). Its frames go onto the
+bus and to the node's own EPS as received frames.
 """
 
 from __future__ import annotations
@@ -119,6 +124,10 @@ FAULT_KINDS: dict[str, KindSpec] = {
         "angle": Param("positive", math.inf, "max |steering-wheel angle| [rad]"),
         "rate": Param("positive", math.inf, "max steering-wheel rate [rad/s]")}),
     "override": KindSpec("driver override (the driver takes the wheel)"),
+    "steer_hijack": KindSpec("a second sender of STEER_CMD: every 10 ms tick a frame with ENABLE=1 that continues "
+                             "the last counter seen, valid CRC, steering from the wheel's angle to angle= at rate=", {
+        "angle": Param("float", 3.0, "target steering-wheel angle [rad], within the DBC range"),
+        "rate": Param("positive", 2.0, "steering-wheel rate towards it [rad/s]")}),
     "friction": KindSpec("friction coefficient", {"mu": Param("positive", 0.5, "mu")}),
     "mass": KindSpec("sudden mass change", {
         "kg": Param("positive", math.nan, "new mass [kg]"), "add_kg": Param("float", 0.0, "added mass [kg]")}),
@@ -134,6 +143,7 @@ _CAN_TX = frozenset({"can_loss", "can_delay", "can_batch", "can_corrupt", "can_c
 _CAN_RX = frozenset({"can_loss", "can_delay", "can_batch", "can_corrupt", "can_silence"})
 _SIGNAL = frozenset({"freeze", "imu_bias", "can_counter_skip"})
 _GNSS = frozenset({"gnss_outage", "rtk_degraded", "nmea_garbage", "nmea_checksum"})
+HIJACK = "steer_hijack"
 
 
 def fault_help() -> str:
@@ -356,6 +366,8 @@ class _Fault:
     d_start: float = math.nan
     frozen: dict[str, float] = field(default_factory=dict)
     garbage_debt: float = 0.0
+    hijack_rad: float = math.nan
+    """steer_hijack: the angle of its latest frame (NaN before the first)."""
 
     def applies(self, name: str | None) -> bool:
         msg = self.spec.params.get("msg", ALL)
@@ -391,6 +403,8 @@ class FaultInjector:
         self.nmea_counts: Counter[str] = Counter()
         """kind -> epochs or sentences affected."""
         self.garbage_sent = 0
+        self.hijack_sent = 0
+        """steer_hijack frames made (each onto the bus, when published, and to the node's EPS)."""
         self.corrupted: deque[tuple[float, str, bytes, bytes]] = deque(maxlen=10_000)
         """The latest corrupted frames: (node time, message, original payload, sent payload)."""
         self._tx_delay: list[tuple[float, int, can.Message]] = []
@@ -421,6 +435,10 @@ class FaultInjector:
             raise ValueError(f"{where}: unknown CAN message {msg!r} (DBC has {', '.join(names)} or all)")
         if spec.kind == "can_counter_skip" and msg != ALL and msg not in self.tx_messages:
             raise ValueError(f"{where}: counter skips apply to the node's messages ({', '.join(self.tx_messages)})")
+        if spec.kind == HIJACK:
+            sig = self.codec.db.get_message_by_name("STEER_CMD").get_signal_by_name("ANGLE_REQ_RAD")
+            if not sig.minimum <= spec.params["angle"] <= sig.maximum:
+                raise ValueError(f"{where}: angle must be within the DBC range [{sig.minimum:g}, {sig.maximum:g}] rad")
         if spec.kind == "freeze":
             m, _, s = spec.params["signal"].partition(".")
             if m not in self.tx_messages:
@@ -482,6 +500,7 @@ class FaultInjector:
         self.signal_faults = [f for f in act if f.spec.kind in _SIGNAL]
         self.gnss_faults = [f for f in act if f.spec.kind in _GNSS]
         self.garbage_faults = [f for f in act if f.spec.kind == "can_garbage"]
+        self.hijack_faults = [f for f in act if f.spec.kind == HIJACK]
         self.tx_active = bool(self.tx_faults or self.signal_faults or self._tx_delay)
         self.rx_active = bool(self.rx_faults or self._rx_delay)
 
@@ -638,6 +657,27 @@ class FaultInjector:
                 out.append(can.Message(arbitration_id=fid, is_extended_id=False, data=bytes(data[:ln])))
                 self.frames[("can_garbage", self._names.get(fid, UNKNOWN_ID))] += 1
         self.garbage_sent += len(out)
+        return out
+
+    def hijack(self, sw_angle_rad: float, last_counter: int | None) -> list[can.Message]:
+        """This tick's frames of the second STEER_CMD sender (``steer_hijack``), none while the bus is
+        silent: ENABLE=1, COUNTER = ``last_counter`` (the last one seen on the bus) + 1, a valid
+        checksum, the angle moving from the wheel's (``sw_angle_rad`` at its first frame) towards
+        ``angle`` at ``rate``."""
+        out: list[can.Message] = []
+        if self.silent:
+            return out
+        counter = 0 if last_counter is None else last_counter + 1
+        for f in self.hijack_faults:
+            q = f.spec.params
+            a = sw_angle_rad if math.isnan(f.hijack_rad) else f.hijack_rad
+            step = q["rate"] * self.tick_s
+            f.hijack_rad = a + min(max(q["angle"] - a, -step), step)
+            out.append(self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": f.hijack_rad, "ENABLE": 1}, counter,
+                                         clip=True))
+            self.frames[(HIJACK, "STEER_CMD")] += 1
+            counter += 1
+        self.hijack_sent += len(out)
         return out
 
     # --- GNSS ---------------------------------------------------------------------------------------

@@ -12,9 +12,10 @@ absolute deadlines t_k = k * 10 ms of that clock:
 1. start and end the scheduled faults that are due (sim.faults: by time or by distance; driver
    override and actuator faults among them);
 2. drain the bus without blocking into a ``CanStore`` that judges the frames the vehicle receives
-   (checksum, counter, range: dbc/README.md); each accepted STEER_CMD / ACCEL_CMD whose message is
-   valid goes to its ECU (sim.steering_ecu, which also enforces its own angle and rate limits),
-   stamped with the tick time;
+   (checksum, counter, range: dbc/README.md); every STEER_CMD with a good checksum goes to the EPS's
+   stream check (one sender per command, sim.steering_ecu), each accepted STEER_CMD / ACCEL_CMD
+   whose message is valid to its ECU (which also enforces its own angle, rate and counter rules),
+   stamped with the tick time; a ``steer_hijack`` fault's frames are received here too;
 3. the ECUs decide the steering-wheel angle reference (tracked by the PD of §5.1.1 inside the
    vehicle) and the acceleration request;
 4. the sensors (sim.sensors, noise, bias and the GNSS latency) sample the true state at t_k, the
@@ -196,6 +197,9 @@ class SimulatorNode:
         self.sensors = SensorModel(self.sensor_config, 1, seed)
 
         self._rx_names = {self.codec.spec(n).frame_id: n for n in (STEER_CMD, ACCEL_CMD)}
+        self.store.add_frame_callback(self._observe)
+        self._steer_counter: int | None = None
+        """COUNTER of the last STEER_CMD with a good checksum received (steer_hijack continues it)."""
         # Transmit schedule: every `every` ticks at phase `phase` (20 ms messages on alternate ticks).
         self._tx: list[tuple[str, int, int]] = []
         for i, name in enumerate(SENSOR_MESSAGES):
@@ -302,17 +306,35 @@ class SimulatorNode:
             for msg in inj.due_rx(t):
                 self._accept(t, msg)
 
+    def _observe(self, ev) -> None:
+        """Every STEER_CMD with a good checksum, before the store's counter verdict, to the EPS's
+        stream check (a second sender shows in counters and spacing, also in frames it rejects)."""
+        f = ev.frame
+        if f.name == STEER_CMD and f.valid_checksum:
+            self._steer_counter = f.counter
+            self.eps.on_frame(ev.rx_time_s, f.counter, f.signals.get("ENABLE") == 1)
+
     def _accept(self, t: float, msg: can.Message) -> None:
         if self.store.feed(msg, now=t) is not None:
             return
         name = self._rx_names.get(msg.arbitration_id)
         if name is None or not self.store.valid(name, t):
             return
-        sig = self.store.get(name).signals
+        latest = self.store.get(name)
+        sig = latest.signals
         if name == STEER_CMD:
-            self.eps.on_command(t, sig["ANGLE_REQ_RAD"], sig["ENABLE"] == 1, float(self.car.state.v_x_mps[0]))
+            self.eps.on_command(t, sig["ANGLE_REQ_RAD"], sig["ENABLE"] == 1, float(self.car.state.v_x_mps[0]),
+                                latest.counter)
         else:
             self.pt.on_command(t, sig["ACCEL_REQ_MPS2"], sig["ENABLE"] == 1)
+
+    def _hijack(self, t: float, publish: bool) -> None:
+        """steer_hijack: a second sender's STEER_CMD onto the bus (the stack can see it) and to this
+        node's EPS as a received frame (a bus does not hand a node what it sent itself)."""
+        for msg in self.faults.hijack(float(self.car.state.sw_angle_rad[0]), self._steer_counter):
+            self._accept(t, msg)
+            if publish:
+                self._put(msg)
 
     def _send(self, name: str, signals: dict[str, float]) -> None:
         inj = self.faults
@@ -342,6 +364,8 @@ class SimulatorNode:
         self._t = t
         self._fire_events(t)
         self._receive(t)
+        if self.faults.hijack_faults:
+            self._hijack(t, publish)
         p = self.params
         st = self.car.state
         sw, sw_rate, v = float(st.sw_angle_rad[0]), float(st.sw_rate_radps[0]), float(st.v_x_mps[0])

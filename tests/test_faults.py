@@ -131,7 +131,7 @@ def test_a_stream_at_the_scheduled_rate_passes_despite_tick_jitter_and_a_late_fr
     assert used.all() and not ecu.limit_rejections and ecu.mode == SteerMode.ACTIVE
 
 
-def test_a_stream_above_the_schedule_is_refused_held_and_latches_a_fault_until_enable_zero():
+def test_a_stream_above_the_schedule_is_refused_held_and_latches_a_fault_until_a_clean_enable_zero_stream():
     ecu = SteeringEcu(limits=SteeringLimits.for_vehicle(P))
     speed = 25.0
     step = 1.25 * _ref_rate(speed) / 1.05 * 0.05  # 25 % above the schedule
@@ -143,12 +143,16 @@ def test_a_stream_above_the_schedule_is_refused_held_and_latches_a_fault_until_e
     # While ACTIVE the reference never moved more in one cycle than rate x (cycle + slack).
     moved = np.abs(np.diff(refs))
     assert moved.max() <= _ref_rate(speed) * 0.1 + 0.003 + 1e-12
-    # ENABLE=0 clears the fault (READY), and a new ENABLE=1 engages again.
-    ecu.on_command(0.8, refs[-1], False, speed)
-    ecu.update(0.8, refs[-1])
+    # An ENABLE=0 stream for stream_clean_s clears the fault (READY), and a new ENABLE=1 engages again.
+    for k in range(21):
+        t = round(0.8 + 0.05 * k, 2)
+        assert ecu.mode == SteerMode.FAULT, t  # before this frame: not yet clean for 1 s
+        ecu.on_command(t, refs[-1], False, speed)
+        ecu.update(t, refs[-1])
+    assert t - 0.8 == pytest.approx(ecu.stream_clean_s)
     assert ecu.mode == SteerMode.READY and not ecu.limit_fault
-    ecu.on_command(0.85, refs[-1], True, speed)
-    ecu.update(0.85, refs[-1])
+    ecu.on_command(t + 0.05, refs[-1], True, speed)
+    ecu.update(t + 0.05, refs[-1])
     assert ecu.mode == SteerMode.ACTIVE
 
 
