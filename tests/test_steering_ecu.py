@@ -259,13 +259,17 @@ def test_after_a_disengage_an_enable_one_whose_counter_repeats_or_jumps_is_refus
     ("a repeated counter", True),
     ("a counter going back", True),
     ("a close frame whose counter jumps", True),
+    ("8 ahead (7 lost: half the modulus, still forward)", False),
+    ("9 ahead (read as 7 back)", True),
 ])
 def test_the_stream_check_tells_a_second_sender_from_one_sender_with_losses_and_jitter(pattern, conflict):
     ecu = SteeringEcu()
     times, counters = [0.0, 0.05, 0.1], [0, 1, 2]
     extra = {"one sender, 50 ms": (0.15, 3), "a lost frame": (0.2, 4),
              "two frames in one tick (a late one), counter +1": (0.1, 3), "a repeated counter": (0.15, 2),
-             "a counter going back": (0.15, 0), "a close frame whose counter jumps": (0.11, 4)}[pattern]
+             "a counter going back": (0.15, 0), "a close frame whose counter jumps": (0.11, 4),
+             "8 ahead (7 lost: half the modulus, still forward)": (0.15, 10), "9 ahead (read as 7 back)": (0.15, 11),
+             }[pattern]
     seen = [ecu.on_frame(t, c, True) for t, c in zip([*times, extra[0]], [*counters, extra[1]], strict=True)]
     assert seen == [False, False, False, conflict]
     assert ecu.stream_fault == conflict and ecu.stream_conflicts == int(conflict)
