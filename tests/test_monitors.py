@@ -19,6 +19,7 @@ from vehicle_io.monitors import (
     ForeignSenderMonitor,
     FrozenSignal,
     FrozenSignalMonitor,
+    FrozenThresholds,
     frozen_samples,
     powertrain_failure,
     same_quantum_bound,
@@ -80,6 +81,30 @@ def test_one_held_request_does_not_trip():
     assert all(o is None for o in _follow(cmd, meas))
 
 
+def test_a_trip_is_held_for_hold_s_whatever_the_cycle_it_tripped_in():
+    """hold_s = 2.0 s at 20 Hz is 40 cycles after the last cycle over the limit, then released: the same
+    count for every trip time, although stamps k * 50 ms are not exact binary fractions."""
+    th = FollowThresholds(margin_rad=0.1, persistence_s=0.25, hold_s=2.0)
+    cycles = round(th.hold_s / T)
+    for k_trip in range(5, 400, 7):  # the cycle of the last over-limit error
+        mon = FollowMonitor(th)
+        k_start = k_trip - 5  # five cycles over the limit: persistence 0.25 s reached at k_trip
+        for k in range(k_start, k_trip + 1):
+            mon.update(k * T, True, 1.0, 0.0)  # a wheel stuck at 0 under a 1 rad command
+        held = [mon.update(k * T, False, 0.0, 0.0) for k in range(k_trip + 1, k_trip + cycles + 3)]
+        assert all(r is not None for r in held[:cycles]), k_trip
+        assert held[cycles:] == [None, None], k_trip
+
+
+def test_the_reason_gives_the_error_the_limit_and_how_long_it_lasted():
+    """A constant 1 rad command (no step, so the limit is the margin) and a wheel stuck at 0: the reason
+    reports |cmd - meas| = 1 rad above 0.1 rad, for the persistence time when it trips."""
+    mon = FollowMonitor(FollowThresholds(margin_rad=0.1, persistence_s=0.25, hold_s=1.0))
+    out = [mon.update(10.0 + k * T, True, 1.0, 0.0) for k in range(6)]
+    assert out[:5] == [None] * 5
+    assert "1.000 rad > 0.100 rad for 0.25 s" in out[5]
+
+
 # --- frozen ---------------------------------------------------------------------------------------
 
 
@@ -94,11 +119,19 @@ def test_the_same_quantum_bound_holds_for_quantised_gaussian_noise():
         assert p_pair >= 0.5 * bound  # not uselessly loose (q / (2 sqrt(pi) sigma) = bound / sqrt(2))
 
 
-@pytest.mark.parametrize("q, sigma", [(0.01, 0.02), (0.0002, 0.002), (0.001, 0.05), (0.001, 0.002)])
+@pytest.mark.parametrize("q, sigma", [(0.01, 0.02), (0.0002, 0.002), (0.001, 0.05), (0.001, 0.002),
+                                      (1e-9, 1.0)])  # a quantum far below the noise: 2 samples
 def test_frozen_samples_is_the_smallest_run_below_the_false_alarm_rate(q, sigma):
     p = q / (math.sqrt(2 * math.pi) * sigma)
     m = frozen_samples(q, sigma, 1e-12)
     assert p**m < 1e-12 <= p ** (m - 1)
+    assert frozen_samples(q, sigma) == m  # 1e-12 is the documented default
+
+
+def test_the_same_quantum_bound_is_a_probability():
+    """A quantum wider than the noise: the bound saturates at 1 (certain), never above."""
+    assert same_quantum_bound(1.0, 0.01) == 1.0
+    assert same_quantum_bound(0.01, 0.02) == pytest.approx(0.01 / (math.sqrt(2 * math.pi) * 0.02))
 
 
 def test_a_signal_without_noise_above_its_quantum_is_refused():
@@ -151,6 +184,68 @@ def test_a_frame_seen_twice_is_one_sample_and_standstill_is_not_checked():
     assert outs[:-1] == [None] * limit and outs[-1] is not None
 
 
+def test_the_default_check_times_are_the_documented_ones():
+    """Module docstring: with the DBC quanta and the sensors' noise the loop (20 Hz) flags a frozen signal
+    after 0.3 s (accelerations), 0.45 s (yaw rate), 0.9 s (steering angle, wheel speeds)."""
+    limits = FrozenSignalMonitor(CODEC).limits
+    expected = {("IMU", "ACCEL_LONG_MPS2"): 0.3, ("IMU", "ACCEL_LAT_MPS2"): 0.3, ("IMU", "YAW_RATE_RADPS"): 0.45,
+                ("STEER_STATUS", "ANGLE_RAD"): 0.9,
+                **{("WHEEL_SPEEDS", w): 0.9 for w in ("FL_MPS", "FR_MPS", "RL_MPS", "RR_MPS")}}
+    assert {k: round(n * T, 3) for k, n in limits.items()} == expected
+
+
+def test_the_false_alarm_rate_of_the_thresholds_sets_the_sample_counts():
+    """FrozenThresholds.false_alarm_p = 1e-6: each limit is the smallest m with p**m below 1e-6, p from the
+    signal's DBC quantum and its noise (fewer samples than at the default 1e-12)."""
+    sig = FrozenSignal("IMU", "YAW_RATE_RADPS", 0.002)
+    loose = FrozenSignalMonitor(CODEC, (sig,), FrozenThresholds(false_alarm_p=1e-6)).limits[("IMU", "YAW_RATE_RADPS")]
+    strict = FrozenSignalMonitor(CODEC, (sig,)).limits[("IMU", "YAW_RATE_RADPS")]
+    q = CODEC.db.get_message_by_name("IMU").get_signal_by_name("YAW_RATE_RADPS").scale
+    p = q / (math.sqrt(2 * math.pi) * sig.noise_sigma)
+    assert p**loose < 1e-6 <= p ** (loose - 1)
+    assert loose < strict
+
+
+def _steer(angle, rx):
+    return _latest("STEER_STATUS", {"ANGLE_RAD": angle}, rx)
+
+
+def test_each_signal_is_checked_even_when_another_message_is_missing():
+    """IMU absent (a timeout is the CAN check's failure), the steering angle frozen: still flagged."""
+    mon = FrozenSignalMonitor(CODEC, (FrozenSignal("IMU", "YAW_RATE_RADPS", 0.002),
+                                      FrozenSignal("STEER_STATUS", "ANGLE_RAD", 0.002)))
+    limit = mon.limits[("STEER_STATUS", "ANGLE_RAD")]
+    outs = [mon.update(10.0, {"STEER_STATUS": _steer(0.1, k * T)}) for k in range(limit + 1)]
+    assert outs[:-1] == [None] * limit
+    assert outs[-1] is not None and "STEER_STATUS.ANGLE_RAD" in outs[-1]
+
+
+def test_frozen_signals_are_checked_from_the_minimum_speed_on():
+    """min_speed_mps = 2 m/s: at 2 m/s a frozen angle is flagged after its sample count, just below never."""
+    sig = (FrozenSignal("STEER_STATUS", "ANGLE_RAD", 0.002),)
+    th = FrozenThresholds(min_speed_mps=2.0)
+    for speed, flagged in ((2.0, True), (1.99, False)):
+        mon = FrozenSignalMonitor(CODEC, sig, th)
+        limit = mon.limits[("STEER_STATUS", "ANGLE_RAD")]
+        outs = [mon.update(speed, {"STEER_STATUS": _steer(0.1, k * T)}) for k in range(3 * limit)]
+        assert (outs[limit] is not None) == flagged, speed
+
+
+def test_the_reason_lists_every_frozen_signal_with_its_run_length():
+    """Two signals frozen together: one reason, one item per signal, each with the number of identical
+    samples (the first one and the ``limit`` fresh ones equal to it)."""
+    mon = FrozenSignalMonitor(CODEC, (FrozenSignal("STEER_STATUS", "ANGLE_RAD", 0.002),
+                                      FrozenSignal("WHEEL_SPEEDS", "RL_MPS", 0.02)))
+    limit = mon.limits[("STEER_STATUS", "ANGLE_RAD")]
+    assert limit == mon.limits[("WHEEL_SPEEDS", "RL_MPS")]  # the same p (quantum / noise), so together
+    for k in range(limit + 1):
+        out = mon.update(10.0, {"STEER_STATUS": _steer(0.1, k * T),
+                                "WHEEL_SPEEDS": _latest("WHEEL_SPEEDS", {"RL_MPS": 10.0}, k * T)})
+    items = out.split(", ")
+    assert items == [f"STEER_STATUS.ANGLE_RAD 0.1 for {limit + 1} samples",
+                     f"WHEEL_SPEEDS.RL_MPS 10 for {limit + 1} samples"]
+
+
 # --- powertrain -----------------------------------------------------------------------------------
 
 
@@ -158,6 +253,13 @@ def test_a_frame_seen_twice_is_one_sample_and_standstill_is_not_checked():
 def test_powertrain_must_be_ready_or_active(mode, reason):
     assert powertrain_failure(_latest("POWERTRAIN_STATUS", {"MODE": mode, "SPEED_MPS": 5.0}, 0.0)) == reason
     assert powertrain_failure(None) is None
+
+
+def test_a_powertrain_mode_outside_the_value_table_forbids_engaging():
+    """Only ready and active allow engaging: a value the VAL_ table does not name (a newer or wrong DBC on
+    the powertrain's side) is a failure that names the raw mode."""
+    why = powertrain_failure(_latest("POWERTRAIN_STATUS", {"MODE": 7, "SPEED_MPS": 5.0}, 0.0))
+    assert why is not None and "7" in why
 
 
 # --- arrival --------------------------------------------------------------------------------------
@@ -199,6 +301,38 @@ def test_rejected_frames_do_not_count():
         mon.on_frame(_rx("IMU", k * 0.01))
         mon.on_frame(_rx("IMU", k * 0.01 + 0.3, reason="checksum"))
     assert mon.failure() is None and mon.max_gaps_s()["IMU"] == pytest.approx(0.01)
+
+
+def test_late_gaps_count_only_within_the_window_and_a_recovered_message_clears():
+    """window_frames = 30, max_late = 3: one late gap every 31 frames never makes 3 in a window; after 3 late
+    gaps in a row the failure lasts while all 3 are among the last 30 gaps (27 regular ones more), then clears."""
+    th = ArrivalThresholds(gap_cycles=5.0, window_frames=30, max_late=3)
+    mon = ArrivalMonitor(CODEC, ["IMU"], th)
+    t = 0.0
+    for k in range(31 * 10):
+        t += 0.08 if k % 31 == 0 else 0.01  # IMU: 10 ms; 80 ms is late (> 50 ms)
+        mon.on_frame(_rx("IMU", t))
+        assert mon.failure() is None, k
+    for _ in range(3):
+        t += 0.08
+        mon.on_frame(_rx("IMU", t))
+    assert mon.failure() is not None
+    for k in range(th.window_frames - th.max_late):
+        t += 0.01
+        mon.on_frame(_rx("IMU", t))
+        assert mon.failure() is not None, k  # the 3 late gaps are still in the window
+    t += 0.01
+    mon.on_frame(_rx("IMU", t))
+    assert mon.failure() is None
+
+
+def test_the_arrival_reason_names_each_message_its_late_gaps_and_the_threshold():
+    """IMU (10 ms) and WHEEL_SPEEDS (20 ms) both with 3 late gaps: thresholds 5 cycle times = 50 and 100 ms."""
+    mon = ArrivalMonitor(CODEC, ["IMU", "WHEEL_SPEEDS"])
+    for k in range(4):
+        mon.on_frame(_rx("IMU", 0.3 * k))
+        mon.on_frame(_rx("WHEEL_SPEEDS", 0.3 * k))
+    assert mon.failure().split(", ") == ["IMU 3 gaps > 50 ms in 3 frames", "WHEEL_SPEEDS 3 gaps > 100 ms in 3 frames"]
 
 
 # --- foreign sender -------------------------------------------------------------------------------
@@ -245,3 +379,14 @@ def test_a_corrupted_foreign_frame_alone_trips_it_with_the_store_verdict():
     steer = CODEC.encode("STEER_CMD", {"ANGLE_REQ_RAD": 0.0, "ENABLE": 0}, 0)
     mon.on_frame(RxEvent(steer, CODEC.decode(steer), 1.6, None))
     assert mon.counts() == {"ACCEL_CMD": 1}
+
+
+def test_every_foreign_frame_is_counted_and_the_reason_shows_what_the_first_one_commanded():
+    """Three STEER_CMD frames of another sender, all passing E2E: counted 3; the reason keeps the first
+    one's counter and ENABLE (did the other sender try to steer?)."""
+    mon = ForeignSenderMonitor(CODEC)
+    for k, enable in enumerate((1, 0, 1)):
+        msg = CODEC.encode("STEER_CMD", {"ANGLE_REQ_RAD": 0.5, "ENABLE": enable}, 7 + k)
+        mon.on_frame(RxEvent(msg, CODEC.decode(msg), 2.0 + k * 0.05, None))
+    assert mon.counts() == {"STEER_CMD": 3, "ACCEL_CMD": 0}
+    assert "counter 7, ENABLE 1" in mon.failure()

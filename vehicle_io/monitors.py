@@ -104,7 +104,9 @@ class FollowMonitor:
                                 f"for {t_s - self._over_since:.2f} s")
         else:
             self._over_since = None
-        if t_s - self._tripped_at <= self.th.hold_s:
+        # 1e-9 s of slack, as for the persistence: cycle stamps k * 50 ms are not exact in binary, and without
+        # it the hold would last 39 or 40 cycles depending on how the trip's stamp rounds.
+        if t_s - self._tripped_at <= self.th.hold_s + 1e-9:
             return self._reason
         return None
 
@@ -146,7 +148,7 @@ def frozen_samples(quantum: float, noise_sigma: float, false_alarm_p: float = 1e
 @dataclass(frozen=True)
 class FrozenThresholds:
     min_speed_mps: float = 2.0
-    """Checked only above this speed (wheel speeds read exactly 0 at standstill)."""
+    """Checked only at or above this speed (wheel speeds read exactly 0 at standstill)."""
     false_alarm_p: float = 1e-12
     """Per check (signal and cycle)."""
 
@@ -161,9 +163,9 @@ class FrozenSignalMonitor:
         for s in signals:
             q = abs(float(codec.db.get_message_by_name(codec.spec(s.message).name).get_signal_by_name(s.signal).scale))
             self.limits[(s.message, s.signal)] = frozen_samples(q, s.noise_sigma, thresholds.false_alarm_p)
-        self._last: dict[tuple[str, str], tuple[float, float]] = {}
-        """(message, signal) -> (rx time of the last sample seen, its value)."""
-        self._equal: dict[tuple[str, str], int] = dict.fromkeys(self.limits, 0)
+        self._last: dict[tuple[str, str], tuple[float, float, int]] = {}
+        """(message, signal) -> (rx time of the last sample seen, its value, fresh samples equal to it since
+        it first came); no entry: no sample since the start, the last missing frame or the last stop."""
 
     def update(self, speed_mps: float, latest: Mapping[str, Latest | None]) -> str | None:
         """One cycle with the latest frames by message; the frozen signals, or None."""
@@ -174,18 +176,16 @@ class FrozenSignalMonitor:
             frame = latest.get(msg)
             if frame is None or not moving:
                 self._last.pop(key, None)
-                self._equal[key] = 0
                 continue
             value = float(frame.signals[sig])
             prev = self._last.get(key)
             if prev is not None and frame.rx_time_s == prev[0]:
-                n = self._equal[key]  # the same frame again: not a new sample
+                n = prev[2]  # the same frame again: not a new sample
             elif prev is not None and value == prev[1]:
-                n = self._equal[key] + 1
+                n = prev[2] + 1
             else:
                 n = 0
-            self._last[key] = (frame.rx_time_s, value)
-            self._equal[key] = n
+            self._last[key] = (frame.rx_time_s, value, n)
             if n >= limit:
                 frozen.append(f"{msg}.{sig} {value:g} for {n + 1} samples")
         return ", ".join(frozen) or None
