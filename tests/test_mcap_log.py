@@ -29,6 +29,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from controllers.vehicle_params import default_vehicle
 from vehicle_io.mcap_log import DriveLogger, run_metadata
 from vehicle_io.mcap_read import (
+    DamagedLogError,
     DriveLog,
     LogError,
     TruncatedLogError,
@@ -560,3 +561,131 @@ def test_files_without_message_indexes_read_the_same(drive, log, tmp_path):
         assert list(a) == list(b)
         for k in a:
             np.testing.assert_array_equal(a[k], b[k], err_msg=f"{topic} {k}")
+
+
+# ---------------------------------------------------------------------- damage inside a file
+
+OVERWRITE_BYTES = 4096
+
+
+def _chunk_messages(path: Path):
+    """Reference, from the mcap library alone: the summary and, per chunk in file order, (start offset,
+    end of the chunk record, its messages as (topic, sequence)), CRCs checked."""
+    from mcap.records import Message
+    from mcap.stream_reader import breakup_chunk
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        chunks = []
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            f.seek(ci.chunk_start_offset)
+            chunk = next(StreamReader(f, skip_magic=True, emit_chunks=True).records)
+            msgs = [(summary.channels[r.channel_id].topic, r.sequence)
+                    for r in breakup_chunk(chunk, validate_crc=True) if isinstance(r, Message)]
+            chunks.append((ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length, msgs))
+    return summary, chunks
+
+
+def _messages_of(path: Path) -> set[tuple[str, int]]:
+    with open(path, "rb") as f:
+        return {(ch.topic, m.sequence) for _, ch, m in make_reader(f, validate_crcs=True).iter_messages()}
+
+
+def _overwrite(src: Path, dst: Path, at: int, seed: int = 17) -> None:
+    data = bytearray(src.read_bytes())
+    data[at : at + OVERWRITE_BYTES] = np.random.default_rng(seed).bytes(OVERWRITE_BYTES)
+    dst.write_bytes(bytes(data))
+
+
+def _where(chunks, where: str) -> int:
+    """Offset of the overwrite: inside the middle chunk's compressed data, or over the message indexes
+    that follow it from their first record header on (the headers the walker steps through: the
+    case that went silent). Chunk boundaries follow the logger's 1 s flush timer, so both are
+    located in this run's file."""
+    k = len(chunks) // 2
+    start, end, _ = chunks[k]
+    assert end - start > 2 * OVERWRITE_BYTES  # the overwrite fits inside one chunk record
+    if where == "chunk":
+        return (start + end) // 2 - OVERWRITE_BYTES // 2
+    assert chunks[k + 1][0] - end > OVERWRITE_BYTES  # ... and inside the indexes (16 B per message)
+    return end
+
+
+@pytest.mark.parametrize("where", ["chunk", "message_indexes"])
+def test_overwritten_4kib_is_damaged_with_counts_and_recover_salvages_the_rest(drive, tmp_path, where):
+    """4 KiB of random bytes overwritten in the middle of a complete log. Reference (mcap library): a
+    chunk whose record the overwrite touches is lost (zstd or its CRC objects), every other message
+    is intact. The reader must say "damaged" with the per-topic counts read against the summary's
+    (never "complete"), refuse a lost topic with one line, read the untouched topics whole, and
+    recover must keep exactly the messages of the untouched chunks."""
+    summary, chunks = _chunk_messages(drive.path)
+    at = _where(chunks, where)
+    bad = tmp_path / "overwritten.mcap"
+    _overwrite(drive.path, bad, at)
+    everything = {m for _, _, msgs in chunks for m in msgs}
+    lost = {m for s, e, msgs in chunks if s < at + OVERWRITE_BYTES and at < e for m in msgs}
+    assert (len(lost) > 0) == (where == "chunk")
+    lost_by_topic: dict[str, int] = {}
+    for topic, _ in lost:
+        lost_by_topic[topic] = lost_by_topic.get(topic, 0) + 1
+    expected_by_topic = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+
+    info = subprocess.run([sys.executable, str(REPO / "tools" / "mcap_info.py"), str(bad), "--json"],
+                          capture_output=True, text=True, check=True)
+    rep = json.loads(info.stdout)
+    assert rep["complete"] is False and rep["damage"], rep["problem"]
+    assert rep["damage"][0]["offset"] <= at + OVERWRITE_BYTES
+    assert rep["messages"] == len(everything) - len(lost) and rep["messages_in_summary"] == len(everything)
+    assert {m["topic"]: (m["expected"], m["read"]) for m in rep["count_mismatches"]} == {
+        t: (expected_by_topic[t], expected_by_topic[t] - n) for t, n in lost_by_topic.items()}
+    text = subprocess.run([sys.executable, str(REPO / "tools" / "mcap_info.py"), str(bad)],
+                          capture_output=True, text=True, check=True).stdout
+    assert "DAMAGED" in text.splitlines()[0] and "complete" not in text.splitlines()[0].split(",")[1]
+
+    log = DriveLog(bad)  # the summary is intact: opens; reads are checked against its counts
+    for topic in ("/control/cycle", "/can/raw", "/gnss/fix", "/path/reference"):
+        if topic in lost_by_topic:
+            with pytest.raises(DamagedLogError) as exc:
+                log.columns(topic)
+            assert "\n" not in str(exc.value) and "recover" in str(exc.value)
+            assert f"{topic} {expected_by_topic[topic] - lost_by_topic[topic]} of {expected_by_topic[topic]}" \
+                in str(exc.value)
+        else:
+            assert list(log.columns(topic)["sequence"]) == list(DriveLog(drive.path).columns(topic)["sequence"])
+
+    out = tmp_path / "salvaged.mcap"
+    r = recover(bad, out)
+    assert not r.source_complete and r.lost_exact and r.damage
+    assert r.lost_by_topic == lost_by_topic and r.messages == len(everything) - len(lost)
+    assert _messages_of(out) == everything - lost  # the mcap library reads the result, CRCs checked
+    assert DriveLog(out, validate_crcs=True).verify()
+
+
+def test_recover_goes_on_past_a_bad_chunk_of_a_file_without_summary(drive, tmp_path):
+    """A writer killed (no summary) in a file with a damaged middle chunk: recover skips that chunk and
+    keeps every chunk after it up to the cut, instead of stopping at the first bad one. Lost counts
+    are then the missing sequence numbers between the first and last kept message of each topic."""
+    _, chunks = _chunk_messages(drive.path)
+    at = _where(chunks, "chunk")
+    bad = tmp_path / "damaged.mcap"
+    _overwrite(drive.path, bad, at)
+    cut_chunk = chunks[-3]
+    cut = cut_chunk[0] + (cut_chunk[1] - cut_chunk[0]) // 2  # inside a later chunk: no footer, no summary
+    bad.write_bytes(bad.read_bytes()[:cut])
+    kept = {m for s, e, msgs in chunks if e <= cut and not (s < at + OVERWRITE_BYTES and at < e) for m in msgs}
+    lost_middle = {m for s, e, msgs in chunks if s < at + OVERWRITE_BYTES and at < e for m in msgs}
+    with pytest.raises(TruncatedLogError):
+        DriveLog(bad)
+    out = tmp_path / "salvaged.mcap"
+    r = recover(bad, out)
+    assert not r.source_complete and not r.lost_exact and r.dropped_bytes > 0 and len(r.damage) == 1
+    assert _messages_of(out) == kept
+    gaps: dict[str, int] = {}
+    for topic, seq in lost_middle:
+        seqs = [q for t, q in kept if t == topic]
+        if seqs and min(seqs) < seq < max(seqs):
+            gaps[topic] = gaps.get(topic, 0) + 1
+    assert r.lost_by_topic == gaps and gaps
+    cli = subprocess.run([sys.executable, str(REPO / "tools" / "recover.py"), str(bad), str(tmp_path / "cli.mcap")],
+                         capture_output=True, text=True)
+    assert cli.returncode == 0 and "1 damaged region" in cli.stdout and "missing sequence numbers" in cli.stdout

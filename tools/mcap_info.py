@@ -2,8 +2,11 @@
 """Summarize a drive log (MCAP): completeness, duration, run metadata, and per channel the message
 count, rate, longest gap, gaps (> 3 median periods) and drops (missing sequence numbers).
 
-An incomplete file (writer killed: no footer) is reported, not refused; repair it with
-tools/recover.py. --json prints the same as one JSON object.
+Every chunk is read with its CRC checked and the messages read are compared with the counts of the
+file's summary: a file is "complete" only with its footer, no unreadable region and every count
+matching. An incomplete file (writer killed: no footer) or a damaged one (unreadable regions,
+messages missing) is reported, not refused, with what was lost; salvage it with tools/recover.py.
+--json prints the same as one JSON object.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="machine-readable output")
     args = ap.parse_args(argv)
     try:
-        log = DriveLog(args.log, allow_truncated=True)
+        log = DriveLog(args.log, allow_truncated=True, validate_crcs=True)
         stats = channel_stats(log)
     except (LogError, OSError) as exc:
         print(f"{ap.prog}: error: {exc}", file=sys.stderr)
@@ -42,7 +45,11 @@ def main(argv: list[str] | None = None) -> int:
         "size_bytes": log.size_bytes,
         "complete": log.complete,
         "truncation": dataclasses.asdict(log.truncation) if log.truncation else None,
+        "damage": [dataclasses.asdict(d) for d in log.damage],
+        "count_mismatches": [dataclasses.asdict(m) for m in log.mismatches],
+        "problem": log.problem(),
         "messages": sum(s.count for s in stats),
+        "messages_in_summary": sum(log.expected_counts.values()) if log.expected_counts is not None else None,
         "start_ns": min(firsts) if firsts else None,
         "end_ns": max(lasts) if lasts else None,
         "duration_s": (max(lasts) - min(firsts)) / 1e9 if firsts else 0.0,
@@ -54,11 +61,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
-    state = "complete" if log.complete else (
-        f"INCOMPLETE ({log.truncation.reason}, {log.truncation.dropped_bytes} trailing bytes unreadable)"
-        " - run tools/recover.py")
+    kind = "INCOMPLETE" if log.truncation is not None else "DAMAGED"
+    state = "complete" if log.complete else f"{kind} ({log.problem()}) - run tools/recover.py"
     print(f"{log.path}: {log.size_bytes / 1e6:.2f} MB, {state}")
-    print(f"  {info['messages']} messages over {info['duration_s']:.2f} s")
+    of = "" if info["messages_in_summary"] is None else f" (the summary counts {info['messages_in_summary']})"
+    print(f"  {info['messages']} messages{of} over {info['duration_s']:.2f} s")
+    for d in log.damage:
+        print(f"  unreadable: {d.length_bytes} bytes at byte {d.offset}: {d.reason}")
     run = log.run_info()
     for key in ("version", "controller_setup", "trajectory", "command_line"):
         if key in run:

@@ -13,8 +13,10 @@ topic or field) raise :class:`LogError` with a one-line message.
 
 from __future__ import annotations
 
+import bisect
 import io
 import json
+import mmap
 import operator
 import os
 import struct
@@ -51,8 +53,8 @@ class TruncatedLogError(LogError):
     pass
 
 
-class _Stop(Exception):
-    """Internal: the walk reached an unreadable chunk (recorded as the truncation)."""
+class DamagedLogError(LogError):
+    """Unreadable records inside the file cost messages (or may have: a file without summary)."""
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,33 @@ class Truncation:
     reason: str
 
 
+@dataclass(frozen=True)
+class Damage:
+    """An unreadable region inside the file: the walk skipped it and went on at the next readable chunk."""
+
+    offset: int
+    """Byte offset of the first unreadable record."""
+    length_bytes: int
+    """Bytes skipped: up to the next chunk that decompresses with a good CRC (or the data section's end)."""
+    reason: str
+
+
+@dataclass(frozen=True)
+class CountMismatch:
+    """A channel of which fewer (or more) messages were read than the file's summary statistics count."""
+
+    topic: str
+    expected: int
+    read: int
+
+
+_READ_ERRORS = (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError, IndexError)
+_FOOTER_BYTES = 9 + 20  # record header + summary_start, summary_offset_start, summary_crc
+# how a chunk record's body starts up to its compression name: start, end, size (u64), crc, name length (u32)
+_CHUNK_NAME_AT = 9 + 8 + 8 + 8 + 4
+_CHUNK_MARKERS = (b"\x04\x00\x00\x00zstd", b"\x03\x00\x00\x00lz4")
+
+
 def _parse(cls: Any, body: bytes) -> Any:
     return cls.read(ReadDataStream(io.BytesIO(body)))
 
@@ -103,18 +132,30 @@ def _schema_info(schema: Schema | None) -> tuple[str, dict[str, Any] | None]:
     return schema.name, parsed
 
 
+def _rollback(out: RawMessages | None, n: int) -> None:
+    if out is not None:
+        for lst in (out.channel_id, out.sequence, out.log_time_ns, out.data):
+            del lst[n:]
+
+
 class DriveLog:
     """One MCAP file opened for reading.
 
     ``allow_truncated=False`` (the default) refuses a file without footer (writer killed) with a
-    :class:`TruncatedLogError` telling the user to run tools/recover.py. A first pass over the file
-    collects channels, metadata and attachments; message data is read on request.
+    :class:`TruncatedLogError`, and a read that lost messages to a damaged region (fewer messages of
+    a topic than the summary's statistics count, or any unreadable region of a file without summary)
+    with a :class:`DamagedLogError`; both tell the user to run tools/recover.py.
+    ``allow_truncated=True`` reports instead of refusing (``truncation``, ``damage``,
+    ``mismatches``, ``complete``): a walk skips an unreadable region and goes on at the next chunk
+    that decompresses with a good CRC. A first pass over the file collects channels, metadata and
+    attachments (from the summary when there is one); message data is read on request.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, allow_truncated: bool = False,
                  validate_crcs: bool = False) -> None:
         self.path = Path(path)
         self.validate_crcs = validate_crcs
+        self.allow_truncated = allow_truncated
         if not self.path.exists():
             raise LogError(f"{self.path}: no such file")
         if not self.path.is_file():
@@ -130,9 +171,18 @@ class DriveLog:
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: list[Attachment] = []
         self.truncation: Truncation | None = None
+        self._damage: dict[int, Damage] = {}
+        self._mismatches: dict[str, CountMismatch] = {}
         self.message_count = 0
+        self.expected_counts: dict[int, int] | None = None
+        """Messages per channel id by the summary's statistics (None: no usable summary)."""
+        self.read_counts: dict[int, int] | None = None
+        """Messages per channel id read by a walk over all channels (None: none yet)."""
         self._schemas: dict[int, Schema] = {}
         self._channel_meta: dict[int, dict[str, str]] = {}
+        self._chunk_starts: list[int] = []
+        self._chunk_channels: dict[int, frozenset[int]] = {}
+        self._data_end = self._read_footer()
         self._scanned = False
         if not self._open_from_summary():
             self._walk(want=set())  # no usable summary: one pass collects channels, metadata, truncation
@@ -142,6 +192,26 @@ class DriveLog:
                 f"{self.path}: incomplete MCAP file ({self.truncation.reason}; writer killed?) - "
                 f"run tools/recover.py on it first"
             )
+        if self._damage and not allow_truncated:  # without a summary nothing tells what the region held
+            raise DamagedLogError(f"{self.path}: damaged MCAP file ({self.damage[0].reason}) - "
+                                  f"run tools/recover.py on it first")
+
+    def _read_footer(self) -> int | None:
+        """Where the data section ends by the footer (its DataEnd record), or None without footer."""
+        if self.size_bytes < 8 + _FOOTER_BYTES + 8:
+            return None
+        with open(self.path, "rb") as f:
+            f.seek(self.size_bytes - _FOOTER_BYTES - 8)
+            tail = f.read(_FOOTER_BYTES + 8)
+            op, length, summary_start = struct.unpack_from("<BQQ", tail)
+            if tail[-8:] != MAGIC or op != Opcode.FOOTER or length != 20:
+                return None
+            footer_at = self.size_bytes - _FOOTER_BYTES - 8
+            if not 8 <= summary_start <= footer_at:
+                return footer_at
+            f.seek(max(summary_start - 13, 0))
+            op, length = _HDR.unpack(f.read(9))
+            return summary_start - 13 if op == Opcode.DATA_END and length == 4 else summary_start
 
     def _open_from_summary(self) -> bool:
         """Channels, metadata and attachments of a complete file, from its summary (no data pass)."""
@@ -169,13 +239,52 @@ class DriveLog:
         self.metadata = metadata
         self.attachments = attachments
         self.message_count = summary.statistics.message_count
+        self.expected_counts = dict(summary.statistics.channel_message_counts)
+        self._chunk_starts = sorted(ci.chunk_start_offset for ci in summary.chunk_indexes)
+        self._chunk_channels = {ci.chunk_start_offset: frozenset(ci.message_index_offsets)
+                                for ci in summary.chunk_indexes}
         return True
 
     # ------------------------------------------------------------------ properties
 
     @property
     def complete(self) -> bool:
-        return self.truncation is None
+        """Footer present, no unreadable region found and, after a walk, every count as the summary's."""
+        return self.truncation is None and not self._damage and not self._mismatches
+
+    @property
+    def damage(self) -> list[Damage]:
+        """Unreadable regions found so far (a full walk, e.g. :func:`channel_stats`, finds all)."""
+        return [self._damage[k] for k in sorted(self._damage)]
+
+    @property
+    def mismatches(self) -> list[CountMismatch]:
+        """Channels read with another message count than the summary's statistics."""
+        return list(self._mismatches.values())
+
+    def problem(self) -> str | None:
+        """One line on what is wrong with the file (None: nothing found)."""
+        parts = []
+        if self.truncation is not None:
+            parts.append(f"incomplete: {self.truncation.reason}, {self.truncation.dropped_bytes} trailing bytes "
+                         f"unreadable")
+        if self._damage:
+            d = self.damage
+            parts.append(f"damaged: {len(d)} unreadable region(s), {sum(x.length_bytes for x in d)} bytes "
+                         f"(first: {d[0].reason})")
+        if self._mismatches:
+            m = self.mismatches
+            exp, got = sum(x.expected for x in m), sum(x.read for x in m)
+            parts.append(f"messages read differ from the summary's counts on {len(m)} topic(s): {got} of {exp} ("
+                         + ", ".join(f"{x.topic} {x.read} of {x.expected}" for x in m[:3])
+                         + (", ..." if len(m) > 3 else "") + ")")
+        return "; ".join(parts) or None
+
+    def verify(self) -> bool:
+        """Walk every message (headers only) once; afterwards ``complete`` covers the whole file."""
+        if self.read_counts is None:
+            self._walk(None, _HeadersOnly(RawMessages()))
+        return self.complete
 
     @property
     def topics(self) -> list[str]:
@@ -208,106 +317,205 @@ class DriveLog:
     def _walk(self, want: set[int] | None, out: RawMessages | None = None) -> None:
         """Walk the file, appending the messages of channels ``want`` (None: all) to ``out``.
 
-        The first walk (from ``__init__``) also collects channels, metadata, attachments and the
-        truncation. Later walks for some channels use the message indexes that follow each chunk
-        (jump to the wanted messages, skip chunks without them) and scan chunks that have none.
+        The first walk (from ``__init__``, only without a usable summary) also collects channels,
+        metadata, attachments and the truncation. Later walks for some channels use the message
+        indexes that follow each chunk (jump to the wanted messages, skip chunks without them) when
+        the summary's chunk index agrees with them, else they scan the chunk. An unreadable record
+        is recorded as damage and skipped up to the next readable chunk (:meth:`_resync`); after a
+        walk the counts read are compared with the summary's (:meth:`_check_counts`).
         """
         first = not self._scanned
-        indexed = bool(want) and not first
-        count = 0
-        pending: tuple[bytes, int] | None = None  # chunk waiting for its message indexes
-        indexes: dict[int, bytes] = {}
-
-        def run_pending(use_indexes: bool) -> None:
-            nonlocal pending, count
-            if pending is None:
-                return
-            body, at = pending
-            pending = None
-            try:
-                chunk = _parse(Chunk, body)
-                if use_indexes and indexes:
-                    self._indexed_chunk(chunk, indexes, want, out)
+        indexed = bool(want) and not first and self.expected_counts is not None
+        n_before = len(out.channel_id) if out is not None else 0
+        damage_before = len(self._damage)
+        size, count, pos = self.size_bytes, 0, 8
+        with open(self.path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            size = min(size, len(mm))
+            while True:
+                if pos + 9 > size:
+                    self._unreadable_tail(pos, "no footer", first)
+                    break
+                op, length = _HDR.unpack_from(mm, pos)
+                end = pos + 9 + length
+                if op not in _OPS:
+                    reason = f"unknown record (opcode {op}) at byte {pos}"
+                elif end > size:
+                    reason = f"{Opcode(op).name} record cut short at byte {pos}"
                 else:
-                    count += self._chunk(chunk, want, out)
-            except (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError) as exc:
-                if not first:  # the opening pass found it sound (or the summary vouched for it)
-                    raise LogError(f"{self.path}: corrupt chunk at byte {at}: {exc}") from None
-                self.truncation = Truncation(at, self.size_bytes - at, f"bad chunk: {exc}")
-                raise _Stop from None
-
-        with open(self.path, "rb") as f:
-            f.seek(8)
-            pos = 8
-            try:
-                while True:
-                    hdr = f.read(9)
-                    if len(hdr) < 9:
-                        if first:
-                            self.truncation = Truncation(pos, self.size_bytes - pos, "no footer")
-                        break
-                    op, length = _HDR.unpack(hdr)
-                    if pos + 9 + length > self.size_bytes:
-                        if first:
-                            kind = Opcode(op).name if op in _OPS else f"opcode {op}"
-                            self.truncation = Truncation(pos, self.size_bytes - pos, f"{kind} record cut short")
-                        break
-                    if op == Opcode.MESSAGE_INDEX and pending is not None:
-                        body = f.read(length)
-                        indexes[_U16.unpack_from(body, 0)[0]] = body
-                        pos += 9 + length
+                    try:
+                        end, n = self._record(mm, op, pos, end, size, want, out, indexed, first)
+                        count += n
+                        if end < 0:  # the footer
+                            break
+                        pos = end
                         continue
-                    run_pending(use_indexes=True)  # its index group (if any) is complete
-                    if op in _SKIP:
-                        f.seek(length, io.SEEK_CUR)
-                        pos += 9 + length
-                        continue
-                    body = f.read(length)
-                    if op == Opcode.CHUNK:
-                        pending, indexes = (body, pos), {}
-                        if not indexed:
-                            run_pending(use_indexes=False)
-                    elif op == Opcode.MESSAGE:
-                        count += self._message(body, want, out)
-                    elif op == Opcode.SCHEMA:
-                        self._add_schema(_parse(Schema, body))
-                    elif op == Opcode.CHANNEL:
-                        self._add_channel(_parse(Channel, body))
-                    elif op == Opcode.METADATA and first:
-                        m = _parse(Metadata, body)
-                        self.metadata[m.name] = dict(m.metadata)
-                    elif op == Opcode.ATTACHMENT and first:
-                        self.attachments.append(_parse(Attachment, body))
-                    elif op == Opcode.FOOTER:
-                        _parse(Footer, body)
-                        if f.read(8) != MAGIC and first:
-                            self.truncation = Truncation(pos, self.size_bytes - pos, "footer without magic")
-                        break
-                    pos += 9 + length
-                run_pending(use_indexes=False)  # at a cut-off end its indexes may be incomplete
-            except _Stop:
-                pass
+                    except _READ_ERRORS as exc:
+                        what = "corrupt chunk" if op == Opcode.CHUNK else f"bad {Opcode(op).name} record"
+                        reason = f"{what} at byte {pos}: {exc}"
+                nxt = self._resync(mm, pos + 1, size)
+                if nxt is None:
+                    self._unreadable_tail(pos, reason, first)
+                    break
+                self._damage.setdefault(pos, Damage(pos, nxt - pos, reason))
+                pos = nxt
         if first:
             self.message_count = count
+        elif out is not None:
+            self._check_counts(want, out.channel_id[n_before:], len(self._damage) > damage_before)
+
+    def _record(self, mm: mmap.mmap, op: int, pos: int, end: int, size: int, want: set[int] | None,
+                out: RawMessages | None, indexed: bool, first: bool) -> tuple[int, int]:
+        """One top-level record at ``pos``: (where the next one starts or -1 after the footer, messages)."""
+        if op == Opcode.CHUNK:
+            body_end = end
+            idx: dict[int, bytes] = {}
+            if indexed:  # the message indexes that follow the chunk
+                while end + 9 <= size and mm[end] == Opcode.MESSAGE_INDEX:
+                    _, n = _HDR.unpack_from(mm, end)
+                    if end + 9 + n > size or n < 2:
+                        break
+                    idx[_U16.unpack_from(mm, end + 9)[0]] = mm[end + 9 : end + 9 + n]
+                    end += 9 + n
+            chunk = _parse(Chunk, mm[pos + 9 : body_end])
+            expect = self._chunk_channels.get(pos)
+            if idx and (expect is None or idx.keys() == expect):
+                try:
+                    self._indexed_chunk(chunk, idx, want, out)
+                    return end, 0
+                except _READ_ERRORS:
+                    pass  # a damaged index: the scan below reads the chunk itself
+            return end, self._chunk(chunk, want, out)
+        if op in _SKIP:
+            return end, 0
+        body = mm[pos + 9 : end]
+        if op == Opcode.MESSAGE:
+            return end, self._message(body, want, out)
+        if op == Opcode.SCHEMA:
+            self._add_schema(_parse(Schema, body))
+        elif op == Opcode.CHANNEL:
+            self._add_channel(_parse(Channel, body))
+        elif op == Opcode.METADATA and first:
+            m = _parse(Metadata, body)
+            self.metadata[m.name] = dict(m.metadata)
+        elif op == Opcode.ATTACHMENT and first:
+            self.attachments.append(_parse(Attachment, body))
+        elif op == Opcode.FOOTER:
+            _parse(Footer, body)
+            if mm[end : end + 8] != MAGIC and first:
+                self.truncation = Truncation(pos, self.size_bytes - pos, "footer without magic")
+            return -1, 0
+        return end, 0
+
+    def _unreadable_tail(self, pos: int, reason: str, first: bool) -> None:
+        """Nothing readable from ``pos`` to the end: the truncation (first pass) or, past a file's
+        known truncation, nothing new; else damage up to the end."""
+        if first:
+            self.truncation = Truncation(pos, self.size_bytes - pos, reason)
+        elif self.truncation is None or pos < self.truncation.good_bytes:
+            self._damage.setdefault(pos, Damage(pos, self.size_bytes - pos, reason))
+
+    def _resync(self, mm: mmap.mmap, start: int, size: int) -> int | None:
+        """The first place at or after ``start`` where reading can go on: a chunk (by the summary's
+        chunk index or found by its header's compression name) that decompresses with a good CRC,
+        or the data section's end named by the footer. None: nothing readable follows."""
+        known = self._chunk_starts[bisect.bisect_left(self._chunk_starts, start):]
+        scanned = self._scan_chunk(mm, start, size)
+        data_end = self._data_end if self._data_end is not None and self._data_end >= start else None
+        k = 0
+        while True:
+            options = [c for c in (known[k] if k < len(known) else None, scanned, data_end) if c is not None]
+            if not options:
+                return None
+            c = min(options)
+            if c == data_end or self._chunk_readable(mm, c, size, need_crc=c != (known[k] if k < len(known) else None)):
+                return c
+            if k < len(known) and known[k] == c:
+                k += 1
+            if scanned == c:
+                scanned = self._scan_chunk(mm, c + 1, size)
+
+    @staticmethod
+    def _scan_chunk(mm: mmap.mmap, start: int, size: int) -> int | None:
+        """Offset of the next record at or after ``start`` that looks like a zstd or lz4 chunk."""
+        best = None
+        for marker in _CHUNK_MARKERS:
+            p = mm.find(marker, start + _CHUNK_NAME_AT, size)
+            while p != -1 and mm[p - _CHUNK_NAME_AT] != Opcode.CHUNK:
+                p = mm.find(marker, p + 1, size)
+            if p != -1 and (best is None or p - _CHUNK_NAME_AT < best):
+                best = p - _CHUNK_NAME_AT
+        return best
+
+    @staticmethod
+    def _chunk_readable(mm: mmap.mmap, at: int, size: int, need_crc: bool) -> bool:
+        """A chunk record at ``at`` that decompresses with a good CRC (``need_crc=False``: or none)."""
+        if at + 9 > size:
+            return False
+        op, length = _HDR.unpack_from(mm, at)
+        if op != Opcode.CHUNK or at + 9 + length > size:
+            return False
+        try:
+            chunk = _parse(Chunk, mm[at + 9 : at + 9 + length])
+            if need_crc and chunk.uncompressed_crc == 0:
+                return False  # a chance match of the compression name: nothing to prove it a chunk
+            get_chunk_data_stream(chunk, validate_crc=True)
+            return True
+        except _READ_ERRORS:
+            return False
+
+    def _check_counts(self, want: set[int] | None, read_ids: list[int], damaged: bool) -> None:
+        """Messages read per channel against the summary's statistics: a mismatch is recorded and,
+        unless ``allow_truncated``, a :class:`DamagedLogError`. Without a summary any damage this walk
+        met is one (nothing says what it held)."""
+        got = np.bincount(np.asarray(read_ids, dtype=np.int64), minlength=1) if read_ids else np.zeros(1, np.int64)
+        read = {cid: int(got[cid]) if cid < got.size else 0 for cid in self.channels}
+        if want is None:
+            self.read_counts = read
+        lost = []
+        if self.expected_counts is not None:
+            for cid in sorted(self.channels if want is None else want):
+                exp = int(self.expected_counts.get(cid, 0))
+                if read.get(cid, 0) != exp:
+                    topic = self.channels[cid].topic
+                    lost.append(self._mismatches.setdefault(topic, CountMismatch(topic, exp, read.get(cid, 0))))
+        if self.allow_truncated or not (lost or (damaged and self.expected_counts is None)):
+            return
+        what = self.damage[0].reason if self._damage else "no unreadable record found"
+        counts = ", ".join(f"{m.topic} {m.read} of {m.expected}" for m in lost[:3])
+        raise DamagedLogError(f"{self.path}: damaged MCAP file ({what}"
+                              + (f"; messages read/in the summary: {counts}" if counts else "")
+                              + ") - run tools/recover.py on it first")
 
     def _indexed_chunk(self, chunk: Chunk, indexes: dict[int, bytes], want: set[int],
                        out: RawMessages | None) -> None:
-        """The wanted messages of one chunk through its message indexes (records: u64 time, u64 offset)."""
-        offsets = [np.frombuffer(indexes[c], dtype="<u8", offset=6)[1::2] for c in want if c in indexes]
-        if not offsets or out is None:
+        """The wanted messages of one chunk through its message indexes (records: u64 time, u64 offset).
+        Appends nothing when an index does not point at messages of its channel."""
+        wanted = [c for c in want if c in indexes]
+        if not wanted or out is None:
             return  # none of the wanted channels in this chunk: not even decompressed
-        offs = np.sort(np.concatenate(offsets)) if len(offsets) > 1 else offsets[0]
+        offsets = [np.frombuffer(indexes[c], dtype="<u8", offset=6)[1::2] for c in wanted]
+        owner = np.concatenate([np.full(o.size, c, dtype=np.int64) for c, o in zip(wanted, offsets, strict=True)])
+        offs = np.concatenate(offsets)
+        order = np.argsort(offs, kind="stable")
+        offs, owner = offs[order], owner[order]
+        if offs.size > 1 and not np.all(offs[1:] > offs[:-1]):
+            raise ValueError("message indexes point twice at one offset")
         stream, n = get_chunk_data_stream(chunk, validate_crc=self.validate_crcs)
         data = stream.read(n)
         unpack = _HDR_MSG.unpack_from
-        for o in offs.tolist():
+        rows = []
+        for o, c in zip(offs.tolist(), owner.tolist(), strict=True):
+            if o + _HDR_MSG.size > n:
+                raise ValueError(f"message index points past the chunk (offset {o})")
             op, length, cid, seq, lt, _ = unpack(data, o)
-            if op != Opcode.MESSAGE or o + 9 + length > n:
-                raise ValueError(f"message index points at no message (offset {o})")
+            if op != Opcode.MESSAGE or o + 9 + length > n or cid != c:
+                raise ValueError(f"message index of channel {c} points at no message of it (offset {o})")
+            rows.append((cid, seq, lt, data[o + 9 + _MSG_HEAD : o + 9 + length]))
+        for cid, seq, lt, d in rows:
             out.channel_id.append(cid)
             out.sequence.append(seq)
             out.log_time_ns.append(lt)
-            out.data.append(data[o + 9 + _MSG_HEAD : o + 9 + length])
+            out.data.append(d)
 
     def _add_schema(self, s: Schema) -> None:
         self._schemas[s.id] = s
@@ -329,6 +537,15 @@ class DriveLog:
         return 1
 
     def _chunk(self, chunk: Chunk, want: set[int] | None, out: RawMessages | None) -> int:
+        """Scan one chunk's records; a chunk that does not parse appends nothing (rolled back)."""
+        n_before = len(out.channel_id) if out is not None else 0
+        try:
+            return self._scan(chunk, want, out)
+        except _READ_ERRORS:
+            _rollback(out, n_before)
+            raise
+
+    def _scan(self, chunk: Chunk, want: set[int] | None, out: RawMessages | None) -> int:
         stream, n = get_chunk_data_stream(chunk, validate_crc=self.validate_crcs)
         data = stream.read(n) + b"\0\0"  # padding: the header unpack below peeks 2 bytes past a record
         pos, count = 0, 0
@@ -830,14 +1047,27 @@ class RecoveryReport:
     last_log_time_ns: int | None
     """Log time of the last message kept."""
     dropped_bytes: int
+    """Unreadable trailing bytes (the truncation)."""
     reason: str
+    """Why the tail is unreadable ('' for a file with footer)."""
+    damage: list[Damage] = field(default_factory=list)
+    """Unreadable regions inside the file, skipped (each up to the next readable chunk)."""
+    lost_by_topic: dict[str, int] = field(default_factory=dict)
+    """Messages lost per topic: the summary's count minus those kept when the source has a summary
+    (``lost_exact``), else the missing sequence numbers between the first and last kept (a lower
+    bound: losses at either end leave no gap; it includes what the logger itself dropped)."""
+    lost_exact: bool = False
 
 
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> RecoveryReport:
-    """Rewrite a (possibly truncated) log into a complete, indexed file with every complete record."""
+    """Rewrite a truncated or damaged log into a complete, indexed file with every readable record.
+
+    Chunks are read with their CRCs checked; a chunk that does not decompress or fails its CRC, and
+    any unreadable record, is skipped and the walk goes on at the next readable chunk, so one bad
+    chunk costs its own messages only."""
     if Path(src).resolve() == Path(dst).resolve():
         raise LogError("recover: the output must be a different file than the input")
-    log = DriveLog(src, allow_truncated=True)
+    log = DriveLog(src, allow_truncated=True, validate_crcs=True)
     raw = log.raw()
     counts: dict[str, int] = {}
     with open(dst, "wb") as f:
@@ -864,10 +1094,27 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Recover
         w.finish()
     tr = log.truncation
     return RecoveryReport(
-        source_complete=tr is None,
+        source_complete=log.complete,
         messages=len(raw.data),
         messages_by_topic=counts,
         last_log_time_ns=max(raw.log_time_ns) if raw.log_time_ns else None,
         dropped_bytes=0 if tr is None else tr.dropped_bytes,
         reason="" if tr is None else tr.reason,
+        damage=log.damage,
+        lost_by_topic=_lost_by_topic(log, raw),
+        lost_exact=log.expected_counts is not None,
     )
+
+
+def _lost_by_topic(log: DriveLog, raw: RawMessages) -> dict[str, int]:
+    """Topics with lost messages (see RecoveryReport.lost_by_topic)."""
+    if log.expected_counts is not None:
+        return {m.topic: m.expected - m.read for m in log.mismatches if m.expected > m.read}
+    cid = np.asarray(raw.channel_id, dtype=np.int64)
+    seq = np.asarray(raw.sequence, dtype=np.int64)
+    out = {}
+    for c in log.channels.values():
+        s = np.unique(seq[cid == c.id])
+        if s.size and (gap := int(s[-1] - s[0] + 1 - s.size)):
+            out[c.topic] = gap
+    return out
