@@ -237,3 +237,33 @@ def test_recover_cli_on_truncated_and_complete_files(truth, bad_files, tmp_path)
     again = run_tool("recover", truth.path, tmp_path / "same.mcap")
     assert again.returncode == 0 and "was complete" in again.stdout
     assert "different file" in _one_line_error(run_tool("recover", truth.path, truth.path))
+
+
+@pytest.mark.parametrize("tool, args", [
+    ("mcap_to_csv", ["--topic", "/control/cycle", "-o"]),
+    ("decode_can", ["--message", "STEER_STATUS", "--csv"]),
+    ("mcap_to_candump", []),
+])
+def test_dash_means_stdout_never_a_file_named_dash(truth, tmp_path, tool, args):
+    """``-`` as the output is standard output (the Unix convention), and what goes there is exactly
+    what the same tool writes to a file (the candump case: the ``.log`` format)."""
+    file_out = tmp_path / ("out.log" if tool == "mcap_to_candump" else "out.csv")
+    run = [sys.executable, str(TOOLS / f"{tool}.py"), str(truth.path), *args]
+    to_stdout = subprocess.run([*run, "-"], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert to_stdout.returncode == 0, to_stdout.stderr
+    assert not (tmp_path / "-").exists()
+    to_a_file = subprocess.run([*run, str(file_out)], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert to_a_file.returncode == 0, to_a_file.stderr
+    assert to_stdout.stdout == file_out.read_text() and len(to_stdout.stdout.splitlines()) > 100
+
+
+@pytest.mark.parametrize("tool, args", [
+    ("recover", ["-"]),
+    ("plot_drive", ["-o", "-"]),
+    ("mcap_to_csv", ["--topic", "/control/cycle", "--parquet", "-o", "-"]),
+])
+def test_dash_where_stdout_makes_no_sense_is_one_line_error(truth, tmp_path, tool, args):
+    r = subprocess.run([sys.executable, str(TOOLS / f"{tool}.py"), str(truth.path), *args], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=120)
+    _one_line_error(r)
+    assert not (tmp_path / "-").exists() and list(tmp_path.iterdir()) == []

@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 
 from vehicle_io.mcap_log import DriveLogger, run_metadata  # noqa: E402
 from vehicle_io.mcap_read import DriveLog  # noqa: E402
+from vehicle_io.tool_cli import file_path  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 DBC = REPO / "dbc" / "latctl.dbc"
@@ -172,7 +173,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--realtime-s", type=float, default=20.0, help="length of the real-time run [s]")
     ap.add_argument("--hours", type=float, default=1.0, help="driving time of the big log [h]")
-    ap.add_argument("--keep", type=Path, help="keep the big log at this path")
+    ap.add_argument("--keep", type=file_path, help="keep the big log at this path")
     args = ap.parse_args()
     db = cantools.database.load_file(str(DBC))
     with tempfile.TemporaryDirectory() as tmp:

@@ -18,7 +18,7 @@ import argparse  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vehicle_io.mcap_read import DriveLog, LogError, can_frames, decode_frames, load_dbc, write_csv  # noqa: E402
-from vehicle_io.tool_cli import OneLineParser, quiet_broken_pipe  # noqa: E402
+from vehicle_io.tool_cli import OneLineParser, path_or_stdout, quiet_broken_pipe  # noqa: E402
 
 quiet_broken_pipe()
 
@@ -31,16 +31,18 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--dbc", type=Path, help="DBC file (default dbc/latctl.dbc)")
     g.add_argument("--attached-dbc", action="store_true", help="use the DBC attached to the log")
     ap.add_argument("--message", help="only this DBC message")
-    ap.add_argument("--csv", type=Path, help="write CSV here instead of printing")
+    ap.add_argument("--csv", type=path_or_stdout, default=False,  # False: no --csv; None: '-'
+                    help="write CSV to this file ('-': to stdout) instead of the text listing")
     args = ap.parse_args(argv)
     try:
         log = DriveLog(args.log)
         db = load_dbc(args.dbc, log if args.attached_dbc else None)
         decoded = decode_frames(can_frames(log), db, args.message)
-        if args.csv and args.message:
-            write_csv(decoded.get(args.message, {"t_ns": np.zeros(0, np.int64)}), args.csv)
-        elif args.csv:
-            write_csv(_long(decoded), args.csv)
+        csv_out = None if args.csv is False else (args.csv or sys.stdout)
+        if csv_out is not None and args.message:
+            write_csv(decoded.get(args.message, {"t_ns": np.zeros(0, np.int64)}), csv_out)
+        elif csv_out is not None:
+            write_csv(_long(decoded), csv_out)
         else:
             _print(decoded)
     except (LogError, OSError) as exc:

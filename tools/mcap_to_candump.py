@@ -16,26 +16,29 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import argparse  # noqa: E402
 
 from vehicle_io.mcap_read import CAN_EXPORT_SUFFIXES, DriveLog, LogError, can_frames, export_can  # noqa: E402
-from vehicle_io.tool_cli import OneLineParser  # noqa: E402
+from vehicle_io.tool_cli import OneLineParser, path_or_stdout, quiet_broken_pipe  # noqa: E402
+
+quiet_broken_pipe()
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", type=Path, help="drive log (.mcap)")
-    ap.add_argument("output", type=Path, help=f"output file, suffix one of {', '.join(CAN_EXPORT_SUFFIXES)}")
+    ap.add_argument("output", type=path_or_stdout,
+                    help=f"output file, suffix one of {', '.join(CAN_EXPORT_SUFFIXES)} ('-': candump .log on stdout)")
     ap.add_argument("--direction", choices=("rx", "tx", "both"), default="both", help="frames to export")
     args = ap.parse_args(argv)
     try:
-        if args.output.suffix.lower() not in CAN_EXPORT_SUFFIXES:
+        if args.output is not None and args.output.suffix.lower() not in CAN_EXPORT_SUFFIXES:
             raise LogError(f"{args.output}: unsupported suffix; use one of {', '.join(CAN_EXPORT_SUFFIXES)}")
         frames = can_frames(DriveLog(args.log))
         if args.direction != "both":
             frames = frames.select(frames.direction == args.direction)
-        n = export_can(frames, args.output)
+        n = export_can(frames, sys.stdout if args.output is None else args.output)
     except (LogError, OSError) as exc:
         print(f"{ap.prog}: error: {exc}", file=sys.stderr)
         return 2
-    print(f"{n} frames -> {args.output}", file=sys.stderr)
+    print(f"{n} frames -> {args.output or 'stdout'}", file=sys.stderr)
     return 0
 
 

@@ -27,7 +27,7 @@ from vehicle_io.mcap_read import (  # noqa: E402
     write_csv,
     write_parquet,
 )
-from vehicle_io.tool_cli import OneLineParser, quiet_broken_pipe  # noqa: E402
+from vehicle_io.tool_cli import OneLineParser, path_or_stdout, quiet_broken_pipe  # noqa: E402
 
 quiet_broken_pipe()
 
@@ -40,12 +40,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fields", action="append", default=[],
                     help="comma list of FIELD (of the first topic) or TOPIC:FIELD; default all fields")
     ap.add_argument("--align", help="topic whose messages give the rows (default: the first --topic)")
-    ap.add_argument("-o", "--output", type=Path, help="output file (default: CSV on stdout)")
+    ap.add_argument("-o", "--output", type=path_or_stdout, help="output file ('-' or none: CSV on stdout)")
     ap.add_argument("--parquet", action="store_true", help="write Parquet (needs pyarrow and -o)")
     args = ap.parse_args(argv)
     try:
         if args.parquet and args.output is None:
-            raise LogError("--parquet needs -o PATH")
+            raise LogError("--parquet needs -o PATH (a file: Parquet is not written to stdout)")
         log = DriveLog(args.log)
         for t in args.topic + ([args.align] if args.align else []):
             log.channel(t)  # unknown topic -> clear error before any work

@@ -20,7 +20,7 @@ import argparse  # noqa: E402
 import datetime as dt  # noqa: E402
 
 from vehicle_io.mcap_read import LogError, recover  # noqa: E402
-from vehicle_io.tool_cli import OneLineParser, quiet_broken_pipe  # noqa: E402
+from vehicle_io.tool_cli import OneLineParser, file_path, quiet_broken_pipe  # noqa: E402
 
 quiet_broken_pipe()
 
@@ -29,7 +29,7 @@ quiet_broken_pipe()
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", type=Path, help="truncated drive log (.mcap)")
-    ap.add_argument("output", type=Path, nargs="?",
+    ap.add_argument("output", type=file_path, nargs="?",
                     help="recovered file (default: <stem>.recovered.mcap next to the input)")
     args = ap.parse_args(argv)
     out = args.output or args.log.with_name(f"{args.log.stem}.recovered.mcap")

@@ -970,15 +970,19 @@ def iter_can_messages(frames: CanFrames) -> Iterator[Any]:
 CAN_EXPORT_SUFFIXES = (".log", ".asc", ".blf")
 
 
-def export_can(frames: CanFrames, path: str | os.PathLike[str]) -> int:
-    """Write frames as candump ``.log``, Vector ``.asc`` or ``.blf`` (by suffix) with python-can."""
+def export_can(frames: CanFrames, path: str | os.PathLike[str] | io.TextIOBase) -> int:
+    """Write frames as candump ``.log``, Vector ``.asc`` or ``.blf`` (by suffix) with python-can; a
+    text stream (e.g. ``sys.stdout``) gets candump ``.log`` lines."""
     import can
 
-    suffix = Path(path).suffix.lower()
-    if suffix not in CAN_EXPORT_SUFFIXES:
-        raise LogError(f"{path}: unsupported CAN log format {suffix or '(none)'}; "
-                       f"use one of {', '.join(CAN_EXPORT_SUFFIXES)}")
-    writer = can.Logger(str(path))
+    if isinstance(path, (str, os.PathLike)):
+        suffix = Path(path).suffix.lower()
+        if suffix not in CAN_EXPORT_SUFFIXES:
+            raise LogError(f"{path}: unsupported CAN log format {suffix or '(none)'}; "
+                           f"use one of {', '.join(CAN_EXPORT_SUFFIXES)}")
+        writer = can.Logger(str(path))
+    else:
+        writer = can.CanutilsLogWriter(path)
     try:
         for msg in iter_can_messages(frames):
             writer.on_message_received(msg)

@@ -4,6 +4,23 @@ from __future__ import annotations
 
 import argparse
 import signal
+from pathlib import Path
+
+STDOUT = "-"
+"""The conventional name of standard output as an output argument."""
+
+
+def path_or_stdout(value: str) -> Path | None:
+    """argparse ``type`` of an output that may go to standard output: ``-`` -> None (stdout)."""
+    return None if value == STDOUT else Path(value)
+
+
+def file_path(value: str) -> Path:
+    """argparse ``type`` of an output that must be a file or directory: ``-`` is refused, in one line
+    (rather than creating a file named ``-``)."""
+    if value == STDOUT:
+        raise argparse.ArgumentTypeError("'-' (standard output) is not possible here: give a path")
+    return Path(value)
 
 
 class OneLineParser(argparse.ArgumentParser):
