@@ -167,6 +167,10 @@ class SoakResult:
     wall_s: float = 0.0
     log: dict = field(default_factory=dict)
     """Drive log check: path, complete, per-topic counts and what they were compared with."""
+    log_error: str | None = None
+    """The logger's write error (vehicle_io.mcap_log.LoggerStatus.error), if any."""
+    stopped_early: bool = False
+    """The stop event (a signal) ended the soak before its duration."""
     checks: dict[str, bool] = field(default_factory=dict)
 
     @property
@@ -220,9 +224,12 @@ def misses_from_jitter(jitter_ms: np.ndarray, period_s: float) -> int:
 
 
 def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=None,
-             trajectory: Trajectory | None = None) -> SoakResult:
+             trajectory: Trajectory | None = None, stop_event: threading.Event | None = None) -> SoakResult:
     """Run the soak of ``config``; ``progress(sample)`` is called at every memory sample;
-    ``trajectory`` replaces ``config.trajectory`` (e.g. a small circuit for tests)."""
+    ``trajectory`` replaces ``config.trajectory`` (e.g. a small circuit for tests); setting
+    ``stop_event`` (e.g. from a signal handler) ends the drive early, with every check and the log
+    finished as at the end."""
+    stop_event = stop_event or threading.Event()
     cfg = config
     vehicle = vehicle or default_vehicle()
     traj = trajectory if trajectory is not None else get_trajectory(cfg.trajectory)
@@ -233,12 +240,12 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
     wall0 = time.monotonic()
     try:
         if cfg.interface in (None, "virtual"):
-            stack, node = _one_process(cfg, traj, vehicle, res, wall0, progress)
+            stack, node = _one_process(cfg, traj, vehicle, res, wall0, progress, stop_event)
             sent = node.frames_by_message
         else:
             if trajectory is not None:
                 raise ValueError("soak: a two-process soak drives a named circuit (the child loads it by name)")
-            stack, sent = _two_process(cfg, traj, vehicle, res, wall0, progress)
+            stack, sent = _two_process(cfg, traj, vehicle, res, wall0, progress, stop_event)
     finally:
         if tracing:
             tracemalloc.stop()
@@ -246,7 +253,9 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
     res.rss_growth_mb = memory_growth(res.samples, cfg.warmup_s, "rss_kb") / 1024.0
     res.blocks_growth = memory_growth(res.samples, cfg.warmup_s, "py_blocks")
     res.traced_growth_mb = memory_growth(res.samples, cfg.warmup_s, "traced_kb") / 1024.0
+    res.stopped_early = stop_event.is_set()
     if stack is not None and stack.logger is not None:
+        res.log_error = stack.logger.status().error
         res.log = check_log(stack.logger.path, res.cycles, stack.loop.gate.passed,
                             len(stack.loop.engage.transitions), sent, res.deadline_misses, stack.loop.cfg.period_s)
         res.log_index_blocks = log_index_blocks(res.samples, cfg.warmup_s, res.log.get("chunks", 0), res.wall_s)
@@ -267,17 +276,20 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
     return res
 
 
-def _build(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, bus, gnss_port: str, clock: ScaledClock):
+def _build(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, bus, gnss_port: str, clock: ScaledClock,
+           stop_event: threading.Event):
     from latctl.stack import build_stack
 
-    return build_stack(bus=bus, gnss_port=gnss_port, trajectory=traj, setup=get_setup(cfg.controller),
+    stack = build_stack(bus=bus, gnss_port=gnss_port, trajectory=traj, setup=get_setup(cfg.controller),
                        vehicle=vehicle, clock=clock, log_path=cfg.log_path, t_max_s=cfg.duration_s,
                        argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}",
                              f"interface={cfg.interface or 'virtual'}"], frozen_check=cfg.noise)
+    stack.loop.stop_event = stop_event  # _drive runs while it is clear
+    return stack
 
 
 def _one_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res: SoakResult, wall0: float,
-                 progress):
+                 progress, stop_event: threading.Event):
     import latctl.stack  # noqa: F401 - imported before the clock starts (it takes a second)
     from sim.pty_port import PtyPort
     from sim.sim_node import SimulatorNode
@@ -293,7 +305,7 @@ def _one_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
     stack = None
     try:
         node.start(stop)
-        stack = _build(cfg, traj, vehicle, stack_bus, port.slave_path, clock)
+        stack = _build(cfg, traj, vehicle, stack_bus, port.slave_path, clock, stop_event)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         _drive(stack, cfg, res, clock, wall0, progress, lambda: node.error)
@@ -318,7 +330,7 @@ _TICKS_LINE = re.compile(r"late (\d+), unpublished (\d+)")
 
 
 def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res: SoakResult, wall0: float,
-                 progress):
+                 progress, stop_event: threading.Event):
     """The node as a ``latctl sim`` child on ``cfg.interface``/``cfg.channel``; returns (stack, None)."""
     import os
     import signal
@@ -341,7 +353,7 @@ def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
         if not first.startswith("GNSS pty:"):
             raise ValueError(f"soak: latctl sim did not start: {first or 'no output'}")
         clock = ScaledClock(cfg.rate)
-        stack = _build(cfg, traj, vehicle, bus, first.split(":", 1)[1].strip(), clock)
+        stack = _build(cfg, traj, vehicle, bus, first.split(":", 1)[1].strip(), clock, stop_event)
         _drive(stack, cfg, res, clock, wall0, progress,
                lambda: None if child.poll() is None else RuntimeError(f"exited with {child.returncode}"))
     finally:
@@ -477,7 +489,8 @@ def check_log(path, cycles: int, commands_passed: int, transitions: int, sent: d
     # Sensor frames: the stack logs every frame the node sent, up to the ones still in flight at the end.
     frames = {n: counts.get(f"/can/decoded/{n}", 0) for n in sent or ()}
     frames_ok = sent is None or all(sent[n] - 10 <= frames[n] <= sent[n] for n in sent)
-    out.update(complete=log.complete, dropped_total=int(stats.get("dropped_total", "0")), counts=counts,
+    # complete: footer, and every message read (headers) against the summary's counts
+    out.update(complete=log.verify(), dropped_total=int(stats.get("dropped_total", "0")), counts=counts,
                chunks=int(summary.statistics.chunk_count),
                expected=expected, got=got, sensor_frames_sent=dict(sent) if sent is not None else None,
                sensor_frames_logged=frames,

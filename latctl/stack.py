@@ -143,6 +143,8 @@ def print_summary(row: dict) -> None:
         outcome = "end reached"
     elif row.get("end_reached"):
         outcome = "end reached but NOT successful (MLE >= 3 m)"
+    elif row.get("stopped_by"):  # latctl.commands.common.StopSignals
+        outcome = f"stopped by {row['stopped_by']} before the path's end"
     else:
         outcome = "stopped before the path's end (time limit)"
     steal = steal_note(row["deadline_misses_in_steal"], row["cpu_steal_s"])
@@ -181,13 +183,15 @@ def run_virtual_demo(
     channel: str | None = None,
     prepare=None,
     faults=(),
+    stop_event=None,
 ) -> VirtualDemo:
     """The stack and the simulator node in one process over python-can's ``virtual`` interface.
 
     ``prepare(node, node_bus, port)``, if given, runs before the drive starts (tests use it to
     schedule driver overrides and faults, or to wrap the node's bus and GNSS port). ``faults``
     (sim.faults.FaultSpec) are injected by the node; with a log, the node writes their starts and
-    ends to the stack's ``/events`` next to the stack's own reactions.
+    ends to the stack's ``/events`` next to the stack's own reactions. ``stop_event`` (a
+    threading.Event, e.g. set by a signal handler) replaces the loop's own: setting it ends the drive.
     """
     import uuid
 
@@ -216,6 +220,8 @@ def run_virtual_demo(
                             frozen_check=noise)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
+        if stop_event is not None:
+            stack.loop.stop_event = stop_event
         res = stack.loop.run()
     finally:
         stop.set()

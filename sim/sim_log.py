@@ -15,7 +15,7 @@ from controllers.interface import Setup
 from controllers.vehicle_params import VehicleParams
 from sim.closed_loop import SimResult
 from sim.trajectories import Trajectory
-from vehicle_io.mcap_log import DriveLogger, run_metadata
+from vehicle_io.mcap_log import DriveLogger, LoggerStatus, run_metadata
 
 _FIELDS = (("s_m", "s_m"), ("e_y_cog_m", "e_y_cog_m"), ("e_y_preview_m", "e_y_preview_m"),
            ("e_psi_rad", "e_psi_rad"), ("kappa_1pm", "kappa_1pm"), ("u_ff", "u_ff"), ("u_fb", "u_fb"),
@@ -24,8 +24,9 @@ _FIELDS = (("s_m", "s_m"), ("e_y_cog_m", "e_y_cog_m"), ("e_y_preview_m", "e_y_pr
 
 
 def write_sim_log(path: str | Path, result: SimResult, trajectory: Trajectory, setup: Setup,
-                  vehicle: VehicleParams, variant: int = 0, argv: list[str] | None = None) -> str:
-    """Write vehicle ``variant`` of ``result``; returns the file's path. Nothing is dropped (lossless)."""
+                  vehicle: VehicleParams, variant: int = 0, argv: list[str] | None = None) -> LoggerStatus:
+    """Write vehicle ``variant`` of ``result``; returns the closed logger's status (``path``, and
+    ``error`` when the file could not be written). Nothing is dropped (lossless) unless writing fails."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     i = variant
@@ -46,4 +47,4 @@ def write_sim_log(path: str | Path, result: SimResult, trajectory: Trajectory, s
                 rec[key] = float(arr[k, i])
             log.log_cycle(rec, t_ns=t_ns)
             log.log_pose(result.x_m[k, i], result.y_m[k, i], result.psi_rad[k, i], t_ns=t_ns)
-    return str(path)
+    return log.status()

@@ -26,7 +26,10 @@ def _bad_files(d: Path) -> dict[str, str]:
     bad_toml.write_text(text.replace("mass_kg = 1372.0", "mass_kg = [1, 2]"))
     bad_faults = d / "faults.toml"
     bad_faults.write_text('[[fault]]\nkind = "can_loss"\nstart = "soon"\n')
-    return {"csv": str(bad_csv), "toml": str(bad_toml), "faults": str(bad_faults), "dir": str(d)}
+    existing = d / "old.mcap"
+    existing.write_bytes(b"an earlier drive")
+    return {"csv": str(bad_csv), "toml": str(bad_toml), "faults": str(bad_faults), "dir": str(d),
+            "existing": str(existing)}
 
 
 # (command line, words expected in the error line); argparse-level cases separately.
@@ -55,6 +58,13 @@ CASES.update({
     "simulate-missing-csv": (["simulate", "-t", "{dir}/missing.csv"], "missing.csv"),
     "trajectories-export": (["trajectories", "--export", "/dev/null/x"], "/dev/null/x"),
     "drive-gnss": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/nonexistent-gnss"], "cannot open GNSS"),
+    # a drive log is never overwritten silently (tests/test_cli_logs.py: --force, the lock)
+    "demo-log-exists": (["demo", "--log", "{existing}"], "exists; --force overwrites it"),
+    "soak-log-exists": (["soak", "--log", "{existing}"], "exists; --force"),
+    "simulate-log-exists": (["simulate", "--log", "{existing}"], "exists; --force"),
+    "drive-log-exists": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/null", "--log", "{existing}"],
+                         "exists; --force"),
+    "demo-log-dir": (["demo", "--log", "{dir}"], "is a directory"),
 })
 
 

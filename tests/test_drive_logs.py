@@ -30,7 +30,7 @@ def test_lockstep_log_metrics_equal_the_run(tmp_path):
     traj, setup = get_trajectory("T3"), get_setup("lqr-1")
     res = simulate(traj, setup, seed=5)
     own = res.metrics()[0]
-    path = write_sim_log(tmp_path / "sim.mcap", res, traj, setup, default_vehicle())
+    path = write_sim_log(tmp_path / "sim.mcap", res, traj, setup, default_vehicle()).path
     got = _log_metrics(Path(path))
     for k in KEYS:
         assert got[k] == pytest.approx(own[k], abs=1e-9), k

@@ -188,7 +188,7 @@ def main() -> int:
         print(f"2. writing {seconds / 60:.0f} min of driving (lossless) ...", flush=True)
         t = time.perf_counter()
         with DriveLogger(big, dbc_path=DBC, metadata=run_metadata(trajectory="synthetic"),
-                         lossless=True) as lg:
+                         lossless=True, overwrite=True) as lg:  # --keep names the file to (re)write
             write_drive(lg, SyntheticDrive(db), seconds, time.time_ns())
         wall = time.perf_counter() - t
         size = big.stat().st_size

@@ -19,6 +19,11 @@ indexes, footer). The writer thread is a daemon and an ``atexit`` hook closes th
 normal interpreter exit (including ``SystemExit`` and ``KeyboardInterrupt`` after SIGINT) still
 yields a complete file. The CLI calls :func:`install_signal_handlers` so that SIGTERM does too.
 
+One writer per file: a path is created for the drive (an existing regular file only with
+``overwrite=True``) and locked (``fcntl.flock``, exclusive, non-blocking) while it is written, so a
+second writer of the same path fails with :class:`LogPathError` instead of interleaving its
+records; :func:`remove_log` removes an old log unless a writer holds its lock (the CLI's --force).
+
 The file layout (topics, schemas, metadata) is documented in docs/mcap_log.md.
 """
 
@@ -28,12 +33,14 @@ import atexit
 import collections
 import dataclasses
 import datetime as _dt
+import fcntl
 import itertools
 import json
 import math
 import os
 import shlex
 import signal
+import stat
 import subprocess
 import sys
 import threading
@@ -51,6 +58,45 @@ from vehicle_io import log_schema as ls
 
 _CAN = object()  # builder marker: /can/raw items are written (and decoded) specially
 _REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class LogPathError(ValueError):
+    """A log path that cannot be written without harm: it exists, or another process writes it (one line)."""
+
+
+def _open_log_file(path: str, overwrite: bool) -> IO[bytes]:
+    """``path`` opened for a new log and locked while open (module docstring). A special file
+    (``/dev/null``, a fifo) is opened as it is: nothing to lock or truncate."""
+    try:
+        special = not stat.S_ISREG(os.stat(path).st_mode)
+    except FileNotFoundError:
+        special = False
+    if special:
+        return open(path, "wb")  # noqa: SIM115  (closed by the writer thread)
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | (0 if overwrite else os.O_EXCL), 0o644)
+    except FileExistsError:
+        raise LogPathError(f"{path}: exists; a drive log is not overwritten (remove it first)") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise LogPathError(f"{path}: another process is writing this log (it is locked)") from None
+    os.ftruncate(fd, 0)  # only once locked: a file is never truncated under its writer
+    return os.fdopen(fd, "wb")
+
+
+def remove_log(path: str | os.PathLike[str]) -> None:
+    """Remove the regular file ``path`` (an old log) unless a writer holds its lock (LogPathError)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise LogPathError(f"{os.fspath(path)}: another process is writing this log (it is locked)") from None
+        os.unlink(path)  # under the lock: its writer cannot have started in between
+    finally:
+        os.close(fd)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,7 +274,8 @@ class DriveLogger:
 
     ``lossless=True`` makes the ``log_*`` calls wait for queue space instead of dropping: for
     offline producers faster than the disk (the lockstep simulator, benchmarks), never for the
-    real-time loop.
+    real-time loop. A path that exists as a regular file is refused unless ``overwrite=True``, and a
+    path another writer holds is always refused (:class:`LogPathError`, module docstring).
     """
 
     def __init__(
@@ -244,6 +291,7 @@ class DriveLogger:
         chunk_size_bytes: int = 8 * 1024 * 1024,
         clock_ns: Callable[[], int] = time.time_ns,
         lossless: bool = False,
+        overwrite: bool = False,
     ) -> None:
         if flush_interval_s <= 0:
             raise ValueError("flush_interval_s must be > 0")
@@ -282,7 +330,7 @@ class DriveLogger:
         self._owns_stream = not hasattr(output, "write")
         if self._owns_stream:
             self.path: str | None = os.fspath(output)  # type: ignore[arg-type]
-            self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115  (closed by the writer thread)
+            self._stream: IO[bytes] = _open_log_file(self.path, overwrite)
         else:
             name = getattr(output, "name", None)
             self.path = name if isinstance(name, str) else None

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import signal
+import sys
+import threading
 from pathlib import Path
 
 from controllers.registry import get_setup
@@ -28,18 +32,122 @@ def max_time(args) -> float | None:
     return t
 
 
-def add_log_args(p) -> None:
+def add_log_args(p, default_log: bool = True) -> None:
+    """--log PATH and --force; with ``default_log`` (a log unless asked otherwise) also --no-log."""
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--log", type=Path, help="MCAP drive log (default: logs/<command>-<time>.mcap)")
-    g.add_argument("--no-log", action="store_true", help="do not write a drive log")
+    if default_log:
+        g.add_argument("--log", type=Path, help="MCAP drive log (default: logs/<command>-<time>.mcap)")
+        g.add_argument("--no-log", action="store_true", help="do not write a drive log")
+    else:
+        g.add_argument("--log", type=Path, help="write an MCAP drive log to this path")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing --log file (never one that another run is writing)")
 
 
-def log_path(args, kind: str) -> Path | None:
+def log_path(args, kind: str | None) -> Path | None:
+    """The log to write: --log (an existing file refused unless --force, which removes it if no
+    other run holds its lock), else ``logs/<kind>-<time>.mcap`` (not one that exists), else None.
+    ``kind=None``: no log without --log."""
     from latctl.stack import default_log_path
+    from vehicle_io.mcap_log import LogPathError, remove_log
 
-    if args.no_log:
+    if getattr(args, "no_log", False):
         return None
-    return args.log if args.log is not None else default_log_path(kind)
+    path = args.log
+    if path is None:
+        if kind is None:
+            return None
+        path = base = default_log_path(kind)
+        for n in range(2, 100):  # two runs started in the same second
+            if not path.exists():
+                break
+            path = base.with_name(f"{base.stem}-{n}.mcap")
+        return path
+    if path.is_dir():
+        raise ValueError(f"--log {path}: is a directory")
+    if path.is_file():  # special files (/dev/null, a fifo) are written as they are
+        if not args.force:
+            raise ValueError(f"--log {path}: exists; --force overwrites it")
+        try:
+            remove_log(path)
+        except LogPathError as exc:
+            raise ValueError(f"--log {exc}") from None
+    return path
+
+
+class StopSignals:
+    """SIGTERM and SIGINT ask a real-time run to stop cleanly: ``event`` is set, the loop ends at its
+    next cycle, the summary prints and the log is closed with its footer. A second signal while
+    stopping unwinds at once (KeyboardInterrupt; ``finally`` blocks still close the log). Main thread
+    only: ``with StopSignals() as stop: ... loop.stop_event = stop.event``."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signum: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> StopSignals:
+        self._old = {s: signal.signal(s, self._on_signal) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        self.event.set()
+
+    @property
+    def name(self) -> str | None:
+        return None if self.signum is None else signal.Signals(self.signum).name
+
+
+def log_keys(path, dropped_total: int, error: str | None) -> dict:
+    """The --json keys of a finished log: its path, messages dropped, write error (None: written)."""
+    return {"log": str(path), "log_dropped": dropped_total, "log_error": error}
+
+
+def log_line(row: dict) -> str | None:
+    if "log" not in row:
+        return None
+    return f"  log: {row['log']} ({row['log_dropped']} messages dropped" + (
+        f", NOT WRITTEN: {row['log_error']})" if row["log_error"] else ")")
+
+
+def exit_status(command: str, log: str | None, log_error: str | None, stop: StopSignals | None = None) -> int:
+    """After the summary: a log that could not be written is one error line and status 1; a run
+    stopped by SIGINT says so and ends with 130 (SIGTERM, a supervisor's stop, ends with 0 as a
+    complete run: its summary and log are)."""
+    status = 0
+    if log_error:
+        print(f"latctl {command}: error: the drive log {log} could not be written: {log_error}", file=sys.stderr)
+        status = 1
+    if stop is not None and stop.signum == signal.SIGINT:
+        print(f"latctl {command}: interrupted", file=sys.stderr)
+        status = 130
+    return status
+
+
+def report(args, command: str, row: dict, log_status, stop: StopSignals | None, print_text) -> int:
+    """Print a real-time run's result (``--json``: ``row`` with the log keys and ``stopped_by``; else
+    ``print_text(row)`` and the log line) and return the exit status."""
+    if log_status is not None:
+        row.update(log_keys(log_status.path, log_status.dropped_total, log_status.error))
+    if stop is not None and stop.name is not None:
+        row["stopped_by"] = stop.name
+    if args.json:
+        print(json.dumps(row))
+    else:
+        print_text(row)
+        if line := log_line(row):
+            print(line)
+    sys.stdout.flush()
+    return exit_status(command, row.get("log"), row.get("log_error"), stop)
 
 
 def setup_and_vehicle(args):

@@ -12,7 +12,6 @@ reactions, and the summary lists them (``fault_events`` in ``--json``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import subprocess
@@ -21,11 +20,13 @@ import sys
 import numpy as np
 
 from latctl.commands.common import (
+    StopSignals,
     add_controller_args,
     add_log_args,
     add_max_time_arg,
     log_path,
     max_time,
+    report,
     setup_and_vehicle,
 )
 from sim.faults import add_fault_args, fault_help, faults_from_args
@@ -64,9 +65,11 @@ def run(args) -> int:
         return _two_process(args, setup, vehicle, traj, faults)
     from latctl.stack import drive_summary, print_summary, run_virtual_demo
 
-    demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
-                            log_path=log_path(args, "demo"), argv=sys.argv, channel=getattr(args, "channel", None),
-                            faults=faults, t_max_s=max_time(args))
+    path = log_path(args, "demo")
+    with StopSignals() as stop:
+        demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
+                                log_path=path, argv=sys.argv, channel=getattr(args, "channel", None),
+                                faults=faults, t_max_s=max_time(args), stop_event=stop.event)
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     truth = node.truth()
@@ -74,21 +77,17 @@ def run(args) -> int:
     row["iae_truth_m"] = float(np.mean(np.abs(e))) if len(e) else float("nan")
     row["mle_truth_m"] = float(np.max(np.abs(e))) if len(e) else float("nan")
     row["speedup"] = args.speedup
-    if stack is not None and stack.logger is not None:
-        row["log"] = str(stack.logger.path)
     if faults:
         row["fault_events"] = [{"t_s": round(e.t_s, 3), "dist_m": round(e.dist_m, 2), "phase": e.phase,
                                 "fault": e.text} for e in node.fault_events]
-    if args.json:
-        print(json.dumps(row))
-    else:
+
+    def text(row: dict) -> None:
         print_summary(row)
         print(f"  truth (simulator): IAE {row['iae_truth_m']:.3f} m  MLE {row['mle_truth_m']:.3f} m")
         for e in row.get("fault_events", ()):
             print(f"  fault t={e['t_s']:.2f} s s={e['dist_m']:.1f} m: {e['phase']} {e['fault']}")
-        if "log" in row:
-            print(f"  log: {row['log']}")
-    return 0
+
+    return report(args, "demo", row, stack.logger.status() if stack.logger is not None else None, stop, text)
 
 
 def _two_process(args, setup, vehicle, traj, faults) -> int:
@@ -105,33 +104,32 @@ def _two_process(args, setup, vehicle, traj, faults) -> int:
     from latctl.stack import stack_tx_ids
 
     # first: a bad interface or channel is one error line, not the child's too
+    path = log_path(args, "demo")
     bus = open_bus_from_args(args, own_ids=stack_tx_ids())
-    try:
-        child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
+    with StopSignals() as stop:
         try:
-            first = child.stdout.readline().strip()
-            if not first.startswith("GNSS pty:"):
-                raise ValueError(f"latctl sim did not start: {first or 'no output'}")
-            gnss = first.split(":", 1)[1].strip()
-            stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
-                                clock=ScaledClock(1.0), log_path=log_path(args, "demo"), argv=sys.argv,
-                                realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise)
+            child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
             try:
-                res = stack.loop.run()
-            finally:
-                stack.close()
-        finally:
-            if child.poll() is None:
-                child.send_signal(signal.SIGINT)
+                first = child.stdout.readline().strip()
+                if not first.startswith("GNSS pty:"):
+                    raise ValueError(f"latctl sim did not start: {first or 'no output'}")
+                gnss = first.split(":", 1)[1].strip()
+                stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
+                                    clock=ScaledClock(1.0), log_path=path, argv=sys.argv,
+                                    realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise)
+                stack.loop.stop_event = stop.event
                 try:
-                    child.wait(10)
-                except subprocess.TimeoutExpired:
-                    child.kill()
-    finally:
-        bus.shutdown()
-    row = drive_summary(res, traj, setup)
-    if args.json:
-        print(json.dumps(row))
-    else:
-        print_summary(row)
-    return 0
+                    res = stack.loop.run()
+                finally:
+                    stack.close()
+            finally:
+                if child.poll() is None:
+                    child.send_signal(signal.SIGINT)
+                    try:
+                        child.wait(10)
+                    except subprocess.TimeoutExpired:
+                        child.kill()
+        finally:
+            bus.shutdown()
+    return report(args, "demo", drive_summary(res, traj, setup),
+                  stack.logger.status() if stack.logger is not None else None, stop, print_summary)

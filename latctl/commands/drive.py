@@ -7,16 +7,16 @@ prints IAE, MLE, M_eps, M_zeta, timing figures and disengagements.
 
 from __future__ import annotations
 
-import json
-import signal
 import sys
 
 from latctl.commands.common import (
+    StopSignals,
     add_controller_args,
     add_log_args,
     add_max_time_arg,
     log_path,
     max_time,
+    report,
     setup_and_vehicle,
 )
 from sim.trajectories import get_trajectory
@@ -50,35 +50,23 @@ def run(args) -> int:
     t_max = max_time(args)
     from latctl.stack import stack_tx_ids
 
+    path = log_path(args, "drive")
     bus = open_bus_from_args(args, own_ids=stack_tx_ids())
     stack = None
-    try:
+    with StopSignals() as stop:
         try:
-            stack = build_stack(bus=bus, gnss_port=args.gnss, trajectory=traj, setup=setup, vehicle=vehicle,
-                                clock=ScaledClock(args.rate), log_path=log_path(args, "drive"), argv=sys.argv,
-                                gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime, t_max_s=t_max,
-                                frozen_check=not args.no_frozen_check)
-        except GnssPortError as exc:
-            raise ValueError(str(exc)) from None
-        loop = stack.loop
-        signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
-        signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
-        res = loop.run()
-    finally:
-        if stack is not None:
-            stack.close()
-        bus.shutdown()
-    row = drive_summary(res, traj, setup)
-    if stack.logger is not None:
-        row["log"] = str(stack.logger.path)
-        st = stack.logger.status()
-        row["log_dropped"] = st.dropped_total
-        row["log_error"] = st.error
-    if args.json:
-        print(json.dumps(row))
-    else:
-        print_summary(row)
-        if "log" in row:
-            print(f"  log: {row['log']} ({row['log_dropped']} messages dropped"
-                  + (f", write error: {row['log_error']})" if row["log_error"] else ")"))
-    return 0
+            try:
+                stack = build_stack(bus=bus, gnss_port=args.gnss, trajectory=traj, setup=setup, vehicle=vehicle,
+                                    clock=ScaledClock(args.rate), log_path=path, argv=sys.argv,
+                                    gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime, t_max_s=t_max,
+                                    frozen_check=not args.no_frozen_check)
+            except GnssPortError as exc:
+                raise ValueError(str(exc)) from None
+            stack.loop.stop_event = stop.event
+            res = stack.loop.run()
+        finally:
+            if stack is not None:
+                stack.close()
+            bus.shutdown()
+    return report(args, "drive", drive_summary(res, traj, setup),
+                  stack.logger.status() if stack.logger is not None else None, stop, print_summary)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import VehicleParams, default_vehicle
+from latctl.commands.common import add_log_args, exit_status, log_keys, log_line, log_path
 from sim.closed_loop import simulate
 from sim.sensors import SensorConfig
 from sim.trajectories import get_trajectory
@@ -27,7 +28,7 @@ def add_parser(sub) -> None:
     p.add_argument("--offset", type=float, default=0.0, help="initial lateral offset [m], + = left")
     p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
     p.add_argument("--json", action="store_true", help="one JSON object per variant")
-    p.add_argument("--log", type=Path, help="write variant 0 of the run as an MCAP drive log")
+    add_log_args(p, default_log=False)  # variant 0 of the run as an MCAP drive log
     p.set_defaults(func=run)
 
 
@@ -37,23 +38,28 @@ def run(args) -> int:
     vehicle = VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle()
     setup = get_setup(args.controller, tuple(args.presets))
     traj = get_trajectory(args.trajectory)
+    path = log_path(args, None)  # before the run: an existing file is refused at once
     res = simulate(traj, setup, vehicle=vehicle, variants=variants_for(vehicle, args.variants, args.seed),
                    seed=args.seed, sensors=SensorConfig(enabled=not args.no_noise), initial_offset_m=args.offset)
     rows = res.metrics()
-    if args.log is not None:
-        from sim.sim_log import write_sim_log
-
-        write_sim_log(args.log, res, traj, setup, vehicle, 0, argv=sys.argv)
     for i, row in enumerate(rows):
         row["variant"] = i
+    if path is not None:
+        from sim.sim_log import write_sim_log
+
+        st = write_sim_log(path, res, traj, setup, vehicle, 0, argv=sys.argv)
+        rows[0].update(log_keys(st.path, st.dropped_total, st.error))
     if args.json:
         for row in rows:
             print(json.dumps(row))
-        return 0
+        sys.stdout.flush()
+        return exit_status("simulate", rows[0].get("log"), rows[0].get("log_error"))
     print(f"{setup.name} on {traj.name} ({traj.length_m:.1f} m), {len(rows)} vehicle(s), seed {args.seed}")
     print(f"{'var':>4} {'IAE m':>7} {'MLE m':>7} {'M_eps':>7} {'M_zeta':>7} {'dur s':>7}  success")
     for r in rows:
         print(f"{r['variant']:4d} {r['iae_m']:7.3f} {r['mle_m']:7.3f} {r['m_eps']:7.3f} {r['m_zeta']:7.3f} "
               f"{r['duration_s']:7.2f}  {'yes' if r['success'] else 'NO'}")
+    if line := log_line(rows[0]):
+        print(line.strip())
     sys.stdout.flush()
-    return 0
+    return exit_status("simulate", rows[0].get("log"), rows[0].get("log_error"))

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
+import sys
+
+from latctl.commands.common import StopSignals, add_log_args, exit_status, log_path
 
 
 def add_parser(sub) -> None:
@@ -30,9 +32,7 @@ def add_parser(sub) -> None:
     p.add_argument("--max-miss-fraction", type=float, default=0.01, help="allowed deadline misses / cycles (0.01)")
     p.add_argument("--tracemalloc", action="store_true",
                    help="also trace allocations (finds where a leak is; much slower: lower the rate)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--log", type=Path, help="MCAP drive log (default: logs/soak-<time>.mcap)")
-    g.add_argument("--no-log", action="store_true", help="no drive log (and no log check)")
+    add_log_args(p)
     p.add_argument("-i", "--interface", help="two processes: the simulator as a `latctl sim` child on this "
                    "python-can interface (e.g. udp_multicast, socketcan); default: one process on virtual CAN")
     p.add_argument("-c", "--channel", help="channel of --interface (e.g. 239.74.163.2, vcan0)")
@@ -42,7 +42,6 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from latctl.soak import SoakConfig, run_soak
-    from latctl.stack import default_log_path
     from sim.trajectories import get_trajectory
 
     if not (math.isfinite(args.hours) and args.hours > 0):
@@ -57,7 +56,7 @@ def run(args) -> int:
         raise ValueError("--warmup must be >= 0 and --max-miss-fraction in 0..1")
     if not get_trajectory(args.trajectory).path.closed:
         raise ValueError(f"--trajectory {args.trajectory}: a soak drives laps, it needs a closed circuit (e.g. C1)")
-    log = None if args.no_log else (args.log or default_log_path("soak"))
+    log = log_path(args, "soak")
     cfg = SoakConfig(duration_s=3600.0 * args.hours, rate=args.rate, trajectory=args.trajectory,
                      controller=args.controller, seed=args.seed, sample_every_s=args.sample_every,
                      warmup_s=args.warmup, trace_memory=args.tracemalloc, rss_growth_bound_mb=args.rss_bound,
@@ -74,12 +73,20 @@ def run(args) -> int:
         print(f"{s.t_s:9.1f} {s.wall_s:8.1f} {s.rss_kb / 1024:8.1f} {s.py_blocks:10d} {s.traced_kb / 1024:10.2f} "
               f"{s.log_queue:9d}", flush=True)
 
-    res = run_soak(cfg, progress=None if args.json else show)
+    with StopSignals() as stop:
+        res = run_soak(cfg, progress=None if args.json else show, stop_event=stop.event)
+    row = res.to_dict()
+    if stop.name is not None:
+        row["stopped_by"] = stop.name
     if args.json:
-        print(json.dumps(res.to_dict()))
-        return 0 if res.passed else 1
-    print(summary(res))
-    return 0 if res.passed else 1
+        print(json.dumps(row))
+    else:
+        print(summary(res))
+        if stop.name is not None:
+            print(f"stopped by {stop.name} after {res.cycles * 0.05:.0f} s of the {cfg.duration_s:.0f} s")
+    sys.stdout.flush()
+    log = res.log.get("path") if res.log else None
+    return exit_status("soak", log, res.log_error, stop) or (0 if res.passed else 1)
 
 
 def summary(res) -> str:
@@ -107,7 +114,8 @@ def summary(res) -> str:
     ]
     if res.log:
         lines.append(f"log {res.log['path']}: complete {res.log['complete']}, dropped {res.log.get('dropped_total')}, "
-                     f"counts match {res.log['counts_match']} ({res.log.get('got')})")
+                     f"counts match {res.log['counts_match']} ({res.log.get('got')})"
+                     + (f"; NOT WRITTEN: {res.log_error}" if res.log_error else ""))
     lines.append("checks: " + ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in res.checks.items()))
     return "\n".join(lines)
 
