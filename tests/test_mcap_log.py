@@ -689,3 +689,14 @@ def test_recover_goes_on_past_a_bad_chunk_of_a_file_without_summary(drive, tmp_p
     cli = subprocess.run([sys.executable, str(REPO / "tools" / "recover.py"), str(bad), str(tmp_path / "cli.mcap")],
                          capture_output=True, text=True)
     assert cli.returncode == 0 and "1 damaged region" in cli.stdout and "missing sequence numbers" in cli.stdout
+
+
+def test_verify_answers_for_a_damaged_file_without_raising(drive, tmp_path):
+    """verify() is the question "is every message there?": False for a damaged file, also when the
+    log was opened to refuse damage (as the soak's log check opens it), True for the intact one."""
+    _, chunks = _chunk_messages(drive.path)
+    bad = tmp_path / "overwritten.mcap"
+    _overwrite(drive.path, bad, _where(chunks, "chunk"))
+    strict = DriveLog(bad)
+    assert strict.verify() is False and strict.mismatches and "damaged" in strict.problem()
+    assert DriveLog(drive.path).verify() is True

@@ -281,9 +281,10 @@ class DriveLog:
         return "; ".join(parts) or None
 
     def verify(self) -> bool:
-        """Walk every message (headers only) once; afterwards ``complete`` covers the whole file."""
+        """Walk every message (headers only) once; afterwards ``complete`` covers the whole file.
+        Never raises for damage: it is what this answers."""
         if self.read_counts is None:
-            self._walk(None, _HeadersOnly(RawMessages()))
+            self._walk(None, _HeadersOnly(RawMessages()), refuse=False)
         return self.complete
 
     @property
@@ -314,7 +315,7 @@ class DriveLog:
 
     # ------------------------------------------------------------------ the walker
 
-    def _walk(self, want: set[int] | None, out: RawMessages | None = None) -> None:
+    def _walk(self, want: set[int] | None, out: RawMessages | None = None, refuse: bool | None = None) -> None:
         """Walk the file, appending the messages of channels ``want`` (None: all) to ``out``.
 
         The first walk (from ``__init__``, only without a usable summary) also collects channels,
@@ -322,7 +323,8 @@ class DriveLog:
         indexes that follow each chunk (jump to the wanted messages, skip chunks without them) when
         the summary's chunk index agrees with them, else they scan the chunk. An unreadable record
         is recorded as damage and skipped up to the next readable chunk (:meth:`_resync`); after a
-        walk the counts read are compared with the summary's (:meth:`_check_counts`).
+        walk the counts read are compared with the summary's (:meth:`_check_counts`; ``refuse``:
+        raise on lost messages, default unless ``allow_truncated``).
         """
         first = not self._scanned
         indexed = bool(want) and not first and self.expected_counts is not None
@@ -361,7 +363,8 @@ class DriveLog:
         if first:
             self.message_count = count
         elif out is not None:
-            self._check_counts(want, out.channel_id[n_before:], len(self._damage) > damage_before)
+            self._check_counts(want, out.channel_id[n_before:], len(self._damage) > damage_before,
+                               not self.allow_truncated if refuse is None else refuse)
 
     def _record(self, mm: mmap.mmap, op: int, pos: int, end: int, size: int, want: set[int] | None,
                 out: RawMessages | None, indexed: bool, first: bool) -> tuple[int, int]:
@@ -463,10 +466,10 @@ class DriveLog:
         except _READ_ERRORS:
             return False
 
-    def _check_counts(self, want: set[int] | None, read_ids: list[int], damaged: bool) -> None:
+    def _check_counts(self, want: set[int] | None, read_ids: list[int], damaged: bool, refuse: bool) -> None:
         """Messages read per channel against the summary's statistics: a mismatch is recorded and,
-        unless ``allow_truncated``, a :class:`DamagedLogError`. Without a summary any damage this walk
-        met is one (nothing says what it held)."""
+        with ``refuse``, a :class:`DamagedLogError`. Without a summary any damage this walk met is
+        one (nothing says what it held)."""
         got = np.bincount(np.asarray(read_ids, dtype=np.int64), minlength=1) if read_ids else np.zeros(1, np.int64)
         read = {cid: int(got[cid]) if cid < got.size else 0 for cid in self.channels}
         if want is None:
@@ -478,7 +481,7 @@ class DriveLog:
                 if read.get(cid, 0) != exp:
                     topic = self.channels[cid].topic
                     lost.append(self._mismatches.setdefault(topic, CountMismatch(topic, exp, read.get(cid, 0))))
-        if self.allow_truncated or not (lost or (damaged and self.expected_counts is None)):
+        if not refuse or not (lost or (damaged and self.expected_counts is None)):
             return
         what = self.damage[0].reason if self._damage else "no unreadable record found"
         counts = ", ".join(f"{m.topic} {m.read} of {m.expected}" for m in lost[:3])
