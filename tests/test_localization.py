@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import datetime, timedelta
 
 import numpy as np
 import pytest
@@ -13,6 +14,12 @@ from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
 from vehicle_io.nmea import GnssFix, GnssHeading, GnssVelocity, true_heading_from_enu_yaw
 
 FRAME = LocalFrame(40.3129, -3.4834, 0.0)  # near Arganda del Rey (§6.1)
+UTC0 = datetime(2024, 5, 6, 12, 0, 0)
+
+
+def utc_at(t_s: float, start: datetime = UTC0):
+    """The GGA UTC time of day of a measurement t_s seconds after ``start``."""
+    return (start + timedelta(seconds=t_s)).time()
 WGS84_A = 6378137.0
 WGS84_E2 = 6.69437999014e-3
 
@@ -151,7 +158,7 @@ def run_circle(duration_s: float = 12.0, fix_mod: FixMod | None = None, *, with_
                     continue
                 ax, ay, quality = mod
             lat, lon, h = FRAME.to_geodetic(ax, ay, 0.0)
-            fix = GnssFix(t_ev, None, "GN", float(lat), float(lon), float(h), 0.0, quality, 18, 0.6, 1.0)
+            fix = GnssFix(t_ev, utc_at(t_meas), "GN", float(lat), float(lon), float(h), 0.0, quality, 18, 0.6, 1.0)
             heading = GnssHeading(t_ev, "GN", true_heading_from_enu_yaw(psi + rng.normal(0, math.radians(0.3)))) \
                 if with_hdt else None
             course = true_heading_from_enu_yaw(psi) + course_err_deg
@@ -276,7 +283,7 @@ def test_not_initialised_and_odometry_timeout() -> None:
     loc.update_odometry(0.0, 5.0, 0.0)
     loc.update_odometry(0.01, 5.0, 0.0)
     lat, lon, h = FRAME.to_geodetic(1.0, 2.0, 0.0)
-    fix = GnssFix(0.06, None, "GN", float(lat), float(lon), float(h), 0.0, 4, 18, 0.6, 1.0)
+    fix = GnssFix(0.06, utc_at(0.01), "GN", float(lat), float(lon), float(h), 0.0, 4, 18, 0.6, 1.0)
     assert not loc.update_gnss(fix)  # no heading yet: cannot start
     assert loc.stats.waiting_heading == 1
     assert loc.update_gnss(fix, GnssHeading(0.061, "GN", 90.0))  # its HDT, one cycle later
@@ -298,7 +305,7 @@ def test_gst_std_sets_the_measurement_weight(std_m: float | None) -> None:
         loc.update_odometry(i * 0.01, 0.0, 0.0)
     def fix_at(x: float, rx: float) -> GnssFix:
         lat, lon, h = FRAME.to_geodetic(x, 0.0, 0.0)
-        return GnssFix(rx, None, "GN", float(lat), float(lon), float(h), 0.0, 4, 18, 0.6, 1.0)
+        return GnssFix(rx, utc_at(rx - 0.05), "GN", float(lat), float(lon), float(h), 0.0, 4, 18, 0.6, 1.0)
     assert loc.update_gnss(fix_at(0.0, 0.1), GnssHeading(0.1, "GN", 90.0))
     acc = None if std_m is None else GnssAccuracy(1.0, None, "GN", 0.3, std_m, std_m, 0.0, std_m, std_m, 0.5)
     assert loc.update_gnss(fix_at(0.05, 1.0), None, acc)

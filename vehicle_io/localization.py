@@ -16,10 +16,54 @@ correcting the pose at a past instant t_m is *exact* by changing that transform 
 stamped at its measurement time t_m = rx time - latency is fused at t_m, and the pose at the loop
 time costs one extrapolation and one transform (O(1), no re-integration).
 
-Gates: only accepted fix qualities (RTK fixed by default) are fused; a fix whose position jumps more
-than ``gate_m`` from the prediction is rejected and counted; after ``reinit_after_rejections``
-consecutive rejections, or an outage longer than ``reinit_after_outage_s``, the next fix
-re-initialises the position. Dead reckoning bridges outages up to ``max_dead_reckoning_s``.
+Gates, in this order, on every GGA received (``update_gnss``):
+
+1. Epoch: the fix's UTC time of day (GGA) must advance past the last fix's (midnight rollover: a
+   step of less than -12 h counts as +24 h). A fix without UTC time is rejected (``rejected_no_utc``).
+   The same UTC as the last fix is a *repeat* when the fix is otherwise identical (position,
+   quality: the receiver re-sending its last epoch verbatim) and *stale* otherwise; an earlier UTC
+   is *backwards*. Each is rejected and counted (``rejected_utc_repeated``, ``rejected_utc_stale``,
+   ``rejected_utc_backwards``), and the HDT/GST of that epoch go with it.
+   - Stuck receiver: fixes keep coming with one UTC for ``stuck_after_s`` (0.12 s: the third copy at
+     20 Hz, the second at 10 Hz) -> the pose is invalid, reason ``gnss_stuck``, until a fix with a
+     new epoch arrives. Detection time after the last good epoch: <= 3 epochs at 20 Hz (0.15 s).
+   - UTC backwards (a receiver clock reset) -> the pose is invalid at once, reason
+     ``gnss_time_back``, latched until a re-initialisation (below); the receiver's new time line
+     becomes the reference, so the epochs after the step count as advancing again.
+2. Quality: only accepted fix qualities (RTK fixed by default) are fused.
+3. Consistency with dead reckoning (a chi-square gate on the innovation). The innovation
+   nu = z - h(x^-) of the antenna position is, under the filter's model, zero-mean Gaussian with
+   covariance S = H P^- H^T + R + R_t: P^- is the estimate's covariance propagated from the last
+   update with the odometry/IMU error model (position random walk, wheel-speed scale error per
+   metre, gyro heading random walk; ``_propagate``), R = diag(std_e^2, std_n^2) the fix's variance
+   (GST, floored; ``pos_std_m`` without GST), and R_t = (v sigma_t)^2 u u^T, u the heading, the
+   along-track error of a measurement time wrong by ``timing_std_s`` (receiver latency jitter, the
+   reader thread's wake-up). Then d^2 = nu^T S^-1 nu is chi-square with 2 degrees of freedom,
+   whose survival function is exp(-d^2 / 2): the gate d^2 <= -2 ln(alpha) rejects a consistent
+   fix with probability alpha = ``gate_false_alarm`` (1e-6: d^2 <= 27.6, i.e. 5.3 sigma; with the
+   simulator's 1.5 cm GST and P^- of a few mm that is ~9 cm across the track). A fix farther than
+   ``gate_m`` (1 m) from the prediction is rejected whatever S says.
+   - ``reinit_after_rejections`` (5) consecutive rejected fixes (0.2 s at 20 Hz) mean the GNSS and
+     the dead reckoning disagree: while disengaged the next fix re-initialises the position; while
+     engaged (``set_engaged``) the pose turns invalid instead, reason ``gnss_inconsistent`` with
+     the distance ("fix 1.52 m from dead reckoning"), latched until a re-initialisation.
+   A heading (HDT) farther than ``gate_heading_rad`` from the prediction is rejected.
+
+Re-initialisation (the position, and the heading from HDT or the course, set from one fix) happens
+at the start, after an outage longer than ``reinit_after_outage_s``, after the consecutive
+rejections above or to clear a ``gnss_time_back``/``gnss_inconsistent`` latch -- and only while
+the loop is disengaged: a re-initialisation is a pose step the controller would chase. While
+engaged, a fix after an outage goes through the consistency gate instead (its S has grown with the
+gap), and the latches keep the pose invalid so the loop disengages first. Dead reckoning bridges
+outages up to ``max_dead_reckoning_s``.
+
+Detected: a receiver repeating or re-stamping one epoch, a UTC step backwards, a position step the
+dead reckoning does not explain (from ~0.1 m across the track at 20 Hz, and any step > 1 m), after
+5 fixes. Not detected: a slow drift the filter follows (below the gate per epoch: a ramp of
+< ~9 cm per epoch across the track is fused, e.g. an RTK fix on a wrong ambiguity that creeps in),
+a step along the track smaller than the timing term allows (v sigma_t 5.3: ~0.5 m at 10 m/s), a
+frozen position while standing still, and a receiver whose UTC advances but whose solution is
+wrong consistently with the car's motion.
 """
 
 from __future__ import annotations
@@ -27,6 +71,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from datetime import time
 from enum import StrEnum
 
 import numpy as np
@@ -103,6 +148,12 @@ class Reason(StrEnum):
     """The latest fix has a quality outside the accepted set (e.g. 5 = RTK float); see Pose.fix_quality."""
     GNSS_TIMEOUT = "gnss_timeout"
     """Dead reckoning for longer than max_dead_reckoning_s since the last accepted fix."""
+    GNSS_STUCK = "gnss_stuck"
+    """Fixes keep arriving with one UTC epoch (a receiver repeating itself) for stuck_after_s."""
+    GNSS_TIME_BACK = "gnss_time_back"
+    """A fix's UTC went backwards (receiver clock reset); latched until a re-initialisation."""
+    GNSS_INCONSISTENT = "gnss_inconsistent"
+    """Consecutive fixes outside the dead-reckoning gate while engaged; latched until a re-initialisation."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,6 +180,8 @@ class Pose:
     """Quality of the latest GNSS fix received (-1 before any)."""
     age_s: float
     """Time since the measurement time of the last fused GNSS fix [s] (inf before any)."""
+    detail: str = ""
+    """What the reason refers to, for the disengagement message ("" when there is nothing to add)."""
 
 
 @dataclass(frozen=True)
@@ -148,7 +201,15 @@ class LocalizationConfig:
     reinit_after_rejections: int = 5
     """After this many consecutive rejected fixes the next one re-initialises the position."""
     reinit_after_outage_s: float = 1.0
-    """After an outage this long (no fix fused) the next fix re-initialises the position [s]."""
+    """After an outage this long (no fix fused) the next fix re-initialises the position, while
+    disengaged; while engaged it is gated instead [s]."""
+    gate_false_alarm: float = 1e-6
+    """Probability that the chi-square gate rejects a fix consistent with the filter's model [-]."""
+    timing_std_s: float = 0.01
+    """1-sigma error of a fix's measurement time (latency jitter, the rx stamp's thread wake-up):
+    widens the gate along the track by v times it [s]."""
+    stuck_after_s: float = 0.12
+    """Fixes arriving with one UTC epoch for this long make the pose invalid (gnss_stuck) [s]."""
     antenna_forward_m: float = 0.0
     """Lever arm of the GNSS antenna from the CoG, forward [m] (0: antenna at the CoG)."""
     antenna_left_m: float = 0.0
@@ -169,6 +230,14 @@ class LocalizationConfig:
     """Position random walk of the dead reckoning (tyre slip, road unevenness) [m^2/s]."""
     speed_scale_std: float = 0.005
     """Relative wheel-speed error (tyre radius): along-track error per metre travelled [-]."""
+    sideslip_per_yaw_rate_m: float = 1.5
+    """The dead reckoning moves the CoG along its heading, the car moves along its course: their
+    difference, the lateral velocity v_y, is bounded by sideslip_per_yaw_rate_m |r| (kinematic: the
+    CoG's lateral velocity when the rear wheels roll without slip is l_r r, l_r ~ 1.5 m) ..."""
+    sideslip_per_lat_accel_s2pm: float = 0.01
+    """... + sideslip_per_lat_accel_s2pm v |v r| (the rear tyres' slip angle, m l_f / (C_r L) per
+    lateral acceleration: 0.007 s^2/m for the simulated car's tyres) [s^2/m]; taken as the 1-sigma
+    of a lateral-velocity error integrated over each gap between updates."""
     yaw_noise_rad2ps: float = 1e-5
     """Heading random walk of the integrated gyro [rad^2/s]; also absorbs a yaw-rate offset of a few
     mrad/s, which is not estimated (1 mrad per 0.1 s GNSS period is 1 sigma here)."""
@@ -180,6 +249,13 @@ class LocalizationConfig:
             raise ValueError("gnss_latency_s >= 0, max_dead_reckoning_s > 0 and gate_m > 0 are required")
         if self.history_s < self.gnss_latency_s + 0.2:
             raise ValueError("history_s must cover the GNSS latency plus one GNSS period")
+        if not (0.0 < self.gate_false_alarm < 1.0 and self.timing_std_s >= 0.0 and self.stuck_after_s > 0.0):
+            raise ValueError("0 < gate_false_alarm < 1, timing_std_s >= 0 and stuck_after_s > 0 are required")
+
+    @property
+    def gate_chi2(self) -> float:
+        """Gate on d^2 = nu^T S^-1 nu: the chi-square (2 dof) quantile at 1 - gate_false_alarm."""
+        return -2.0 * math.log(self.gate_false_alarm)
 
 
 @dataclass
@@ -190,7 +266,15 @@ class LocalizationStats:
     rejected_quality: int = 0
     """Fixes not fused because of their quality (or no position)."""
     rejected_jump: int = 0
-    """Fixes rejected by the innovation gate."""
+    """Fixes rejected by the innovation gate (chi-square or gate_m)."""
+    rejected_no_utc: int = 0
+    """Fixes without a UTC time (the epoch check cannot apply)."""
+    rejected_utc_repeated: int = 0
+    """Fixes identical to the last one, same UTC: the receiver repeating its last epoch."""
+    rejected_utc_stale: int = 0
+    """Fixes with the last fix's UTC but another content: a solution stamped with an old epoch."""
+    rejected_utc_backwards: int = 0
+    """Fixes whose UTC is earlier than the last fix's."""
     rejected_heading: int = 0
     rejected_stale: int = 0
     """Measurements older than the last update or than the odometry history."""
@@ -198,6 +282,10 @@ class LocalizationStats:
     """Fixes not used for the first initialisation for lack of a heading (no HDT, no usable course)."""
     reinitialisations: int = 0
     reinit_reasons: dict[str, int] = field(default_factory=dict)
+    reinit_deferred: int = 0
+    """Re-initialisations refused while engaged (the pose went invalid instead)."""
+    nis_max: float = 0.0
+    """Largest d^2 = nu^T S^-1 nu of a fused fix (compare with LocalizationConfig.gate_chi2)."""
 
 
 def _rot(theta: float, x: float, y: float) -> tuple[float, float]:
@@ -232,6 +320,21 @@ class Localization:
         self._latest_quality = -1
         self._latest_quality_t = -math.inf
         self._arm = (self.cfg.antenna_forward_m, self.cfg.antenna_left_m)
+        self._engaged = False
+        # epoch check: the last fix's UTC (seconds of the day) and content, when that UTC was first seen
+        self._utc_s: float | None = None
+        self._fix_key: tuple | None = None
+        self._utc_first_rx = -math.inf
+        self._epoch_rejected_rx = -math.inf
+        self._stuck: str | None = None
+        """Why the receiver counts as stuck (None: it is not)."""
+        self._latch: tuple[Reason, str] | None = None
+        """gnss_time_back / gnss_inconsistent and its detail, until a re-initialisation."""
+
+    def set_engaged(self, engaged: bool) -> None:
+        """Tell whether the loop is engaged (steering from this pose): re-initialisations wait for
+        False, and consecutive rejections while True make the pose invalid (module docstring)."""
+        self._engaged = bool(engaged)
 
     # ---------------------------------------------------------------- odometry
     def update_odometry(self, t_s: float, v_mps: float, yaw_rate_radps: float) -> None:
@@ -317,9 +420,15 @@ class Localization:
         if fix is not None and fix.rx_time_s > self._last_fix_rx:
             self._last_fix_rx = fix.rx_time_s
             self.stats.fixes_received += 1
-            fused = self._on_fix(fix, heading, accuracy, velocity)
+            if self._epoch_advances(fix):
+                fused = self._on_fix(fix, heading, accuracy, velocity)
+            else:
+                self._epoch_rejected_rx = fix.rx_time_s
         if heading is not None and heading.rx_time_s > self._last_heading_rx:
-            if self._initialised:
+            if (abs(heading.rx_time_s - self._epoch_rejected_rx) <= self.cfg.pairing_window_s
+                    or self._stuck is not None or self._latch is not None):
+                self._last_heading_rx = heading.rx_time_s  # dropped with its epoch / while the GNSS is suspect
+            elif self._initialised:
                 self._last_heading_rx = heading.rx_time_s
                 self._fuse_heading(heading.rx_time_s - self.cfg.gnss_latency_s, heading.psi_rad)
             elif fix is not None and abs(heading.rx_time_s - fix.rx_time_s) <= self.cfg.pairing_window_s:
@@ -327,6 +436,34 @@ class Localization:
                 self._last_heading_rx = heading.rx_time_s
                 fused = self._on_fix(fix, heading, accuracy, velocity)
         return fused
+
+    def _epoch_advances(self, fix: GnssFix) -> bool:
+        """The epoch check (module docstring, gate 1): True if the fix's UTC is past the last fix's."""
+        st, u = self.stats, fix.utc_time
+        if u is None:
+            st.rejected_no_utc += 1
+            return False
+        sec = _seconds_of_day(u)
+        key = tuple(None if math.isnan(v) else v for v in (fix.lat_deg, fix.lon_deg, fix.alt_msl_m)) + (
+            fix.quality, fix.num_sats)
+        rx = float(fix.rx_time_s)
+        d = math.inf if self._utc_s is None else _utc_step_s(self._utc_s, sec)
+        if d > _UTC_RESOLUTION_S / 2:  # a new epoch
+            self._utc_s, self._fix_key, self._utc_first_rx, self._stuck = sec, key, rx, None
+            return True
+        if d >= -_UTC_RESOLUTION_S / 2:  # the same epoch again
+            if key == self._fix_key:
+                st.rejected_utc_repeated += 1
+            else:
+                st.rejected_utc_stale += 1
+            held = rx - self._utc_first_rx
+            if held >= self.cfg.stuck_after_s:
+                self._stuck = f"UTC {_hms(u)} received for {held:.2f} s"
+            return False
+        st.rejected_utc_backwards += 1
+        self._latch = (Reason.GNSS_TIME_BACK, f"UTC {_hms(u)} is {-d:.2f} s before the last fix's")
+        self._utc_s, self._fix_key, self._utc_first_rx, self._stuck = sec, key, rx, None  # the new time line
+        return False
 
     def _on_fix(self, fix: GnssFix, heading: GnssHeading | None, accuracy: GnssAccuracy | None,
                 velocity: GnssVelocity | None) -> bool:
@@ -354,6 +491,11 @@ class Localization:
         reinit = None
         if not self._initialised:
             reinit = "init"
+        elif self._engaged:  # never re-initialise under the controller: the latch disengages first
+            if self._latch is not None:
+                return False
+        elif self._latch is not None:
+            reinit = "time_back" if self._latch[0] is Reason.GNSS_TIME_BACK else "inconsistent"
         elif t_m - self._t_k > cfg.reinit_after_outage_s:
             reinit = "outage"
         elif self._consecutive_rejections >= cfg.reinit_after_rejections:
@@ -369,12 +511,20 @@ class Localization:
         c, s = math.cos(psi), math.sin(psi)
         hx, hy = px + c * lf - s * ll, py + s * lf + c * ll
         nu = (float(zx) - hx, float(zy) - hy)
-        if math.hypot(nu[0], nu[1]) > cfg.gate_m:
+        rows = [[1.0, 0.0, -s * lf - c * ll], [0.0, 1.0, c * lf - s * ll]]
+        d2, radius = self._gate(P, nu, rows[0][2], rows[1][2], std_e**2, std_n**2, c, s)
+        dist = math.hypot(nu[0], nu[1])
+        if dist > cfg.gate_m or d2 > cfg.gate_chi2:
             st.rejected_jump += 1
             self._consecutive_rejections += 1
+            if self._engaged and self._consecutive_rejections >= cfg.reinit_after_rejections:
+                st.reinit_deferred += 1
+                self._latch = (Reason.GNSS_INCONSISTENT, f"fix {dist:.2f} m from dead reckoning "
+                               f"({self._consecutive_rejections} in a row outside the gate, "
+                               f"{min(radius, cfg.gate_m):.2f} m in that direction)")
             return False
         self._consecutive_rejections = 0
-        rows = [[1.0, 0.0, -s * lf - c * ll], [0.0, 1.0, c * lf - s * ll]]
+        st.nis_max = max(st.nis_max, d2)
         innov, var = [float(nu[0]), float(nu[1])], [std_e**2, std_n**2]
         if hdg_psi is not None:  # the epoch's HDT in the same update
             nu_psi = wrap_pi(hdg_psi - psi)
@@ -390,6 +540,23 @@ class Localization:
         st.fixes_fused += 1
         return True
 
+    def _gate(self, P: Cov, nu: tuple[float, float], a: float, b: float, var_e: float, var_n: float,
+              c: float, s: float) -> tuple[float, float]:
+        """d^2 = nu^T S^-1 nu of an antenna-position innovation, and the gate's radius along nu [m].
+
+        S = H P H^T + R + R_t with H = [[1, 0, a], [0, 1, b]] (a, b: the lever arm's d/dpsi),
+        R = diag(var_e, var_n) and R_t = (v timing_std_s)^2 u u^T, u = (c, s) the heading."""
+        vt2 = (self._v * self.cfg.timing_std_s) ** 2
+        s11 = P[0][0] + 2.0 * a * P[0][2] + a * a * P[2][2] + var_e + vt2 * c * c
+        s22 = P[1][1] + 2.0 * b * P[1][2] + b * b * P[2][2] + var_n + vt2 * s * s
+        s12 = P[0][1] + b * P[0][2] + a * P[1][2] + a * b * P[2][2] + vt2 * c * s
+        det = s11 * s22 - s12 * s12
+        x, y = nu
+        d2 = (s22 * x * x - 2.0 * s12 * x * y + s11 * y * y) / det
+        n2 = x * x + y * y
+        radius = math.sqrt(self.cfg.gate_chi2 * n2 / d2) if d2 > 0.0 else math.inf
+        return d2, radius
+
     def _propagate(self, t_m: float, est: tuple[float, float, float]) -> Cov:
         """Covariance of the estimate at t_m from the one at the last update (closed-form over the gap)."""
         cfg = self.cfg
@@ -398,7 +565,9 @@ class Localization:
         # a heading error at t_k displaces the pose at t_m by the travelled vector turned by 90 deg:
         # F = [[1, 0, -dy], [0, 1, dx], [0, 0, 1]], P' = F P F^T + diag(q_pos, q_pos, q_psi)
         q_pos = cfg.pos_noise_m2ps * dt + (cfg.speed_scale_std**2) * (dx * dx + dy * dy)
-        return propagate_cov(self._P, dx, dy, q_pos, cfg.yaw_noise_rad2ps * dt)
+        v, r = abs(self._v), abs(self._r)
+        vy_std = cfg.sideslip_per_yaw_rate_m * r + cfg.sideslip_per_lat_accel_s2pm * v * v * r
+        return propagate_cov(self._P, dx, dy, q_pos, cfg.yaw_noise_rad2ps * dt, (vy_std * dt) ** 2, est[2])
 
     def _fuse_heading(self, t_m: float, psi_meas: float) -> None:
         cfg = self.cfg
@@ -442,6 +611,7 @@ class Localization:
         self._anchor(t_m, raw, est, ((std_e**2, 0.0, 0.0), (0.0, std_n**2, 0.0), (0.0, 0.0, psi_var)))
         self._initialised = True
         self._consecutive_rejections = 0
+        self._latch = None
         st = self.stats
         st.fixes_fused += 1
         if why != "init":
@@ -460,8 +630,13 @@ class Localization:
                         Reason.NOT_INITIALISED.value, self._latest_quality, math.inf)
         x, y, psi = self._estimate_from_raw(raw)
         age = t_s - self._t_k
+        detail = ""
         if t_s - self._odo_t > cfg.max_odometry_age_s:
             reason = Reason.ODOMETRY_TIMEOUT
+        elif self._latch is not None:
+            reason, detail = self._latch
+        elif self._stuck is not None:
+            reason, detail = Reason.GNSS_STUCK, self._stuck
         elif (self._latest_quality not in cfg.accepted_fix_qualities
               and t_s - self._latest_quality_t <= cfg.max_dead_reckoning_s):
             reason = Reason.FIX_QUALITY
@@ -470,12 +645,31 @@ class Localization:
         else:
             reason = Reason.OK
         return Pose(t_s, x, y, wrap_pi(psi), self._v, self._r, reason is Reason.OK, reason.value,
-                    self._latest_quality, age)
+                    self._latest_quality, age, detail)
 
     @property
     def covariance(self) -> np.ndarray:
         """Covariance of [x, y, psi] at the last GNSS update (m^2, m rad, rad^2)."""
         return np.array(self._P)
+
+
+_UTC_RESOLUTION_S = 0.01
+"""GGA time resolution (hhmmss.ss): UTCs closer than half of it are one epoch."""
+_DAY_S = 86400.0
+
+
+def _seconds_of_day(u: time) -> float:
+    return u.hour * 3600.0 + u.minute * 60.0 + u.second + u.microsecond * 1e-6
+
+
+def _hms(u: time) -> str:
+    """hh:mm:ss.ss, the GGA resolution."""
+    return f"{u.hour:02d}:{u.minute:02d}:{u.second + u.microsecond * 1e-6:05.2f}"
+
+
+def _utc_step_s(last_s: float, now_s: float) -> float:
+    """now - last for two UTC times of day [s], across midnight: in [-12 h, 12 h)."""
+    return (now_s - last_s + _DAY_S / 2) % _DAY_S - _DAY_S / 2
 
 
 Cov = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
@@ -487,11 +681,16 @@ def _zero_cov() -> Cov:
     return ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
-def propagate_cov(P: Cov, dx: float, dy: float, q_pos: float, q_psi: float) -> Cov:
-    """F P F^T + diag(q_pos, q_pos, q_psi) with F = [[1, 0, -dy], [0, 1, dx], [0, 0, 1]]."""
+def propagate_cov(P: Cov, dx: float, dy: float, q_pos: float, q_psi: float, q_across: float = 0.0,
+                  psi: float = 0.0) -> Cov:
+    """F P F^T + diag(q_pos, q_pos, q_psi) + q_across n n^T with F = [[1, 0, -dy], [0, 1, dx], [0, 0, 1]]
+    and n = (-sin psi, cos psi, 0), the normal to the heading psi."""
     fp = [[P[0][j] - dy * P[2][j] for j in range(3)], [P[1][j] + dx * P[2][j] for j in range(3)], list(P[2])]
     out = [(r[0] - dy * r[2], r[1] + dx * r[2], r[2]) for r in fp]
-    return ((out[0][0] + q_pos, out[0][1], out[0][2]), (out[1][0], out[1][1] + q_pos, out[1][2]),
+    nx, ny = -math.sin(psi), math.cos(psi)
+    qxy = q_across * nx * ny
+    return ((out[0][0] + q_pos + q_across * nx * nx, out[0][1] + qxy, out[0][2]),
+            (out[1][0] + qxy, out[1][1] + q_pos + q_across * ny * ny, out[1][2]),
             (out[2][0], out[2][1], out[2][2] + q_psi))
 
 

@@ -245,6 +245,7 @@ class ControlLoop:
             v = 0.5 * (sig["RL_MPS"] + sig["RR_MPS"])  # rear wheels: free-rolling on a front-wheel-drive car
             self.loc.update_odometry(max(imu.rx_time_s, ws.rx_time_s), v, imu.signals["YAW_RATE_RADPS"])
         sol = self.gnss.latest()
+        self.loc.set_engaged(self.engage.engaged)  # no re-initialisation of the pose under the controller
         self.loc.update_gnss(sol.fix, sol.heading, sol.accuracy, sol.velocity)
         pose = self.loc.pose(t)
         if self.logger is not None:
@@ -255,7 +256,7 @@ class ControlLoop:
             if pose.valid:
                 self.logger.log_pose(pose.x_m, pose.y_m, pose.psi_rad)
         if not pose.valid:
-            failures["pose"] = pose.reason
+            failures["pose"] = f"{pose.reason}: {pose.detail}" if pose.detail else pose.reason
         sw_meas = float(steer.signals["ANGLE_RAD"]) if steer is not None else self._cmd_prev
         rec: dict[str, Any] = {"t_s": t, "pose_valid": pose.valid, "sw_angle_meas_rad": sw_meas}
         u_ff = u_fb = 0.0
