@@ -10,6 +10,7 @@ the end of the run. Examples::
     can_loss:msg=IMU,p=30@12s+2s     30 % of the IMU frames lost for 2 s from t = 12 s
     gnss_outage@350m+0.8s            no NMEA for 0.8 s from 350 m on
     rtk_degraded:quality=float@20s   GGA quality 5 (RTK float) from t = 20 s to the end
+    gnss_jump:m=1.5,dir=left@4s      every fix 1.5 m left of the car's heading from t = 4 s
 
 ``FAULT_KINDS`` lists every kind with its parameters and defaults (``latctl sim --help`` prints it).
 CAN faults act where the node meets the bus: frames the node sends (sensors, ECU status) and the
@@ -27,7 +28,12 @@ quantised to it) and frames keep their relative order only without jitter (``can
 a corrupted frame has one payload byte (0..6) XORed with a non-zero value, which the CRC-8 always detects (a burst of at
 most 8 bits); counter skips apply to the node's own messages only (it numbers them); frozen
 signals hold the value of the first frame sent after the start; while ``can_silence`` is active
-nothing is sent or received (garbage included).
+nothing is sent or received (garbage included). GNSS receiver faults: ``gnss_stuck`` re-sends the
+last epoch written before it started, byte for byte (same UTC, position, RTK fixed; nothing if no
+epoch was written yet), at the receiver's rate; ``gnss_jump`` shifts the reported position (a
+step: wrong ambiguity, reference-station change) north by default, or east/south/west, or
+left/right of the heading the receiver measures at each epoch; ``gnss_time_back`` writes every UTC
+stamp s earlier while active (a receiver clock reset; the stamps jump forward again at its end).
 """
 
 from __future__ import annotations
@@ -107,6 +113,13 @@ FAULT_KINDS: dict[str, KindSpec] = {
         "yaw": Param("float", 0.01, "yaw rate [rad/s]"), "ax": Param("float", 0.0, "long. accel [m/s^2]"),
         "ay": Param("float", 0.0, "lat. accel [m/s^2]")}),
     "gnss_outage": KindSpec("no NMEA output"),
+    "gnss_stuck": KindSpec("the receiver repeats its last epoch's sentences verbatim (same UTC, position, "
+                           "quality)"),
+    "gnss_jump": KindSpec("position step of the reported fixes", {
+        "m": Param("positive", None, "step [m], at most 10000"),
+        "dir": Param("direction", "north", "north, east, south, west, or left/right of the heading")}),
+    "gnss_time_back": KindSpec("UTC stamps s seconds early (receiver clock reset)", {
+        "s": Param("positive", None, "step back [s], at most 86400")}),
     "rtk_degraded": KindSpec("RTK fix degraded (GGA quality)", {
         "quality": Param("quality", int(FixQuality.RTK_FLOAT), "float (5), single (1), dgps (2), none (0) or 0..8"),
         "sigma": Param("nonneg", 0.0, "extra white position noise [m]")}),
@@ -133,7 +146,11 @@ _PHYSICAL = frozenset({"override", "actuator_fault", "actuator_saturation", "fri
 _CAN_TX = frozenset({"can_loss", "can_delay", "can_batch", "can_corrupt", "can_counter_skip", "can_silence"})
 _CAN_RX = frozenset({"can_loss", "can_delay", "can_batch", "can_corrupt", "can_silence"})
 _SIGNAL = frozenset({"freeze", "imu_bias", "can_counter_skip"})
-_GNSS = frozenset({"gnss_outage", "rtk_degraded", "nmea_garbage", "nmea_checksum"})
+_GNSS = frozenset({"gnss_outage", "rtk_degraded", "nmea_garbage", "nmea_checksum", "gnss_stuck", "gnss_jump",
+                   "gnss_time_back"})
+_DIRECTIONS = ("north", "east", "south", "west", "left", "right")
+_MAX_PARAM = {("gnss_jump", "m"): 10_000.0, ("gnss_time_back", "s"): 86_400.0}
+"""Upper bounds of parameters (a 1e9 m jump leaves the globe: lat/lon no receiver writes)."""
 
 
 def fault_help() -> str:
@@ -232,6 +249,10 @@ def _param_value(p: Param, key: str, raw: str, where: str, messages: Iterable[st
         if not 0 <= q <= 8:
             raise ValueError(f"{where}: quality must be in 0..8, not {q}")
         return q
+    if p.kind == "direction":
+        if raw.lower() not in _DIRECTIONS:
+            raise ValueError(f"{where}: dir must be {', '.join(_DIRECTIONS)}, not {raw!r}")
+        return raw.lower()
     if p.kind == "ecu":
         if raw not in _ECUS:
             raise ValueError(f"{where}: ecu must be steering, powertrain or both, not {raw!r}")
@@ -271,6 +292,10 @@ def parse_fault(text: str, messages: Iterable[str] | None = None) -> FaultSpec:
     missing = [k for k, v in params.items() if v is None]
     if missing:
         raise ValueError(f"{where}: {kind} needs {', '.join(f'{k}=' for k in missing)}")
+    for key, v in params.items():
+        top = _MAX_PARAM.get((kind, key))
+        if top is not None and v > top:
+            raise ValueError(f"{where}: {key} must be at most {top:g}, not {_fmt(v)}")
     if kind == "actuator_saturation" and math.isinf(params["angle"]) and math.isinf(params["rate"]):
         raise ValueError(f"{where}: actuator_saturation needs angle= and/or rate=")
     if kind == "mass" and math.isnan(params["kg"]) and params["add_kg"] == 0.0:
@@ -654,6 +679,26 @@ class FaultInjector:
         rng = next(f.rng for f in self.gnss_faults if f.spec.kind == "rtk_degraded")
         e, n = rng.normal(0.0, sigma_m, 2)
         return float(e), float(n)
+
+    @property
+    def gnss_stuck(self) -> bool:
+        """The receiver repeats its last epoch (``gnss_stuck`` active)."""
+        return any(f.spec.kind == "gnss_stuck" for f in self.gnss_faults)
+
+    def gnss_shift(self, psi_rad: float) -> tuple[float, float, float]:
+        """(East, North offset of the reported position [m], seconds the UTC stamp is early) of
+        this epoch; ``psi_rad`` is the ENU heading the receiver measures (for dir=left/right)."""
+        de = dn = back = 0.0
+        for f in self.gnss_faults:
+            q = f.spec.params
+            if f.spec.kind == "gnss_jump":
+                ang = {"east": 0.0, "north": 0.5 * math.pi, "west": math.pi, "south": -0.5 * math.pi,
+                       "left": psi_rad + 0.5 * math.pi, "right": psi_rad - 0.5 * math.pi}[q["dir"]]
+                de += q["m"] * math.cos(ang)
+                dn += q["m"] * math.sin(ang)
+            elif f.spec.kind == "gnss_time_back":
+                back += q["s"]
+        return de, dn, back
 
     def nmea(self, data: bytes) -> bytes | None:
         """The epoch's NMEA bytes as written (None: nothing, during an outage)."""

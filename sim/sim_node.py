@@ -230,6 +230,8 @@ class SimulatorNode:
         self.send_errors = 0
         self.frames_sent = 0
         self.gnss_epochs = 0
+        self._gnss_last: bytes | None = None
+        """The receiver's last epoch as written before any line fault (what gnss_stuck repeats)."""
         self.error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._ran = False
@@ -402,25 +404,41 @@ class SimulatorNode:
         self.car.step(sw_ref, a_req, TICK_S, sw_ref_rate)
 
     def _send_gnss(self, t: float, meas, speed: float) -> None:
-        t_meas = t - meas.gnss_age_s
         inj = self.faults
-        gx, gy = float(meas.gnss_x_m[0]), float(meas.gnss_y_m[0])
-        quality, sigma = inj.gnss_quality(FixQuality.RTK_FIXED) if inj.gnss_faults else (FixQuality.RTK_FIXED, 0.0)
-        if sigma > 0.0:
-            de, dn = inj.gnss_noise(sigma)
-            gx, gy = gx + de, gy + dn
-        std = max(self._gst_sigma_m, sigma)
-        epoch = epoch_from_enu(
-            self.frame, gx, gy, 0.0, speed, float(meas.gnss_psi_rad[0]), self.utc_start + timedelta(seconds=t_meas),
-            fix_quality=quality, std_lat_m=std, std_lon_m=std, std_alt_m=2.0 * std,
-        )
-        data = sentences(epoch)
+        if inj.gnss_faults and inj.gnss_stuck:
+            data = self._gnss_last  # the receiver re-sends its last epoch verbatim
+            if data is None:
+                return
+            inj.nmea_counts["gnss_stuck"] += 1
+        else:
+            data = self._gnss_last = self._gnss_epoch(t, meas, speed)
         if inj.gnss_faults:
             data = inj.nmea(data)
             if data is None:
                 return
         self.gnss_port.write(data)
         self.gnss_epochs += 1
+
+    def _gnss_epoch(self, t: float, meas, speed: float) -> bytes:
+        """The receiver's sentences for the epoch measured gnss_age_s before t (faults on position,
+        quality and UTC applied)."""
+        t_meas = t - meas.gnss_age_s
+        inj = self.faults
+        gx, gy, psi = float(meas.gnss_x_m[0]), float(meas.gnss_y_m[0]), float(meas.gnss_psi_rad[0])
+        quality, sigma, back_s = FixQuality.RTK_FIXED, 0.0, 0.0
+        if inj.gnss_faults:
+            quality, sigma = inj.gnss_quality(FixQuality.RTK_FIXED)
+            de, dn, back_s = inj.gnss_shift(psi)
+            gx, gy = gx + de, gy + dn
+        if sigma > 0.0:
+            de, dn = inj.gnss_noise(sigma)
+            gx, gy = gx + de, gy + dn
+        std = max(self._gst_sigma_m, sigma)
+        epoch = epoch_from_enu(
+            self.frame, gx, gy, 0.0, speed, psi, self.utc_start + timedelta(seconds=t_meas - back_s),
+            fix_quality=quality, std_lat_m=std, std_lon_m=std, std_alt_m=2.0 * std,
+        )
+        return sentences(epoch)
 
     # --- running --------------------------------------------------------------------------------
 

@@ -22,6 +22,7 @@ from sim.steering_ecu import SteeringEcu, SteeringLimits, SteerMode
 from sim.trajectories import get_trajectory
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
+from vehicle_io.localization import LocalFrame
 from vehicle_io.nmea import GnssFix, NmeaParser
 
 CODEC = CanCodec()
@@ -35,7 +36,8 @@ T1 = get_trajectory("T1")
 @pytest.mark.parametrize("text", [
     "can_loss:msg=IMU,p=30@12s+2s", "gnss_outage@350m+0.8s", "rtk_degraded:quality=float@20", "override@3+1",
     "can_delay:ms=30ms,jitter=5@2s+40m", "freeze:signal=IMU.YAW_RATE_RADPS@1s", "mass:add_kg=300@5s",
-    "actuator_saturation:rate=1.5@4s+2s", "can_garbage:rate=200,ids=dbc@0.5s+1s", "nmea_checksum:p=50%@2s"])
+    "actuator_saturation:rate=1.5@4s+2s", "can_garbage:rate=200,ids=dbc@0.5s+1s", "nmea_checksum:p=50%@2s",
+    "gnss_stuck@4s+2s", "gnss_jump:m=1.5@4s", "gnss_jump:m=0.9,dir=left@100m+1s", "gnss_time_back:s=5@4s"])
 def test_specs_parse_and_their_canonical_text_parses_back(text):
     spec = parse_fault(text, CODEC.message_names)
     assert parse_fault(spec.text, CODEC.message_names) == spec
@@ -49,6 +51,10 @@ def test_start_and_duration_units_and_parameter_values():
     assert parse_fault("rtk_degraded:quality=single@1").params["quality"] == 1
     assert parse_fault("rtk_degraded@1").params["quality"] == 5  # float by default
     assert parse_fault("override@2s").duration is None
+    assert parse_fault("gnss_jump:m=1.5@4s").params == {"m": 1.5, "dir": "north"}  # north by default
+    assert parse_fault("gnss_jump:m=2,dir=RIGHT@4s").params["dir"] == "right"
+    assert parse_fault("gnss_time_back:s=3600@1").params == {"s": 3600.0}
+    assert parse_fault("gnss_stuck@1").params == {}
 
 
 @pytest.mark.parametrize("text, words", [
@@ -57,7 +63,10 @@ def test_start_and_duration_units_and_parameter_values():
     ("freeze@1", "signal="), ("mass@1", "kg="), ("can_loss:msg=NOPE@1", "unknown CAN message"),
     ("can_loss:p=1,p=2@1", "twice"), ("rtk_degraded:quality=9@1", "0..8"), ("actuator_saturation@1", "angle="),
     ("can_delay:ms=-1@1", ">= 0"), ("friction:mu=nan@1", "> 0"), ("can_garbage:ids=some@1", "any or dbc"),
-    ("actuator_fault:ecu=brakes@1", "steering, powertrain")])
+    ("actuator_fault:ecu=brakes@1", "steering, powertrain"), ("gnss_jump@1", "m="), ("gnss_jump:m=0@1", "> 0"),
+    ("gnss_jump:m=1,dir=up@1", "north, east"), ("gnss_jump:m=1e9@1", "at most 10000"),
+    ("gnss_jump:m=nan@1", "> 0"), ("gnss_time_back@1", "s="), ("gnss_time_back:s=-1@1", "> 0"),
+    ("gnss_time_back:s=1e6@1", "at most 86400"), ("gnss_stuck:p=5@1", "parameters: none")])
 def test_malformed_specs_are_one_line_value_errors(text, words):
     with pytest.raises(ValueError) as exc:
         parse_fault(text, CODEC.message_names)
@@ -391,6 +400,61 @@ def test_gnss_outage_degraded_fix_bad_checksums_and_garbage():
     assert stats.bad_checksum >= node.faults.nmea_counts["nmea_checksum"] == 40  # 4 sentences x 10 epochs
     assert _window(t, 3.5, 4.0).sum() == 10  # garbage before each epoch: the parser resyncs
     assert node.faults.nmea_counts["gnss_outage"] == 10 and node.faults.nmea_counts["nmea_garbage"] == 10
+
+
+def _fixes(port) -> list[tuple[float, bytes, GnssFix]]:
+    """(write time, the GGA line, its fix) of every epoch written."""
+    parser, out = NmeaParser(), []
+    for t, data in port.writes:
+        for raw, rec in parser.feed(data, t):
+            if isinstance(rec, GnssFix):
+                out.append((t, raw, rec))
+    return out
+
+
+def _utc_s(fix: GnssFix) -> float:
+    u = fix.utc_time
+    return u.hour * 3600 + u.minute * 60 + u.second + u.microsecond * 1e-6
+
+
+def test_gnss_stuck_repeats_the_last_epoch_verbatim_at_the_receiver_rate():
+    node, _, port = run_node(["gnss_stuck@1s+0.5s"], duration=2.0, gnss=True)
+    _, _, base = run_node([], duration=2.0, gnss=True)
+    w = [(t, data) for t, data in port.writes if _window([t], 1.0, 1.5)[0]]
+    last = [data for t, data in port.writes if t < 1.0 - 1e-9][-1]
+    assert len(w) == 10 and all(data == last for _, data in w)  # 20 Hz, byte for byte the epoch before
+    assert [t for t, _ in port.writes] == [t for t, _ in base.writes]
+    after = [data for t, data in port.writes if t >= 1.5 - 1e-9]
+    assert after == [data for t, data in base.writes if t >= 1.5 - 1e-9]  # fresh epochs again
+    assert node.faults.nmea_counts["gnss_stuck"] == 10
+
+
+@pytest.mark.parametrize("direction, east, north", [("north", 0.0, 1.0), ("east", 1.0, 0.0), ("south", 0.0, -1.0),
+                                                    ("west", -1.0, 0.0), ("left", None, None)])
+def test_gnss_jump_shifts_the_fixes_by_m_in_its_direction_only_while_active(direction, east, north):
+    """Against the same run without the fault (noise off: the node's truth): the fixes in the window
+    are m = 1.5 m off in the direction asked (left: 90 deg counter-clockwise of the heading the
+    receiver reports, T1 starts heading East: north), the others equal to 0.2 mm (7-decimal NMEA)."""
+    frame = LocalFrame(T1.origin_lat_deg, T1.origin_lon_deg)
+    _, _, port = run_node([f"gnss_jump:m=1.5,dir={direction}@1s+0.5s"], duration=2.0, gnss=True, noise=False)
+    _, _, base = run_node([], duration=2.0, gnss=True, noise=False)
+    if east is None:
+        east, north = 0.0, 1.0
+    for (t, _, f), (_, _, f0) in zip(_fixes(port), _fixes(base), strict=True):
+        x, y, _ = frame.to_enu(f.lat_deg, f.lon_deg, f.height_m)
+        x0, y0, _ = frame.to_enu(f0.lat_deg, f0.lon_deg, f0.height_m)
+        k = 1.5 if _window([t], 1.0, 1.5)[0] else 0.0
+        assert x - x0 == pytest.approx(k * east, abs=5e-4) and y - y0 == pytest.approx(k * north, abs=5e-4), t
+        assert f.utc_time == f0.utc_time and f.quality == f0.quality == 4
+
+
+def test_gnss_time_back_stamps_the_epochs_s_early_only_while_active():
+    _, _, port = run_node(["gnss_time_back:s=5@1s+0.5s"], duration=2.0, gnss=True, noise=False)
+    _, _, base = run_node([], duration=2.0, gnss=True, noise=False)
+    for (t, _, f), (_, _, f0) in zip(_fixes(port), _fixes(base), strict=True):
+        early = 5.0 if _window([t], 1.0, 1.5)[0] else 0.0
+        assert _utc_s(f0) - _utc_s(f) == pytest.approx(early, abs=1e-6), t
+        assert (f.lat_deg, f.lon_deg) == (f0.lat_deg, f0.lon_deg)
 
 
 def test_actuator_saturation_clips_the_achievable_rate_and_angle():
