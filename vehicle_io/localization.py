@@ -35,14 +35,24 @@ Gates, in this order, on every GGA received (``update_gnss``):
    nu = z - h(x^-) of the antenna position is, under the filter's model, zero-mean Gaussian with
    covariance S = H P^- H^T + R + R_t: P^- is the estimate's covariance propagated from the last
    update with the odometry/IMU error model (position random walk, wheel-speed scale error per
-   metre, gyro heading random walk; ``_propagate``), R = diag(std_e^2, std_n^2) the fix's variance
-   (GST, floored; ``pos_std_m`` without GST), and R_t = (v sigma_t)^2 u u^T, u the heading, the
-   along-track error of a measurement time wrong by ``timing_std_s`` (receiver latency jitter, the
-   reader thread's wake-up). Then d^2 = nu^T S^-1 nu is chi-square with 2 degrees of freedom,
-   whose survival function is exp(-d^2 / 2): the gate d^2 <= -2 ln(alpha) rejects a consistent
-   fix with probability alpha = ``gate_false_alarm`` (1e-6: d^2 <= 27.6, i.e. 5.3 sigma; with the
-   simulator's 1.5 cm GST and P^- of a few mm that is ~9 cm across the track). A fix farther than
-   ``gate_m`` (1 m) from the prediction is rejected whatever S says.
+   metre, gyro heading random walk, and the sideslip the kinematic model ignores, a lateral
+   velocity bounded from the yaw rate and the lateral acceleration; ``_propagate``), R =
+   diag(std_e^2, std_n^2) the fix's variance (GST, floored; ``pos_std_m`` without GST), and R_t =
+   (v sigma_t)^2 u u^T, u the heading, the along-track error of a measurement time wrong by
+   ``timing_std_s`` (receiver latency jitter, the reader thread's wake-up). Then d^2 =
+   nu^T S^-1 nu is chi-square with 2 degrees of freedom, whose survival function is
+   exp(-d^2 / 2): the gate d^2 <= -2 ln(alpha) rejects a consistent fix with probability
+   alpha = ``gate_false_alarm`` (1e-6: d^2 <= 27.6, i.e. 5.3 sigma). With the simulator's sensors
+   (1.5 cm GST, P^- of a few mm) the gate is ~0.1 m across the track (median over T1..T5; up to
+   0.3-0.4 m in fast curves, where the sideslip term grows) and 0.5-3.5 m along it at 5-33 m/s
+   (v sigma_t 5.3). Whatever S says, a fix more than ``gate_m`` (1 m) to the side of the
+   prediction is rejected. (Along the track there is no such cap: the simulator node on a loaded
+   machine delivers fixes up to ~70 ms late, 2.3 m at 33 m/s, and an along-track error moves the
+   pose along the path, not off it.) Clean drives of the simulator, pid-1: offline
+   (tests/gnss_replay.py: T1..T6 x 3 seeds, 36k fixes, stamps up to 30 ms late) no fix rejected,
+   largest d^2 5.6; at real time (run_virtual_demo, T1..T6 once each on a loaded 2-core machine)
+   no fix rejected on T1..T5 (largest d^2 2.8) and one on T6, 117 ms late during a stall of the
+   machine that also timed out the CAN inputs.
    - ``reinit_after_rejections`` (5) consecutive rejected fixes (0.2 s at 20 Hz) mean the GNSS and
      the dead reckoning disagree: while disengaged the next fix re-initialises the position; while
      engaged (``set_engaged``) the pose turns invalid instead, reason ``gnss_inconsistent`` with
@@ -57,13 +67,14 @@ engaged, a fix after an outage goes through the consistency gate instead (its S 
 gap), and the latches keep the pose invalid so the loop disengages first. Dead reckoning bridges
 outages up to ``max_dead_reckoning_s``.
 
-Detected: a receiver repeating or re-stamping one epoch, a UTC step backwards, a position step the
-dead reckoning does not explain (from ~0.1 m across the track at 20 Hz, and any step > 1 m), after
-5 fixes. Not detected: a slow drift the filter follows (below the gate per epoch: a ramp of
-< ~9 cm per epoch across the track is fused, e.g. an RTK fix on a wrong ambiguity that creeps in),
-a step along the track smaller than the timing term allows (v sigma_t 5.3: ~0.5 m at 10 m/s), a
-frozen position while standing still, and a receiver whose UTC advances but whose solution is
-wrong consistently with the car's motion.
+Detected: a receiver repeating or re-stamping one epoch (gnss_stuck after 0.12 s), a UTC step
+backwards (at once), a position step the dead reckoning does not explain (across the track from
+~0.1 m on straights, 0.3-0.4 m in fast curves; any step > 1 m), after 5 fixes. Not detected: a
+slow drift the filter follows (a ramp below the gate per epoch, e.g. an RTK fix creeping onto a
+wrong ambiguity), a step along the track within the timing term (v sigma_t 5.3: 1 m at 10 m/s,
+3.5 m at 33 m/s), a frozen position while standing still, a receiver whose UTC advances
+but whose solution is wrong consistently with the car's motion, and a fault shorter than 5
+epochs (rejected fixes, dead reckoning meanwhile: harmless).
 """
 
 from __future__ import annotations
@@ -195,7 +206,8 @@ class LocalizationConfig:
     max_odometry_age_s: float = 0.2
     """Odometry older than this at the pose time makes the pose invalid [s]."""
     gate_m: float = 1.0
-    """A fix farther than this from the predicted antenna position is rejected [m]."""
+    """A fix farther than this to the side of the predicted antenna position (across the heading)
+    is rejected, whatever the chi-square gate says [m]."""
     gate_heading_rad: float = math.radians(10.0)
     """An HDT heading farther than this from the prediction is rejected [rad]."""
     reinit_after_rejections: int = 5
@@ -205,9 +217,10 @@ class LocalizationConfig:
     disengaged; while engaged it is gated instead [s]."""
     gate_false_alarm: float = 1e-6
     """Probability that the chi-square gate rejects a fix consistent with the filter's model [-]."""
-    timing_std_s: float = 0.01
-    """1-sigma error of a fix's measurement time (latency jitter, the rx stamp's thread wake-up):
-    widens the gate along the track by v times it [s]."""
+    timing_std_s: float = 0.02
+    """1-sigma error of a fix's measurement time (latency jitter, the rx stamp's thread wake-up;
+    the simulator node on a loaded 2-core machine: 1st-99th percentile -30..+15 ms, outliers to
+    70 ms): widens the gate along the track by v times it [s]."""
     stuck_after_s: float = 0.12
     """Fixes arriving with one UTC epoch for this long make the pose invalid (gnss_stuck) [s]."""
     antenna_forward_m: float = 0.0
@@ -514,14 +527,16 @@ class Localization:
         rows = [[1.0, 0.0, -s * lf - c * ll], [0.0, 1.0, c * lf - s * ll]]
         d2, radius = self._gate(P, nu, rows[0][2], rows[1][2], std_e**2, std_n**2, c, s)
         dist = math.hypot(nu[0], nu[1])
-        if dist > cfg.gate_m or d2 > cfg.gate_chi2:
+        across = c * nu[1] - s * nu[0]
+        if abs(across) > cfg.gate_m or d2 > cfg.gate_chi2:
             st.rejected_jump += 1
             self._consecutive_rejections += 1
             if self._engaged and self._consecutive_rejections >= cfg.reinit_after_rejections:
                 st.reinit_deferred += 1
                 self._latch = (Reason.GNSS_INCONSISTENT, f"fix {dist:.2f} m from dead reckoning "
                                f"({self._consecutive_rejections} in a row outside the gate, "
-                               f"{min(radius, cfg.gate_m):.2f} m in that direction)")
+                               f"{min(radius, cfg.gate_m * dist / max(abs(across), 1e-9)):.2f} m "
+                               "in that direction)")
             return False
         self._consecutive_rejections = 0
         st.nis_max = max(st.nis_max, d2)
