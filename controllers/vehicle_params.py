@@ -16,6 +16,48 @@ from pathlib import Path
 GRAVITY_MPS2 = 9.81
 _DEG = math.pi / 180.0
 
+PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
+    # Table 1: passenger cars and light vans
+    "mass_kg": (400.0, 4000.0),
+    "yaw_inertia_kgm2": (200.0, 10000.0),
+    "cornering_stiffness_front_npr": (5e3, 3e5),
+    "cornering_stiffness_rear_npr": (5e3, 3e5),
+    "cog_to_front_m": (0.3, 3.0),
+    "cog_to_rear_m": (0.3, 3.0),
+    # steering: ratios of production racks 10-25; a lock of 1/4 to 2 turns each side; EPS rates up
+    # to 1000 deg/s (the safety gate caps what it lets through lower still: vehicle_io.safety_gate)
+    "steering_ratio": (8.0, 30.0),
+    "max_steering_wheel_angle_rad": (1.5, 12.6),
+    "max_steering_wheel_rate_radps": (0.5, 17.5),
+    "column_inertia_kgm2": (1e-3, 1.0),
+    "column_damping_nmspr": (0.0, 20.0),
+    "pd_kp_nm_per_deg": (0.1, 1000.0),
+    "pd_kd_nms_per_deg": (0.0, 1000.0),
+    "trail_m": (0.0, 0.2),
+    # body and powertrain
+    "cog_height_m": (0.2, 2.0),
+    "frontal_area_m2": (0.5, 10.0),
+    "drag_coefficient": (0.1, 1.5),
+    "air_density_kgpm3": (0.5, 1.5),
+    "rolling_resistance": (0.0, 0.1),
+    "front_drive_share": (0.0, 1.0),
+    "front_brake_share": (0.0, 1.0),
+    "powertrain_time_constant_s": (0.01, 5.0),
+    "max_accel_mps2": (0.1, 10.0),
+    "max_decel_mps2": (0.1, 15.0),
+    # tyre: Pacejka C of lateral force 1.1-1.9, E <= 1, mu from ice to racing slicks
+    "peak_cornering_stiffness_npr": (5e3, 1e6),
+    "shape_c": (0.5, 3.0),
+    "curvature_e": (-10.0, 1.0),
+    "friction": (0.05, 2.0),
+    # simulation
+    "kinematic_blend_low_mps": (0.0, 10.0),
+    "kinematic_blend_high_mps": (0.1, 20.0),
+    "kinematic_relaxation_s": (1e-3, 1.0),
+}
+"""Physically plausible [low, high] per field of a vehicle TOML (inclusive): a value outside is a typo
+or a unit mistake, refused with one line naming the key."""
+
 
 @dataclass(frozen=True)
 class VehicleParams:
@@ -123,7 +165,27 @@ class VehicleParams:
                 values[k] = float(v)
             except (TypeError, ValueError):
                 raise ValueError(f"vehicle TOML: {k} must be a number, not {v!r}") from None
+        validate_vehicle(values)
         return cls(**values)
+
+
+def validate_vehicle(values: dict[str, float]) -> None:
+    """ValueError (one line, naming the key and the value) unless every value is finite and plausible."""
+    for key, v in values.items():
+        lo, hi = PLAUSIBLE_RANGES[key]
+        if not math.isfinite(v):
+            raise ValueError(f"vehicle TOML: {key} = {v} is not a finite number")
+        if not lo <= v <= hi:
+            raise ValueError(f"vehicle TOML: {key} = {v:g} is outside the plausible range [{lo:g}, {hi:g}]")
+    low, high = values["kinematic_blend_low_mps"], values["kinematic_blend_high_mps"]
+    if not low < high:
+        raise ValueError(f"vehicle TOML: kinematic_blend_low_mps = {low:g} must lie below "
+                         f"kinematic_blend_high_mps = {high:g}")
+    for axle in ("front", "rear"):
+        c = values[f"cornering_stiffness_{axle}_npr"]
+        if not c < values["peak_cornering_stiffness_npr"]:
+            raise ValueError(f"vehicle TOML: cornering_stiffness_{axle}_npr = {c:g} must lie below "
+                             f"peak_cornering_stiffness_npr = {values['peak_cornering_stiffness_npr']:g}")
 
 
 def default_vehicle() -> VehicleParams:
