@@ -273,7 +273,8 @@ def _build(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, bus, gnss_
     return build_stack(bus=bus, gnss_port=gnss_port, trajectory=traj, setup=get_setup(cfg.controller),
                        vehicle=vehicle, clock=clock, log_path=cfg.log_path, t_max_s=cfg.duration_s,
                        argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}",
-                             f"interface={cfg.interface or 'virtual'}"], frozen_check=cfg.noise)
+                             f"interface={cfg.interface or 'virtual'}"], frozen_check=cfg.noise,
+                       engage="auto")  # a simulator run: one automatic engagement at the start
 
 
 def _one_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res: SoakResult, wall0: float,

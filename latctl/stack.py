@@ -19,13 +19,17 @@ from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore, start_notifier
 from vehicle_io.clock import ScaledClock
 from vehicle_io.cpu_steal import steal_note
-from vehicle_io.engage import EngageMachine
+from vehicle_io.engage import EngageMachine, TerminalInput
 from vehicle_io.gnss_serial import GnssSerialReader
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
 from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, LoopConfig
 from vehicle_io.mcap_log import DriveLogger, run_metadata
 from vehicle_io.monitors import FROZEN_SIGNALS
 from vehicle_io.safety_gate import TX_MESSAGES
+
+ENGAGE_MODES = ("button", "auto")
+"""button: engage only on a driver request (DRIVER_INPUT button, terminal key); auto: additionally one
+automatic request at the start (the simulator and the demo only), spent by the first engagement."""
 
 
 def default_log_path(kind: str) -> Path:
@@ -74,9 +78,15 @@ def build_stack(
     realtime: bool = False,
     t_max_s: float | None = None,
     frozen_check: bool = True,
+    engage: str = "button",
+    keys=None,
 ) -> Stack:
     """The stack on ``bus`` and ``gnss_port``. ``frozen_check=False`` turns off the frozen-signal
-    monitor (vehicle_io.monitors), which noise-free simulated sensors would trip."""
+    monitor (vehicle_io.monitors), which noise-free simulated sensors would trip. ``engage``: one of
+    ``ENGAGE_MODES`` (the DRIVER_INPUT buttons are read in both); ``keys``: a text stream whose lines
+    ``e`` / ``c`` request and cancel (vehicle_io.engage.TerminalInput), or None."""
+    if engage not in ENGAGE_MODES:
+        raise ValueError(f"--engage must be one of {', '.join(ENGAGE_MODES)}, not {engage!r}")
     codec = CanCodec()
     logger = None
     if log_path is not None:
@@ -104,10 +114,13 @@ def build_stack(
         plan=SpeedPlan(trajectory.path.s_m, trajectory.speed_mps, closed=trajectory.path.closed),
         vehicle=vehicle, setup=setup,
         controller=make_controller(setup, vehicle, 1, 0.05), clock=clock,
-        config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(), logger=logger,
+        config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(auto_once=engage == "auto"),
+        logger=logger,
         straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],
         frozen_signals=FROZEN_SIGNALS if frozen_check else (),
     )
+    if keys is not None:
+        TerminalInput(loop.engage, keys, clock.now).start()
     return Stack(loop, store, notifier, gnss, logger)
 
 
@@ -135,6 +148,7 @@ def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dic
         "cycles": t["cycles"],
         "engaged_fraction": float(res.engaged.mean()) if len(res.engaged) else 0.0,
         "max_cmd_rate_radps": res.max_cmd_rate_radps, "disengagements": res.disengagements,
+        "engage_events": res.engage_events,
     }
 
 
@@ -156,6 +170,10 @@ def print_summary(row: dict) -> None:
           f"deadline misses {row['deadline_misses']}{f' ({steal})' if steal else ''}")
     dis = row["disengagements"]
     print(f"  disengagements: {len(dis)}" + "".join(f"\n    t={d['t_s']:.2f} s: {d['reason']}" for d in dis))
+    refused = [e for e in row.get("engage_events", ()) if e["kind"] == "engage_refused"]
+    if refused:
+        print(f"  engage requests refused: {len(refused)}"
+              + "".join(f"\n    t={e['t_s']:.2f} s: {e['message']}" for e in refused))
 
 
 @dataclass
@@ -181,13 +199,17 @@ def run_virtual_demo(
     channel: str | None = None,
     prepare=None,
     faults=(),
+    engage: str = "auto",
+    presses=(),
 ) -> VirtualDemo:
     """The stack and the simulator node in one process over python-can's ``virtual`` interface.
 
     ``prepare(node, node_bus, port)``, if given, runs before the drive starts (tests use it to
     schedule driver overrides and faults, or to wrap the node's bus and GNSS port). ``faults``
     (sim.faults.FaultSpec) are injected by the node; with a log, the node writes their starts and
-    ends to the stack's ``/events`` next to the stack's own reactions.
+    ends to the stack's ``/events`` next to the stack's own reactions. ``engage``: ``ENGAGE_MODES``
+    (default auto: one request at the start); ``presses`` (sim.driver_input.ButtonPress): the
+    simulated driver's DRIVER_INPUT button presses.
     """
     import uuid
 
@@ -202,7 +224,7 @@ def run_virtual_demo(
     stack_bus = open_bus("virtual", channel)
     port = PtyPort()
     node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
-                         clock=clock, gnss_port=port, faults=faults)
+                         clock=clock, gnss_port=port, faults=faults, presses=presses)
     if prepare is not None:
         prepare(node, node_bus, port)
     import threading
@@ -213,7 +235,7 @@ def run_virtual_demo(
         node.start(stop)
         stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=trajectory, setup=setup,
                             vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s,
-                            frozen_check=noise)
+                            frozen_check=noise, engage=engage)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         res = stack.loop.run()

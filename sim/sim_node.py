@@ -3,8 +3,8 @@
 It stands in for the vehicle of §6.1 so the real-time stack runs unchanged against it: the stack
 sends STEER_CMD / ACCEL_CMD at 20 Hz; the node answers as the car's ECUs and sensors would, with the
 frames of dbc/latctl.dbc at their GenMsgCycleTime (STEER_STATUS and IMU 10 ms, WHEEL_SPEEDS and
-POWERTRAIN_STATUS 20 ms, rolling counters and checksums) and NMEA (GGA with RTK fixed, RMC, HDT,
-GST) on a pseudo-terminal at the GNSS rate.
+POWERTRAIN_STATUS 20 ms, the driver's buttons DRIVER_INPUT 50 ms (sim.driver_input), rolling counters
+and checksums) and NMEA (GGA with RTK fixed, RMC, HDT, GST) on a pseudo-terminal at the GNSS rate.
 
 One tick every 10 ms of the node's clock (``ScaledClock``: rate > 1 runs faster than real time), on
 absolute deadlines t_k = k * 10 ms of that clock:
@@ -59,6 +59,7 @@ import numpy as np
 
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from sim.closed_loop import END_TOLERANCE_M
+from sim.driver_input import ButtonPress, DriverButtons
 from sim.faults import FaultEvent, FaultInjector, FaultSpec, Trigger
 from sim.nmea_out import epoch_from_enu, sentences
 from sim.pty_port import PtyPort
@@ -92,7 +93,7 @@ UNRECORDED_TICK_TIMES = 6000
 """Tick timings kept without ``record_truth`` (the last minute), so a soak's memory stays flat."""
 
 STEER_CMD, ACCEL_CMD = "STEER_CMD", "ACCEL_CMD"
-SENSOR_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS")
+SENSOR_MESSAGES = ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS", "DRIVER_INPUT")
 _SCHEDULE_TOL = 1e-9
 _PROJECT_CHUNK = 4096
 
@@ -167,12 +168,14 @@ class SimulatorNode:
         utc_start: datetime = DEFAULT_UTC_START,
         command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S,
         faults: Iterable[FaultSpec] = (),
+        presses: Iterable[ButtonPress] = (),
         ecu_limits: bool = True,
         record_truth: bool = True,
         logger=None,
     ) -> None:
         """``ecu_limits``: the EPS enforces its own angle/rate limits (sim.steering_ecu); ``record_truth``:
         keep the truth of every tick (``truth()``; off for soak runs, whose memory must stay flat);
+        ``presses``: the driver's scheduled DRIVER_INPUT button presses (sim.driver_input);
         ``logger``: a drive logger for the fault events (or ``attach_logger`` later)."""
         self.bus = bus
         self.trajectory = trajectory
@@ -209,6 +212,7 @@ class SimulatorNode:
         self._gst_sigma_m = max(sigma, GST_FLOOR_M)
 
         self.faults = FaultInjector(self.codec, seed, SENSOR_MESSAGES, (STEER_CMD, ACCEL_CMD), TICK_S)
+        self.buttons = DriverButtons(presses)
         for spec in faults:
             self.faults.add(spec)
         self.logger = None
@@ -242,6 +246,10 @@ class SimulatorNode:
             raise ValueError("driver override: at_s finite, duration_s >= 0")
         dur = Trigger(float(duration_s), "s") if math.isfinite(duration_s) else None
         self.faults.add(FaultSpec("override", {}, Trigger(float(at_s), "s"), dur))
+
+    def press(self, button: str, at_s: float, hold_s: float | None = None) -> None:
+        """The driver presses ``button`` (engage, cancel) at node time ``at_s`` (DRIVER_INPUT frames)."""
+        self.buttons.add(ButtonPress(button, float(at_s)) if hold_s is None else ButtonPress(button, at_s, hold_s))
 
     def inject_fault(self, at_s: float, duration_s: float = math.inf, *, ecu: str = "steering") -> None:
         """A fault of ``ecu`` (``steering``, ``powertrain`` or ``both``) from ``at_s`` for ``duration_s``."""
@@ -366,6 +374,8 @@ class SimulatorNode:
                                   "ACCEL_LAT_MPS2": float(meas.accel_y_mps2[0])})
             elif name == "WHEEL_SPEEDS":
                 self._send(name, dict.fromkeys(("FL_MPS", "FR_MPS", "RL_MPS", "RR_MPS"), speed))
+            elif name == "DRIVER_INPUT":
+                self._send(name, self.buttons.state(t))
             else:
                 self._send(name, {"ACCEL_ACTUAL_MPS2": float(st.accel_applied_mps2[0]), "SPEED_MPS": speed,
                                   "MODE": int(self.pt.mode)})

@@ -26,6 +26,7 @@ EXPECTED_CYCLES_MS = {
     "IMU": 10,
     "WHEEL_SPEEDS": 20,
     "POWERTRAIN_STATUS": 20,
+    "DRIVER_INPUT": 50,
 }
 
 
@@ -64,10 +65,10 @@ def test_loads_strict_without_warnings(caplog: pytest.LogCaptureFixture) -> None
 
 
 def test_nodes_cycles_and_directions(db) -> None:
-    assert {n.name for n in db.nodes} == {"STACK", "EPS", "ABS", "IMU", "PT"}
+    assert {n.name for n in db.nodes} == {"STACK", "EPS", "ABS", "IMU", "PT", "HMI"}
     assert {m.name: m.cycle_time for m in db.messages} == EXPECTED_CYCLES_MS
     to_stack = {m.name for m in db.messages if all("STACK" in s.receivers for s in m.signals)}
-    assert to_stack == {"STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS"}
+    assert to_stack == {"STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS", "DRIVER_INPUT"}
     assert {m.name for m in db.messages if m.senders == ["STACK"]} == {"STEER_CMD", "ACCEL_CMD"}
     assert len({m.frame_id for m in db.messages}) == len(db.messages)
     for m in db.messages:
@@ -258,7 +259,8 @@ def test_bad_dbc_files(tmp_path: Path) -> None:
 
 
 def test_received_and_sent_by(codec: CanCodec) -> None:
-    assert set(codec.received_by("STACK")) == {"STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS"}
+    assert set(codec.received_by("STACK")) == {"STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS",
+                                                "DRIVER_INPUT"}
     assert set(codec.sent_by("STACK")) == {"STEER_CMD", "ACCEL_CMD"}
     assert codec.received_by("EPS") == ("STEER_CMD",)
     assert codec.spec("IMU").cycle_time_s == pytest.approx(0.010)

@@ -8,11 +8,17 @@ shared command limits (maximum angle, speed-scheduled maximum rate) and send STE
 controller tracks the planned profile through ACCEL_CMD.
 
 While not engaged the steering command follows the measured angle, so engaging causes no step,
-and the controller is reset at the engage transition. The engage state machine disengages within
-the cycle in which any input turns stale or invalid. Compute time, start jitter and deadline
-misses of every cycle are kept; the automatic garbage collector is kept out of the cycle (it runs
-in the slack after the frames are sent); SCHED_FIFO and CPU affinity are requested when permitted
-and silently skipped when not.
+and the controller is reset at the engage transition. The engage state machine (vehicle_io.engage)
+engages only on a request (the DRIVER_INPUT engage button, read here from the CAN store; a terminal
+key; the simulator's one automatic request) and disengages within the cycle in which any input
+turns stale or invalid, the safety gate blocks a frame, or the controller or the feedforward gives a
+non-finite or out-of-range output (u_fb, u_ff outside [-1, 1] of Eq. 24/25, delta_t not finite):
+that cycle sends the disengaged frames (ENABLE=0, following the measured wheel) and the loop runs
+on. One time base: the limiter steps by the time since the previous cycle's command (its cycle
+time, capped at two periods), the same timestamps the safety gate measures the rate on. Compute
+time, start jitter and deadline misses of every cycle are kept; the automatic garbage collector is
+kept out of the cycle (it runs in the slack after the frames are sent); SCHED_FIFO and CPU affinity
+are requested when permitted and silently skipped when not.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
 from vehicle_io.clock import RateKeeper, ScaledClock
 from vehicle_io.cpu_steal import StealMonitor
-from vehicle_io.engage import EngageMachine, Transition
+from vehicle_io.engage import DRIVER_INPUT, ButtonInput, EngageMachine, Transition
 from vehicle_io.localization import Localization
 from vehicle_io.safety_gate import GateContext, GateLimits, SafetyGate
 
@@ -50,6 +56,8 @@ MAX_ENGAGED_LATERAL_ERROR_M = 2.0
 """Beyond this CoG lateral error the car is not where the path is: never engage, disengage (below §5.3's
 3 m failure limit, so the driver gets the car back before a run would count as failed)."""
 MAX_ENGAGED_HEADING_ERROR_RAD = 0.6
+MAX_NORMALIZED_ACTION = 1.0
+"""u_fb (controllers.interface: clipped to [-1, 1]) and u_ff (Eq. 25: in [-1, 1]); beyond is a fault."""
 
 
 class GnssSource(Protocol):
@@ -117,6 +125,8 @@ class DriveResult:
     cpu_steal_s: float | None = None
     """CPU time the hypervisor took from the machine during the drive, all CPUs [s] (None: unknown)."""
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    engage_events: list[dict] = field(default_factory=list)
+    """Engage requests, refusals and cancels (vehicle_io.engage.EngageEvent as dicts)."""
 
     @property
     def disengagements(self) -> list[dict]:
@@ -134,6 +144,15 @@ class DriveResult:
                 "jitter_p50_ms": p(self.jitter_ms, 50), "jitter_p99_ms": p(self.jitter_ms, 99),
                 "deadline_misses": self.deadline_misses, "deadline_misses_in_steal": self.deadline_misses_in_steal,
                 "cpu_steal_s": self.cpu_steal_s}
+
+
+def command_dt(t_s: float, t_prev_s: float | None, period_s: float) -> float:
+    """The limiter's step time: the time since the previous command, on the timestamps the safety
+    gate measures the rate on (one time base), within [0, 2 periods] (a late cycle does not make up
+    for the ones it missed in one step); one period for the first command."""
+    if t_prev_s is None:
+        return period_s
+    return min(max(t_s - t_prev_s, 0.0), 2.0 * period_s)
 
 
 def request_realtime(priority: int, cpu: int | None) -> list[str]:
@@ -181,10 +200,15 @@ class ControlLoop:
         self.bus, self.codec, self.store, self.gnss, self.loc = bus, codec, store, gnss, localization
         self.path, self.plan, self.p, self.setup, self.ctrl = path, plan, vehicle, setup, controller
         self.clock, self.cfg = clock, config
-        self.engage = engage or EngageMachine()
+        self.engage = engage if engage is not None else EngageMachine()
         self.logger = logger
         self.straight_sections = list(straight_sections)
         self.gate = gate or SafetyGate(codec, GateLimits.for_vehicle(vehicle))
+        # The limiter never asks for more than the gate's capped limits (vehicle_io.safety_gate).
+        self._limits_p = vehicle.with_(
+            max_steering_wheel_angle_rad=min(vehicle.max_steering_wheel_angle_rad, self.gate.max_angle_rad),
+            max_steering_wheel_rate_radps=min(vehicle.max_steering_wheel_rate_radps, self.gate.rate_at(0.0)))
+        self._t_prev: float | None = None
         self.speed = SpeedController(1)
         self._s_est: float | None = None
         self._ahead = ahead_samples_for([setup.kind])
@@ -197,6 +221,8 @@ class ControlLoop:
         self.frozen = monitors.FrozenSignalMonitor(codec, frozen_signals)
         self.arrival = monitors.ArrivalMonitor(codec, REQUIRED_MESSAGES)
         store.add_frame_callback(self.arrival.on_frame)
+        self.buttons = ButtonInput(self.engage, codec.spec(DRIVER_INPUT).cycle_time_s)
+        store.add_frame_callback(self.buttons.on_frame)
 
     # -- one cycle --------------------------------------------------------------------------------
 
@@ -272,27 +298,30 @@ class ControlLoop:
             u_ff = float(obs.u_ff[0])
             v_ref, a_ff = self.plan.reference(s_m, v)
             a_req = self.speed.step(v_ref, a_ff, v, dt)
+            if not math.isfinite(a_req):  # NaN passes min/max: it would reach the encoder
+                failures["speed_control"] = f"a_req {a_req}"
+                self.speed.reset()
+                a_req = 0.0
             a_req = min(max(a_req, -self.p.max_decel_mps2), self.p.max_accel_mps2)  # the powertrain's limits
             e_y0, e_psi0 = float(err.e_y_cog_m[0]), float(err.e_psi_rad[0])
-            if abs(e_y0) > MAX_ENGAGED_LATERAL_ERROR_M or abs(e_psi0) > MAX_ENGAGED_HEADING_ERROR_RAD:
+            if not (abs(e_y0) <= MAX_ENGAGED_LATERAL_ERROR_M and abs(e_psi0) <= MAX_ENGAGED_HEADING_ERROR_RAD):
                 failures["tracking"] = f"off the path (e_y {e_y0:+.2f} m, e_psi {e_psi0:+.2f} rad)"
             rec.update(s_m=s_m, e_y_cog_m=e_y0, e_y_preview_m=float(err.e_y_preview_m[0]), e_psi_rad=e_psi0,
                        kappa_1pm=float(err.kappa_1pm[0]), v_mps=v)
         tr = self.engage.update(t, failures)
-        if tr is not None:
-            if tr.to_state == "engaged":
-                self.ctrl.reset()
-                self.speed.reset()
-            if self.logger is not None:
-                self.logger.log_engage(tr.from_state, tr.to_state, tr.reason, t_s=tr.t_s)
+        if tr is not None and tr.to_state == "engaged":
+            self.ctrl.reset()
+            self.speed.reset()
+        self._log_engage(tr)
         engaged = self.engage.engaged
+        dt_cmd = command_dt(t, self._t_prev, self.cfg.period_s)
         if engaged:
-            u_fb = float(self.ctrl.step(obs)[0])
-            for k, val in self.ctrl.diagnostics.items():
-                rec[k] = float(np.asarray(val)[0])
-            delta_t = self.p.max_steering_wheel_angle_rad * (u_ff + u_fb)  # Eq. 24
-            cmd = limit_command(self.p, delta_t, self._cmd_prev, rec.get("v_mps", 0.0), self.cfg.period_s)
-        else:
+            u_fb, cmd, bad = self._control(obs, u_ff, rec, dt_cmd)
+            if bad is not None:
+                failures["controller_output"] = bad
+                self._log_engage(self.engage.fail(t, failures))
+                engaged = False
+        if not engaged:
             cmd = sw_meas  # follow the wheel: engaging causes no step
             a_req = 0.0
         ctx = GateContext(t, engaged, sw_meas, rec.get("v_mps", 0.0))
@@ -304,9 +333,7 @@ class ControlLoop:
         if violation is not None:
             # Blocked: disengage now and send the disengaged commands instead (they pass the gate).
             rec["gate_violation"] = violation
-            tr = self.engage.update(t, {**failures, "safety_gate": violation})
-            if tr is not None and self.logger is not None:
-                self.logger.log_engage(tr.from_state, tr.to_state, tr.reason, t_s=tr.t_s)
+            self._log_engage(self.engage.fail(t, {**failures, "safety_gate": violation}))
             if self.logger is not None:
                 self.logger.log_event("safety_gate", violation, "fault", t_s=t)
             engaged, cmd, a_req = False, sw_meas, 0.0
@@ -320,8 +347,9 @@ class ControlLoop:
             if msg is not None:
                 self._send(msg)
         t_sent = time.perf_counter()
-        rec["cmd_rate_radps"] = (cmd - self._cmd_prev) / self.cfg.period_s
+        rec["cmd_rate_radps"] = (cmd - self._cmd_prev) / dt_cmd if dt_cmd > 0 else 0.0
         self._cmd_prev = cmd
+        self._t_prev = t
         self._tx_count += 1
         rec.update(engaged=engaged, u_ff=u_ff, u_fb=u_fb, sw_angle_cmd_rad=cmd, accel_req_mps2=a_req,
                    compute_ms=(t_ready - t_start) * 1e3, compute_cpu_ms=(c_ready - c_start) * 1e3,
@@ -331,6 +359,36 @@ class ControlLoop:
         if self.logger is not None:
             self.logger.log_cycle(rec)
         return rec
+
+    def _control(self, obs, u_ff: float, rec: dict, dt_s: float) -> tuple[float, float, str | None]:
+        """u_fb, the limited command and what is wrong with the output (None: nothing).
+
+        A controller that raises, or a non-finite or out-of-range u_fb, u_ff or delta_t, is a
+        fault of this cycle (the caller disengages), never an exception out of the loop."""
+        try:
+            u_fb = float(self.ctrl.step(obs)[0])
+            for k, val in self.ctrl.diagnostics.items():
+                rec[k] = float(np.asarray(val)[0])
+        except Exception as exc:  # noqa: BLE001 - any controller bug must disengage, not end the drive
+            return math.nan, self._cmd_prev, f"{self.ctrl.name} raised {type(exc).__name__}: {exc}"
+        for name, u in (("u_fb", u_fb), ("u_ff", u_ff)):
+            if not abs(u) <= MAX_NORMALIZED_ACTION + 1e-9:
+                return u_fb, self._cmd_prev, f"{name} {u:.6g}" + ("" if math.isnan(u) else " outside [-1, 1]")
+        delta_t = self.p.max_steering_wheel_angle_rad * (u_ff + u_fb)  # Eq. 24
+        cmd = float(limit_command(self._limits_p, delta_t, self._cmd_prev, rec.get("v_mps", 0.0), dt_s))
+        if not (math.isfinite(delta_t) and math.isfinite(cmd)):
+            return u_fb, self._cmd_prev, f"delta_t {delta_t:.6g}, command {cmd:.6g}"
+        return u_fb, cmd, None
+
+    def _log_engage(self, tr: Transition | None) -> None:
+        """The transition (if any) and the engage machine's new events into the drive log."""
+        events = self.engage.take_events()
+        if self.logger is None:
+            return
+        for ev in events:
+            self.logger.log_event(ev.kind, ev.message, ev.severity, t_s=ev.t_s)
+        if tr is not None:
+            self.logger.log_engage(tr.from_state, tr.to_state, tr.reason, t_s=tr.t_s)
 
     def _straight(self, s: float) -> bool:
         return any(a <= s <= b for a, b in self.straight_sections)
@@ -398,6 +456,8 @@ class ControlLoop:
             deadline_misses=misses, deadline_misses_in_steal=steal.misses_in_steal if steal else 0,
             cpu_steal_s=steal.total_s if steal else None,
             transitions=list(self.engage.transitions), end_reached=end_reached,
+            engage_events=[{"t_s": round(e.t_s, 3), "kind": e.kind, "message": e.message}
+                           for e in self.engage.events],
             max_cmd_rate_radps=float(rates[eng].max()) if eng.any() else 0.0,
             diagnostics={k: col(k) for k in diag_keys},
         )

@@ -7,6 +7,10 @@ pseudo-terminal); given a SocketCAN channel (``-i socketcan -c vcan0``) as two p
 ``--fault SPEC`` / ``--faults FILE`` (sim.faults) are injected by the simulator node; in one process
 the node writes each fault's start and end to the drive log's ``/events``, next to the stack's
 reactions, and the summary lists them (``fault_events`` in ``--json``).
+
+``--engage auto`` (the default) engages once automatically at the start; ``--engage button`` leaves
+it to the simulated driver's button presses (``--press engage@3s``, sim.driver_input), which also
+re-engage after a disengagement in either mode: nothing re-engages without a new request.
 """
 
 from __future__ import annotations
@@ -28,10 +32,13 @@ from latctl.commands.common import (
     max_time,
     setup_and_vehicle,
 )
+from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
+
+ENGAGE_MODES = ("auto", "button")  # latctl.stack.ENGAGE_MODES, without importing the stack for --help
 
 
 def add_parser(sub) -> None:
@@ -46,6 +53,9 @@ def add_parser(sub) -> None:
     add_max_time_arg(p)
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     add_fault_args(p)
+    p.add_argument("--engage", choices=ENGAGE_MODES, default="auto",
+                   help="auto: engage once at the start (default); button: only on a --press engage@T")
+    add_press_args(p)
     p.set_defaults(func=run)
 
 
@@ -58,15 +68,16 @@ def run(args) -> int:
     from vehicle_io.can_codec import CanCodec
 
     faults = faults_from_args(args, CanCodec().message_names)
+    presses = presses_from_args(args)
     interface = getattr(args, "interface", None)
     two_process = interface not in (None, "virtual")
     if two_process:
-        return _two_process(args, setup, vehicle, traj, faults)
+        return _two_process(args, setup, vehicle, traj, faults, presses)
     from latctl.stack import drive_summary, print_summary, run_virtual_demo
 
     demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
                             log_path=log_path(args, "demo"), argv=sys.argv, channel=getattr(args, "channel", None),
-                            faults=faults, t_max_s=max_time(args))
+                            faults=faults, t_max_s=max_time(args), engage=args.engage, presses=presses)
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     truth = node.truth()
@@ -91,7 +102,7 @@ def run(args) -> int:
     return 0
 
 
-def _two_process(args, setup, vehicle, traj, faults) -> int:
+def _two_process(args, setup, vehicle, traj, faults, presses) -> int:
     """``latctl sim`` as a child process on the same channel, this process drives."""
     from latctl.stack import build_stack, drive_summary, print_summary
 
@@ -102,6 +113,8 @@ def _two_process(args, setup, vehicle, traj, faults) -> int:
         cmd.append("--no-noise")
     for f in faults:
         cmd += ["--fault", f.text]
+    for press in presses:
+        cmd += ["--press", press.text]
     from latctl.stack import stack_tx_ids
 
     # first: a bad interface or channel is one error line, not the child's too
@@ -115,7 +128,8 @@ def _two_process(args, setup, vehicle, traj, faults) -> int:
             gnss = first.split(":", 1)[1].strip()
             stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                 clock=ScaledClock(1.0), log_path=log_path(args, "demo"), argv=sys.argv,
-                                realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise)
+                                realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise,
+                                engage=args.engage)
             try:
                 res = stack.loop.run()
             finally:

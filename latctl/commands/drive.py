@@ -3,10 +3,15 @@
 Against ``latctl sim`` on vcan0, or a car: ``latctl drive -i socketcan -c vcan0 --gnss /dev/pts/N
 --controller nlmpc-1 --trajectory T1``. Ends at the trajectory's end (or Ctrl-C / SIGTERM) and
 prints IAE, MLE, M_eps, M_zeta, timing figures and disengagements.
+
+It engages only on the driver's request: the engage button of DRIVER_INPUT on CAN (dbc/latctl.dbc),
+or, with ``--keys`` (the default when stdin is a terminal), a line ``e`` on stdin (``c`` cancels).
+Never automatically, and never again after a disengagement without a new request.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
@@ -38,6 +43,9 @@ def add_parser(sub) -> None:
     p.add_argument("--no-frozen-check", action="store_true",
                    help="no frozen-signal monitor (for a simulator run with --no-noise: perfect sensors look frozen)")
     p.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO")
+    p.add_argument("--keys", action=argparse.BooleanOptionalAction, default=None,
+                   help="engage keys on stdin: a line 'e' requests engagement, 'c' cancels (default: on when "
+                        "stdin is a terminal); the DRIVER_INPUT buttons on CAN work either way")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.set_defaults(func=run)
 
@@ -50,6 +58,7 @@ def run(args) -> int:
     t_max = max_time(args)
     from latctl.stack import stack_tx_ids
 
+    keys = args.keys if args.keys is not None else sys.stdin.isatty()
     bus = open_bus_from_args(args, own_ids=stack_tx_ids())
     stack = None
     try:
@@ -57,10 +66,14 @@ def run(args) -> int:
             stack = build_stack(bus=bus, gnss_port=args.gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                 clock=ScaledClock(args.rate), log_path=log_path(args, "drive"), argv=sys.argv,
                                 gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime, t_max_s=t_max,
-                                frozen_check=not args.no_frozen_check)
+                                frozen_check=not args.no_frozen_check, engage="button",
+                                keys=sys.stdin if keys else None)
         except GnssPortError as exc:
             raise ValueError(str(exc)) from None
         loop = stack.loop
+        if keys:
+            print("engage: type e + Enter to engage, c + Enter to cancel (or the DRIVER_INPUT buttons)",
+                  file=sys.stderr, flush=True)
         signal.signal(signal.SIGTERM, lambda *_: loop.stop_event.set())
         signal.signal(signal.SIGINT, lambda *_: loop.stop_event.set())
         res = loop.run()

@@ -7,6 +7,9 @@ tick ends the command with one line on stderr and exit 1 (the node logs the trac
 
 ``--fault SPEC`` (repeatable) and ``--faults FILE`` inject faults (sim.faults; the syntax and the
 kinds are in ``--help``); the summary lists every fault's start and end as the node saw them.
+``--press BUTTON@T[+HOLD]`` (repeatable) has the simulated driver press a DRIVER_INPUT button
+(sim.driver_input): ``engage@3s`` is the request a stack run with ``drive`` or ``demo --engage
+button`` needs to engage.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig
@@ -43,6 +47,7 @@ def add_parser(sub) -> None:
     p.add_argument("--gnss-link", type=Path, help="also make this symlink to the GNSS pty (e.g. /tmp/gnss0)")
     p.add_argument("--max-time", type=float, help="stop after this many seconds of simulated time")
     add_fault_args(p)
+    add_press_args(p)
     p.set_defaults(func=run)
 
 
@@ -119,6 +124,7 @@ def run(args) -> int:
     traj = get_trajectory(args.trajectory)
     codec = CanCodec()
     faults = faults_from_args(args, codec.message_names)
+    presses = presses_from_args(args)
     from latctl.stack import node_tx_ids
 
     bus = open_bus_from_args(args, own_ids=node_tx_ids(codec))
@@ -137,7 +143,8 @@ def run(args) -> int:
             try:
                 print(f"GNSS pty: {pty.slave_path}", flush=True)
                 node = SimulatorNode(bus, traj, sensors=SensorConfig(enabled=not args.no_noise), seed=args.seed,
-                                     clock=ScaledClock(args.rate), gnss_port=pty, codec=codec, faults=faults)
+                                     clock=ScaledClock(args.rate), gnss_port=pty, codec=codec, faults=faults,
+                                     presses=presses)
                 try:
                     stats = node.run(stop, args.max_time)
                 except Exception as exc:  # noqa: BLE001 - logged with its traceback by the node

@@ -1,0 +1,74 @@
+"""The simulated driver's buttons: the DRIVER_INPUT frames (dbc/latctl.dbc) the simulator node sends.
+
+A press is scheduled as ``BUTTON@START[+HOLD]`` on the node's clock: ``engage@3s`` holds the engage
+button from 3 s for ``DEFAULT_HOLD_S`` (three 50 ms frames, a short human press), ``cancel@12s+0.5s``
+holds cancel for 0.5 s. ``latctl sim --press SPEC`` and ``latctl demo --press SPEC`` take them
+(repeatable); ``SimulatorNode.press`` schedules one from a test.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+BUTTONS = ("engage", "cancel")
+DEFAULT_HOLD_S = 0.15
+_PRESS_RE = re.compile(r"^\s*(\w+)\s*@\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*s?\s*"
+                       r"(?:\+\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*s?)?\s*$")
+
+
+@dataclass(frozen=True)
+class ButtonPress:
+    button: str
+    """engage or cancel."""
+    at_s: float
+    hold_s: float = DEFAULT_HOLD_S
+
+    def __post_init__(self) -> None:
+        if self.button not in BUTTONS:
+            raise ValueError(f"button press: unknown button {self.button!r} (buttons: {', '.join(BUTTONS)})")
+        if not (math.isfinite(self.at_s) and self.at_s >= 0 and math.isfinite(self.hold_s) and self.hold_s > 0):
+            raise ValueError(f"button press {self.button}: start >= 0 and hold > 0 seconds, both finite")
+
+    @property
+    def text(self) -> str:
+        return f"{self.button}@{self.at_s:g}s+{self.hold_s:g}s"
+
+
+def parse_press(text: str) -> ButtonPress:
+    """``engage@3s``, ``cancel@12.5s+0.4s`` (ValueError with one line if malformed)."""
+    m = _PRESS_RE.match(text)
+    if not m:
+        raise ValueError(f"--press {text!r}: expected BUTTON@START[+HOLD], e.g. engage@3s or cancel@12s+0.5s")
+    hold = float(m.group(3)) if m.group(3) is not None else DEFAULT_HOLD_S
+    return ButtonPress(m.group(1).lower(), float(m.group(2)), hold)
+
+
+class DriverButtons:
+    """Which buttons are down at a time, from the scheduled presses."""
+
+    def __init__(self, presses: Iterable[ButtonPress] = ()) -> None:
+        self.presses: list[ButtonPress] = list(presses)
+
+    def add(self, press: ButtonPress) -> None:
+        self.presses.append(press)
+
+    def state(self, t_s: float) -> dict[str, int]:
+        """ENGAGE_BTN and CANCEL_BTN (1 pressed) at node time ``t_s``."""
+        down = {b: 0 for b in BUTTONS}
+        for p in self.presses:
+            if p.at_s <= t_s < p.at_s + p.hold_s:
+                down[p.button] = 1
+        return {"ENGAGE_BTN": down["engage"], "CANCEL_BTN": down["cancel"]}
+
+
+def add_press_args(parser) -> None:
+    parser.add_argument("--press", action="append", default=[], metavar="BUTTON@T[+HOLD]",
+                        help="the simulated driver presses a DRIVER_INPUT button: engage@3s, cancel@12s+0.5s "
+                             f"(hold {DEFAULT_HOLD_S:g} s unless given; repeatable)")
+
+
+def presses_from_args(args) -> list[ButtonPress]:
+    return [parse_press(text) for text in getattr(args, "press", None) or ()]

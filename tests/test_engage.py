@@ -1,0 +1,267 @@
+"""The engage machine (vehicle_io.engage): engagement only on a request, never again after any kind
+of disengagement without a new one; the automatic request of the simulator once; the DRIVER_INPUT
+buttons as rising edges of accepted frames; terminal keys.
+
+Times step by the loop's 50 ms; ``SETTLE_S`` is the machine's settle time, so "engages within the
+settle time" means by the first cycle at least ``SETTLE_S`` after the checks started passing.
+"""
+
+from __future__ import annotations
+
+import io
+from types import SimpleNamespace
+
+import pytest
+
+from vehicle_io.can_codec import CanCodec
+from vehicle_io.can_store import CanStore
+from vehicle_io.engage import ButtonInput, EngageMachine, TerminalInput
+
+T = 0.05
+SETTLE_S = 0.3
+OK: dict[str, str] = {}
+DISENGAGING = {
+    "driver_override": {"actuator": "driver_override"},
+    "actuator_fault": {"actuator": "fault"},
+    "safety_gate": {"safety_gate": "rate: 9.00 rad/s above 6.98"},
+    "controller_output": {"controller_output": "u_fb nan"},
+    "stale_input": {"can": "IMU timeout"},
+}
+
+
+def _run(m: EngageMachine, t0: float, t1: float, failures=OK) -> list:
+    """Cycles from t0 (inclusive) to t1 (exclusive) with the same failures; the transitions."""
+    out, k = [], 0
+    while (t := t0 + k * T) < t1 - 1e-9:
+        if (tr := m.update(t, failures)) is not None:
+            out.append(tr)
+        k += 1
+    return out
+
+
+def _engaged_auto() -> EngageMachine:
+    m = EngageMachine(settle_s=SETTLE_S, auto_once=True)
+    trs = _run(m, 0.0, 1.0)
+    assert [tr.to_state for tr in trs] == ["engaged"] and m.engaged
+    return m
+
+
+def test_no_request_no_engagement():
+    m = EngageMachine(settle_s=SETTLE_S)
+    assert _run(m, 0.0, 30.0) == [] and not m.engaged and not m.pending
+
+
+def test_auto_engages_once_after_the_settle_time_and_waits_for_readiness():
+    m = EngageMachine(settle_s=SETTLE_S, auto_once=True)
+    assert _run(m, 0.0, 2.0, {"can": "STEER_STATUS missing"}) == []  # not ready: the auto request waits
+    assert m.pending and m.events == []  # ... and is not refused
+    trs = _run(m, 2.0, 3.0)
+    assert len(trs) == 1 and trs[0].to_state == "engaged"
+    assert trs[0].t_s == pytest.approx(2.0 + SETTLE_S)
+    assert "auto request" in trs[0].reason and not m.pending
+
+
+@pytest.mark.parametrize("kind", sorted(DISENGAGING))
+def test_no_re_engagement_after_any_disengagement_without_a_new_request(kind):
+    m = _engaged_auto()
+    trs = _run(m, 1.0, 1.5, DISENGAGING[kind])
+    key = next(iter(DISENGAGING[kind]))
+    assert [tr.to_state for tr in trs] == ["disengaged"] and trs[0].reason.startswith(key), trs
+    assert trs[0].t_s == pytest.approx(1.0)  # the same cycle
+    assert _run(m, 1.5, 20.0) == [] and not m.engaged, "re-engaged without a request"
+    m.request(20.0)
+    trs = _run(m, 20.0, 21.0)
+    assert [tr.to_state for tr in trs] == ["engaged"] and trs[0].t_s == pytest.approx(20.0)  # settled long ago
+
+
+def test_no_re_engagement_after_a_gate_block_reported_by_fail():
+    m = _engaged_auto()
+    tr = m.fail(1.0, {"safety_gate": "angle: 9.000 rad beyond +-8.378"})
+    assert tr is not None and tr.to_state == "disengaged" and "safety_gate" in tr.reason
+    assert _run(m, 1.05, 10.0) == []
+
+
+def test_no_re_engagement_after_a_cancel():
+    m = _engaged_auto()
+    m.cancel(1.0)
+    trs = _run(m, 1.0, 10.0)
+    assert [(tr.to_state, tr.reason) for tr in trs] == [("disengaged", "cancelled by the driver (button)")]
+    assert [e.kind for e in m.events] == ["engage_cancel"]
+
+
+def test_a_request_in_the_cycle_that_disengages_is_dropped_and_logged_as_refused():
+    m = _engaged_auto()
+    m.request(0.99, "terminal")
+    trs = _run(m, 1.0, 1.05, {"actuator": "driver_override"})
+    assert trs[0].to_state == "disengaged"
+    assert _run(m, 1.05, 10.0) == []
+    refused = [e for e in m.events if e.kind == "engage_refused"]
+    assert len(refused) == 1 and "terminal request at 0.990 s refused" in refused[0].message
+    assert "driver_override" in refused[0].message and refused[0].severity == "warning"
+
+
+def test_a_request_while_not_ready_is_refused_not_kept():
+    m = EngageMachine(settle_s=SETTLE_S)
+    m.request(1.0)
+    assert _run(m, 1.0, 1.1, {"actuator": "manual"}) == []
+    assert [e.kind for e in m.events] == ["engage_refused"] and not m.pending
+    assert _run(m, 1.1, 10.0) == [], "a refused request must not engage later"
+
+
+def test_a_request_before_the_checks_settled_waits_at_most_the_settle_time():
+    m = EngageMachine(settle_s=SETTLE_S)
+    _run(m, 0.0, 1.0, {"can": "recovering"})
+    m.request(1.0)
+    trs = _run(m, 1.0, 2.0)  # checks pass from 1.0 on
+    assert [tr.to_state for tr in trs] == ["engaged"] and trs[0].t_s == pytest.approx(1.0 + SETTLE_S)
+    assert [e.kind for e in m.events] == ["engage_request"]
+
+
+def test_a_pending_request_is_refused_when_a_check_fails_before_it_settles():
+    m = EngageMachine(settle_s=SETTLE_S)
+    _run(m, 0.0, 1.0, {"can": "recovering"})
+    m.request(1.0)
+    _run(m, 1.0, 1.2)
+    assert m.pending
+    assert _run(m, 1.2, 1.25, {"pose": "gnss_timeout"}) == []
+    assert not m.pending and m.events[-1].kind == "engage_refused"
+    assert _run(m, 1.25, 10.0) == []
+
+
+def test_a_request_while_engaged_does_not_carry_over_a_later_disengagement():
+    m = _engaged_auto()
+    m.request(1.0)
+    _run(m, 1.0, 1.5)
+    assert m.events[-1].message.endswith("already engaged")
+    _run(m, 1.5, 1.55, {"actuator": "driver_override"})
+    assert _run(m, 1.55, 10.0) == [] and not m.engaged
+
+
+def test_cancel_drops_the_automatic_request_and_a_pending_one():
+    m = EngageMachine(settle_s=SETTLE_S, auto_once=True)
+    m.cancel(0.0)
+    assert _run(m, 0.0, 5.0) == [] and not m.pending
+    m = EngageMachine(settle_s=SETTLE_S)
+    _run(m, 0.0, 1.0, {"can": "recovering"})
+    m.request(1.0)
+    _run(m, 1.0, 1.1)
+    m.cancel(1.1)
+    assert _run(m, 1.1, 5.0) == []
+    assert "pending request dropped" in m.events[-1].message
+
+
+def test_cancel_wins_over_a_request_of_the_same_cycle():
+    m = EngageMachine(settle_s=0.0)
+    m.request(0.0)
+    m.cancel(0.0)
+    assert _run(m, 0.0, 2.0) == []
+    assert m.events[-1].message == "button cancel while disengaged; pending request dropped"
+    assert not m.engaged
+
+
+def test_take_events_returns_each_event_once():
+    m = EngageMachine(settle_s=SETTLE_S)
+    m.request(0.0)
+    m.update(0.0, {"can": "missing"})
+    assert [e.kind for e in m.take_events()] == ["engage_refused"]
+    assert m.take_events() == []
+
+
+def test_settle_time_must_be_non_negative():
+    with pytest.raises(ValueError, match="settle_s"):
+        EngageMachine(settle_s=-1.0)
+
+
+# -- DRIVER_INPUT buttons ------------------------------------------------------------------------
+
+CODEC = CanCodec()
+CYCLE = CODEC.spec("DRIVER_INPUT").cycle_time_s
+
+
+class _Rig:
+    """A CAN store fed DRIVER_INPUT frames with a ButtonInput on it, as the loop wires them."""
+
+    def __init__(self) -> None:
+        self.machine = EngageMachine(settle_s=0.0)
+        self.buttons = ButtonInput(self.machine, CYCLE)
+        self.store = CanStore(CODEC, required=("DRIVER_INPUT",), clock=lambda: 0.0)
+        self.store.add_frame_callback(self.buttons.on_frame)
+        self.counter = 0
+
+    def frame(self, t: float, engage: int = 0, cancel: int = 0, *, corrupt: bool = False) -> None:
+        msg = CODEC.encode("DRIVER_INPUT", {"ENGAGE_BTN": engage, "CANCEL_BTN": cancel}, self.counter)
+        self.counter += 1
+        if corrupt:
+            msg.data[7] ^= 0x01
+        self.store.feed(msg, now=t)
+
+    def inbox(self) -> list:
+        return list(self.machine._inbox)
+
+
+def test_a_rising_edge_of_the_engage_button_is_one_request():
+    rig = _Rig()
+    for k, e in enumerate([0, 0, 1, 1, 1, 0, 0]):
+        rig.frame(k * CYCLE, engage=e)
+    assert rig.inbox() == [("engage", pytest.approx(2 * CYCLE), "button")]
+    assert rig.buttons.presses == {"engage": 1, "cancel": 0}
+
+
+def test_a_button_down_in_the_first_frame_or_after_a_gap_is_not_a_press():
+    rig = _Rig()
+    for k in range(5):
+        rig.frame(k * CYCLE, engage=1)  # stuck from the start
+    assert rig.inbox() == []
+    rig.frame(5 * CYCLE, engage=0)
+    gap = 5 * CYCLE + 10 * CYCLE + 0.01  # longer than the message's timeout
+    rig.frame(gap, engage=1)
+    assert rig.inbox() == [], "the first frame after a timeout has no known previous state"
+    rig.frame(gap + CYCLE, engage=0)
+    rig.frame(gap + 2 * CYCLE, engage=1)
+    assert len(rig.inbox()) == 1
+
+
+def test_rejected_frames_never_press():
+    rig = _Rig()
+    rig.frame(0.0)
+    rig.frame(CYCLE, engage=1, corrupt=True)  # bad checksum
+    assert rig.inbox() == []
+    msg = CODEC.encode("DRIVER_INPUT", {"ENGAGE_BTN": 1, "CANCEL_BTN": 0}, rig.counter + 5)  # counter jump
+    rig.store.feed(msg, now=2 * CYCLE)
+    assert rig.inbox() == []
+
+
+def test_cancel_edge_cancels_and_wins_over_an_engage_edge_in_the_same_frame():
+    rig = _Rig()
+    rig.frame(0.0)
+    rig.frame(CYCLE, engage=1, cancel=1)
+    assert rig.inbox() == [("cancel", pytest.approx(CYCLE), "button")]
+    rig.frame(2 * CYCLE, engage=1, cancel=0)  # engage was already down: no new edge
+    assert len(rig.inbox()) == 1
+
+
+def test_the_loop_sees_a_button_press_as_a_request_and_engages():
+    rig = _Rig()
+    rig.frame(0.0)
+    rig.frame(CYCLE, engage=1)
+    tr = rig.machine.update(0.1, OK)
+    assert tr is not None and tr.to_state == "engaged" and tr.reason.startswith("button request")
+
+
+def test_button_input_ignores_other_messages():
+    m = EngageMachine()
+    b = ButtonInput(m, CYCLE)
+    event = SimpleNamespace(reason=None, frame=SimpleNamespace(name="IMU", signals={}), rx_time_s=0.0)
+    b.on_frame(event)
+    assert list(m._inbox) == []
+
+
+# -- terminal keys -------------------------------------------------------------------------------
+
+def test_terminal_keys_request_and_cancel():
+    m = EngageMachine(settle_s=0.0)
+    keys = TerminalInput(m, io.StringIO("x\nE\n\nc\nengage\n"), clock=lambda: 7.0).start()
+    keys.thread.join(2.0)
+    assert not keys.thread.is_alive()
+    assert list(m._inbox) == [("engage", 7.0, "terminal"), ("cancel", 7.0, "terminal"),
+                              ("engage", 7.0, "terminal")]
