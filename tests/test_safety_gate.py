@@ -90,3 +90,114 @@ def test_counts_passed_and_violations():
     for k in range(20):
         g.check(_steer(float(rng.normal(0, 0.01)), 0), GateContext(0.05 * k, False, 0.0, 0.0))
     assert g.passed == 20 and not g.violations
+
+
+# -- absolute limits (issue #17 item 6) ------------------------------------------------------------
+
+ABSURD = P.with_(max_steering_wheel_angle_rad=100.0, max_steering_wheel_rate_radps=1000.0)
+"""A vehicle file asking for 100 rad and 1000 rad/s (the issue's): TOML validation refuses it
+(tests/test_vehicle_validation.py); built in code it must still not widen the gate."""
+
+
+@pytest.mark.parametrize("limits", [
+    GateLimits.for_vehicle(ABSURD),
+    GateLimits(100.0, (0.0,), (1000.0,), 50.0, 50.0, angle_margin_rad=1.0),
+    GateLimits(float("nan"), (0.0,), (float("nan"),), 3.0, 8.0, angle_margin_rad=float("nan")),
+], ids=["absurd-vehicle", "absurd-limits", "nan-limits"])
+def test_no_vehicle_or_limits_object_widens_the_hard_bounds(limits):
+    from vehicle_io.safety_gate import HARD_ANGLE_MARGIN_RAD, HARD_MAX_SW_ANGLE_RAD, HARD_MAX_SW_RATE_RADPS
+
+    g = SafetyGate(CODEC, limits)
+    assert g.max_angle_rad == pytest.approx(HARD_MAX_SW_ANGLE_RAD) and g.rate_at(0.0) == HARD_MAX_SW_RATE_RADPS
+    assert g.check(_steer(9.0, 1), GateContext(0.0, True, 8.3, 1.0)).startswith("angle")
+    assert g.check(_steer(-9.0, 1), GateContext(0.1, True, -8.3, 1.0)).startswith("angle")
+    top = HARD_MAX_SW_ANGLE_RAD + HARD_ANGLE_MARGIN_RAD
+    assert g.check(_steer(round(top - 0.0005, 3), 1), GateContext(0.2, True, 8.3, 1.0)) is None
+    # 1000 rad/s asked; 10 % above the hard 500 deg/s over one cycle is blocked, the hard rate passes
+    g = SafetyGate(CODEC, limits)
+    assert g.check(_steer(0.0, 1), GateContext(0.0, True, 0.0, 1.0)) is None
+    assert g.check(_steer(0.99 * HARD_MAX_SW_RATE_RADPS * 0.05, 1), GateContext(0.05, True, 0.0, 1.0)) is None
+    step = 1.1 * HARD_MAX_SW_RATE_RADPS * 0.05
+    assert g.check(_steer(0.99 * HARD_MAX_SW_RATE_RADPS * 0.05 + step, 1),
+                   GateContext(0.1, True, 0.0, 1.0)).startswith("rate")
+
+
+def test_a_negative_limit_blocks_every_enabled_steering_frame():
+    g = SafetyGate(CODEC, GateLimits(-1.0, (0.0,), (-5.0,), 3.0, 8.0))
+    assert g.max_angle_rad == 0.0
+    assert g.check(_steer(0.01, 1), GateContext(0.0, True, 0.0, 1.0)).startswith("angle")
+    assert g.check(_steer(0.0, 1), GateContext(0.05, True, 0.0, 1.0)) is None  # no movement at all
+    assert g.check(_steer(0.001, 1), GateContext(0.10, True, 0.0, 1.0)) is None  # inside the 2-step margin
+    assert g.check(_steer(0.003, 1), GateContext(0.15, True, 0.0, 1.0)).startswith("angle")
+
+
+def test_the_dbc_range_caps_the_acceleration():
+    g = SafetyGate(CODEC, GateLimits.for_vehicle(P.with_(max_accel_mps2=50.0, max_decel_mps2=50.0)))
+    lo, hi = CODEC.signal_range("ACCEL_CMD", "ACCEL_REQ_MPS2")
+    assert (g.max_accel_mps2, g.max_decel_mps2) == (hi, -lo)
+
+
+def test_an_enable_0_frame_does_not_reset_the_rate_history():
+    """ENABLE=1 at 0 rad, an ENABLE=0 frame at a wheel turned to 8 rad, ENABLE=1 at 8 rad 50 ms later:
+    8 rad in 0.1 s since the last enabled frame is far above any rate (issue #17 item 3's hole)."""
+    g = _gate()
+    assert g.check(_steer(0.0, 1), GateContext(0.0, True, 0.0, 1.0)) is None
+    assert g.check(_steer(8.0, 0), GateContext(0.05, False, 8.0, 1.0)) is None
+    assert g.check(_steer(8.0, 1), GateContext(0.10, True, 8.0, 1.0)).startswith("rate")
+
+
+def test_non_finite_context_never_lets_a_frame_through_unchecked():
+    g = _gate()
+    assert g.check(_steer(0.0, 0), GateContext(float("nan"), False, 0.0, 0.0)).startswith("context")
+    assert g._fault_until == -float("inf")  # a NaN time does not set the latch to NaN
+    assert _gate().check(_steer(0.0, 0), GateContext(0.0, False, float("nan"), 0.0)).startswith("follow")
+    # unknown speed: the lowest rate of the schedule
+    assert _gate().rate_at(float("nan")) == pytest.approx(0.3 * P.max_steering_wheel_rate_radps)
+
+
+# -- one time base (issue #17 item 7) ------------------------------------------------------------
+
+def _jittered_drive(speedup: float, use_command_dt: bool, seed: int = 0) -> tuple[list[str | None], int]:
+    """Rate-saturated commands (targets alternating +-8 rad) on cycle timestamps as the loop takes them
+    (t = clock.now() - jitter: the scheduled time plus the delay between two clock reads, times the
+    clock's speedup, up to 2 ms of wall time; a deadline miss now and then skips slots).
+    Returns the gate's verdicts and how many steps were rate-saturated."""
+    from vehicle_io.loop import command_dt
+    from vehicle_io.safety_gate import hard_rate_at
+
+    rng = np.random.default_rng(seed)
+    g, v = _gate(), 5.0
+    lim_p = P.with_(max_steering_wheel_rate_radps=min(P.max_steering_wheel_rate_radps, hard_rate_at(v)))
+    verdicts, saturated, prev, t_prev, slot = [], 0, 0.0, None, 0
+    for k in range(400):
+        slot += 1 + (rng.random() < 0.03) * int(rng.integers(1, 3))
+        t = slot * 0.05 + speedup * rng.uniform(0.0, 0.002)
+        target = 8.0 if (k // 25) % 2 == 0 else -8.0
+        dt = command_dt(t, t_prev, 0.05) if use_command_dt else 0.05
+        cmd = float(limit_command(lim_p, target, prev, v, dt))
+        saturated += abs(abs(cmd - prev) - float(max_rate_radps(lim_p, v)) * dt) < 1e-9
+        verdicts.append(g.check(_steer(cmd, 1, k), GateContext(t, True, 0.0, v)))
+        prev, t_prev = cmd, t
+    return verdicts, saturated
+
+
+@pytest.mark.parametrize("speedup", [1.0, 2.0, 4.0])
+def test_jittered_cycle_times_give_no_false_block_with_rate_saturated_commands(speedup):
+    verdicts, saturated = _jittered_drive(speedup, use_command_dt=True)
+    assert saturated > 300, "the commands must ride the rate limit"
+    assert [v for v in verdicts if v is not None] == []
+
+
+def test_the_old_fixed_period_limiter_is_blocked_on_the_same_timestamps():
+    """The limiter stepping a fixed 50 ms while the gate measures the cycle times (the issue's
+    "rate: 7.03 rad/s above 6.98" at --speedup 2): this test's drive must catch it."""
+    verdicts, _ = _jittered_drive(2.0, use_command_dt=False)
+    assert any(v is not None and v.startswith("rate") for v in verdicts)
+
+
+def test_a_real_over_rate_frame_is_still_blocked_on_jittered_timestamps():
+    g = _gate()
+    rate = g.rate_at(5.0)
+    assert g.check(_steer(0.0, 1), GateContext(0.0, True, 0.0, 5.0)) is None
+    t = 0.0503  # a jittered cycle time
+    assert g.check(_steer(1.1 * rate * t, 1), GateContext(t, True, 0.0, 5.0)).startswith("rate")
