@@ -31,6 +31,7 @@ from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.soak import misses_from_jitter
 from latctl.stack import run_virtual_demo
+from sim.driver_input import ButtonPress
 from sim.faults import UNKNOWN_ID, parse_fault
 from sim.steering_ecu import SteerMode
 from sim.trajectories import get_trajectory
@@ -50,17 +51,21 @@ DISENGAGING = [
     ("can_counter_skip:msg=IMU@7.5s+0.3s", 7.5, "IMU errors", 0.03),
     ("can_loss:msg=IMU@9.5s+0.5s", 9.5, "IMU timeout", 0.1),
     ("rtk_degraded:quality=float@11.5s+0.5s", 11.5, "fix_quality", 0.05),
-    ("gnss_outage@13s+2s", 13.0, "gnss_timeout", 1.0),
+    ("gnss_outage@13.5s+2s", 13.5, "gnss_timeout", 1.0),
 ]
 F_FAULTS = [f"gnss_outage@{OUTAGE_AT}s+{OUTAGE_S}s"] + [d[0] for d in DISENGAGING]
-F_T_MAX = 15.5
+F_T_MAX = 16.0
+# Nothing re-engages by itself (vehicle_io.engage): the driver presses engage after each fault, once the
+# inputs are valid again (the CAN store's 0.2 s recovery after the frames are good again, the next RTK
+# fixed GGA) and early enough for the 0.3 s settle time to end before the next fault's 0.6 s window.
+F_PRESSES = [ButtonPress("engage", t) for t in (6.3, 8.3, 10.4, 12.2)]
 
 
 @pytest.fixture(scope="module")
 def drive_f(tmp_path_factory):
     log = tmp_path_factory.mktemp("reactions") / "f.mcap"
     demo = run_virtual_demo(get_trajectory("T4"), SETUP, P, seed=5, t_max_s=F_T_MAX, log_path=log,
-                            faults=[parse_fault(f) for f in F_FAULTS])
+                            faults=[parse_fault(f) for f in F_FAULTS], presses=F_PRESSES)
     return demo, log
 
 

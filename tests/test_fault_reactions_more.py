@@ -24,6 +24,7 @@ from steer_checks import assert_wheel_ramps_out_bounded
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import run_virtual_demo
+from sim.driver_input import ButtonPress
 from sim.faults import parse_fault
 from sim.trajectories import get_trajectory
 from vehicle_io.mcap_read import DriveLog
@@ -38,30 +39,40 @@ MONITORED = [
     ("freeze:signal=IMU.YAW_RATE_RADPS@4s+1.5s", 4.0, "frozen: IMU.YAW_RATE_RADPS", 0.5),
     ("actuator_fault:ecu=powertrain@6.5s+1s", 6.5, "powertrain: fault", 0.02),
     ("can_batch:msg=IMU,ms=80@8.5s+1.5s", 8.5, "can_timing: IMU", 0.32),
-    # Last: disengaged in T4's fast curve, the driverless car leaves the path and never re-engages.
+    # Last: disengaged in T4's fast curve, the driverless car leaves the path (no engage press after it).
     ("actuator_saturation:angle=0.02@11s", 11.0, "actuator_follow", None),
 ]
 FOLLOW_CMD_RAD, FOLLOW_PERSIST_S = 0.2, 0.25
 T_MAX = 16.0
+# Nothing re-engages by itself (vehicle_io.engage): the driver presses engage after each fault once the
+# monitors are clear again (frozen: fresh samples; powertrain: the next status; arrival: the late gaps
+# out of the 30-frame window), early enough for the 0.3 s settle time to end before the next 0.4 s window.
+PRESSES = [ButtonPress("engage", t) for t in (5.75, 7.75, 10.3)]
 
 
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
     log = tmp_path_factory.mktemp("monitors") / "m.mcap"
     demo = run_virtual_demo(get_trajectory("T4"), get_setup("pid-1"), P, seed=5, t_max_s=T_MAX, log_path=log,
-                            faults=[parse_fault(f) for f in (m[0] for m in MONITORED)])
+                            faults=[parse_fault(f) for f in (m[0] for m in MONITORED)], presses=PRESSES)
     return demo, log
 
 
 def _detect_s(res, start, detect_s):
     """Detection time after the start; for the follow fault from the first cycle of a stretch at
-    |cmd| >= FOLLOW_CMD_RAD lasting the persistence time."""
+    |cmd| >= FOLLOW_CMD_RAD lasting the persistence time, looked for up to the first disengagement
+    after the start (a larger error trips the monitor earlier: then that disengagement is within
+    the bound, which the stretch condition only bounds from above)."""
     if detect_s is not None:
         return detect_s
-    k = np.flatnonzero(res.t_s >= start)
+    off = [tr.t_s for tr in res.transitions if tr.to_state == "disengaged" and tr.t_s >= start]
+    k = np.flatnonzero((res.t_s >= start) & (res.t_s <= (off[0] if off else np.inf)))
     n = round(FOLLOW_PERSIST_S / CYCLE_S) + 1
     big = np.abs(res.sw_angle_cmd_rad[k]) >= FOLLOW_CMD_RAD
-    first = next(i for i in range(len(k) - n) if big[i:i + n].all())
+    first = next((i for i in range(len(k) - n) if big[i:i + n].all()), None)
+    if first is None:
+        assert off, "neither a stretch at the limit nor a disengagement"
+        return off[0] - start
     return float(res.t_s[k[first]] - start) + FOLLOW_PERSIST_S + CYCLE_S
 
 
@@ -76,7 +87,7 @@ def test_the_drive_ran_to_its_end_without_an_error(drive):
     assert demo.stack.store.callback_errors == 0 and demo.node.error is None
     assert res.engaged[(res.t_s > 2.0) & (res.t_s < MONITORED[0][1])].all(), "engaged, unflagged, before the faults"
     # Every disengagement is one of the injected faults' (no false alarm between them); the last fault
-    # lasts to the end, and the loop retries after the follow monitor's 2 s hold and trips again.
+    # lasts to the end and nothing re-engages after it.
     for tr in _dis(res, 0.0, T_MAX + 1):
         assert any(key in tr.reason and start <= tr.t_s <= (
             start + _detect_s(res, start, detect) + CYCLE_S + SLACK_S if "+" in fault else T_MAX + 1)

@@ -60,7 +60,8 @@ def test_command_never_exceeds_angle_and_rate_limits(full_drive):
     res = full_drive.result
     eng = res.engaged
     assert np.all(np.abs(res.sw_angle_cmd_rad) <= P.max_steering_wheel_angle_rad + 1e-9)
-    rate = np.abs(np.diff(res.sw_angle_cmd_rad)) / 0.05
+    # on the cycle timestamps, the time base the limiter and the safety gate share
+    rate = np.abs(np.diff(res.sw_angle_cmd_rad)) / np.diff(res.t_s)
     both = eng[1:] & eng[:-1]
     v = np.nan_to_num(res.v_mps[:-1], nan=0.0)
     assert np.all(rate[both] <= max_rate_radps(P, v[both]) + 1e-6)
@@ -76,12 +77,23 @@ def _first_disengagement(res, after=FAULT_AT_S - 0.5):
     return dis[0]
 
 
-def test_driver_override_disengages_within_one_cycle(t3):
-    res = _short_drive(t3, lambda node, bus, port: node.trigger_driver_override(FAULT_AT_S, 1.0))
+def test_driver_override_disengages_within_one_cycle_and_only_a_new_request_re_engages(t3):
+    """The override ends at 5 s; the stack stays disengaged until the driver presses engage at 6 s,
+    then engages within a DRIVER_INPUT cycle + a loop cycle + 40 ms of thread latency."""
+    press_at = FAULT_AT_S + 2.0
+
+    def prepare(node, bus, port):
+        node.trigger_driver_override(FAULT_AT_S, 1.0)
+        node.press("engage", press_at)
+
+    res = _short_drive(t3, prepare)
     d = _first_disengagement(res)
     assert "driver_override" in d["reason"]
     assert FAULT_AT_S <= d["t_s"] <= FAULT_AT_S + 0.05 + 0.03  # one cycle + a STEER_STATUS period
-    assert res.engaged[res.t_s > FAULT_AT_S + 3.0].all(), "re-engages once the override is over"
+    assert not res.engaged[(res.t_s > d["t_s"]) & (res.t_s < press_at)].any(), "re-engaged without a request"
+    on = [tr for tr in res.transitions if tr.to_state == "engaged" and tr.t_s > d["t_s"]]
+    assert len(on) == 1 and press_at <= on[0].t_s <= press_at + 0.05 + 0.05 + 0.04, res.transitions
+    assert res.engaged[res.t_s > on[0].t_s].all()
 
 
 def test_actuator_fault_disengages(t3):
