@@ -9,6 +9,10 @@ settle time" means by the first cycle at least ``SETTLE_S`` after the checks sta
 from __future__ import annotations
 
 import io
+import os
+import subprocess
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -265,3 +269,34 @@ def test_terminal_keys_request_and_cancel():
     assert not keys.thread.is_alive()
     assert list(m._inbox) == [("engage", 7.0, "terminal"), ("cancel", 7.0, "terminal"),
                               ("engage", 7.0, "terminal")]
+
+
+# -- the simulated driver's presses (sim.driver_input) ------------------------------------------
+
+def test_press_specs_parse_and_hold():
+    from sim.driver_input import DEFAULT_HOLD_S, DriverButtons, parse_press
+
+    p = parse_press("engage@3s")
+    assert (p.button, p.at_s, p.hold_s) == ("engage", 3.0, DEFAULT_HOLD_S)
+    assert parse_press(p.text) == p and parse_press("cancel @ 12.5 + 0.4s").hold_s == 0.4
+    b = DriverButtons([p, parse_press("cancel@3.1s")])
+    assert b.state(2.99) == {"ENGAGE_BTN": 0, "CANCEL_BTN": 0}
+    assert b.state(3.12) == {"ENGAGE_BTN": 1, "CANCEL_BTN": 1}
+    assert b.state(3.0 + DEFAULT_HOLD_S) == {"ENGAGE_BTN": 0, "CANCEL_BTN": 1}
+
+
+@pytest.mark.parametrize("text, words", [("engage@", "expected BUTTON@START"), ("hoot@1s", "unknown button"),
+                                         ("engage@1s+0s", "hold > 0"), ("engage@nan", "expected BUTTON@START")])
+def test_bad_press_specs_are_one_line_errors(text, words):
+    from sim.driver_input import parse_press
+
+    with pytest.raises(ValueError, match=words):
+        parse_press(text)
+
+
+def test_the_cli_refuses_a_bad_press_in_one_line(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "latctl.cli", "demo", "--press", "hoot@1s", "--no-log"],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                       env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert p.returncode == 2 and p.stderr.strip() == (
+        "latctl demo: error: button press: unknown button 'hoot' (buttons: engage, cancel)")
