@@ -81,7 +81,8 @@ def test_no_re_engagement_after_any_disengagement_without_a_new_request(kind):
 def test_no_re_engagement_after_a_gate_block_reported_by_fail():
     m = _engaged_auto()
     tr = m.fail(1.0, {"safety_gate": "angle: 9.000 rad beyond +-8.378"})
-    assert tr is not None and tr.to_state == "disengaged" and "safety_gate" in tr.reason
+    assert tr == m.transitions[-1] and (tr.t_s, tr.from_state, tr.to_state) == (1.0, "engaged", "disengaged")
+    assert tr.reason == "safety_gate: angle: 9.000 rad beyond +-8.378"
     assert _run(m, 1.05, 10.0) == []
 
 
@@ -89,8 +90,21 @@ def test_no_re_engagement_after_a_cancel():
     m = _engaged_auto()
     m.cancel(1.0)
     trs = _run(m, 1.0, 10.0)
-    assert [(tr.to_state, tr.reason) for tr in trs] == [("disengaged", "cancelled by the driver (button)")]
-    assert [e.kind for e in m.events] == ["engage_cancel"]
+    assert [(tr.t_s, tr.to_state, tr.reason) for tr in trs] == [(1.0, "disengaged", "cancelled by the driver (button)")]
+    assert [(e.t_s, e.kind, e.message) for e in m.events] == [(1.0, "engage_cancel", "button cancel")]
+    m.cancel(10.0)
+    m.update(10.0, OK)
+    assert (m.events[-1].kind, m.events[-1].message) == ("engage_cancel", "button cancel while disengaged")
+
+
+def test_a_cancel_while_engaged_drops_a_request_of_the_same_cycle():
+    m = _engaged_auto()
+    m.request(1.0)
+    m.cancel(1.0, "terminal")
+    tr = m.update(1.0, OK)
+    assert tr.reason == "cancelled by the driver (terminal)"
+    assert m.events[-1].message == "terminal cancel; a request in the same cycle dropped"
+    assert _run(m, 1.05, 5.0) == []
 
 
 def test_a_request_in_the_cycle_that_disengages_is_dropped_and_logged_as_refused():
@@ -107,8 +121,10 @@ def test_a_request_in_the_cycle_that_disengages_is_dropped_and_logged_as_refused
 def test_a_request_while_not_ready_is_refused_not_kept():
     m = EngageMachine(settle_s=SETTLE_S)
     m.request(1.0)
-    assert _run(m, 1.0, 1.1, {"actuator": "manual"}) == []
-    assert [e.kind for e in m.events] == ["engage_refused"] and not m.pending
+    assert _run(m, 1.0, 1.1, {"actuator": "manual", "can": "IMU timeout"}) == []
+    assert [(e.t_s, e.kind, e.message) for e in m.events] == [
+        (1.0, "engage_refused", "button request at 1.000 s refused: actuator: manual; can: IMU timeout")]
+    assert not m.pending
     assert _run(m, 1.1, 10.0) == [], "a refused request must not engage later"
 
 
@@ -118,7 +134,8 @@ def test_a_request_before_the_checks_settled_waits_at_most_the_settle_time():
     m.request(1.0)
     trs = _run(m, 1.0, 2.0)  # checks pass from 1.0 on
     assert [tr.to_state for tr in trs] == ["engaged"] and trs[0].t_s == pytest.approx(1.0 + SETTLE_S)
-    assert [e.kind for e in m.events] == ["engage_request"]
+    assert [(e.kind, e.message, e.severity) for e in m.events] == [("engage_request", "button request at 1.000 s",
+                                                                    "info")]
 
 
 def test_a_pending_request_is_refused_when_a_check_fails_before_it_settles():
@@ -136,7 +153,7 @@ def test_a_request_while_engaged_does_not_carry_over_a_later_disengagement():
     m = _engaged_auto()
     m.request(1.0)
     _run(m, 1.0, 1.5)
-    assert m.events[-1].message.endswith("already engaged")
+    assert (m.events[-1].kind, m.events[-1].message) == ("engage_request", "button request at 1.000 s: already engaged")
     _run(m, 1.5, 1.55, {"actuator": "driver_override"})
     assert _run(m, 1.55, 10.0) == [] and not m.engaged
 
@@ -172,7 +189,7 @@ def test_take_events_returns_each_event_once():
 
 
 def test_settle_time_must_be_non_negative():
-    with pytest.raises(ValueError, match="settle_s"):
+    with pytest.raises(ValueError, match="^EngageMachine: settle_s must be >= 0$"):
         EngageMachine(settle_s=-1.0)
 
 
@@ -209,6 +226,16 @@ def test_a_rising_edge_of_the_engage_button_is_one_request():
         rig.frame(k * CYCLE, engage=e)
     assert rig.inbox() == [("engage", pytest.approx(2 * CYCLE), "button")]
     assert rig.buttons.presses == {"engage": 1, "cancel": 0}
+    for k, (e, c) in enumerate([(1, 0), (0, 1), (0, 0), (0, 1)]):
+        rig.frame((7 + k) * CYCLE, engage=e, cancel=c)
+    assert rig.buttons.presses == {"engage": 2, "cancel": 2} and rig.store.callback_errors == 0
+
+
+def test_a_frame_exactly_one_timeout_after_the_last_still_has_a_previous_state():
+    rig = _Rig()
+    rig.frame(0.0)
+    rig.frame(10 * CYCLE, engage=1)  # the store's timeout: 10 cycles; not yet beyond it
+    assert len(rig.inbox()) == 1 and rig.store.callback_errors == 0
 
 
 def test_a_button_down_in_the_first_frame_or_after_a_gap_is_not_a_press():
@@ -264,11 +291,12 @@ def test_button_input_ignores_other_messages():
 
 def test_terminal_keys_request_and_cancel():
     m = EngageMachine(settle_s=0.0)
-    keys = TerminalInput(m, io.StringIO("x\nE\n\nc\nengage\n"), clock=lambda: 7.0).start()
-    keys.thread.join(2.0)
+    keys = TerminalInput(m, io.StringIO("x\nE\n\nc\nengage\nCancel\n"), clock=lambda: 7.0)
+    assert keys.thread.name == "engage-keys" and keys.thread.daemon  # never keeps the process alive
+    keys.start().thread.join(2.0)
     assert not keys.thread.is_alive()
     assert list(m._inbox) == [("engage", 7.0, "terminal"), ("cancel", 7.0, "terminal"),
-                              ("engage", 7.0, "terminal")]
+                              ("engage", 7.0, "terminal"), ("cancel", 7.0, "terminal")]
 
 
 # -- the simulated driver's presses (sim.driver_input) ------------------------------------------

@@ -201,3 +201,55 @@ def test_a_real_over_rate_frame_is_still_blocked_on_jittered_timestamps():
     assert g.check(_steer(0.0, 1), GateContext(0.0, True, 0.0, 5.0)) is None
     t = 0.0503  # a jittered cycle time
     assert g.check(_steer(1.1 * rate * t, 1), GateContext(t, True, 0.0, 5.0)).startswith("rate")
+
+
+# -- exact edges and messages (mutation testing: each assert pins one rule's boundary) ------------
+
+def test_violations_are_counted_by_kind_and_the_last_one_kept():
+    g = _gate()
+    ctx = GateContext(0.0, True, 0.0, 0.0)
+    for _ in range(2):
+        reason = g.check(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False), ctx)
+    assert g.violations == {"whitelist": 2}
+    assert g.last_violation == reason == "whitelist: id 0x7FF is not a stack command"
+
+
+def test_the_latch_ends_exactly_latch_s_after_the_violation():
+    g = _gate()
+    g.check(_steer(9.0, 1), GateContext(2.0, True, 0.0, 0.0))
+    assert g.fault_active(2.0 + g.latch_s - 1e-9) and not g.fault_active(2.0 + g.latch_s)
+
+
+def test_rate_cap_edge_and_message_late_in_a_drive():
+    g = _gate()
+    assert g.check(_accel(0.0, 0), GateContext(10.0, False, 0.0, 0.0)) is None
+    assert g.check(_accel(0.0, 0), GateContext(10.01, False, 0.0, 0.0)) == \
+        "rate_cap: ACCEL_CMD 10.0 ms after the previous one"
+    g = _gate()
+    assert g.check(_accel(0.0, 0), GateContext(0.0, False, 0.0, 0.0)) is None
+    assert g.check(_accel(0.0, 0), GateContext(0.025, False, 0.0, 0.0)) is None  # exactly half a cycle: allowed
+
+
+def test_accel_limits_are_inclusive_and_exact():
+    for a, ok in ((-P.max_decel_mps2, True), (P.max_accel_mps2, True), (P.max_accel_mps2 + 0.001, False),
+                  (-P.max_decel_mps2 - 0.001, False), (P.max_accel_mps2 + 0.5, False)):
+        verdict = _gate().check(_accel(a, 1), GateContext(0.0, True, 0.0, 10.0))
+        assert (verdict is None) == ok, (a, verdict)
+
+
+def test_follow_tolerance_is_inclusive():
+    g = _gate()
+    assert g.check(_steer(0.05, 0), GateContext(0.0, False, 0.0, 0.0)) is None
+    assert g.check(_steer(0.101, 0), GateContext(0.05, False, 0.0, 0.0)).startswith("follow")
+
+
+def test_rate_message_and_the_first_engaged_frame_checked_against_the_followed_wheel():
+    g = _gate()
+    assert g.check(_steer(0.5, 1), GateContext(0.0, True, 0.5, 1.0)) is None
+    assert g.check(_steer(1.5, 1), GateContext(0.05, True, 0.5, 1.0)) == "rate: 20.00 rad/s above 6.98"
+    # enabled at 0 rad, then disengaged following a wheel at 0.7 rad: engaging again at 0 rad would step
+    # the wheel by 0.7 rad in 50 ms (the last frame that passed), however long ago the last enabled one was
+    g = _gate()
+    assert g.check(_steer(0.0, 1), GateContext(0.0, True, 0.0, 1.0)) is None
+    assert g.check(_steer(0.7, 0), GateContext(1.0, False, 0.7, 1.0)) is None
+    assert g.check(_steer(0.0, 1), GateContext(1.05, True, 0.7, 1.0)).startswith("rate")
