@@ -210,12 +210,13 @@ def test_the_transmit_schedule_follows_the_dbc_cycle_times():
     stats = node.run(max_duration_s=2.0)
     assert stats.ticks == 200 and stats.unpublished_ticks == 0 and stats.late_ticks == 0
     ids = [m.arbitration_id for m in bus.sent]
-    for name in ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS"):
+    for name in ("STEER_STATUS", "IMU", "WHEEL_SPEEDS", "POWERTRAIN_STATUS", "DRIVER_INPUT"):
         spec = CODEC.spec(name)
         assert ids.count(spec.frame_id) == round(2.0 / spec.cycle_time_s), name
-    # 20 ms messages on alternate ticks: at most 3 frames per tick, never 4.
+    # 20 ms messages on alternate ticks: 3 frames per tick, 4 on the ticks of the 50 ms DRIVER_INPUT only.
     per_tick = np.diff(np.flatnonzero([i == CODEC.spec("STEER_STATUS").frame_id for i in ids] + [True]))
-    assert set(per_tick) == {3}
+    assert set(per_tick) == {3, 4}
+    assert np.count_nonzero(per_tick == 4) == ids.count(CODEC.spec("DRIVER_INPUT").frame_id)
 
 
 class Script:

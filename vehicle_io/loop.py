@@ -320,7 +320,7 @@ class ControlLoop:
             if bad is not None:
                 failures["controller_output"] = bad
                 self._log_engage(self.engage.fail(t, failures))
-                engaged = False
+                engaged, u_fb = False, 0.0  # the value is in the reason; a NaN column would void the metrics
         if not engaged:
             cmd = sw_meas  # follow the wheel: engaging causes no step
             a_req = 0.0
