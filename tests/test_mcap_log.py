@@ -598,11 +598,12 @@ def _overwrite(src: Path, dst: Path, at: int, seed: int = 17) -> None:
 
 
 def _where(chunks, where: str) -> int:
-    """Offset of the overwrite: inside the middle chunk's compressed data, or over the message indexes
-    that follow it from their first record header on (the headers the walker steps through: the
-    case that went silent). Chunk boundaries follow the logger's 1 s flush timer, so both are
-    located in this run's file."""
-    k = len(chunks) // 2
+    """Offset of the overwrite: inside the largest chunk's compressed data (the last one aside), or
+    over the message indexes that follow it from their first record header on (the headers the
+    walker steps through: the case that went silent). Chunk boundaries follow the logger's 1 s flush
+    timer, which a loaded machine delays or advances (a middle chunk of 2.8 kB was seen), so both
+    are located in this run's file."""
+    k = max(range(len(chunks) - 1), key=lambda i: chunks[i][1] - chunks[i][0])
     start, end, _ = chunks[k]
     assert end - start > 2 * OVERWRITE_BYTES  # the overwrite fits inside one chunk record
     if where == "chunk":
