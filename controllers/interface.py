@@ -12,6 +12,7 @@ All arrays are batched: shape (N,) for N vehicles (N = 1 in the car), (N, K) for
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
@@ -90,6 +91,17 @@ class Setup:
     """d_p0 of §5.1.1: minimum preview distance [m]."""
     preview_time_s: float = 0.0
     """t_p of §5.1.1: preview time, d_p = d_p0 + v_x*t_p [s]."""
+
+    def __post_init__(self) -> None:
+        # NaN would pass every later comparison (NaN < 0 is False) and silently turn the run into NaN.
+        for key in ("preview_distance_m", "preview_time_s"):
+            v = getattr(self, key)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"setup {self.name!r}: {key} must be a finite number >= 0 (got {v!r}): "
+                                 "the preview point lies ahead of the CoG (§5.1.1)")
+        for key, v in self.params.items():
+            if isinstance(v, int | float) and not isinstance(v, bool) and not math.isfinite(v):
+                raise ValueError(f"setup {self.name!r}: param {key} must be finite (got {v!r})")
 
     def preview_m(self, v_x_mps):
         """d_p = d_p0 + v_x t_p (§5.1.1) [m], for an array of speeds or one float."""

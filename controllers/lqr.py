@@ -22,6 +22,7 @@ from __future__ import annotations
 import control
 import numpy as np
 
+from controllers.families import check_lqr_weights
 from controllers.filters import lqr_derivative
 from controllers.interface import Observation, Setup
 from controllers.linear_model import discretize
@@ -58,14 +59,16 @@ class LQRController:
         self.name = setup.name
         self.n = n
         self.q = np.array([float(p["q1"]), float(p["q2"]), float(p["q3"]), float(p["q4"])])
-        if np.any(self.q < 0.0):
-            raise ValueError(f"setup {setup.name!r}: q1..q4 must be >= 0")
+        check_lqr_weights(setup.name, self.q)
         grid = np.asarray(speed_grid_mps, dtype=float)
         steps = np.diff(grid)
         if grid.ndim != 1 or len(grid) < 2 or not np.allclose(steps, steps[0]) or steps[0] <= 0:
             raise ValueError("LQR speed grid must be uniform and increasing")
         self.speed_grid_mps = grid
-        self.table = gain_table(vehicle, self.q, dt_s, grid)
+        try:
+            self.table = gain_table(vehicle, self.q, dt_s, grid)
+        except (control.ControlArgument, np.linalg.LinAlgError, ValueError) as exc:
+            raise ValueError(f"setup {setup.name!r}: no LQR gain for q={self.q.tolist()} ({exc})") from None
         self._dtable = np.vstack([np.diff(self.table, axis=0), np.zeros((1, 4))])
         self._v0, self._inv_dv, self._imax = grid[0], 1.0 / steps[0], len(grid) - 1
         self._out_scale = -vehicle.steering_ratio / vehicle.max_steering_wheel_angle_rad

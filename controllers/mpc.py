@@ -50,6 +50,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
+from controllers.families import check_horizons
 from controllers.filters import AppliedCommand
 from controllers.geometry import feedforward
 from controllers.interface import Observation, Setup
@@ -104,10 +105,9 @@ class MPCController:
         self.hp = int(p["hp"])
         self.hc = int(p["hc"])
         self.w_du = float(p["w_du"])
-        if not 1 <= self.hc <= self.hp:
-            raise ValueError(f"setup {setup.name!r}: needs 1 <= hc <= hp (got hc={self.hc}, hp={self.hp})")
-        if self.w_du < 0.0:
-            raise ValueError(f"setup {setup.name!r}: w_du must be >= 0")
+        check_horizons(setup.name, self.hp, self.hc)  # before anything of size hp^2 is allocated
+        if not (np.isfinite(self.w_du) and self.w_du >= 0.0):
+            raise ValueError(f"setup {setup.name!r}: w_du must be finite and >= 0 (got {self.w_du})")
         self.settings = dict(DEFAULT_OSQP_SETTINGS, **(osqp_settings or {}))
         self.shortcut = shortcut
         hp, hc = self.hp, self.hc

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 
-from controllers.families import FAMILIES
+from controllers.families import FAMILIES, PARAMS, check_params
 from controllers.interface import Controller, Setup
 from controllers.proportional import ProportionalController
 from controllers.vehicle_params import VehicleParams
@@ -40,13 +40,16 @@ def _parse_setups(raw: dict) -> dict[str, Setup]:
             preview_time_s = float(table.get("preview_time_s", 0.0))
         except (TypeError, ValueError):
             raise ValueError(f"setup {name!r}: preview_distance_m and preview_time_s must be numbers") from None
-        out[name] = Setup(
+        setup = Setup(
             name=name,
             kind=str(table["kind"]),
             params=dict(params),
             preview_distance_m=preview_distance_m,
             preview_time_s=preview_time_s,
         )
+        if setup.kind in PARAMS:  # a bad gain fails when the file is read, not when a run starts
+            check_params(setup)
+        out[name] = setup
     return out
 
 
