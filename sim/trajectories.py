@@ -24,6 +24,22 @@ STRAIGHT_KAPPA_1PM = 0.01  # §5.1.3: |kappa| below this is "straight"
 STRAIGHT_MIN_DURATION_S = 5.0  # §5.1.3: ... for more than 5 s of the planned speed profile
 SAMPLE_SPACING_M = 0.25
 
+# Plausibility of a trajectory (every one, path CSVs above all: a user's file is the hostile input).
+MAX_KAPPA_1PM = 0.3
+"""Largest |curvature| a path may ask for [1/m] (radius 3.3 m): tighter than any passenger car turns
+(the shipped hatchback's limit is tan(delta_max)/L = 0.24 1/m, a 7 m curb-to-curb turning circle is
+about 0.28). Checked on the kappa column and on the heading column's change per metre."""
+CHORD_TOLERANCE = (0.1, 0.1)
+"""Consecutive samples must lie as far apart as the arc length between them, within 10 % + 0.1 m
+(rounding, noise of a recorded path): a 500 m spike in x or y breaks it at once."""
+MAX_CLOSING_GAP_M = 0.1
+"""A closed path's last sample repeats its first (controllers.geometry.Path); a gap above this is an
+open path marked closed=1, whose reference would jump by the gap at the start line."""
+MAX_DURATION_S = 3600.0
+"""Longest planned duration [s]: the closed loop preallocates its history for 1.5 x the duration
++ 30 s at 20 Hz (~144 B per step and vehicle: 16 MB per vehicle at 1 h). Table 2's T1-T6 last
+26-120 s; speeds of 0 on a segment made this infinite (211 GiB asked for)."""
+
 
 @dataclass(frozen=True)
 class SpeedLimits:
@@ -33,6 +49,11 @@ class SpeedLimits:
     max_accel_mps2: float
     max_decel_mps2: float
     max_lat_accel_mps2: float
+
+    def __post_init__(self) -> None:
+        for key, v in vars(self).items():
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"speed limit {key} must be finite and > 0 (got {v!r})")
 
 
 @dataclass(frozen=True)
@@ -53,15 +74,18 @@ class Trajectory:
     origin_lat_deg: float = ORIGIN_LAT_DEG
     origin_lon_deg: float = ORIGIN_LON_DEG
 
+    def __post_init__(self) -> None:
+        problem = trajectory_problem(self.path, self.speed_mps)
+        if problem:
+            raise ValueError(f"trajectory {self.name}: {problem}")
+
     @property
     def length_m(self) -> float:
         return self.path.length_m
 
     def time_s(self) -> np.ndarray:
         """Planned time at each sample (trapezoid in 1/v; the ends at v = 0 stay finite)."""
-        v = self.speed_mps
-        dt = 2.0 * np.diff(self.path.s_m) / np.maximum(v[1:] + v[:-1], 1e-6)
-        return np.concatenate([[0.0], np.cumsum(dt)])
+        return planned_times(self.path.s_m, self.speed_mps)
 
     @property
     def duration_s(self) -> float:
@@ -153,6 +177,9 @@ class Trajectory:
         if np.any(c["v"] < 0) or not np.all(np.isfinite(data)):
             raise ValueError(f"{file}: speeds must be finite and >= 0")
         path = Path(c["s"], c["x"], c["y"], c["psi"], c["kappa"], closed=meta.get("closed", "0") == "1")
+        problem = trajectory_problem(path, c["v"])
+        if problem:
+            raise ValueError(f"{file}: {problem}")
         try:
             if "origin_lat_deg" in meta:
                 lat0, lon0 = float(meta["origin_lat_deg"]), float(meta["origin_lon_deg"])
@@ -162,6 +189,8 @@ class Trajectory:
                 lat0, lon0 = float(c["lat"][0]), float(c["lon"][0])
             else:
                 lat0, lon0 = ORIGIN_LAT_DEG, ORIGIN_LON_DEG
+            if not (abs(lat0) <= 90.0 and abs(lon0) <= 180.0):
+                raise ValueError(f"origin {lat0}, {lon0} is not a latitude/longitude in degrees")
             limits = SpeedLimits(
                 float(meta.get("max_speed_mps", c["v"].max())),
                 float(meta.get("max_accel_mps2", 2.0)),
@@ -171,6 +200,56 @@ class Trajectory:
         except (KeyError, ValueError) as exc:
             raise ValueError(f"{file}: bad origin or limits in the header ({exc})") from None
         return cls(meta.get("name", name or file.stem), "recorded", path, c["v"], limits, lat0, lon0)
+
+
+def planned_times(s_m: np.ndarray, speed_mps: np.ndarray) -> np.ndarray:
+    """Planned time at each sample [s] (trapezoid in 1/v; the ends at v = 0 stay finite)."""
+    v = speed_mps
+    dt = 2.0 * np.diff(s_m) / np.maximum(v[1:] + v[:-1], 1e-6)
+    return np.concatenate([[0.0], np.cumsum(dt)])
+
+
+def trajectory_problem(path: Path, speed_mps: np.ndarray) -> str | None:
+    """What makes a path and its speed profile undrivable (one line), or None. The rules: speeds
+    finite and >= 0, one per sample, none 0 on both ends of a segment (the car never gets past it),
+    planned duration <= MAX_DURATION_S; consecutive samples as far apart as their arc length
+    (CHORD_TOLERANCE); |kappa| and |d psi/ds| <= MAX_KAPPA_1PM; a closed path ends where it starts
+    (MAX_CLOSING_GAP_M)."""
+    v = np.asarray(speed_mps, dtype=float)
+    if v.shape != path.s_m.shape or not np.all(np.isfinite(v)) or np.any(v < 0.0):
+        return "speeds must be finite and >= 0, one per sample"
+    stopped = np.flatnonzero((v[1:] == 0.0) & (v[:-1] == 0.0))
+    if len(stopped):
+        i, j = stopped[0], stopped[-1] + 1
+        return (f"planned speed 0 from s = {path.s_m[i]:.2f} to {path.s_m[j]:.2f} m: the car never gets past it "
+                "(a path needs a positive speed on every segment)")
+    duration = float(planned_times(path.s_m, v)[-1])
+    if not duration <= MAX_DURATION_S:
+        return f"planned duration {duration:.4g} s above {MAX_DURATION_S:g} s (speeds too low for its length)"
+    ds = np.diff(path.s_m)
+    chord = np.hypot(np.diff(path.x_m), np.diff(path.y_m))
+    rel, extra_m = CHORD_TOLERANCE
+    bad = np.flatnonzero(np.abs(chord - ds) > rel * ds + extra_m)
+    if len(bad):
+        i = bad[0]
+        return (f"samples {i} and {i + 1} (s = {path.s_m[i]:.2f} m) are {chord[i]:.3g} m apart for {ds[i]:.3g} m of "
+                f"arc length (allowed: within {100 * rel:g} % + {extra_m:g} m): a jump in x/y")
+    k_max = float(np.max(np.abs(path.kappa_1pm)))
+    if not k_max <= MAX_KAPPA_1PM:
+        i = int(np.argmax(np.abs(path.kappa_1pm)))
+        return (f"curvature {path.kappa_1pm[i]:.3g} 1/m at s = {path.s_m[i]:.2f} m: beyond what a car can drive "
+                f"(|kappa| <= {MAX_KAPPA_1PM:g} 1/m, radius >= {1.0 / MAX_KAPPA_1PM:.1f} m)")
+    turn = np.abs(np.angle(np.exp(1j * np.diff(path.psi_rad)))) / ds
+    if not float(turn.max()) <= MAX_KAPPA_1PM:
+        i = int(np.argmax(turn))
+        return (f"heading turns {turn[i]:.3g} rad/m between s = {path.s_m[i]:.2f} and {path.s_m[i + 1]:.2f} m: beyond "
+                f"what a car can drive ({MAX_KAPPA_1PM:g} rad/m)")
+    if path.closed:
+        gap = float(np.hypot(path.x_m[-1] - path.x_m[0], path.y_m[-1] - path.y_m[0]))
+        if gap > MAX_CLOSING_GAP_M:
+            return (f"closed=1 but the path ends {gap:.3g} m from its start (allowed {MAX_CLOSING_GAP_M:g} m): "
+                    "an open path")
+    return None
 
 
 # -- synthesis --------------------------------------------------------------------------------------
