@@ -43,6 +43,14 @@ guesses are predicted (previous s + v dt; the estimate's s for the truth), good 
 a miss only widens the search to the usual +-10 m."""
 
 
+def check_initial_offset(offset_m: float, what: str = "initial_offset_m") -> None:
+    """The start's lateral offset must be finite and below the failure threshold: a car starting at
+    |e_y| >= 3 m has failed (§5.3) before the first step, and a run of no steps has no metrics."""
+    if not (np.isfinite(offset_m) and abs(offset_m) < FAIL_LATERAL_ERROR_M):
+        raise ValueError(f"{what} {offset_m:g} m: must be finite with |offset| < {FAIL_LATERAL_ERROR_M:g} m "
+                         f"(a run fails at |e_y| >= {FAIL_LATERAL_ERROR_M:g} m, §5.3)")
+
+
 @dataclass
 class Group:
     """One setup driving a slice of the vehicle batch."""
@@ -148,6 +156,7 @@ def simulate_groups(
     record: bool = True,
 ) -> SimResult:
     """Run several setups, each on its own slice of one batched vehicle."""
+    check_initial_offset(initial_offset_m)
     p = vehicle or default_vehicle()
     sensors = sensors if sensors is not None else SensorConfig()
     dt = CONTROL_PERIOD_S

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 
 
@@ -17,3 +18,14 @@ def quiet_broken_pipe() -> None:
     """Piped into ``head``: end quietly like other Unix tools instead of a BrokenPipeError."""
     if hasattr(signal, "SIGPIPE"):
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+
+
+def finite_float(text: str) -> float:
+    """argparse ``type=``: a float that is not NaN or infinite (float() accepts "nan", "inf")."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid float value: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return v

@@ -8,10 +8,11 @@ from pathlib import Path
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import VehicleParams, default_vehicle
-from sim.closed_loop import simulate
+from sim.closed_loop import FAIL_LATERAL_ERROR_M, check_initial_offset, simulate
 from sim.sensors import SensorConfig
 from sim.trajectories import get_trajectory
 from sim.variants import variants_for
+from vehicle_io.tool_cli import finite_float
 
 
 def add_parser(sub) -> None:
@@ -24,7 +25,8 @@ def add_parser(sub) -> None:
                    help="1: the nominal vehicle; N > 1: N Monte Carlo vehicles of §5.3, run as one batch")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the variants")
     p.add_argument("--no-noise", action="store_true", help="perfect sensors")
-    p.add_argument("--offset", type=float, default=0.0, help="initial lateral offset [m], + = left")
+    p.add_argument("--offset", type=finite_float, default=0.0,
+                   help=f"initial lateral offset [m], + = left, |offset| < {FAIL_LATERAL_ERROR_M:g}")
     p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
     p.add_argument("--json", action="store_true", help="one JSON object per variant")
     p.add_argument("--log", type=Path, help="write variant 0 of the run as an MCAP drive log")
@@ -34,6 +36,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     if args.variants < 1:
         raise ValueError("--variants must be >= 1")
+    check_initial_offset(args.offset, "--offset")
     vehicle = VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle()
     setup = get_setup(args.controller, tuple(args.presets))
     traj = get_trajectory(args.trajectory)
