@@ -241,4 +241,13 @@ def load_success(front_dir: str | Path) -> dict[int, float]:
         raise FileNotFoundError(f"{path} not found: run `latctl robustness --front {front_dir}` first")
     from sim.campaign import read_csv
 
-    return {int(r["point"]): float(r["success_rate"]) for r in read_csv(path)}
+    out = {}
+    for n, r in enumerate(read_csv(path), start=2):  # line 1 is the header
+        try:
+            point, rate = int(r["point"]), float(r["success_rate"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{path}: line {n}: needs an integer point and a number success_rate") from None
+        if not 0.0 <= rate <= 1.0:
+            raise ValueError(f"{path}: line {n}: success_rate {rate} outside 0..1")
+        out[point] = rate
+    return out

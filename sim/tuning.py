@@ -35,7 +35,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -250,18 +250,21 @@ class TuneConfig:
 
     def __post_init__(self) -> None:
         param_space(self.controller)
-        if len(self.initial) > min(self.pop_size, self.budget):
-            raise ValueError(f"--init: {len(self.initial)} presets do not fit a population of {self.population}")
-        if not self.trajectories:
-            raise ValueError("--trajectories: give at least one trajectory")
+        # the counts first: the --init check below divides them up and would misreport a bad one
         if self.budget < 2:
-            raise ValueError(f"--budget must be >= 2 (got {self.budget})")
+            raise ValueError(f"--budget {self.budget}: must be at least 2 closed-loop evaluations "
+                             "(NSGA-II needs a population of >= 2)")
         if self.pop_size < 2:
-            raise ValueError(f"--pop-size must be >= 2 (got {self.pop_size})")
+            raise ValueError(f"--pop-size {self.pop_size}: must be at least 2 (NSGA-II needs two parents)")
         if self.batch < 1:
-            raise ValueError(f"--batch must be >= 1 (got {self.batch})")
+            raise ValueError(f"--batch {self.batch}: must be at least 1 candidate per job")
         if self.seed < 0:
             raise ValueError(f"--seed must be >= 0 (got {self.seed})")
+        if not self.trajectories:
+            raise ValueError("--trajectories: give at least one trajectory")
+        if len(self.initial) > self.population:
+            raise ValueError(f"--init: {len(self.initial)} presets do not fit a population of {self.population} "
+                             "(min of --pop-size and --budget)")
 
     @property
     def population(self) -> int:
@@ -296,18 +299,54 @@ class TuneResult:
     files: dict[str, Path] = field(default_factory=dict)
 
 
+def _field(raw: dict[str, str], key: str, parse: Callable[[str], Any]) -> Any:
+    """One CSV cell parsed, or a one-line ValueError naming the field."""
+    text = raw.get(key)
+    if text is None:
+        raise ValueError(f"no field {key!r}")
+    try:
+        return parse(text)
+    except ValueError:
+        raise ValueError(f"field {key!r}: {text!r} is not a valid value") from None
+
+
+def _finite(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    def parse_finite(text: str) -> Any:
+        v = parse(text)
+        if not math.isfinite(v):
+            raise ValueError(text)
+        return v
+
+    return parse_finite
+
+
 def _parse_row(cfg: TuneConfig, raw: dict[str, str]) -> dict[str, Any]:
-    row: dict[str, Any] = {"generation": int(raw["generation"]), "index": int(raw["index"]), "job": raw["job"]}
+    row: dict[str, Any] = {"generation": _field(raw, "generation", int), "index": _field(raw, "index", int),
+                           "job": _field(raw, "job", str)}
     for p in param_space(cfg.controller):
-        row[p.name] = p.parse(raw[p.name])
+        row[p.name] = _field(raw, p.name, _finite(p.parse))
     for k in OBJECTIVES:
-        row[k] = float(raw[k])
-    row["success"] = raw["success"] == "1"
+        row[k] = _field(raw, k, float)
+    row["success"] = _field(raw, "success", str) == "1"
     for t in cfg.trajectories:
         for k in PER_TRAJECTORY:
-            v = raw[f"{t}:{k}"]
-            row[f"{t}:{k}"] = (v == "1") if k == "success" else float(v)
+            key = f"{t}:{k}"
+            row[key] = _field(raw, key, str) == "1" if k == "success" else _field(raw, key, float)
     return row
+
+
+def parse_rows(cfg: TuneConfig, path: Path, raws: Iterable[dict[str, str]], point: bool = False
+               ) -> list[dict[str, Any]]:
+    """The rows of a campaign CSV (evaluations.csv, front.csv with ``point``), each error one line
+    naming the file, the row and the field."""
+    rows = []
+    for n, raw in enumerate(raws, start=2):  # line 1 is the header
+        try:
+            r = _parse_row(cfg, raw)
+            rows.append({"point": _field(raw, "point", int), **r} if point else r)
+        except ValueError as exc:
+            raise ValueError(f"{path}: line {n}: {exc}") from None
+    return rows
 
 
 def non_dominated(f: np.ndarray) -> np.ndarray:
@@ -412,10 +451,7 @@ def _check_resume(out: Path, cfg: TuneConfig) -> None:
     meta = out / "tune.json"
     if not meta.exists():
         return
-    try:
-        old = json.loads(meta.read_text()).get("campaign", {})
-    except json.JSONDecodeError:
-        raise ValueError(f"{meta} is not valid JSON; use another --out") from None
+    old = read_campaign(meta)
     new = cfg.describe()
     diff = [k for k in new if old.get(k) != new[k]]
     if diff:
@@ -450,7 +486,7 @@ def tune(
     (out / "tune.json").write_text(json.dumps(meta, indent=2))
 
     log = ResultLog(out / "evaluations.csv", cfg.fieldnames())
-    cached = {(r["generation"], r["index"]): r for r in (_parse_row(cfg, raw) for raw in log.read())}
+    cached = {(r["generation"], r["index"]): r for r in parse_rows(cfg, log.path, log.read())}
     log.start()
     problem, algorithm = _problem_and_algorithm(cfg)
     algorithm.setup(problem, termination=NoTermination(), seed=cfg.seed, verbose=False)
@@ -513,7 +549,7 @@ def tune(
             ex.__exit__(None, None, None)
 
     # The tables are rebuilt from the file, so a fresh and a resumed run write identical bytes.
-    evaluations = sorted((_parse_row(cfg, raw) for raw in log.read()), key=lambda r: (r["generation"], r["index"]))
+    evaluations = sorted(parse_rows(cfg, log.path, log.read()), key=lambda r: (r["generation"], r["index"]))
     dedup = {(r["generation"], r["index"]): r for r in evaluations}
     evaluations = [dedup[k] for k in sorted(dedup)]
     front = pareto_front(cfg, evaluations)
@@ -541,12 +577,42 @@ def load_front(front_dir: str | Path) -> tuple[TuneConfig, list[dict[str, Any]]]
     meta_path = d / "tune.json"
     if not meta_path.exists():
         raise FileNotFoundError(f"{meta_path} not found: run `latctl tune --out {d}` first")
-    camp = json.loads(meta_path.read_text())["campaign"]
-    cfg = TuneConfig(controller=camp["controller"], trajectories=tuple(camp["trajectories"]), budget=camp["budget"],
-                     seed=camp["seed"], pop_size=camp["pop_size"], batch=camp["batch"], noise=camp["noise"],
-                     initial=tuple(camp.get("initial", ())))
-    rows = []
-    for raw in read_csv(d / "front.csv"):
-        r = _parse_row(cfg, raw)
-        rows.append({"point": int(raw["point"]), **r})
-    return cfg, rows
+    camp = read_campaign(meta_path)
+    for key, kind in _CAMPAIGN_FIELDS.items():
+        if key == "initial" and key not in camp:
+            continue  # written by later versions only
+        v = camp.get(key)
+        ok = isinstance(v, kind) and not (kind is int and isinstance(v, bool))  # JSON true is no count
+        if ok and kind is list:
+            ok = all(isinstance(t, str) for t in v)
+        if not ok:
+            raise ValueError(f"{meta_path}: field campaign.{key} must be {_KIND_WORDS[kind]} (got {v!r})")
+    try:
+        cfg = TuneConfig(controller=camp["controller"], trajectories=tuple(camp["trajectories"]),
+                         budget=camp["budget"], seed=camp["seed"], pop_size=camp["pop_size"], batch=camp["batch"],
+                         noise=camp["noise"], initial=tuple(camp.get("initial", ())))
+    except ValueError as exc:
+        raise ValueError(f"{meta_path}: campaign: {exc}") from None
+    return cfg, parse_rows(cfg, d / "front.csv", read_csv(d / "front.csv"), point=True)
+
+
+_CAMPAIGN_FIELDS: dict[str, type] = {"controller": str, "trajectories": list, "budget": int, "seed": int,
+                                     "pop_size": int, "batch": int, "noise": bool, "initial": list}
+"""tune.json's campaign object: what load_front reads (TuneConfig's fields), with their JSON types."""
+_KIND_WORDS = {str: "a string", list: "a list of strings", int: "an integer", bool: "true or false"}
+
+
+def read_campaign(meta_path: Path) -> dict[str, Any]:
+    """The ``campaign`` object of a tune.json (one-line ValueError naming the file and the field)."""
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{meta_path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{meta_path}: not a text file") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{meta_path}: expected a JSON object with a 'campaign' object, got {type(meta).__name__}")
+    camp = meta.get("campaign")
+    if not isinstance(camp, dict):
+        raise ValueError(f"{meta_path}: field campaign must be an object (got {camp!r})")
+    return camp
