@@ -74,9 +74,23 @@ class Trigger:
 @dataclass(frozen=True)
 class Param:
     kind: str
-    """percent, float, positive, nonneg, msg, signal, quality, ecu, ids."""
+    """percent, float, positive, nonneg, skip, msg, signal, quality, ecu, ids."""
     default: Any
     help: str
+    high: float = math.inf
+    """Largest value accepted (numeric kinds), for the reason ``why``."""
+    why: str = ""
+
+
+MAX_CAN_FRAMES_PER_S = 1e6 / 47
+"""What a CAN bus can carry [frames/s], ~21277: the shortest classic frame (11-bit id, no data) is 44
+bits plus 3 of intermission, 47 bit times, on a 1 Mbit/s bus (CAN's highest classic bit rate).
+More garbage than that is no bus fault (rate=1e9 asked numpy for 1.9 GB per tick)."""
+COUNTER_MODULUS = 16
+"""The DBC's COUNTER signals are 4 bits: a skip of 16 (or any multiple) wraps to no skip at all."""
+MAX_NMEA_GARBAGE_BYTES = 11520
+"""One second of a 115200 baud 8N1 serial line (vehicle_io.gnss_serial's default rate): more bytes
+than that per epoch cannot reach the receiver's port."""
 
 
 @dataclass(frozen=True)
@@ -96,11 +110,12 @@ FAULT_KINDS: dict[str, KindSpec] = {
     "can_corrupt": KindSpec("one payload byte flipped: bad checksum", {
         "p": Param("percent", 100.0, "% of the frames"), "msg": _MSG}),
     "can_counter_skip": KindSpec("COUNTER jumps (the node's own messages)", {
-        "p": Param("percent", 100.0, "% of the frames"), "by": Param("positive", 1.0, "counts skipped"),
-        "msg": _MSG}),
+        "p": Param("percent", 100.0, "% of the frames"),
+        "by": Param("skip", 1, f"counts skipped, 1..{COUNTER_MODULUS - 1} (the counter has 4 bits)"), "msg": _MSG}),
     "can_silence": KindSpec("bus silent: nothing sent or received"),
     "can_garbage": KindSpec("random frames onto the bus", {
-        "rate": Param("positive", 1000.0, "frames per second"),
+        "rate": Param("positive", 1000.0, "frames per second", MAX_CAN_FRAMES_PER_S,
+                      "the most a 1 Mbit/s CAN bus carries: 47-bit shortest frames"),
         "ids": Param("ids", "any", "any (11-bit ids) or dbc (the DBC's ids)")}),
     "freeze": KindSpec("a signal held at its value", {"signal": Param("signal", None, "MESSAGE.SIGNAL")}),
     "imu_bias": KindSpec("IMU bias step", {
@@ -111,7 +126,9 @@ FAULT_KINDS: dict[str, KindSpec] = {
         "quality": Param("quality", int(FixQuality.RTK_FLOAT), "float (5), single (1), dgps (2), none (0) or 0..8"),
         "sigma": Param("nonneg", 0.0, "extra white position noise [m]")}),
     "nmea_garbage": KindSpec("random bytes (ending in CR LF) before the epoch's sentences", {
-        "bytes": Param("positive", 64.0, "bytes per epoch"), "p": Param("percent", 100.0, "% of the epochs")}),
+        "bytes": Param("positive", 64.0, "bytes per epoch", MAX_NMEA_GARBAGE_BYTES,
+                       "one second of a 115200 baud serial line"),
+        "p": Param("percent", 100.0, "% of the epochs")}),
     "nmea_checksum": KindSpec("NMEA sentences with a wrong checksum", {
         "p": Param("percent", 100.0, "% of the sentences")}),
     "actuator_fault": KindSpec("ECU fault", {"ecu": Param("ecu", "steering", "steering, powertrain or both")}),
@@ -210,7 +227,19 @@ def _param_value(p: Param, key: str, raw: str, where: str, messages: Iterable[st
         if not ok:
             rule = {"percent": "in 0..100", "float": "finite", "positive": "> 0", "nonneg": ">= 0"}[p.kind]
             raise ValueError(f"{where}: {key} must be {rule}, not {raw}")
+        if v > p.high:
+            raise ValueError(f"{where}: {key} must be <= {p.high:.6g} ({p.why}), not {raw}")
         return v
+    if p.kind == "skip":
+        try:
+            n = int(raw)
+        except ValueError:
+            n = None
+        if n is None or not 1 <= n < COUNTER_MODULUS:
+            why = (f"a skip of {n} wraps the 4-bit counter to no skip" if n is not None and n > 0
+                   and n % COUNTER_MODULUS == 0 else "the counter has 4 bits")
+            raise ValueError(f"{where}: {key} must be a whole number in 1..{COUNTER_MODULUS - 1} ({why}), not {raw}")
+        return n
     if p.kind == "msg":
         if raw.lower() == ALL:
             return ALL
