@@ -251,20 +251,36 @@ def run_soak(config: SoakConfig, vehicle: VehicleParams | None = None, progress=
                             len(stack.loop.engage.transitions), sent, res.deadline_misses, stack.loop.cfg.period_s)
         res.log_index_blocks = log_index_blocks(res.samples, cfg.warmup_s, res.log.get("chunks", 0), res.wall_s)
     res.blocks_leak = res.blocks_growth - res.log_index_blocks
+    res.checks = soak_checks(res, cfg)
+    return res
+
+
+CHECK_FIGURES = {"rss_growth": "rss_growth_mb", "blocks_growth": "blocks_leak", "lateral_error": "mle_m",
+                 "engaged": "engaged_fraction", "traced_growth": "traced_growth_mb"}
+"""The check -> the SoakResult figure it compares (NaN = not measured: the check fails)."""
+
+
+def _at_most(value: float, bound: float) -> bool:
+    # not NaN > bound would pass a figure that was never measured
+    return math.isfinite(value) and value <= bound
+
+
+def soak_checks(res: SoakResult, cfg: SoakConfig) -> dict[str, bool]:
+    """Every bound of the soak: True where it holds. A figure that is NaN (not measured: fewer than
+    two memory samples after warm-up, never engaged) fails its check."""
     checks = {
-        "rss_growth": not res.rss_growth_mb > cfg.rss_growth_bound_mb,
-        "blocks_growth": not res.blocks_leak > cfg.blocks_growth_bound,
+        "rss_growth": _at_most(res.rss_growth_mb, cfg.rss_growth_bound_mb),
+        "blocks_growth": _at_most(res.blocks_leak, cfg.blocks_growth_bound),
         "deadline_misses": res.deadline_misses <= cfg.max_miss_fraction * max(res.cycles, 1),
         "samples": len(res.samples) >= 2,
-        "lateral_error": not res.mle_m > cfg.max_lateral_error_m,
-        "engaged": res.engaged_fraction >= cfg.min_engaged_fraction,
+        "lateral_error": _at_most(res.mle_m, cfg.max_lateral_error_m),
+        "engaged": math.isfinite(res.engaged_fraction) and res.engaged_fraction >= cfg.min_engaged_fraction,
     }
     if cfg.trace_memory:
-        checks["traced_growth"] = not res.traced_growth_mb > cfg.traced_growth_bound_mb
+        checks["traced_growth"] = _at_most(res.traced_growth_mb, cfg.traced_growth_bound_mb)
     if res.log:
         checks["log_complete"] = res.log["complete"] and res.log["counts_match"]
-    res.checks = checks
-    return res
+    return checks
 
 
 def _build(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, bus, gnss_port: str, clock: ScaledClock):

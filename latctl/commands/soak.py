@@ -108,6 +108,12 @@ def summary(res) -> str:
     if res.log:
         lines.append(f"log {res.log['path']}: complete {res.log['complete']}, dropped {res.log.get('dropped_total')}, "
                      f"counts match {res.log['counts_match']} ({res.log.get('got')})")
-    lines.append("checks: " + ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in res.checks.items()))
+    from latctl.soak import CHECK_FIGURES
+
+    def verdict(k: str, ok: bool) -> str:
+        unmeasured = not ok and k in CHECK_FIGURES and not math.isfinite(getattr(res, CHECK_FIGURES[k]))
+        return "ok" if ok else "FAILED (not measured)" if unmeasured else "FAILED"
+
+    lines.append("checks: " + ", ".join(f"{k} {verdict(k, v)}" for k, v in res.checks.items()))
     return "\n".join(lines)
 
