@@ -29,6 +29,46 @@ def _bad_files(d: Path) -> dict[str, str]:
     return {"csv": str(bad_csv), "toml": str(bad_toml), "faults": str(bad_faults), "dir": str(d)}
 
 
+def _preset(name: str, kind: str, params: str, d_p0: str = "0.0") -> str:
+    return (f'[{name}]\nkind = "{kind}"\npreview_distance_m = {d_p0}\npreview_time_s = 0.175\n'
+            f'[{name}.params]\n{params}\n')
+
+
+def _input_files(d: Path) -> dict[str, str]:
+    """Hostile inputs of issue #17 ("Also found"): presets, path CSVs and campaign files."""
+    from sim.trajectories import get_trajectory
+
+    lqr = "q2 = 0.0002\nq3 = 0.001\nq4 = 0.0002\nn_lqr = 6.158"
+    presets = {
+        "lqr_nan": _preset("lqr-nan", "lqr", "q1 = nan\n" + lqr),
+        "lqr_neg": _preset("lqr-neg", "lqr", "q1 = -1.0\n" + lqr),
+        "mpc_big": _preset("mpc-big", "nlmpc", "hp = 100000\nhc = 3\nw_du = 225.0"),
+        "gain_nan": _preset("pid-nan", "pid", "kp = nan\nkd = 0.03\nn_pid = 8.0"),
+        "preview_nan": _preset("pid-dp", "pid", "kp = 0.16\nkd = 0.03\nn_pid = 8.0", d_p0="nan"),
+    }
+    out = {}
+    for key, text in presets.items():
+        (d / f"{key}.toml").write_text(text)
+        out[key] = str(d / f"{key}.toml")
+    t1 = d / "t1.csv"
+    get_trajectory("T1").to_csv(t1)
+    header, cols, *rows = t1.read_text().splitlines()
+    cells = [r.split(",") for r in rows]
+    variants = {
+        "stopped": (header, [c[:5] + ["0"] + c[6:] for c in cells]),  # every speed 0
+        "spike": (header, [c[:2] + [f"{float(c[2]) + 500.0 * (i == 800):.10f}"] + c[3:] for i, c in enumerate(cells)]),
+        "open_closed": (header.replace("closed=0", "closed=1"), cells),  # T1 ends 371 m from its start
+    }
+    for key, (head, body) in variants.items():
+        (d / f"{key}.csv").write_text("\n".join([head, cols, *(",".join(c) for c in body)]) + "\n")
+        out[key] = str(d / f"{key}.csv")
+    for key, meta in {"camp5": '{"campaign": 5}', "camplist": "[1]"}.items():
+        (d / key).mkdir()
+        (d / key / "tune.json").write_text(meta)
+        out[key] = str(d / key)
+    return out
+
+
 # (command line, words expected in the error line); argparse-level cases separately.
 CASES = {
     "simulate-controller": (["simulate", "--controller", "nope"], "unknown controller setup"),
@@ -56,6 +96,30 @@ CASES.update({
     "trajectories-export": (["trajectories", "--export", "/dev/null/x"], "/dev/null/x"),
     "drive-gnss": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/nonexistent-gnss"], "cannot open GNSS"),
 })
+# Issue #17, "Also found": each was a traceback, a huge allocation or silently accepted before.
+CASES.update({
+    "lqr-q-nan": (["simulate", "--presets", "{lqr_nan}", "--controller", "lqr-nan"], "param q1 must be finite"),
+    "lqr-q-negative": (["simulate", "--presets", "{lqr_neg}", "--controller", "lqr-neg"],
+                       "q1 must be finite and > 0"),
+    "nlmpc-hp-huge": (["simulate", "--presets", "{mpc_big}", "--controller", "mpc-big"], "hp must be in 1..31"),
+    "preset-gain-nan": (["simulate", "--presets", "{gain_nan}", "--controller", "pid-nan"], "param kp must be finite"),
+    "preset-preview-nan": (["simulate", "--presets", "{preview_nan}", "--controller", "pid-dp"],
+                           "preview_distance_m must be a finite number >= 0"),
+    "simulate-offset-nan": (["simulate", "--offset", "nan"], "--offset: 'nan' is not a finite number"),
+    "simulate-offset-range": (["simulate", "--offset", "3.5"], "--offset 3.5 m: must be finite with |offset| < 3 m"),
+    "csv-speeds-zero": (["simulate", "-t", "{stopped}"], "planned speed 0 from s = 0.00 to 471.00 m"),
+    "csv-spike": (["simulate", "-t", "{spike}"], "are 500 m apart for 0.25 m of arc length"),
+    "csv-closed-open": (["simulate", "-t", "{open_closed}"], "closed=1 but the path ends 371 m from its start"),
+    "robustness-campaign-int": (["robustness", "--front", "{camp5}", "--no-progress"],
+                                "tune.json: field campaign must be an object (got 5)"),
+    "select-campaign-int": (["select", "--front", "{camp5}"], "tune.json: field campaign must be an object (got 5)"),
+    "select-campaign-list": (["select", "--front", "{camplist}"], "tune.json: expected a JSON object"),
+    "tune-budget": (["tune", "--controller", "pid", "--budget", "-5", "--out", "{dir}/tb", "--no-progress"],
+                    "--budget -5: must be at least 2"),
+    "demo-garbage-rate": (["demo", "--no-log", "--fault", "can_garbage:rate=1e9@1s"], "rate must be <= 21276.6"),
+    "demo-counter-skip": (["demo", "--no-log", "--fault", "can_counter_skip:by=16@1s"],
+                          "a skip of 16 wraps the 4-bit counter to no skip"),
+})
 
 
 def _argv(args: list[str]) -> list[str]:
@@ -64,7 +128,8 @@ def _argv(args: list[str]) -> list[str]:
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    files = _bad_files(tmp_path_factory.mktemp("cli"))
+    d = tmp_path_factory.mktemp("cli")
+    files = {**_bad_files(d), **_input_files(d)}
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
     env.pop("CAN_INTERFACE", None)  # python-can's config must not pick an interface for the cases
     cases = CASES

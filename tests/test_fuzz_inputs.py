@@ -14,10 +14,22 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from controllers.families import MAX_HP
 from controllers.registry import load_setups
 from controllers.vehicle_params import VehicleParams
-from sim.faults import load_faults
-from sim.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
+from sim.faults import COUNTER_MODULUS, MAX_CAN_FRAMES_PER_S, MAX_NMEA_GARBAGE_BYTES, load_faults, parse_fault
+from sim.trajectories import (
+    CHORD_TOLERANCE,
+    MAX_CLOSING_GAP_M,
+    MAX_DURATION_S,
+    MAX_KAPPA_1PM,
+    SpeedLimits,
+    Straight,
+    Trajectory,
+    Turn,
+    build_path,
+    speed_profile,
+)
 
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -73,12 +85,35 @@ def _check_csv(text: str) -> None:
     p = tr.path
     assert len(p.s_m) >= 2 and np.all(np.diff(p.s_m) > 0) and np.all(np.isfinite(tr.speed_mps))
     assert np.all(tr.speed_mps >= 0) and math.isfinite(tr.origin_lat_deg) and math.isfinite(tr.origin_lon_deg)
+    # issue #17: what loads is drivable (finite time, no jump, a car's curvature, closed = closed)
+    assert tr.duration_s <= MAX_DURATION_S and np.abs(p.kappa_1pm).max() <= MAX_KAPPA_1PM
+    ds, chord = np.diff(p.s_m), np.hypot(np.diff(p.x_m), np.diff(p.y_m))
+    rel, extra = CHORD_TOLERANCE
+    assert np.all(np.abs(chord - ds) <= rel * ds + extra)
+    assert not p.closed or math.hypot(p.x_m[-1] - p.x_m[0], p.y_m[-1] - p.y_m[0]) <= MAX_CLOSING_GAP_M
 
 
 @SETTINGS
 @given(edits)
 def test_mutated_path_csv_loads_or_fails_in_one_line(e):
     _check_csv(mutate(VALID_CSV, e))
+
+
+_ROWS = VALID_CSV.splitlines()
+
+
+@SETTINGS
+@given(st.integers(2, len(_ROWS) - 1), st.sampled_from([1, 2, 3, 4, 5]), st.floats(-3.0, 4.0),
+       st.booleans(), st.booleans())
+def test_a_spike_in_one_cell_is_refused_unless_harmless(row, col, log_size, negative, closed):
+    """One cell of x, y, psi, kappa or v moved by +-10^k (the issue's 500 m spike among them), maybe
+    with closed=1: either refused in one line or the result is still drivable (_check_csv)."""
+    cells = _ROWS[row].split(",")
+    cells[col] = repr(float(cells[col]) + (-1.0 if negative else 1.0) * 10.0**log_size)
+    rows = [*_ROWS[:row], ",".join(cells), *_ROWS[row + 1:]]
+    if closed:
+        rows[0] = rows[0].replace("closed=0", "closed=1")
+    _check_csv("\n".join(rows) + "\n")
 
 
 @SETTINGS
@@ -131,6 +166,24 @@ def _check_presets(text: str) -> None:
         return
     for s in setups.values():
         assert isinstance(s.params, dict) and isinstance(s.preview_distance_m, float)
+        # issue #17: no NaN gain or preview, no horizon beyond what the Observation carries
+        assert math.isfinite(s.preview_distance_m) and math.isfinite(s.preview_time_s)
+        assert all(math.isfinite(v) for v in s.params.values() if isinstance(v, int | float))
+        assert s.kind != "nlmpc" or 1 <= s.params["hp"] <= MAX_HP
+
+
+@SETTINGS
+@given(st.sampled_from(list(load_setups())), st.sampled_from(["nan", "inf", "-inf", "-1.0", "0", "1e9", "32",
+                                                              "100000", "0.5"]), st.integers(0, 10))
+def test_a_preset_value_replaced_loads_or_fails_in_one_line(name, value, which):
+    """Any one value of a shipped preset (gain, horizon, preview) replaced by a hostile number."""
+    lines = VALID_PRESETS.splitlines()
+    start = lines.index(f"[{name}]")
+    keyed = [i for i in range(start + 1, min(start + 14, len(lines)))
+             if "=" in lines[i] and not lines[i].startswith(("kind", "#"))]
+    i = keyed[which % len(keyed)]
+    lines[i] = f"{lines[i].split('=', 1)[0]}= {value}"
+    _check_presets("\n".join(lines))
 
 
 @SETTINGS
@@ -155,3 +208,23 @@ def test_mutated_fault_files_load_or_fail_in_one_line(e):
         assert one_line(exc), repr(exc)
         return
     assert all(f.kind for f in faults)
+
+
+@SETTINGS
+@given(st.sampled_from(["can_garbage:rate", "can_counter_skip:by", "nmea_garbage:bytes"]),
+       st.floats(allow_nan=True, allow_infinity=True) | st.integers(-40, 40))
+def test_fault_counts_parse_within_their_bounds_or_fail_in_one_line(key, value):
+    """Rates, skips and byte counts: a parsed fault is within what the bus, the 4-bit counter or
+    the serial line can carry (sim.faults); anything else is a one-line error."""
+    try:
+        spec = parse_fault(f"{key}={value!r}@1s")
+    except ValueError as exc:
+        assert one_line(exc), repr(exc)
+        return
+    v = spec.params[key.split(":")[1]]
+    if key.endswith("rate"):
+        assert 0 < v <= MAX_CAN_FRAMES_PER_S
+    elif key.endswith("by"):
+        assert isinstance(v, int) and 1 <= v < COUNTER_MODULUS
+    else:
+        assert 0 < v <= MAX_NMEA_GARBAGE_BYTES
