@@ -111,7 +111,8 @@ FAULT_KINDS: dict[str, KindSpec] = {
         "p": Param("percent", 100.0, "% of the frames"), "msg": _MSG}),
     "can_counter_skip": KindSpec("COUNTER jumps (the node's own messages)", {
         "p": Param("percent", 100.0, "% of the frames"),
-        "by": Param("skip", 1, f"counts skipped, 1..{COUNTER_MODULUS - 1} (the counter has 4 bits)"), "msg": _MSG}),
+        "by": Param("skip", 1, f"counts skipped, 1..{COUNTER_MODULUS - 1} (4-bit counter; 15 repeats it)"),
+        "msg": _MSG}),
     "can_silence": KindSpec("bus silent: nothing sent or received"),
     "can_garbage": KindSpec("random frames onto the bus", {
         "rate": Param("positive", 1000.0, "frames per second", MAX_CAN_FRAMES_PER_S,
@@ -232,9 +233,10 @@ def _param_value(p: Param, key: str, raw: str, where: str, messages: Iterable[st
         return v
     if p.kind == "skip":
         try:
-            n = int(raw)
+            v = float(raw)  # 2.0 from a TOML file is a whole number too
         except ValueError:
-            n = None
+            v = math.nan
+        n = int(v) if v.is_integer() else None
         if n is None or not 1 <= n < COUNTER_MODULUS:
             why = (f"a skip of {n} wraps the 4-bit counter to no skip" if n is not None and n > 0
                    and n % COUNTER_MODULUS == 0 else "the counter has 4 bits")

@@ -336,6 +336,7 @@ def test_counter_skip_by_must_change_the_4_bit_counter():
         with pytest.raises(ValueError, match=words) as exc:
             parse_fault(f"can_counter_skip:by={by}@1s")
         one_line(exc)
+    assert parse_fault("can_counter_skip:by=2.0@1s").params["by"] == 2  # a TOML float that is whole
     node, bus, _ = run_node([f"can_counter_skip:msg=IMU,by={COUNTER_MODULUS - 1}@1s+1s"], duration=2.5)
     from test_faults import CODEC
 
