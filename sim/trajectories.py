@@ -35,6 +35,12 @@ CHORD_TOLERANCE = (0.1, 0.1)
 MAX_CLOSING_GAP_M = 0.1
 """A closed path's last sample repeats its first (controllers.geometry.Path); a gap above this is an
 open path marked closed=1, whose reference would jump by the gap at the start line."""
+MAX_LAT_ACCEL_MPS2 = 12.0
+"""Largest planned lateral acceleration v^2 |kappa| [m/s^2]: what a tyre friction of 1.2 holds; the
+Monte Carlo of §5.3 draws mu up to 1.17 and Table 2's limits are 1-4 m/s^2."""
+MAX_SPEED_MPS = 40.0
+"""Fastest planned speed [m/s] (144 km/h): the LQR's gain table ends there (controllers.lqr clamps
+beyond it); Table 2's fastest, T4, tops at 120 km/h. A 10 km/s spike in the v column loaded before."""
 MAX_DURATION_S = 3600.0
 """Longest planned duration [s]: the closed loop preallocates its history for 1.5 x the duration
 + 30 s at 20 Hz (~144 B per step and vehicle: 16 MB per vehicle at 1 h). Table 2's T1-T6 last
@@ -211,13 +217,16 @@ def planned_times(s_m: np.ndarray, speed_mps: np.ndarray) -> np.ndarray:
 
 def trajectory_problem(path: Path, speed_mps: np.ndarray) -> str | None:
     """What makes a path and its speed profile undrivable (one line), or None. The rules: speeds
-    finite and >= 0, one per sample, none 0 on both ends of a segment (the car never gets past it),
-    planned duration <= MAX_DURATION_S; consecutive samples as far apart as their arc length
-    (CHORD_TOLERANCE); |kappa| and |d psi/ds| <= MAX_KAPPA_1PM; a closed path ends where it starts
-    (MAX_CLOSING_GAP_M)."""
+    finite, in 0..MAX_SPEED_MPS, one per sample, none 0 on both ends of a segment (the car never
+    gets past it), planned duration <= MAX_DURATION_S; consecutive samples as far apart as their
+    arc length (CHORD_TOLERANCE); |kappa| and |d psi/ds| <= MAX_KAPPA_1PM, v^2 |kappa| <=
+    MAX_LAT_ACCEL_MPS2; a closed path ends where it starts (MAX_CLOSING_GAP_M)."""
     v = np.asarray(speed_mps, dtype=float)
     if v.shape != path.s_m.shape or not np.all(np.isfinite(v)) or np.any(v < 0.0):
         return "speeds must be finite and >= 0, one per sample"
+    if v.max() > MAX_SPEED_MPS:
+        i = int(np.argmax(v))
+        return f"planned speed {v[i]:.4g} m/s at s = {path.s_m[i]:.2f} m above {MAX_SPEED_MPS:g} m/s"
     stopped = np.flatnonzero((v[1:] == 0.0) & (v[:-1] == 0.0))
     if len(stopped):
         i, j = stopped[0], stopped[-1] + 1
@@ -239,6 +248,11 @@ def trajectory_problem(path: Path, speed_mps: np.ndarray) -> str | None:
         i = int(np.argmax(np.abs(path.kappa_1pm)))
         return (f"curvature {path.kappa_1pm[i]:.3g} 1/m at s = {path.s_m[i]:.2f} m: beyond what a car can drive "
                 f"(|kappa| <= {MAX_KAPPA_1PM:g} 1/m, radius >= {1.0 / MAX_KAPPA_1PM:.1f} m)")
+    a_lat = v * v * np.abs(path.kappa_1pm)
+    if not float(a_lat.max()) <= MAX_LAT_ACCEL_MPS2:
+        i = int(np.argmax(a_lat))
+        return (f"planned lateral acceleration {a_lat[i]:.3g} m/s^2 at s = {path.s_m[i]:.2f} m ({v[i]:.3g} m/s on "
+                f"kappa {path.kappa_1pm[i]:.3g} 1/m): above {MAX_LAT_ACCEL_MPS2:g} m/s^2, no tyre holds it")
     turn = np.abs(np.angle(np.exp(1j * np.diff(path.psi_rad)))) / ds
     if not float(turn.max()) <= MAX_KAPPA_1PM:
         i = int(np.argmax(turn))

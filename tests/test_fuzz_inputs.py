@@ -23,6 +23,8 @@ from sim.trajectories import (
     MAX_CLOSING_GAP_M,
     MAX_DURATION_S,
     MAX_KAPPA_1PM,
+    MAX_LAT_ACCEL_MPS2,
+    MAX_SPEED_MPS,
     SpeedLimits,
     Straight,
     Trajectory,
@@ -87,6 +89,7 @@ def _check_csv(text: str) -> None:
     assert np.all(tr.speed_mps >= 0) and math.isfinite(tr.origin_lat_deg) and math.isfinite(tr.origin_lon_deg)
     # issue #17: what loads is drivable (finite time, no jump, a car's curvature, closed = closed)
     assert tr.duration_s <= MAX_DURATION_S and np.abs(p.kappa_1pm).max() <= MAX_KAPPA_1PM
+    assert tr.speed_mps.max() <= MAX_SPEED_MPS and np.max(tr.speed_mps**2 * np.abs(p.kappa_1pm)) <= MAX_LAT_ACCEL_MPS2
     ds, chord = np.diff(p.s_m), np.hypot(np.diff(p.x_m), np.diff(p.y_m))
     rel, extra = CHORD_TOLERANCE
     assert np.all(np.abs(chord - ds) <= rel * ds + extra)

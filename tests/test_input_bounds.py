@@ -28,6 +28,8 @@ from sim.trajectories import (
     MAX_CLOSING_GAP_M,
     MAX_DURATION_S,
     MAX_KAPPA_1PM,
+    MAX_LAT_ACCEL_MPS2,
+    MAX_SPEED_MPS,
     SpeedLimits,
     Straight,
     Trajectory,
@@ -163,6 +165,26 @@ def test_the_planned_duration_is_bounded():
     assert _traj(p, 100.0 / (0.99 * MAX_DURATION_S)).duration_s == pytest.approx(0.99 * MAX_DURATION_S)
     with pytest.raises(ValueError, match="planned duration") as exc:
         _traj(p, 100.0 / (1.01 * MAX_DURATION_S))
+    one_line(exc)
+
+
+def test_the_planned_speed_is_bounded():
+    p = _straight()
+    assert _traj(p, MAX_SPEED_MPS).duration_s == pytest.approx(50.0 / MAX_SPEED_MPS)
+    v = np.full(p.n_samples, 10.0)
+    v[7] = 1e4  # a spike in the v column
+    with pytest.raises(ValueError, match="planned speed 1e\\+04 m/s at s = 1.75 m above 40 m/s") as exc:
+        _traj(p, v)
+    one_line(exc)
+
+
+def test_the_planned_lateral_acceleration_is_bounded():
+    """v^2 kappa on an arc of radius 50 m: at sqrt(MAX_LAT_ACCEL * 50) m/s allowed, 5 % faster not."""
+    p = build_path([Straight(5.0), Turn(90.0, 50.0, 5.0), Straight(5.0)], 100.0)
+    v_max = math.sqrt(MAX_LAT_ACCEL_MPS2 * 50.0) * (1.0 - 1e-9)
+    _traj(p, v_max)
+    with pytest.raises(ValueError, match="planned lateral acceleration 13.2 m/s") as exc:
+        _traj(p, 1.05 * v_max)
     one_line(exc)
 
 
