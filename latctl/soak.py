@@ -37,6 +37,12 @@ per chunk for the file's summary (the logger closes a chunk about once a second 
 ``BLOCKS_PER_CHUNK_INDEX`` blocks each; the number of chunks comes from the finished log's
 statistics. Also checked: the largest lateral error while engaged (§5.3's 3 m), because a drive
 that keeps its memory but leaves the road has not passed.
+
+Engagement: the stack engages once automatically at the start and never again by itself (issue
+#17); the simulated car carries a safety driver who presses engage ``REENGAGE_AFTER_S`` after every
+release of the steering (and again as long after a refused press), on the DRIVER_INPUT button like
+a driver on a test track, so a load stall costs seconds of the engaged fraction, not the rest of
+the soak.
 """
 
 from __future__ import annotations
@@ -61,6 +67,8 @@ from sim.trajectories import Trajectory, get_trajectory
 from vehicle_io.clock import RateKeeper, ScaledClock
 from vehicle_io.cpu_steal import StealMonitor
 
+REENGAGE_AFTER_S = 1.0
+"""The simulated safety driver's delay from a release of the steering to pressing engage [s, node time]."""
 BLOCKS_PER_CHUNK_INDEX = 22
 """Python allocator blocks one mcap ChunkIndex holds: 11 for the record (dataclass, offsets dict, its
 integers) plus one offset per channel with messages in the chunk, 11 in a drive log's every second
@@ -317,7 +325,7 @@ def _one_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
     node_bus, stack_bus = open_bus("virtual", channel), open_bus("virtual", channel)
     port = PtyPort()
     node = SimulatorNode(node_bus, traj, vehicle=vehicle, sensors=SensorConfig(enabled=cfg.noise), seed=cfg.seed,
-                         clock=clock, gnss_port=port, record_truth=False)
+                         clock=clock, gnss_port=port, record_truth=False, reengage_after_s=REENGAGE_AFTER_S)
     stop = threading.Event()
     stack = None
     try:
@@ -360,7 +368,8 @@ def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
     # is one error line, no child
     cmd = [sys.executable, "-m", "latctl.cli", "sim", "-i", cfg.interface,
            *(["-c", str(cfg.channel)] if cfg.channel is not None else []), "-t", cfg.trajectory,
-           "--rate", repr(cfg.rate), "--seed", str(cfg.seed), "--max-time", repr(cfg.duration_s + 60.0)]
+           "--rate", repr(cfg.rate), "--seed", str(cfg.seed), "--max-time", repr(cfg.duration_s + 60.0),
+           "--reengage-after", repr(REENGAGE_AFTER_S)]
     if not cfg.noise:
         cmd.append("--no-noise")
     stack = None

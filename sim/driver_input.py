@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -51,16 +52,21 @@ class DriverButtons:
 
     def __init__(self, presses: Iterable[ButtonPress] = ()) -> None:
         self.presses: list[ButtonPress] = list(presses)
+        self._lock = threading.Lock()  # add() from any thread, state() from the node's
 
     def add(self, press: ButtonPress) -> None:
-        self.presses.append(press)
+        with self._lock:
+            self.presses.append(press)
 
     def state(self, t_s: float) -> dict[str, int]:
         """ENGAGE_BTN and CANCEL_BTN (1 pressed) at node time ``t_s``."""
         down = {b: 0 for b in BUTTONS}
-        for p in self.presses:
-            if p.at_s <= t_s < p.at_s + p.hold_s:
-                down[p.button] = 1
+        with self._lock:
+            if any(p.at_s + p.hold_s <= t_s for p in self.presses):  # over: forgotten (a soak's stay few)
+                self.presses = [p for p in self.presses if p.at_s + p.hold_s > t_s]
+            for p in self.presses:
+                if p.at_s <= t_s < p.at_s + p.hold_s:
+                    down[p.button] = 1
         return {"ENGAGE_BTN": down["engage"], "CANCEL_BTN": down["cancel"]}
 
 

@@ -170,6 +170,7 @@ class SimulatorNode:
         command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S,
         faults: Iterable[FaultSpec] = (),
         presses: Iterable[ButtonPress] = (),
+        reengage_after_s: float | None = None,
         ecu_limits: bool = True,
         record_truth: bool = True,
         logger=None,
@@ -177,6 +178,9 @@ class SimulatorNode:
         """``ecu_limits``: the EPS enforces its own angle/rate limits (sim.steering_ecu); ``record_truth``:
         keep the truth of every tick (``truth()``; off for soak runs, whose memory must stay flat);
         ``presses``: the driver's scheduled DRIVER_INPUT button presses (sim.driver_input);
+        ``reengage_after_s``: a safety driver who presses engage this long after the EPS left ACTIVE,
+        and again every as long while it stays out of it (the stack never re-engages by itself: long
+        unattended runs such as the soak need this driver; None: no such driver);
         ``logger``: a drive logger for the fault events (or ``attach_logger`` later)."""
         self.bus = bus
         self.trajectory = trajectory
@@ -217,6 +221,13 @@ class SimulatorNode:
 
         self.faults = FaultInjector(self.codec, seed, SENSOR_MESSAGES, (STEER_CMD, ACCEL_CMD), TICK_S)
         self.buttons = DriverButtons(presses)
+        if reengage_after_s is not None and not (math.isfinite(reengage_after_s) and reengage_after_s > 0):
+            raise ValueError(f"re-engage delay must be a positive number of seconds, not {reengage_after_s}")
+        self.reengage_after_s = reengage_after_s
+        self.reengage_presses = 0
+        """Engage presses the safety driver of ``reengage_after_s`` made."""
+        self._next_reengage_s: float | None = None
+        self._was_active = False
         for spec in faults:
             self.faults.add(spec)
         self.logger = None
@@ -256,6 +267,20 @@ class SimulatorNode:
     def press(self, button: str, at_s: float, hold_s: float | None = None) -> None:
         """The driver presses ``button`` (engage, cancel) at node time ``at_s`` (DRIVER_INPUT frames)."""
         self.buttons.add(ButtonPress(button, float(at_s)) if hold_s is None else ButtonPress(button, at_s, hold_s))
+
+    def _safety_driver(self, t: float) -> None:
+        """Press engage ``reengage_after_s`` after each release of the EPS, and again as long after
+        each press while the stack has not taken the wheel (a refused request needs a new one)."""
+        active = self.eps.mode == SteerMode.ACTIVE
+        if active:
+            self._next_reengage_s = None
+        elif self._was_active:
+            self._next_reengage_s = t + self.reengage_after_s
+        if self._next_reengage_s is not None and t >= self._next_reengage_s - _SCHEDULE_TOL:
+            self.press("engage", t)
+            self.reengage_presses += 1
+            self._next_reengage_s = t + self.reengage_after_s
+        self._was_active = active
 
     def inject_fault(self, at_s: float, duration_s: float = math.inf, *, ecu: str = "steering") -> None:
         """A fault of ``ecu`` (``steering``, ``powertrain`` or ``both``) from ``at_s`` for ``duration_s``."""
@@ -380,6 +405,8 @@ class SimulatorNode:
         st = self.car.state
         sw, sw_rate, v = float(st.sw_angle_rad[0]), float(st.sw_rate_radps[0]), float(st.v_x_mps[0])
         sw_ref = self.eps.update(t, sw)
+        if self.reengage_after_s is not None:
+            self._safety_driver(t)
         sw_ref_rate = self.eps.reference_rate(t)
         a_req = self.pt.update(t, v)
         forces = self.car.last_forces

@@ -48,6 +48,9 @@ def add_parser(sub) -> None:
     p.add_argument("--max-time", type=float, help="stop after this many seconds of simulated time")
     add_fault_args(p)
     add_press_args(p)
+    p.add_argument("--reengage-after", type=float, metavar="S",
+                   help="a simulated safety driver presses engage S seconds after the steering left active, "
+                        "and again every S seconds until the stack takes the wheel (long unattended runs)")
     p.set_defaults(func=run)
 
 
@@ -144,7 +147,7 @@ def run(args) -> int:
                 print(f"GNSS pty: {pty.slave_path}", flush=True)
                 node = SimulatorNode(bus, traj, sensors=SensorConfig(enabled=not args.no_noise), seed=args.seed,
                                      clock=ScaledClock(args.rate), gnss_port=pty, codec=codec, faults=faults,
-                                     presses=presses)
+                                     presses=presses, reengage_after_s=args.reengage_after)
                 try:
                     stats = node.run(stop, args.max_time)
                 except Exception as exc:  # noqa: BLE001 - logged with its traceback by the node
