@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # Small matrices everywhere: a threaded BLAS only adds hand-off overhead (see latctl/cli.py).
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: setup demo test lint clean
+.PHONY: setup demo test lint mutation clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -24,6 +24,12 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# Mutation testing of the safety-critical modules against their fast unit tests (issue #17; minutes each).
+mutation: $(STAMP)
+	MUTATION_K="not cli" tools/mutation.sh vehicle_io/safety_gate.py tests/test_safety_gate.py tests/test_safety_gate_property.py
+	MUTATION_K="not cli" tools/mutation.sh vehicle_io/engage.py tests/test_engage.py
+	tools/mutation.sh vehicle_io/monitors.py tests/test_monitors.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -11,7 +11,8 @@
 # The score is (killed + timeout) / (total - skipped), as mutmut's badge computes it.
 #
 # Environment: MUTMUT (default: .venv/bin/mutmut if there, else mutmut on PATH; `make setup` installs it),
-# MUTATION_JOBS (mutants run in parallel, default 1).
+# MUTATION_JOBS (mutants run in parallel, default 1), MUTATION_K (a pytest -k expression: leave out slow tests,
+# e.g. "not cli" for the subprocess tests of a test file).
 # Afterwards: cd out/mutation/<module> && mutmut show <mutant name> (the diff of one survivor).
 set -euo pipefail
 
@@ -50,6 +51,7 @@ tests=$(printf '"%s", ' "$@")
     echo "only_mutate = [\"$module\"]"
     echo "also_copy = [$(IFS=,; echo "${others[*]}")]"
     echo "pytest_add_cli_args_test_selection = [${tests%, }]"
+    if [ -n "${MUTATION_K:-}" ]; then echo "pytest_add_cli_args = [\"-k\", \"$MUTATION_K\"]"; fi
 } >"$work/pyproject.toml"
 
 cd "$work"
