@@ -178,9 +178,9 @@ class SimulatorNode:
         """``ecu_limits``: the EPS enforces its own angle/rate limits (sim.steering_ecu); ``record_truth``:
         keep the truth of every tick (``truth()``; off for soak runs, whose memory must stay flat);
         ``presses``: the driver's scheduled DRIVER_INPUT button presses (sim.driver_input);
-        ``reengage_after_s``: a safety driver who presses engage this long after the EPS left ACTIVE,
-        and again every as long while it stays out of it (the stack never re-engages by itself: long
-        unattended runs such as the soak need this driver; None: no such driver);
+        ``reengage_after_s``: a safety driver who presses engage this long after the EPS is seen out of
+        ACTIVE (at the start, after a release), and again every as long while it stays out (the stack
+        never re-engages by itself: unattended runs such as the soak need this driver; None: none);
         ``logger``: a drive logger for the fault events (or ``attach_logger`` later)."""
         self.bus = bus
         self.trajectory = trajectory
@@ -227,7 +227,6 @@ class SimulatorNode:
         self.reengage_presses = 0
         """Engage presses the safety driver of ``reengage_after_s`` made."""
         self._next_reengage_s: float | None = None
-        self._was_active = False
         for spec in faults:
             self.faults.add(spec)
         self.logger = None
@@ -269,18 +268,17 @@ class SimulatorNode:
         self.buttons.add(ButtonPress(button, float(at_s)) if hold_s is None else ButtonPress(button, at_s, hold_s))
 
     def _safety_driver(self, t: float) -> None:
-        """Press engage ``reengage_after_s`` after each release of the EPS, and again as long after
-        each press while the stack has not taken the wheel (a refused request needs a new one)."""
-        active = self.eps.mode == SteerMode.ACTIVE
-        if active:
+        """Press engage ``reengage_after_s`` after the steering is seen out of ACTIVE (at the start or
+        after a release), and again as long after each press while it stays out (a refused request
+        needs a new one)."""
+        if self.eps.mode == SteerMode.ACTIVE:
             self._next_reengage_s = None
-        elif self._was_active:
+        elif self._next_reengage_s is None:
             self._next_reengage_s = t + self.reengage_after_s
         if self._next_reengage_s is not None and t >= self._next_reengage_s - _SCHEDULE_TOL:
             self.press("engage", t)
             self.reengage_presses += 1
             self._next_reengage_s = t + self.reengage_after_s
-        self._was_active = active
 
     def inject_fault(self, at_s: float, duration_s: float = math.inf, *, ecu: str = "steering") -> None:
         """A fault of ``ecu`` (``steering``, ``powertrain`` or ``both``) from ``at_s`` for ``duration_s``."""

@@ -1,8 +1,9 @@
 """The simulated safety driver of long unattended runs (SimulatorNode ``reengage_after_s``, used by the
 soak): the stack never re-engages by itself (issue #17), so a soak's car carries a driver who presses
-the DRIVER_INPUT engage button a fixed delay after the steering left ACTIVE, and again as long after
-each press while it stays out of ACTIVE. The node runs on an instant clock against scripted stack
-commands (tests/test_faults.py), so times are exact to the node's 10 ms tick."""
+the DRIVER_INPUT engage button a fixed delay after the steering is seen out of ACTIVE (at the start,
+after a release), and again as long after each press while it stays out. The node runs on an
+instant clock against scripted stack commands (tests/test_faults.py), so times are exact to the
+node's 10 ms tick."""
 
 from __future__ import annotations
 
@@ -54,3 +55,12 @@ def test_no_press_while_the_steering_is_active_and_none_without_the_driver():
 def test_a_bad_delay_is_one_line(bad):
     with pytest.raises(ValueError, match="re-engage delay"):
         run_node([], duration=0.1, reengage_after_s=bad)
+
+
+def test_a_stack_that_never_steers_gets_a_press_every_delay_from_the_start():
+    node, bus, _ = run_node([], duration=2.0, script=[], reengage_after_s=DELAY_S)
+    expected = DELAY_S * np.arange(1, 4)  # 0.5, 1.0, 1.5 (the last tick is 1.99 s)
+    presses = _engage_press_starts(bus)
+    period = CODEC.spec("DRIVER_INPUT").cycle_time_s
+    assert node.reengage_presses == len(expected) == len(presses)
+    assert np.all((presses >= expected - 1e-9) & (presses <= expected + period + 1e-9)), presses

@@ -2,7 +2,9 @@
 
 Needs a kernel with SocketCAN (run inside ../shared/vcan-vm/run; skipped elsewhere). Python runs
 ~14x slower in that emulated VM, so both processes run on a clock at RATE of real time there: the
-control loop, the simulator and every timeout keep their sim-time meaning.
+control loop, the simulator and every timeout keep their sim-time meaning. ``drive`` engages only on
+a request: the simulator's safety driver presses the DRIVER_INPUT engage button every
+``PRESS_EVERY_S`` until the stack steers (the drive's start-up in the VM takes a variable time).
 """
 
 import json
@@ -13,13 +15,15 @@ import sys
 import pytest
 
 RATE = 0.1 if os.environ.get("VCAN_VM") else 1.0
+PRESS_EVERY_S = 0.5
 
 
 @pytest.mark.socketcan
 def test_two_process_t1_drive_on_vcan0(vcan0, tmp_path):
     base = [sys.executable, "-m", "latctl.cli"]
     sim = subprocess.Popen([*base, "sim", "-i", "socketcan", "-c", vcan0, "--trajectory", "T1", "--seed", "3",
-                            "--rate", str(RATE)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            "--rate", str(RATE), "--reengage-after", str(PRESS_EVERY_S)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         first = sim.stdout.readline().strip()
         assert first.startswith("GNSS pty:"), (first, sim.stderr.read() if sim.poll() is not None else "")

@@ -49,8 +49,9 @@ def add_parser(sub) -> None:
     add_fault_args(p)
     add_press_args(p)
     p.add_argument("--reengage-after", type=float, metavar="S",
-                   help="a simulated safety driver presses engage S seconds after the steering left active, "
-                        "and again every S seconds until the stack takes the wheel (long unattended runs)")
+                   help="a simulated safety driver presses engage S seconds after the steering is seen not active "
+                        "(at the start, after a release) and every S seconds until the stack steers "
+                        "(unattended runs)")
     p.set_defaults(func=run)
 
 
