@@ -26,6 +26,7 @@ from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, LoopCon
 from vehicle_io.mcap_log import DriveLogger, run_metadata
 from vehicle_io.monitors import FROZEN_SIGNALS
 from vehicle_io.safety_gate import TX_MESSAGES
+from vehicle_io.secoc import SecOcSender, SecuredLayout
 
 ENGAGE_MODES = ("button", "auto")
 """button: engage only on a driver request (DRIVER_INPUT button, terminal key); auto: additionally one
@@ -80,11 +81,13 @@ def build_stack(
     frozen_check: bool = True,
     engage: str = "button",
     keys=None,
+    steer_key: bytes | None = None,
 ) -> Stack:
     """The stack on ``bus`` and ``gnss_port``. ``frozen_check=False`` turns off the frozen-signal
     monitor (vehicle_io.monitors), which noise-free simulated sensors would trip. ``engage``: one of
     ``ENGAGE_MODES`` (the DRIVER_INPUT buttons are read in both); ``keys``: a text stream whose lines
-    ``e`` / ``c`` request and cancel (vehicle_io.engage.TerminalInput), or None."""
+    ``e`` / ``c`` request and cancel (vehicle_io.engage.TerminalInput), or None; ``steer_key``: the
+    16-byte key that authenticates every STEER_CMD (vehicle_io.secoc), or None (not authenticated)."""
     if engage not in ENGAGE_MODES:
         raise ValueError(f"--engage must be one of {', '.join(ENGAGE_MODES)}, not {engage!r}")
     codec = CanCodec()
@@ -118,6 +121,7 @@ def build_stack(
         logger=logger,
         straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],
         frozen_signals=FROZEN_SIGNALS if frozen_check else (),
+        steer_auth=SecOcSender(steer_key, SecuredLayout.from_codec(codec)) if steer_key is not None else None,
     )
     if keys is not None:
         TerminalInput(loop.engage, keys, clock.now).start()
@@ -204,6 +208,7 @@ def run_virtual_demo(
     stop_event=None,
     engage: str = "auto",
     presses=(),
+    steer_key: bytes | None = None,
 ) -> VirtualDemo:
     """The stack and the simulator node in one process over python-can's ``virtual`` interface.
 
@@ -214,6 +219,7 @@ def run_virtual_demo(
     threading.Event, e.g. set by a signal handler) replaces the loop's own: setting it ends the drive.
     ``engage``: ``ENGAGE_MODES`` (default auto: one request at the start); ``presses``
     (sim.driver_input.ButtonPress): the simulated driver's DRIVER_INPUT button presses.
+    ``steer_key``: the STEER_CMD key of both ends (the stack authenticates, the node's EPS verifies).
     """
     import uuid
 
@@ -228,7 +234,7 @@ def run_virtual_demo(
     stack_bus = open_bus("virtual", channel)
     port = PtyPort()
     node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
-                         clock=clock, gnss_port=port, faults=faults, presses=presses)
+                         clock=clock, gnss_port=port, faults=faults, presses=presses, steer_key=steer_key)
     if prepare is not None:
         prepare(node, node_bus, port)
     import threading
@@ -239,7 +245,7 @@ def run_virtual_demo(
         node.start(stop)
         stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=trajectory, setup=setup,
                             vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s,
-                            frozen_check=noise, engage=engage)
+                            frozen_check=noise, engage=engage, steer_key=steer_key)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         if stop_event is not None:

@@ -684,24 +684,29 @@ class FaultInjector:
         self.garbage_sent += len(out)
         return out
 
-    def hijack(self, sw_angle_rad: float, last_counter: int | None) -> list[can.Message]:
+    def hijack(self, sw_angle_rad: float, last_counter: int | None,
+               last_freshness: int | None = None) -> list[can.Message]:
         """This tick's frames of the second STEER_CMD sender (``steer_hijack``), none while the bus is
         silent: ENABLE=1, COUNTER = ``last_counter`` (the last one seen on the bus) + 1, a valid
         checksum, the angle moving from the wheel's (``sw_angle_rad`` at its first frame) towards
-        ``angle`` at ``rate``."""
+        ``angle`` at ``rate``. Without the key it cannot make the MAC: FRESHNESS continues
+        ``last_freshness`` (+1 mod 256), MAC is a random guess (right with probability 2^-24)."""
         out: list[can.Message] = []
         if self.silent:
             return out
         counter = 0 if last_counter is None else last_counter + 1
+        fresh = 0 if last_freshness is None else last_freshness + 1
         for f in self.hijack_faults:
             q = f.spec.params
             a = sw_angle_rad if math.isnan(f.hijack_rad) else f.hijack_rad
             step = q["rate"] * self.tick_s
             f.hijack_rad = a + min(max(q["angle"] - a, -step), step)
-            out.append(self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": f.hijack_rad, "ENABLE": 1}, counter,
-                                         clip=True))
+            guess = int(f.rng.integers(0, 1 << 24))
+            out.append(self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": f.hijack_rad, "ENABLE": 1, "FRESHNESS":
+                                                       fresh % 256, "MAC": guess}, counter, clip=True))
             self.frames[(HIJACK, "STEER_CMD")] += 1
             counter += 1
+            fresh += 1
         self.hijack_sent += len(out)
         return out
 

@@ -73,6 +73,7 @@ from vehicle_io.can_store import CanStore
 from vehicle_io.clock import ScaledClock
 from vehicle_io.localization import LocalFrame
 from vehicle_io.nmea import FixQuality
+from vehicle_io.secoc import SecOcReceiver, SecuredLayout
 
 log = logging.getLogger(__name__)
 
@@ -173,11 +174,14 @@ class SimulatorNode:
         ecu_limits: bool = True,
         record_truth: bool = True,
         logger=None,
+        steer_key: bytes | None = None,
     ) -> None:
         """``ecu_limits``: the EPS enforces its own angle/rate limits (sim.steering_ecu); ``record_truth``:
         keep the truth of every tick (``truth()``; off for soak runs, whose memory must stay flat);
         ``presses``: the driver's scheduled DRIVER_INPUT button presses (sim.driver_input);
-        ``logger``: a drive logger for the fault events (or ``attach_logger`` later)."""
+        ``logger``: a drive logger for the fault events (or ``attach_logger`` later); ``steer_key``: the
+        EPS verifies every STEER_CMD with this key (vehicle_io.secoc) and ignores one that fails, None:
+        not authenticated."""
         self.bus = bus
         self.trajectory = trajectory
         self.params = vehicle or default_vehicle()
@@ -190,7 +194,9 @@ class SimulatorNode:
 
         self.store = CanStore(self.codec, node="EPS", required=(STEER_CMD, ACCEL_CMD), clock=clock.now)
         self.eps = SteeringEcu(command_timeout_s, SteeringLimits.for_vehicle(self.params) if ecu_limits else None,
-                               command_period_s=self.codec.spec(STEER_CMD).cycle_time_s)
+                               command_period_s=self.codec.spec(STEER_CMD).cycle_time_s,
+                               verifier=None if steer_key is None
+                               else SecOcReceiver(steer_key, SecuredLayout.from_codec(self.codec, STEER_CMD)))
         self.pt = PowertrainEcu(command_timeout_s)
         self.car = BatchVehicle(self.params, 1, TICK_S)
         x0, y0, psi0, _ = trajectory.path.evaluate(np.zeros(1))
@@ -201,8 +207,11 @@ class SimulatorNode:
 
         self._rx_names = {self.codec.spec(n).frame_id: n for n in (STEER_CMD, ACCEL_CMD)}
         self.store.add_frame_callback(self._observe)
+        self._steer_id = self.codec.spec(STEER_CMD).frame_id
         self._steer_counter: int | None = None
-        """COUNTER of the last STEER_CMD with a good checksum received (steer_hijack continues it)."""
+        """COUNTER of the last STEER_CMD with a good checksum on the bus (steer_hijack continues it)."""
+        self._steer_freshness: int | None = None
+        """Its FRESHNESS (steer_hijack continues it too, but cannot make the MAC)."""
         # Transmit schedule: every `every` ticks at phase `phase` (20 ms messages on alternate ticks).
         self._tx: list[tuple[str, int, int]] = []
         for i, name in enumerate(SENSOR_MESSAGES):
@@ -321,10 +330,12 @@ class SimulatorNode:
         stream check (a second sender shows in counters and spacing, also in frames it rejects)."""
         f = ev.frame
         if f.name == STEER_CMD and f.valid_checksum:
-            self._steer_counter = f.counter
+            self._steer_counter, self._steer_freshness = f.counter, int(f.signals.get("FRESHNESS", 0))
             self.eps.on_frame(ev.rx_time_s, f.counter, f.signals.get("ENABLE") == 1)
 
     def _accept(self, t: float, msg: can.Message) -> None:
+        if msg.arbitration_id == self._steer_id and not msg.is_extended_id and not self.eps.authenticate(msg):
+            return  # with a key: forged, replayed or corrupted, before every other rule; keeps nothing alive
         if self.store.feed(msg, now=t) is not None:
             return
         name = self._rx_names.get(msg.arbitration_id)
@@ -341,10 +352,14 @@ class SimulatorNode:
     def _hijack(self, t: float, publish: bool) -> None:
         """steer_hijack: a second sender's STEER_CMD onto the bus (the stack can see it) and to this
         node's EPS as a received frame (a bus does not hand a node what it sent itself)."""
-        for msg in self.faults.hijack(float(self.car.state.sw_angle_rad[0]), self._steer_counter):
+        frames = self.faults.hijack(float(self.car.state.sw_angle_rad[0]), self._steer_counter, self._steer_freshness)
+        for msg in frames:
             self._accept(t, msg)
             if publish:
                 self._put(msg)
+        if frames:  # what the other sender continues next, also where the EPS ignored its frames
+            last = self.codec.decode(frames[-1])
+            self._steer_counter, self._steer_freshness = last.counter, int(last.signals["FRESHNESS"])
 
     def _send(self, name: str, signals: dict[str, float]) -> None:
         inj = self.faults

@@ -73,6 +73,14 @@ jumps at the normal spacing) and a late frame back to back with the next (+1) ar
 A conflict latches a *stream fault*: mode FAULT (not ACTIVE, whatever the frames say) and the ECU
 is disarmed.
 
+Authenticated commands (``verifier``: a SecOC receiver with the STEER_CMD key, vehicle_io.secoc;
+dbc/README.md): every received STEER_CMD goes to ``authenticate`` before any rule above, the
+receiver's checksum and counter included. A frame whose MAC does not verify (``mac``: forged, or
+corrupted) or whose freshness value is not above the last accepted one within the window
+(``freshness``: replayed) is counted by reason in ``auth_rejections`` and ignored: it keeps nothing
+alive, is no stream conflict and is never used. Without a verifier every frame passes (FRESHNESS and
+MAC are not looked at).
+
 Clearing a latched limit or stream fault: at an accepted ENABLE=0 frame once every STEER_CMD seen
 in the last ``stream_clean_s`` (1 s, 20 cycles) was ENABLE=0 and conflict-free (a clean,
 single-sender, ENABLE=0 stream): an ENABLE=0 of the stack does not clear it while another node
@@ -223,8 +231,10 @@ class SteeringEcu(_CommandGate):
 
     def __init__(self, command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S,
                  limits: SteeringLimits | None = None, command_period_s: float = 0.05,
-                 stream_clean_s: float = DEFAULT_STREAM_CLEAN_S, counter_modulus: int = COUNTER_MODULUS) -> None:
+                 stream_clean_s: float = DEFAULT_STREAM_CLEAN_S, counter_modulus: int = COUNTER_MODULUS,
+                 verifier=None) -> None:
         """``limits=None``: no limits of its own (the bare gatekeeper; the node passes the vehicle's).
+        ``verifier``: a ``vehicle_io.secoc.SecOcReceiver`` (authenticated commands) or None.
         ``command_period_s``: STEER_CMD's cycle time, the span of the PD's reference derivative and
         the spacing of one sender's frames. ``stream_clean_s``: how long the observed stream must be
         single-sender ENABLE=0 before a latched limit or stream fault clears."""
@@ -261,6 +271,17 @@ class SteeringEcu(_CommandGate):
         """Frames that showed a second sender (module docstring)."""
         self.stream_faults = 0
         """Command-stream faults latched so far."""
+        self.verifier = verifier
+
+    def authenticate(self, frame) -> bool:
+        """Whether a received STEER_CMD frame (a ``can.Message``) may go on to the other rules: always
+        without a verifier; with one, only an authentic and fresh frame (module docstring)."""
+        return self.verifier is None or self.verifier.verify(frame) is None
+
+    @property
+    def auth_rejections(self) -> Counter[str]:
+        """Frames refused by the verifier: ``mac`` / ``freshness`` -> count (empty without one)."""
+        return self.verifier.rejections if self.verifier is not None else Counter()
 
     def _blocked(self, t_s: float) -> bool:
         return self._fault or self._limit_fault or self._stream_fault or t_s < self._override_until_s

@@ -21,6 +21,10 @@ from vehicle_io.checksum import frame_checksum
 DEFAULT_DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "latctl.dbc"
 COUNTER_SIGNAL = "COUNTER"
 CHECKSUM_SIGNAL = "CHECKSUM"
+FRESHNESS_SIGNAL, MAC_SIGNAL = "FRESHNESS", "MAC"
+AUTH_SIGNALS = (FRESHNESS_SIGNAL, MAC_SIGNAL)
+"""SecOC fields of an authenticated message (vehicle_io.secoc): 0 unless a sender with a key fills them."""
+_CONTRACT_SIGNALS = (COUNTER_SIGNAL, CHECKSUM_SIGNAL, *AUTH_SIGNALS)
 
 # Why a frame is unusable, in the order the codec checks (the store adds counter_skip/counter_repeat).
 REASONS = ("not_data", "unknown_id", "length", "checksum", "undecodable", "range")
@@ -92,6 +96,7 @@ class CanCodec:
         self._by_id: dict[int, Message] = {}
         # Per message: (signal name, minimum, maximum, half a resolution step) of range-checked signals.
         self._ranges: dict[str, list[tuple[str, float, float, float]]] = {}
+        self._auth: dict[str, tuple[str, ...]] = {}
         for msg in self.db.messages:
             if msg.is_extended_frame or msg.is_fd or msg.is_container:
                 raise ValueError(f"DBC message {msg.name}: only classical CAN frames with 11-bit ids")
@@ -112,6 +117,7 @@ class CanCodec:
                 counter_modulus=1 << ctr.length,
             )
             self._by_id[msg.frame_id] = msg
+            self._auth[msg.name] = tuple(s.name for s in msg.signals if s.name in AUTH_SIGNALS)
             self._ranges[msg.name] = [
                 (s.name, float(s.minimum), float(s.maximum), 0.5 * abs(float(s.scale)))
                 for s in msg.signals
@@ -138,13 +144,9 @@ class CanCodec:
         return tuple(s.name for s in self._specs.values() if node in s.senders)
 
     def signal_names(self, name: str) -> tuple[str, ...]:
-        """Payload signals of ``name``, without COUNTER and CHECKSUM."""
+        """Payload signals of ``name``, without COUNTER, CHECKSUM, FRESHNESS and MAC."""
         self.spec(name)
-        return tuple(
-            s.name
-            for s in self.db.get_message_by_name(name).signals
-            if s.name not in (COUNTER_SIGNAL, CHECKSUM_SIGNAL)
-        )
+        return tuple(s.name for s in self.db.get_message_by_name(name).signals if s.name not in _CONTRACT_SIGNALS)
 
     def signal_range(self, name: str, signal: str) -> tuple[float, float]:
         for sig, lo, hi, _ in self._ranges[self.spec(name).name]:
@@ -182,10 +184,13 @@ class CanCodec:
 
         ``counter`` is any integer (e.g. the transmit count); the frame carries it modulo 16.
         Values outside the DBC range raise ValueError, unless ``clip`` clamps them to the range.
+        FRESHNESS and MAC, where the message has them, are 0 unless given (vehicle_io.secoc fills them).
         """
         spec = self.spec(name)
         msg = self._by_id[spec.frame_id]
         values: dict[str, SignalValue | str] = dict(signals)
+        for sig in self._auth[name]:
+            values.setdefault(sig, 0)
         if clip:
             for sig, lo, hi, _ in self._ranges[name]:
                 v = values.get(sig)

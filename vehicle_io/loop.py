@@ -18,7 +18,9 @@ on. One time base: the limiter steps by the time since the previous cycle's comm
 time, capped at two periods), the same timestamps the safety gate measures the rate on. Compute
 time, start jitter and deadline misses of every cycle are kept; the automatic garbage collector is
 kept out of the cycle (it runs in the slack after the frames are sent); SCHED_FIFO and CPU affinity
-are requested when permitted and silently skipped when not.
+are requested when permitted and silently skipped when not. With a steering key (``steer_auth``,
+vehicle_io.secoc) every STEER_CMD that passed the gate gets its FRESHNESS and MAC just before it is
+sent: the gate judges exactly the values that leave (only FRESHNESS, MAC and CHECKSUM change).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from vehicle_io.cpu_steal import StealMonitor
 from vehicle_io.engage import DRIVER_INPUT, ButtonInput, EngageMachine, Transition
 from vehicle_io.localization import Localization
 from vehicle_io.safety_gate import GateContext, GateLimits, SafetyGate
+from vehicle_io.secoc import SecOcSender
 
 STEER_READY_MODES = (1, 2)  # STEER_STATUS.MODE ready, active (DBC VAL_ table)
 STEER_MODE_NAMES = {0: "manual", 1: "ready", 2: "active", 3: "driver_override", 4: "fault"}
@@ -195,8 +198,10 @@ class ControlLoop:
         straight_sections: list[tuple[float, float]] = (),
         gate: SafetyGate | None = None,
         frozen_signals: tuple[monitors.FrozenSignal, ...] = monitors.FROZEN_SIGNALS,
+        steer_auth: SecOcSender | None = None,
     ) -> None:
-        """``frozen_signals``: the noisy signals checked for frozen values (() for noise-free sensors)."""
+        """``frozen_signals``: the noisy signals checked for frozen values (() for noise-free sensors);
+        ``steer_auth``: authenticates every STEER_CMD sent (None: FRESHNESS and MAC stay 0)."""
         self.bus, self.codec, self.store, self.gnss, self.loc = bus, codec, store, gnss, localization
         self.path, self.plan, self.p, self.setup, self.ctrl = path, plan, vehicle, setup, controller
         self.clock, self.cfg = clock, config
@@ -204,6 +209,7 @@ class ControlLoop:
         self.logger = logger
         self.straight_sections = list(straight_sections)
         self.gate = gate or SafetyGate(codec, GateLimits.for_vehicle(vehicle))
+        self.steer_auth = steer_auth
         # The limiter never asks for more than the gate's capped limits (vehicle_io.safety_gate).
         self._limits_p = vehicle.with_(
             max_steering_wheel_angle_rad=min(vehicle.max_steering_wheel_angle_rad, self.gate.max_angle_rad),
@@ -349,6 +355,8 @@ class ControlLoop:
             accel = self.codec.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": 0.0, "ENABLE": 0}, self._tx_count, clip=True)
             if self.gate.check(steer, ctx) is not None or self.gate.check(accel, ctx) is not None:
                 steer = accel = None  # nothing that passes: the ECUs time out to manual
+        if steer is not None and self.steer_auth is not None:
+            steer = self.steer_auth.protect(steer)  # after the gate: only FRESHNESS, MAC, CHECKSUM change
         t_ready, c_ready = time.perf_counter(), time.thread_time()  # frames encoded and gated
         for msg in (steer, accel):
             if msg is not None:

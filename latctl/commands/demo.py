@@ -38,6 +38,7 @@ from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
+from vehicle_io.secoc import add_steer_key_arg, steer_key_from_args
 
 ENGAGE_MODES = ("auto", "button")  # latctl.stack.ENGAGE_MODES, without importing the stack for --help
 
@@ -57,6 +58,7 @@ def add_parser(sub) -> None:
     p.add_argument("--engage", choices=ENGAGE_MODES, default="auto",
                    help="auto: engage once at the start (default); button: only on a --press engage@T")
     add_press_args(p)
+    add_steer_key_arg(p)
     p.set_defaults(func=run)
 
 
@@ -70,10 +72,11 @@ def run(args) -> int:
 
     faults = faults_from_args(args, CanCodec().message_names)
     presses = presses_from_args(args)
+    key = steer_key_from_args(args)
     interface = getattr(args, "interface", None)
     two_process = interface not in (None, "virtual")
     if two_process:
-        return _two_process(args, setup, vehicle, traj, faults, presses)
+        return _two_process(args, setup, vehicle, traj, faults, presses, key)
     from latctl.stack import drive_summary, print_summary, run_virtual_demo
 
     path = log_path(args, "demo")
@@ -81,7 +84,7 @@ def run(args) -> int:
         demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
                                 log_path=path, argv=sys.argv, channel=getattr(args, "channel", None),
                                 faults=faults, t_max_s=max_time(args), stop_event=stop.event,
-                                engage=args.engage, presses=presses)
+                                engage=args.engage, presses=presses, steer_key=key)
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     truth = node.truth()
@@ -89,6 +92,10 @@ def run(args) -> int:
     row["iae_truth_m"] = float(np.mean(np.abs(e))) if len(e) else float("nan")
     row["mle_truth_m"] = float(np.max(np.abs(e))) if len(e) else float("nan")
     row["speedup"] = args.speedup
+    if node.eps.verifier is not None:
+        v = node.eps.verifier
+        row["steer_auth"] = {"accepted": v.accepted, "rejected_mac": v.rejections["mac"],
+                             "rejected_freshness": v.rejections["freshness"]}
     if faults:
         row["fault_events"] = [{"t_s": round(e.t_s, 3), "dist_m": round(e.dist_m, 2), "phase": e.phase,
                                 "fault": e.text} for e in node.fault_events]
@@ -96,13 +103,17 @@ def run(args) -> int:
     def text(row: dict) -> None:
         print_summary(row)
         print(f"  truth (simulator): IAE {row['iae_truth_m']:.3f} m  MLE {row['mle_truth_m']:.3f} m")
+        if "steer_auth" in row:
+            a = row["steer_auth"]
+            print(f"  EPS STEER_CMD authentication: {a['accepted']} accepted, rejected: mac {a['rejected_mac']}, "
+                  f"freshness {a['rejected_freshness']}")
         for e in row.get("fault_events", ()):
             print(f"  fault t={e['t_s']:.2f} s s={e['dist_m']:.1f} m: {e['phase']} {e['fault']}")
 
     return report(args, "demo", row, stack.logger.status() if stack.logger is not None else None, stop, text)
 
 
-def _two_process(args, setup, vehicle, traj, faults, presses) -> int:
+def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
     """``latctl sim`` as a child process on the same channel, this process drives."""
     from latctl.stack import build_stack, drive_summary, print_summary
 
@@ -115,6 +126,8 @@ def _two_process(args, setup, vehicle, traj, faults, presses) -> int:
         cmd += ["--fault", f.text]
     for press in presses:
         cmd += ["--press", press.text]
+    if key is not None:
+        cmd += ["--steer-key", str(args.steer_key)]
     from latctl.stack import stack_tx_ids
 
     # first: a bad interface or channel is one error line, not the child's too
@@ -131,7 +144,7 @@ def _two_process(args, setup, vehicle, traj, faults, presses) -> int:
                 stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                     clock=ScaledClock(1.0), log_path=path, argv=sys.argv,
                                     realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise,
-                                    engage=args.engage)
+                                    engage=args.engage, steer_key=key)
                 stack.loop.stop_event = stop.event
                 try:
                     res = stack.loop.run()

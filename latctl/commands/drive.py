@@ -28,6 +28,7 @@ from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
 from vehicle_io.gnss_serial import GnssPortError
+from vehicle_io.secoc import add_steer_key_arg, steer_key_from_args
 
 
 def add_parser(sub) -> None:
@@ -46,6 +47,7 @@ def add_parser(sub) -> None:
     p.add_argument("--keys", action=argparse.BooleanOptionalAction, default=None,
                    help="engage keys on stdin: a line 'e' requests engagement, 'c' cancels (default: on when "
                         "stdin is a terminal); the DRIVER_INPUT buttons on CAN work either way")
+    add_steer_key_arg(p)
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.set_defaults(func=run)
 
@@ -56,6 +58,7 @@ def run(args) -> int:
     setup, vehicle = setup_and_vehicle(args)
     traj = get_trajectory(args.trajectory)
     t_max = max_time(args)
+    key = steer_key_from_args(args)
     from latctl.stack import stack_tx_ids
 
     path = log_path(args, "drive")
@@ -69,7 +72,7 @@ def run(args) -> int:
                                     clock=ScaledClock(args.rate), log_path=path, argv=sys.argv,
                                     gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime, t_max_s=t_max,
                                     frozen_check=not args.no_frozen_check, engage="button",
-                                    keys=sys.stdin if keys else None)
+                                    keys=sys.stdin if keys else None, steer_key=key)
             except GnssPortError as exc:
                 raise ValueError(str(exc)) from None
             stack.loop.stop_event = stop.event

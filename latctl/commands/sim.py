@@ -34,6 +34,7 @@ from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.clock import ScaledClock
+from vehicle_io.secoc import add_steer_key_arg, steer_key_from_args
 
 
 def add_parser(sub) -> None:
@@ -48,6 +49,7 @@ def add_parser(sub) -> None:
     p.add_argument("--max-time", type=float, help="stop after this many seconds of simulated time")
     add_fault_args(p)
     add_press_args(p)
+    add_steer_key_arg(p)
     p.set_defaults(func=run)
 
 
@@ -116,6 +118,13 @@ def fault_summary(node: SimulatorNode) -> str:
     return "\n".join(lines)
 
 
+def auth_summary(node: SimulatorNode) -> str:
+    """The EPS's verdicts on authenticated STEER_CMD frames (--steer-key)."""
+    v = node.eps.verifier
+    rej = ", ".join(f"{k} {v.rejections[k]}" for k in ("mac", "freshness"))
+    return f"STEER_CMD authentication: {v.accepted} accepted, rejected {rej} (last freshness value {v.last_fv})"
+
+
 def run(args) -> int:
     if not (math.isfinite(args.rate) and args.rate > 0):
         raise ValueError("--rate must be a positive number")
@@ -125,6 +134,7 @@ def run(args) -> int:
     codec = CanCodec()
     faults = faults_from_args(args, codec.message_names)
     presses = presses_from_args(args)
+    key = steer_key_from_args(args)
     from latctl.stack import node_tx_ids
 
     bus = open_bus_from_args(args, own_ids=node_tx_ids(codec))
@@ -144,7 +154,7 @@ def run(args) -> int:
                 print(f"GNSS pty: {pty.slave_path}", flush=True)
                 node = SimulatorNode(bus, traj, sensors=SensorConfig(enabled=not args.no_noise), seed=args.seed,
                                      clock=ScaledClock(args.rate), gnss_port=pty, codec=codec, faults=faults,
-                                     presses=presses)
+                                     presses=presses, steer_key=key)
                 try:
                     stats = node.run(stop, args.max_time)
                 except Exception as exc:  # noqa: BLE001 - logged with its traceback by the node
@@ -153,6 +163,8 @@ def run(args) -> int:
                 print(summary(traj.name, traj.length_m, node.truth(), stats, node.end_time_s), flush=True)
                 if node.fault_events:
                     print(fault_summary(node), flush=True)
+                if node.eps.verifier is not None:
+                    print(auth_summary(node), flush=True)
             finally:
                 if args.gnss_link is not None:
                     _remove_link(args.gnss_link, pty.slave_path)
