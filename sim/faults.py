@@ -32,8 +32,10 @@ nothing is sent or received (garbage included). ``steer_hijack`` is a second nod
 (an attacker or a second stack): one frame per 10 ms tick, counter = the last STEER_CMD counter the
 node has seen + 1, a valid CRC, ENABLE=1; with the stack's frames interleaved four of every five
 frames continue the sequence, inside the receiver's 2-in-10 error window, so the unkeyed E2E check
-alone lets it steer (the EPS's one-sender rule does not: sim.steering_ecu). Its frames go onto the
-bus and to the node's own EPS as received frames. GNSS receiver faults: ``gnss_stuck`` re-sends the
+alone lets it steer (the EPS's one-sender rule does not: sim.steering_ecu). It has no steering key:
+FRESHNESS continues the last one seen (+1), MAC is a random guess, so an EPS with the key
+(``--steer-key``) rejects its frames by MAC. Its frames go onto the bus and to the node's own EPS as
+received frames. GNSS receiver faults: ``gnss_stuck`` re-sends the
 last epoch written before it started, byte for byte (same UTC, position, RTK fixed; nothing if no
 epoch was written yet), at the receiver's rate; ``gnss_jump`` shifts the reported position (a
 step: wrong ambiguity, reference-station change) north by default, or east/south/west, or

@@ -272,3 +272,14 @@ def test_replayed_frames_do_not_keep_the_stream_alive():
     t_manual = tr.t_s[(tr.t_s > last) & (tr.steer_mode == SteerMode.MANUAL)][0]
     assert last + 0.2 < t_manual <= last + 0.2 + 0.02  # the next ticks after the timeout
     assert np.all(tr.steer_mode[tr.t_s >= t_manual] == SteerMode.MANUAL)
+
+
+def test_sim_with_a_key_reports_the_eps_verdicts(tmp_path):
+    """``latctl sim --steer-key`` with no stack on the bus: nothing accepted, nothing rejected."""
+    key = tmp_path / "k.hex"
+    write_key(key, RFC_KEY)
+    out = subprocess.run([sys.executable, "-m", "latctl.cli", "sim", "-i", "virtual", "-c", f"secoc-{os.getpid()}",
+                          "--max-time", "0.3", "--steer-key", str(key)], cwd=tmp_path, capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "STEER_CMD authentication: 0 accepted, rejected mac 0, freshness 0" in out.stdout
