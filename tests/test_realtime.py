@@ -40,11 +40,12 @@ def test_drive_completes_engaged_without_disengagement(full_drive, t3):
     assert row["success"], row
     assert res.disengagements == []
     assert res.engaged.mean() > 0.9
-    # Engaged by the automatic request once the pose is valid: the engage machine's settle time, one
-    # cycle to see it and one more for the CAN inputs' recovery window, plus 50 ms of thread latency
-    # (the start itself, imports and the first GNSS epoch, depends on the machine's load).
-    settle = full_drive.stack.loop.engage.settle_s
-    assert res.t_s[np.argmax(res.engaged)] - res.t_s[np.argmax(res.pose_valid)] <= settle + 2 * 0.05 + 0.05
+    # Engaged by the automatic request once the pose is valid: at worst the CAN store's recovery
+    # window (all inputs valid for recover_s) and then the engage machine's settle time, two cycles
+    # to see them and 50 ms of thread latency (the start itself, imports and the first GNSS epoch,
+    # depends on the machine's load).
+    settle, recover = full_drive.stack.loop.engage.settle_s, full_drive.stack.store.recover_s
+    assert res.t_s[np.argmax(res.engaged)] - res.t_s[np.argmax(res.pose_valid)] <= recover + settle + 2 * 0.05 + 0.05
 
 
 def test_same_metrics_as_lockstep_within_tolerance(full_drive, t3):
