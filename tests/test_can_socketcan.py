@@ -35,7 +35,8 @@ def test_socketcan_round_trip(vcan0: str) -> None:
     codec = CanCodec()
     tx, rx = open_bus("socketcan", vcan0), open_bus("socketcan", vcan0)
     raw = can.BufferedReader()
-    store = CanStore(codec, recover_s=0.0)
+    # The loop's required messages (DRIVER_INPUT, also received by the stack, is optional: not sent here).
+    store = CanStore(codec, required=tuple(PAYLOADS), recover_s=0.0)
     notifier = start_notifier(rx, store, [raw])
     try:
         n = 10
