@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 
@@ -28,15 +29,27 @@ def build_parser() -> argparse.ArgumentParser:
     from vehicle_io.tool_cli import OneLineParser
 
     parser = OneLineParser(prog="latctl", description=__doc__.splitlines()[0])
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log lines on stderr (-vv: debug)")
+    parser.add_argument("-q", "--quiet", action="count", default=0,
+                        help="fewer log lines on stderr: warnings only, no status line (-qq: errors only)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"latctl.commands.{name}").add_parser(sub)
     return parser
 
 
+def configure_logging(verbosity: int) -> None:
+    """Python logging on stderr at INFO (engage changes, faults, deadline misses), each -v one level
+    more, each -q one less; written by a thread off the 20 Hz loop (latctl.live)."""
+    from latctl.live import start_logging
+
+    start_logging(min(max(logging.INFO - 10 * verbosity, logging.DEBUG), logging.CRITICAL))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    configure_logging(args.verbose - args.quiet)
     try:
         return int(args.func(args) or 0)
     except OSError as exc:

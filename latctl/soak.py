@@ -425,6 +425,7 @@ def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: f
             if n % loop.cfg.gc_every_cycles == 0:
                 gc.collect(0)
             steal.after_cycle(keeper.misses)
+            loop.note_misses(t, keeper.misses)  # a warning line when the count grew (vehicle_io.loop)
             ms = rec["compute_ms"]
             hist[min(int(ms / COMPUTE_BIN_MS), COMPUTE_BINS)] += 1
             res.compute_max_ms = max(res.compute_max_ms, ms)

@@ -80,11 +80,13 @@ def build_stack(
     frozen_check: bool = True,
     engage: str = "button",
     keys=None,
+    gnss_baud: int = 115200,
 ) -> Stack:
     """The stack on ``bus`` and ``gnss_port``. ``frozen_check=False`` turns off the frozen-signal
     monitor (vehicle_io.monitors), which noise-free simulated sensors would trip. ``engage``: one of
     ``ENGAGE_MODES`` (the DRIVER_INPUT buttons are read in both); ``keys``: a text stream whose lines
-    ``e`` / ``c`` request and cancel (vehicle_io.engage.TerminalInput), or None."""
+    ``e`` / ``c`` request and cancel (vehicle_io.engage.TerminalInput), or None. ``gnss_baud``: the
+    receiver's serial rate [bit/s]."""
     if engage not in ENGAGE_MODES:
         raise ValueError(f"--engage must be one of {', '.join(ENGAGE_MODES)}, not {engage!r}")
     codec = CanCodec()
@@ -95,7 +97,7 @@ def build_stack(
             setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv))
         lat, lon = trajectory.geodetic()
         logger.log_reference_path(lat, lon)
-    gnss = GnssSerialReader(gnss_port, clock=clock.now,
+    gnss = GnssSerialReader(gnss_port, gnss_baud, clock=clock.now,
                             on_sentence=(lambda rx, line: logger.log_nmea(line.decode("ascii", "replace").strip()))
                             if logger else None)
     try:
@@ -204,6 +206,7 @@ def run_virtual_demo(
     stop_event=None,
     engage: str = "auto",
     presses=(),
+    on_stack=None,
 ) -> VirtualDemo:
     """The stack and the simulator node in one process over python-can's ``virtual`` interface.
 
@@ -213,7 +216,8 @@ def run_virtual_demo(
     ends to the stack's ``/events`` next to the stack's own reactions. ``stop_event`` (a
     threading.Event, e.g. set by a signal handler) replaces the loop's own: setting it ends the drive.
     ``engage``: ``ENGAGE_MODES`` (default auto: one request at the start); ``presses``
-    (sim.driver_input.ButtonPress): the simulated driver's DRIVER_INPUT button presses.
+    (sim.driver_input.ButtonPress): the simulated driver's DRIVER_INPUT button presses. ``on_stack(loop)``
+    is called with the stack's loop before it runs (latctl.live.StatusLine.attach).
     """
     import uuid
 
@@ -244,6 +248,8 @@ def run_virtual_demo(
             node.attach_logger(stack.logger)
         if stop_event is not None:
             stack.loop.stop_event = stop_event
+        if on_stack is not None:
+            on_stack(stack.loop)
         res = stack.loop.run()
     finally:
         stop.set()

@@ -24,6 +24,7 @@ are requested when permitted and silently skipped when not.
 from __future__ import annotations
 
 import gc
+import logging
 import math
 import os
 import threading
@@ -56,8 +57,13 @@ MAX_ENGAGED_LATERAL_ERROR_M = 2.0
 """Beyond this CoG lateral error the car is not where the path is: never engage, disengage (below §5.3's
 3 m failure limit, so the driver gets the car back before a run would count as failed)."""
 MAX_ENGAGED_HEADING_ERROR_RAD = 0.6
+log = logging.getLogger(__name__)
+"""Transitions only (engage, disengage and why, refusals, deadline misses): never a line per cycle."""
 MAX_NORMALIZED_ACTION = 1.0
 """u_fb (controllers.interface: clipped to [-1, 1]) and u_ff (Eq. 25: in [-1, 1]); beyond is a fault."""
+
+
+_SEVERITY_LEVEL = {"info": logging.INFO, "warning": logging.WARNING, "fault": logging.ERROR}
 
 
 class GnssSource(Protocol):
@@ -216,6 +222,10 @@ class ControlLoop:
         self._tx_count = 0
         self._last_fix_rx = -math.inf
         self.stop_event = threading.Event()
+        self.last_record: dict | None = None
+        """The latest cycle's record (read by latctl.live's status line from its own thread)."""
+        self.deadline_misses = 0
+        self._miss_line_t = -math.inf
         self.granted: list[str] = []
         self.follow = monitors.FollowMonitor()
         self.frozen = monitors.FrozenSignalMonitor(codec, frozen_signals)
@@ -365,6 +375,7 @@ class ControlLoop:
                        f"{k}: {v}" for k, v in sorted(failures.items())))
         if self.logger is not None:
             self.logger.log_cycle(rec)
+        self.last_record = rec
         return rec
 
     def _control(self, obs, u_ff: float, rec: dict, dt_s: float) -> tuple[float, float, str | None]:
@@ -390,12 +401,27 @@ class ControlLoop:
     def _log_engage(self, tr: Transition | None) -> None:
         """The transition (if any) and the engage machine's new events into the drive log."""
         events = self.engage.take_events()
+        for ev in events:  # rare: a queued logging record each (latctl.live), no I/O here
+            log.log(_SEVERITY_LEVEL.get(ev.severity, logging.INFO), "t=%.2f s: %s: %s", ev.t_s, ev.kind, ev.message)
+        if tr is not None:
+            if tr.to_state == "engaged":
+                log.info("t=%.2f s: engaged (%s)", tr.t_s, tr.reason)
+            else:
+                log.warning("t=%.2f s: disengaged: %s", tr.t_s, tr.reason)
         if self.logger is None:
             return
         for ev in events:
             self.logger.log_event(ev.kind, ev.message, ev.severity, t_s=ev.t_s)
         if tr is not None:
             self.logger.log_engage(tr.from_state, tr.to_state, tr.reason, t_s=tr.t_s)
+
+    def note_misses(self, t: float, misses: int) -> None:
+        """After a cycle's frames are sent: a warning when the deadline-miss count grew, at most one
+        line per second of drive time (a loaded machine misses in runs; the summary has them all)."""
+        if misses > self.deadline_misses and t - self._miss_line_t >= 1.0:
+            self._miss_line_t = t
+            log.warning("t=%.2f s: deadline missed (%d in all so far)", t, misses)
+        self.deadline_misses = misses
 
     def _straight(self, s: float) -> bool:
         return any(a <= s <= b for a, b in self.straight_sections)
@@ -432,6 +458,7 @@ class ControlLoop:
                 if len(rows) % cfg.gc_every_cycles == 0:
                     gc.collect(0)
                 steal.after_cycle(keeper.misses)  # in the slack: was a miss the host's?
+                self.note_misses(t, keeper.misses)
                 s = rec.get("s_m", math.nan)
                 if s >= self.plan.s_m[-1] - self.plan.end_tolerance_m and rec.get("v_mps", 1.0) < 0.2:
                     end_reached = True

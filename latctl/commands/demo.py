@@ -33,6 +33,7 @@ from latctl.commands.common import (
     report,
     setup_and_vehicle,
 )
+from latctl.live import StatusLine, status_wanted
 from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.trajectories import get_trajectory
@@ -77,11 +78,11 @@ def run(args) -> int:
     from latctl.stack import drive_summary, print_summary, run_virtual_demo
 
     path = log_path(args, "demo")
-    with StopSignals() as stop:
+    with StopSignals() as stop, StatusLine(enabled=status_wanted(args)) as status:
         demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
                                 log_path=path, argv=sys.argv, channel=getattr(args, "channel", None),
                                 faults=faults, t_max_s=max_time(args), stop_event=stop.event,
-                                engage=args.engage, presses=presses)
+                                engage=args.engage, presses=presses, on_stack=status.attach)
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     truth = node.truth()
@@ -107,7 +108,9 @@ def _two_process(args, setup, vehicle, traj, faults, presses) -> int:
     from latctl.stack import build_stack, drive_summary, print_summary
 
     channel = str(getattr(args, "channel", None) or "vcan0")
-    cmd = [sys.executable, "-m", "latctl.cli", "sim", "-i", args.interface, "-c", channel,
+    verbosity = getattr(args, "verbose", 0) - getattr(args, "quiet", 0)  # the child logs its faults likewise
+    cmd = [sys.executable, "-m", "latctl.cli", *(["-v"] * verbosity or ["-q"] * -verbosity), "sim",
+           "-i", args.interface, "-c", channel,
            "--trajectory", args.trajectory, "--seed", str(args.seed)]
     if args.no_noise:
         cmd.append("--no-noise")
@@ -134,7 +137,8 @@ def _two_process(args, setup, vehicle, traj, faults, presses) -> int:
                                     engage=args.engage)
                 stack.loop.stop_event = stop.event
                 try:
-                    res = stack.loop.run()
+                    with StatusLine(stack.loop, enabled=status_wanted(args)):
+                        res = stack.loop.run()
                 finally:
                     stack.close()
             finally:

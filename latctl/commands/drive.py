@@ -24,6 +24,7 @@ from latctl.commands.common import (
     report,
     setup_and_vehicle,
 )
+from latctl.live import StatusLine, status_wanted
 from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
@@ -36,6 +37,8 @@ def add_parser(sub) -> None:
     add_can_args(p)
     add_log_args(p)
     p.add_argument("--gnss", required=True, help="GNSS serial device (e.g. /dev/ttyUSB0, or the pty latctl sim prints)")
+    p.add_argument("--gnss-baud", type=int, default=115200, metavar="BAUD",
+                   help="GNSS serial rate [bit/s] (default 115200)")
     p.add_argument("--gnss-latency", type=float, default=0.05, help="receiver latency [s] (default 0.05)")
     p.add_argument("--rate", type=float, default=1.0,
                    help="clock rate: > 1 only against a simulator run at the same rate")
@@ -56,6 +59,8 @@ def run(args) -> int:
     setup, vehicle = setup_and_vehicle(args)
     traj = get_trajectory(args.trajectory)
     t_max = max_time(args)
+    if not 0 < args.gnss_baud <= 4_000_000:  # the fastest UARTs of USB-serial adapters
+        raise ValueError(f"--gnss-baud must be in 1..4000000 bit/s, not {args.gnss_baud}")
     from latctl.stack import stack_tx_ids
 
     path = log_path(args, "drive")
@@ -67,7 +72,8 @@ def run(args) -> int:
             try:
                 stack = build_stack(bus=bus, gnss_port=args.gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                     clock=ScaledClock(args.rate), log_path=path, argv=sys.argv,
-                                    gnss_latency_s=args.gnss_latency, realtime=not args.no_realtime, t_max_s=t_max,
+                                    gnss_latency_s=args.gnss_latency, gnss_baud=args.gnss_baud,
+                                    realtime=not args.no_realtime, t_max_s=t_max,
                                     frozen_check=not args.no_frozen_check, engage="button",
                                     keys=sys.stdin if keys else None)
             except GnssPortError as exc:
@@ -76,7 +82,8 @@ def run(args) -> int:
             if keys:
                 print("engage: type e + Enter to engage, c + Enter to cancel (or the DRIVER_INPUT buttons)",
                       file=sys.stderr, flush=True)
-            res = stack.loop.run()
+            with StatusLine(stack.loop, enabled=status_wanted(args)):
+                res = stack.loop.run()
         finally:
             if stack is not None:
                 stack.close()
