@@ -32,7 +32,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
 def out(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("bench") / "out"
     args = parse(["bench", "--setups", ",".join(SETUPS), "--trajectories", "T3", "--out", str(d), "--seed",
-                  str(SEED), "--workers", "2", "--quiet"])
+                  str(SEED), "--workers", "2", "--no-progress"])
     assert args.func(args) == 0
     return d
 
@@ -177,7 +177,7 @@ def test_report_links_exist(out):
     ],
 )
 def test_bad_input_one_line_error(tmp_path, argv, needle):
-    args = parse(["bench", "--out", str(tmp_path / "o"), "--quiet", *argv])
+    args = parse(["bench", "--out", str(tmp_path / "o"), "--no-progress", *argv])
     with pytest.raises(ValueError) as exc:
         args.func(args)
     msg = str(exc.value)
@@ -187,7 +187,7 @@ def test_bad_input_one_line_error(tmp_path, argv, needle):
 def test_unwritable_out_dir(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    args = parse(["bench", "--setups", "p-1", "--trajectories", "T3", "--out", str(blocker / "sub"), "--quiet"])
+    args = parse(["bench", "--setups", "p-1", "--trajectories", "T3", "--out", str(blocker / "sub"), "--no-progress"])
     with pytest.raises(ValueError, match="not writable") as exc:
         args.func(args)
     assert "\n" not in str(exc.value)
@@ -196,6 +196,6 @@ def test_unwritable_out_dir(tmp_path):
 def test_cli_prints_one_line_and_exits_2(tmp_path, capsys):
     from latctl.cli import main
 
-    assert main(["bench", "--setups", "lqr-1,bogus", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert main(["bench", "--setups", "lqr-1,bogus", "--out", str(tmp_path / "o"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "bogus" in err and err.startswith("latctl bench: error:")

@@ -86,7 +86,7 @@ CASES = {
     "demo-speedup": (["demo", "--speedup", "0"], "--speedup"),
     "demo-max-time": (["demo", "--max-time", "-5", "--no-log"], "--max-time"),
     "demo-can-channel": (["demo", "-i", "socketcan", "-c", "nonexistent0", "--no-log"], "cannot open CAN bus"),
-    "bench-setups": (["bench", "--setups", "nope", "--trajectories", "T1", "--out", "{dir}/b", "--quiet"], "nope"),
+    "bench-setups": (["bench", "--setups", "nope", "--trajectories", "T1", "--out", "{dir}/b", "--no-progress"], "nope"),
     "tune-trajectory": (["tune", "--controller", "pid", "--trajectories", "T9", "--budget", "10", "--out",
                          "{dir}/t", "--no-progress"], "unknown trajectory"),
     "select-front": (["select", "--front", "{dir}/nofront"], "nofront"),

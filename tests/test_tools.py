@@ -187,7 +187,7 @@ def test_mcap_info_counts_rates_and_completeness(truth, bad_files):
 
 def test_decode_can_csv_matches_cantools(truth, tmp_path):
     out = tmp_path / "steer.csv"
-    r = run_tool("decode_can", truth.path, "--message", "STEER_STATUS", "--csv", out)
+    r = run_tool("decode_can", truth.path, "--message", "STEER_STATUS", "-o", out)
     assert r.returncode == 0, r.stderr
     rows = list(csv.DictReader(out.open()))
     assert len(rows) == len(truth.frames)
@@ -241,7 +241,7 @@ def test_recover_cli_on_truncated_and_complete_files(truth, bad_files, tmp_path)
 
 @pytest.mark.parametrize("tool, args", [
     ("mcap_to_csv", ["--topic", "/control/cycle", "-o"]),
-    ("decode_can", ["--message", "STEER_STATUS", "--csv"]),
+    ("decode_can", ["--message", "STEER_STATUS", "-o"]),
     ("mcap_to_candump", []),
 ])
 def test_dash_means_stdout_never_a_file_named_dash(truth, tmp_path, tool, args):
@@ -255,6 +255,23 @@ def test_dash_means_stdout_never_a_file_named_dash(truth, tmp_path, tool, args):
     to_a_file = subprocess.run([*run, str(file_out)], capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert to_a_file.returncode == 0, to_a_file.stderr
     assert to_stdout.stdout == file_out.read_text() and len(to_stdout.stdout.splitlines()) > 100
+
+
+@pytest.mark.parametrize("tool, args, old, new", [
+    ("mcap_to_csv", ["--topic", "/control/cycle"], "--output", "--out"),
+    ("decode_can", ["--message", "STEER_STATUS"], "--csv", "--out"),
+])
+def test_old_output_spellings_still_work_and_say_deprecated(truth, tmp_path, tool, args, old, new):
+    """Issue #15: one spelling (-o/--out) for outputs; the old one is kept for one release, writes
+    the same file and warns on stderr."""
+    written = {}
+    for spelling in (old, new):
+        out = tmp_path / f"{spelling.strip('-')}.csv"
+        r = run_tool(tool, truth.path, *args, spelling, out)
+        assert r.returncode == 0, r.stderr
+        assert ("deprecated" in r.stderr) == (spelling == old), r.stderr
+        written[spelling] = out.read_text()
+    assert written[old] == written[new] and len(written[new].splitlines()) > 100
 
 
 @pytest.mark.parametrize("tool, args", [

@@ -18,7 +18,7 @@ import argparse  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vehicle_io.mcap_read import DriveLog, LogError, can_frames, decode_frames, load_dbc, write_csv  # noqa: E402
-from vehicle_io.tool_cli import OneLineParser, path_or_stdout, quiet_broken_pipe  # noqa: E402
+from vehicle_io.tool_cli import DeprecatedAlias, OneLineParser, path_or_stdout, quiet_broken_pipe  # noqa: E402
 
 quiet_broken_pipe()
 
@@ -31,8 +31,10 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--dbc", type=Path, help="DBC file (default dbc/latctl.dbc)")
     g.add_argument("--attached-dbc", action="store_true", help="use the DBC attached to the log")
     ap.add_argument("--message", help="only this DBC message")
-    ap.add_argument("--csv", type=path_or_stdout, default=False,  # False: no --csv; None: '-'
-                    help="write CSV to this file ('-': to stdout) instead of the text listing")
+    ap.add_argument("-o", "--out", dest="csv", type=path_or_stdout, default=False,  # False: none; None: '-'
+                    help="write CSV to this file ('-': to stdout) instead of the text listing "
+                         "(--csv: deprecated spelling of it)")
+    ap.add_argument("--csv", type=path_or_stdout, action=DeprecatedAlias, new="-o/--out", nargs=None)
     args = ap.parse_args(argv)
     try:
         log = DriveLog(args.log)

@@ -27,7 +27,7 @@ from vehicle_io.mcap_read import (  # noqa: E402
     write_csv,
     write_parquet,
 )
-from vehicle_io.tool_cli import OneLineParser, path_or_stdout, quiet_broken_pipe  # noqa: E402
+from vehicle_io.tool_cli import DeprecatedAlias, OneLineParser, path_or_stdout, quiet_broken_pipe  # noqa: E402
 
 quiet_broken_pipe()
 
@@ -40,7 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fields", action="append", default=[],
                     help="comma list of FIELD (of the first topic) or TOPIC:FIELD; default all fields")
     ap.add_argument("--align", help="topic whose messages give the rows (default: the first --topic)")
-    ap.add_argument("-o", "--output", type=path_or_stdout, help="output file ('-' or none: CSV on stdout)")
+    ap.add_argument("-o", "--out", dest="output", type=path_or_stdout,
+                    help="output file ('-' or none: CSV on stdout; --output: deprecated spelling of it)")
+    ap.add_argument("--output", type=path_or_stdout, action=DeprecatedAlias, new="-o/--out", nargs=None)
     ap.add_argument("--parquet", action="store_true", help="write Parquet (needs pyarrow and -o)")
     args = ap.parse_args(argv)
     try:

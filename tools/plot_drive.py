@@ -15,7 +15,7 @@ import argparse  # noqa: E402
 
 from vehicle_io.log_schema import TOPIC_CYCLE  # noqa: E402
 from vehicle_io.mcap_read import DriveLog, LogError, driven_track_enu, reference_path  # noqa: E402
-from vehicle_io.tool_cli import OneLineParser, file_path  # noqa: E402
+from vehicle_io.tool_cli import DeprecatedAlias, OneLineParser, file_path  # noqa: E402
 
 PANELS = (  # (ylabel, [(field, label), ...])
     ("lateral error [m]", [("e_y_cog_m", "e_y CoG"), ("e_y_preview_m", "e_y preview")]),
@@ -77,7 +77,9 @@ def plot_signals(log: DriveLog, out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("log", type=Path, help="drive log (.mcap)")
-    ap.add_argument("-o", "--out-dir", type=file_path, help="directory for the PNGs (default: next to the log)")
+    ap.add_argument("-o", "--out", dest="out_dir", type=file_path,
+                    help="directory for the PNGs (default: next to the log; --out-dir: deprecated spelling of it)")
+    ap.add_argument("--out-dir", type=file_path, action=DeprecatedAlias, new="-o/--out", nargs=None)
     args = ap.parse_args(argv)
     try:
         log = DriveLog(args.log)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import signal
+import sys
 from pathlib import Path
 
 STDOUT = "-"
@@ -29,6 +30,20 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class DeprecatedAlias(argparse.Action):
+    """An old spelling kept for one release (issue #15): hidden from ``--help``, it does what ``new``
+    does (same ``dest``; a flag when ``nargs=0``) and says on stderr that it is deprecated."""
+
+    def __init__(self, option_strings, dest, new: str, nargs=0, **kw) -> None:
+        self.new = new
+        super().__init__(option_strings, dest, nargs=nargs, help=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        print(f"{parser.prog}: warning: {option_string} is deprecated, use {self.new} "
+              "(the old spelling goes in the next release)", file=sys.stderr)
+        setattr(namespace, self.dest, True if self.nargs == 0 else values)
 
 
 def quiet_broken_pipe() -> None:

@@ -6,6 +6,7 @@ import os
 import shlex
 from pathlib import Path
 
+from latctl.commands.common import add_no_progress_arg
 from sim.bench import DEFAULT_TRAJECTORIES, bench
 
 
@@ -15,13 +16,13 @@ def add_parser(sub) -> None:
                    help="'all' (the 15 Table 3 setups) or comma-separated names, e.g. lqr-1,pid-2")
     p.add_argument("--trajectories", default=",".join(DEFAULT_TRAJECTORIES),
                    help="comma-separated T1..T6 or path CSVs (default T1,T2,T3,T4)")
-    p.add_argument("--out", type=Path, default=Path("out/bench"), help="output directory (default out/bench)")
+    p.add_argument("-o", "--out", type=Path, default=Path("out/bench"), help="output directory (default out/bench)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     p.add_argument("--workers", type=int, default=None,
                    help=f"worker processes (default: all cores, here {os.cpu_count()})")
     p.add_argument("--no-noise", action="store_true", help="perfect sensors")
     p.add_argument("--presets", type=Path, action="append", default=[], help="extra presets TOML")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_no_progress_arg(p, old=("--quiet",))
     p.set_defaults(func=run)
 
 
@@ -40,7 +41,7 @@ def run(args) -> int:
     cmd = command_line(args)
     result, paths = bench(args.setups, args.trajectories, args.out, seed=args.seed, workers=args.workers,
                           noise=not args.no_noise, presets=args.presets, command_line=cmd,
-                          progress=not args.quiet)
+                          progress=not args.no_progress)
     print(f"{len(result.runs)} runs in {result.wall_s:.1f} s; wrote {len(paths)} files to {args.out}")
     print(f"report: {paths['report.md']}")
     return 0

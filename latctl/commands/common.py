@@ -10,6 +10,7 @@ from pathlib import Path
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import VehicleParams, default_vehicle
+from vehicle_io.tool_cli import DeprecatedAlias
 
 
 def add_controller_args(p) -> None:
@@ -30,6 +31,14 @@ def max_time(args) -> float | None:
     if t is not None and not t > 0:
         raise ValueError("--max-time must be > 0")
     return t
+
+
+def add_no_progress_arg(p, what: str = "no progress bar", old: tuple[str, ...] = ()) -> None:
+    """``--no-progress``, the one spelling of every command (``old``: deprecated aliases)."""
+    note = f" ({', '.join(old)}: deprecated spelling of it)" if old else ""
+    p.add_argument("--no-progress", action="store_true", help=what + note)
+    if old:
+        p.add_argument(*old, dest="no_progress", action=DeprecatedAlias, new="--no-progress")
 
 
 def add_log_args(p, default_log: bool = True) -> None:

@@ -15,7 +15,7 @@ def add_parser(sub) -> None:
     src.add_argument("--setups", metavar="NAMES",
                      help="comma-separated preset names instead (e.g. pid-1,pid-2): a benchmark of throughput")
     p.add_argument("--presets", type=Path, action="append", default=[], help="extra presets TOML for --setups")
-    p.add_argument("--out", type=Path, help="output directory for --setups (default: the current directory)")
+    p.add_argument("-o", "--out", type=Path, help="output directory for --setups (default: the current directory)")
     p.add_argument("--variants", type=int, default=200, help="Monte Carlo vehicles per setup (default 200)")
     p.add_argument("--trajectory", default="T5", help="trajectory (default T5, §5.3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the variants (the noise seed derives from it)")

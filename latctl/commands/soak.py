@@ -13,7 +13,7 @@ import json
 import math
 import sys
 
-from latctl.commands.common import StopSignals, add_log_args, exit_status, log_path
+from latctl.commands.common import StopSignals, add_log_args, add_no_progress_arg, exit_status, log_path
 
 
 def add_parser(sub) -> None:
@@ -37,6 +37,7 @@ def add_parser(sub) -> None:
                    "python-can interface (e.g. udp_multicast, socketcan); default: one process on virtual CAN")
     p.add_argument("-c", "--channel", help="channel of --interface (e.g. 239.74.163.2, vcan0)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    add_no_progress_arg(p, "no memory table while it runs (the summary still prints)")
     p.set_defaults(func=run)
 
 
@@ -63,7 +64,8 @@ def run(args) -> int:
                      blocks_growth_bound=args.blocks_bound,
                      traced_growth_bound_mb=args.traced_bound, max_miss_fraction=args.max_miss_fraction,
                      log_path=log, interface=args.interface, channel=args.channel)
-    if not args.json:
+    quiet = args.json or args.no_progress
+    if not quiet:
         print(f"soak: {cfg.duration_s:.0f} s of {cfg.trajectory} at rate {cfg.rate:g} "
               f"(~{cfg.duration_s / cfg.rate / 60:.1f} min); memory every {cfg.sample_every_s:g} s", flush=True)
         print(f"{'t sim s':>9} {'wall s':>8} {'RSS MB':>8} {'py blocks':>10} {'traced MB':>10} {'log queue':>9}",
@@ -74,7 +76,7 @@ def run(args) -> int:
               f"{s.log_queue:9d}", flush=True)
 
     with StopSignals() as stop:
-        res = run_soak(cfg, progress=None if args.json else show, stop_event=stop.event)
+        res = run_soak(cfg, progress=None if quiet else show, stop_event=stop.event)
     row = res.to_dict()
     if stop.name is not None:
         row["stopped_by"] = stop.name

@@ -22,7 +22,7 @@ def add_parser(sub) -> None:
     p.add_argument("--no-noise", action="store_true", help="perfect sensors (the paper's tuning has noise)")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores; 1 = in-process)")
     p.add_argument("--dask", metavar="tcp://HOST:PORT", help="run the jobs on this Dask scheduler instead")
-    p.add_argument("--out", type=Path, required=True, help="output directory (rerun the same command to resume)")
+    p.add_argument("-o", "--out", type=Path, required=True, help="output directory (rerun the same command to resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
