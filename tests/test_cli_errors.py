@@ -86,7 +86,7 @@ CASES = {
     "demo-speedup": (["demo", "--speedup", "0"], "--speedup"),
     "demo-max-time": (["demo", "--max-time", "-5", "--no-log"], "--max-time"),
     "demo-can-channel": (["demo", "-i", "socketcan", "-c", "nonexistent0", "--no-log"], "cannot open CAN bus"),
-    "bench-setups": (["bench", "--setups", "nope", "--trajectories", "T1", "--out", "{dir}/b", "--no-progress"], "nope"),
+    "bench-setups": (["bench", "--setups", "nope", "--trajectories", "T1", "-o", "{dir}/b", "--no-progress"], "nope"),
     "tune-trajectory": (["tune", "--controller", "pid", "--trajectories", "T9", "--budget", "10", "--out",
                          "{dir}/t", "--no-progress"], "unknown trajectory"),
     "select-front": (["select", "--front", "{dir}/nofront"], "nofront"),
@@ -98,6 +98,8 @@ CASES.update({
     "simulate-missing-csv": (["simulate", "-t", "{dir}/missing.csv"], "missing.csv"),
     "trajectories-export": (["trajectories", "--export", "/dev/null/x"], "/dev/null/x"),
     "drive-gnss": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/nonexistent-gnss"], "cannot open GNSS"),
+    "drive-gnss-baud": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/null", "--gnss-baud", "0"],
+                        "--gnss-baud must be in 1..4000000"),
     # a drive log is never overwritten silently (tests/test_cli_logs.py: --force, the lock)
     "demo-log-exists": (["demo", "--log", "{existing}"], "exists; --force overwrites it"),
     "soak-log-exists": (["soak", "--log", "{existing}"], "exists; --force"),

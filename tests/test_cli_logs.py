@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -25,6 +26,9 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 ENV.pop("CAN_INTERFACE", None)
 
 
+LIVE_LINE = re.compile(r"^(DEBUG|INFO|WARNING) [\w.]+: ")
+
+
 def latctl(*args: object, cwd: Path, timeout: float = 120.0) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "latctl", *map(str, args)], capture_output=True, text=True,
                           cwd=cwd, env=ENV, timeout=timeout)
@@ -38,7 +42,8 @@ def start(*args: object, cwd: Path) -> subprocess.Popen:
 def one_error_line(p: subprocess.CompletedProcess | tuple[int, str], rc: int) -> str:
     code, err = (p.returncode, p.stderr) if isinstance(p, subprocess.CompletedProcess) else p
     assert code == rc, (code, err)
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    # the drive's own log lines (latctl.live: engage changes, deadline misses) are not the error
+    lines = [ln for ln in err.splitlines() if ln.strip() and not LIVE_LINE.match(ln)]
     assert len(lines) == 1 and "Traceback" not in err, err
     return lines[0]
 

@@ -9,6 +9,7 @@ and GST records are kept under a lock and read with ``latest()``.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +29,8 @@ from vehicle_io.nmea import (
 
 SentenceCallback = Callable[[float, bytes], None]
 """Called from the reader thread with (rx_time_s, raw line incl. CR LF) for every line received."""
+
+log = logging.getLogger(__name__)
 
 
 def _reason(err: BaseException) -> str:
@@ -107,6 +110,7 @@ class GnssSerialReader:
             except (serial.SerialException, OSError, TypeError, AttributeError) as err:
                 if not self._stop.is_set():  # closed under our feet by stop() is not an error
                     self.error = f"GNSS port {self.port!r}: {_reason(err)}"
+                    log.error("%s: the GNSS reader stopped", self.error)
                 break
             if not data:
                 continue
