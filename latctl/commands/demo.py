@@ -143,7 +143,7 @@ def _two_process(args, setup, vehicle, traj, faults, presses) -> int:
                     stack.close()
             finally:
                 if child.poll() is None:
-                    child.send_signal(signal.SIGINT)
+                    child.send_signal(signal.SIGTERM)  # a normal stop: no "interrupted" line
                     try:
                         child.wait(10)
                     except subprocess.TimeoutExpired:
