@@ -82,12 +82,14 @@ def build_stack(
     engage: str = "button",
     keys=None,
     steer_key: bytes | None = None,
+    gnss_baud: int = 115200,
 ) -> Stack:
     """The stack on ``bus`` and ``gnss_port``. ``frozen_check=False`` turns off the frozen-signal
     monitor (vehicle_io.monitors), which noise-free simulated sensors would trip. ``engage``: one of
     ``ENGAGE_MODES`` (the DRIVER_INPUT buttons are read in both); ``keys``: a text stream whose lines
     ``e`` / ``c`` request and cancel (vehicle_io.engage.TerminalInput), or None; ``steer_key``: the
-    16-byte key that authenticates every STEER_CMD (vehicle_io.secoc), or None (not authenticated)."""
+    16-byte key that authenticates every STEER_CMD (vehicle_io.secoc), or None (not authenticated).
+    ``gnss_baud``: the receiver's serial rate [bit/s]."""
     if engage not in ENGAGE_MODES:
         raise ValueError(f"--engage must be one of {', '.join(ENGAGE_MODES)}, not {engage!r}")
     codec = CanCodec()
@@ -98,7 +100,7 @@ def build_stack(
             setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv))
         lat, lon = trajectory.geodetic()
         logger.log_reference_path(lat, lon)
-    gnss = GnssSerialReader(gnss_port, clock=clock.now,
+    gnss = GnssSerialReader(gnss_port, gnss_baud, clock=clock.now,
                             on_sentence=(lambda rx, line: logger.log_nmea(line.decode("ascii", "replace").strip()))
                             if logger else None)
     try:
@@ -209,6 +211,7 @@ def run_virtual_demo(
     engage: str = "auto",
     presses=(),
     steer_key: bytes | None = None,
+    on_stack=None,
 ) -> VirtualDemo:
     """The stack and the simulator node in one process over python-can's ``virtual`` interface.
 
@@ -220,6 +223,7 @@ def run_virtual_demo(
     ``engage``: ``ENGAGE_MODES`` (default auto: one request at the start); ``presses``
     (sim.driver_input.ButtonPress): the simulated driver's DRIVER_INPUT button presses.
     ``steer_key``: the STEER_CMD key of both ends (the stack authenticates, the node's EPS verifies).
+    ``on_stack(loop)`` is called with the stack's loop before it runs (latctl.live.StatusLine.attach).
     """
     import uuid
 
@@ -250,6 +254,8 @@ def run_virtual_demo(
             node.attach_logger(stack.logger)
         if stop_event is not None:
             stack.loop.stop_event = stop_event
+        if on_stack is not None:
+            on_stack(stack.loop)
         res = stack.loop.run()
     finally:
         stop.set()
