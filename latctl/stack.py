@@ -23,7 +23,7 @@ from vehicle_io.engage import EngageMachine, TerminalInput
 from vehicle_io.gnss_serial import GnssSerialReader
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
 from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, LoopConfig
-from vehicle_io.mcap_log import DriveLogger, run_metadata
+from vehicle_io.mcap_log import DriveLogger, LogClock, bus_channel, run_metadata
 from vehicle_io.monitors import FROZEN_SIGNALS
 from vehicle_io.safety_gate import TX_MESSAGES
 
@@ -92,7 +92,8 @@ def build_stack(
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
         logger = DriveLogger(log_path, dbc_path=codec.dbc_path, metadata=run_metadata(
-            setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv))
+            setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv),
+            bus_name=bus_channel(bus), clock=LogClock.of(clock))  # log time on the drive's clock
         lat, lon = trajectory.geodetic()
         logger.log_reference_path(lat, lon)
     gnss = GnssSerialReader(gnss_port, clock=clock.now,

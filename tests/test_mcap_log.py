@@ -102,7 +102,7 @@ class Drive:
                         "u_ff": 0.0 if straight else 0.05,
                         "u_fb": np.array([0.02 * math.sin(2 * math.pi * (2.0 if straight else 6.0) * t)
                                           + 1e-3 * rng.standard_normal()]),
-                        "delta_ref_rad": 0.3 * math.sin(0.5 * t), "delta_meas_rad": 0.29 * math.sin(0.5 * t),
+                        "sw_angle_cmd_rad": 0.3 * math.sin(0.5 * t), "sw_angle_meas_rad": 0.29 * math.sin(0.5 * t),
                         "v_mps": 15.0, "compute_ms": 0.5, "jitter_ms": 0.1 * (j % 3),
                         "deadline_miss": j % 97 == 0, "engaged": True, "straight": straight,
                         "mpc_iterations": np.int64(j % 11), "diag_nan": float("nan") if j % 4 == 0 else 1.0,
@@ -157,7 +157,7 @@ def test_cycle_fields_read_back_exactly(drive, log):
     c = log.columns("/control/cycle")
     np.testing.assert_array_equal(c["log_time_ns"], drive.cycle_t_ns)
     for key in ("t_s", "s_m", "e_y_cog_m", "e_y_preview_m", "e_psi_rad", "kappa_1pm", "u_ff", "u_fb",
-                "delta_ref_rad", "delta_meas_rad", "v_mps", "compute_ms", "jitter_ms"):
+                "sw_angle_cmd_rad", "sw_angle_meas_rad", "v_mps", "compute_ms", "jitter_ms"):
         assert c[key].dtype == np.float64, key
         np.testing.assert_array_equal(c[key], drive.column(key), err_msg=key)  # exact: JSON repr round trip
     for key in ("deadline_miss", "engaged", "straight"):
@@ -192,7 +192,8 @@ def test_crc_validated_read_with_mcap_library(drive):
     with open(drive.path, "rb") as f:
         stats = make_reader(f).get_summary().statistics
     expected = 2 * len(drive.frames) - sum(1 for fr in drive.frames if fr[1] in (0x18FF1234, 0x7FF))
-    expected += len(drive.cycles) * 2 + len(drive.nmea) * 2 + 3  # cycle+pose, nmea+fix, path+engage+event
+    # cycle+pose+tf, nmea+fix, path+engage+event, and the /log lines of the engage and the event
+    expected += len(drive.cycles) * 3 + len(drive.nmea) * 2 + 3 + 2
     assert n == n_stream == stats.message_count == expected == drive.status.written_messages
 
 

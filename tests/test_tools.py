@@ -53,7 +53,7 @@ class Truth:
                     t_ns_c, t = T0_NS + k * 10_000_000, k * 0.01
                     e_y, u_fb = 0.1 * math.sin(0.8 * t), 0.01 * math.sin(2 * math.pi * 3.0 * t)
                     lg.log_cycle({"t_s": t, "e_y_cog_m": e_y, "u_fb": u_fb, "u_ff": 0.0, "v_mps": 10.0,
-                                  "delta_ref_rad": 0.1, "delta_meas_rad": 0.1, "engaged": True,
+                                  "sw_angle_cmd_rad": 0.1, "sw_angle_meas_rad": 0.1, "engaged": True,
                                   "straight": True}, t_ns=t_ns_c)
                     lg.log_pose(10.0 * t, e_y, 0.0, t_ns=t_ns_c)
                     self.cycles.append((t_ns_c, t, e_y, u_fb))

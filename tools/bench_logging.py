@@ -82,7 +82,7 @@ class SyntheticDrive:
         u_fb = -0.02 * st["e_y"]
         return {"t_s": t, "s_m": st["s"], "e_y_cog_m": st["e_y"], "e_y_preview_m": 1.3 * st["e_y"],
                 "e_psi_rad": 0.01 * math.cos(0.7 * t), "kappa_1pm": st["kappa"], "u_ff": st["delta"] / 8.38,
-                "u_fb": u_fb, "delta_ref_rad": st["delta"] + 8.38 * u_fb, "delta_meas_rad": st["delta"],
+                "u_fb": u_fb, "sw_angle_cmd_rad": st["delta"] + 8.38 * u_fb, "sw_angle_meas_rad": st["delta"],
                 "v_mps": st["v"], "compute_ms": 0.4 + 0.05 * self.rng.random(),
                 "jitter_ms": 0.2 * self.rng.random(), "deadline_miss": False, "engaged": True,
                 "straight": straight}

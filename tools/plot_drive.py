@@ -20,7 +20,7 @@ from vehicle_io.tool_cli import OneLineParser, file_path  # noqa: E402
 PANELS = (  # (ylabel, [(field, label), ...])
     ("lateral error [m]", [("e_y_cog_m", "e_y CoG"), ("e_y_preview_m", "e_y preview")]),
     ("action [-]", [("u_fb", "u_fb"), ("u_ff", "u_ff")]),
-    ("steering wheel [rad]", [("delta_ref_rad", "reference"), ("delta_meas_rad", "measured")]),
+    ("steering wheel [rad]", [("sw_angle_cmd_rad", "command"), ("sw_angle_meas_rad", "measured")]),
     ("speed [m/s]", [("v_mps", "v")]),
 )
 

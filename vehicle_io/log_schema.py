@@ -20,6 +20,18 @@ TOPIC_REFERENCE_PATH = "/path/reference"
 TOPIC_CYCLE = "/control/cycle"
 TOPIC_ENGAGE = "/control/engage"
 TOPIC_EVENTS = "/events"
+TOPIC_LOG = "/log"
+TOPIC_TF = "/tf"
+
+TF_PARENT_FRAME = "map"
+"""Parent frame of ``/tf``: the local ENU tangent plane of ``/pose`` (x east, y north)."""
+TF_CHILD_FRAME = "vehicle"
+"""Child frame of ``/tf``: the car at its CoG, x forward."""
+LOG_LEVELS = {"unknown": 0, "debug": 1, "info": 2, "warning": 3, "error": 4, "fault": 5}
+"""``/events`` severity -> ``foxglove.LogLevel`` on ``/log`` (a fault, which takes the steering
+away, is FATAL: the highest level, so a Log panel filtered to errors shows it)."""
+LOG_NAME_EVENTS = "latctl.events"
+LOG_NAME_ENGAGE = "latctl.engage"
 
 METADATA_RUN = "latctl.run"
 """Name of the MCAP Metadata record holding the run description (all values are strings)."""
@@ -52,8 +64,10 @@ CAN_FRAME = {
     "description": "One raw classic-CAN frame received (rx) or sent (tx) by latctl.",
     "type": "object",
     "properties": {
-        "timestamp_ns": {**_INT, "description": "Reception/transmission time [ns since the Unix epoch]"},
-        "bus": {**_STR, "description": "CAN channel name, e.g. can0 or vcan0"},
+        "timestamp_ns": {**_INT, "description": "Reception/transmission time on the drive's clock "
+                         "[ns since the Unix epoch] (the MCAP log time unless the frame came late)"},
+        "bus": {**_STR, "description": "The bus's name, at most 15 characters (can-utils): vcan0, can0, "
+                "vcan-<8 hex> for a virtual bus"},
         "id": {**_INT, "description": "Arbitration id (11 or 29 bit)"},
         "is_extended": {**_BOOL, "description": "29-bit identifier"},
         "direction": {"type": "string", "enum": ["rx", "tx"]},
@@ -167,17 +181,24 @@ CONTROL_CYCLE = {
         "kappa_1pm": _num("Path curvature at the CoG projection [1/m]"),
         "u_ff": _num("Feedforward of Eq. 25, normalized"),
         "u_fb": _num("Feedback action, normalized (Eq. 24)"),
-        "delta_ref_rad": _num("Steering-wheel angle reference sent [rad]"),
-        "delta_meas_rad": _num("Steering-wheel angle measured [rad]"),
+        "sw_angle_cmd_rad": _num("Steering-wheel angle command sent (STEER_CMD) [rad]"),
+        "sw_angle_meas_rad": _num("Steering-wheel angle measured (STEER_STATUS) [rad]"),
+        "cmd_rate_radps": _num("Rate of the steering-wheel command [rad/s]"),
+        "accel_req_mps2": _num("Acceleration request sent (ACCEL_CMD) [m/s^2]"),
         "v_mps": _num("Longitudinal speed [m/s]"),
+        "pose_valid": {**_BOOL, "description": "Localization had a valid pose this cycle"},
         "mpc_status": {"type": ["string", "integer", "null"], "description": "Solver status (MPC only)"},
         "mpc_iterations": {"type": ["integer", "null"], "description": "Solver iterations (MPC only)"},
         "compute_ms": _num("Cycle start to its frames encoded: receive, localize, control, encode [ms]"),
+        "compute_cpu_ms": _num("CPU time of the cycle's thread for compute_ms [ms]"),
         "cycle_ms": _num("Cycle start to its last frame sent: compute plus the bus's send calls [ms]"),
         "jitter_ms": _num("Cycle start minus its scheduled time [ms]"),
-        "deadline_miss": {**_BOOL, "description": "The cycle overran its 50 ms period"},
         "engaged": {**_BOOL, "description": "Steering commands were sent this cycle"},
         "straight": {**_BOOL, "description": "In a straight section used by M_eps (§5.1.3)"},
+        "failures": {**_STR, "description": "The cycle's failed checks, 'name: why; ...' (empty when none)"},
+        "gate_violation": {**_STR, "description": "Why the safety gate blocked this cycle's frames"},
+        "x_m": _num("CoG east in the local ENU frame [m] (lockstep simulation logs)"),
+        "y_m": _num("CoG north in the local ENU frame [m] (lockstep simulation logs)"),
     },
     "required": ["t_s"],
     "additionalProperties": True,
@@ -210,6 +231,40 @@ EVENT = {
     "additionalProperties": True,
 }
 
+LOG = {
+    "title": "foxglove.Log",
+    "description": "An /events event or /control/engage transition as a log line (Foxglove's Log panel)",
+    "type": "object",
+    "properties": {
+        "timestamp": {**_TIME, "description": "Time of the event"},
+        "level": {
+            "title": "foxglove.LogLevel",
+            "description": "0 UNKNOWN, 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL",
+            "oneOf": [{"title": t, "const": i} for i, t in
+                      enumerate(("UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL"))],
+        },
+        "message": {**_STR, "description": "'kind: message' of an event, 'from -> to: reason' of a transition"},
+        "name": {**_STR, "description": "latctl.events or latctl.engage"},
+        "file": {**_STR, "description": "Empty"},
+        "line": {**_INT, "minimum": 0, "description": "0"},
+    },
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+
+FRAME_TRANSFORM = {
+    "title": "foxglove.FrameTransform",
+    "description": "The vehicle's pose as the transform map -> vehicle (Foxglove's 3D panel)",
+    "type": "object",
+    "properties": {
+        "timestamp": {**_TIME, "description": "Time of the pose"},
+        "parent_frame_id": {**_STR, "description": "map: the local ENU plane of /pose"},
+        "child_frame_id": {**_STR, "description": "vehicle: the CoG, x forward"},
+        "translation": {**_VEC3, "description": "CoG position in map [m]"},
+        "rotation": {**_QUAT, "description": "Yaw psi about z (from east, counter-clockwise)"},
+    },
+    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
+
 FIXED_TOPICS: dict[str, dict[str, Any]] = {
     TOPIC_CAN_RAW: CAN_FRAME,
     TOPIC_NMEA: NMEA_SENTENCE,
@@ -219,6 +274,8 @@ FIXED_TOPICS: dict[str, dict[str, Any]] = {
     TOPIC_CYCLE: CONTROL_CYCLE,
     TOPIC_ENGAGE: ENGAGE_TRANSITION,
     TOPIC_EVENTS: EVENT,
+    TOPIC_LOG: LOG,
+    TOPIC_TF: FRAME_TRANSFORM,
 }
 """Topic -> JSON Schema (its ``title`` is the MCAP schema name)."""
 

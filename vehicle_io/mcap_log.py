@@ -34,10 +34,12 @@ import collections
 import dataclasses
 import datetime as _dt
 import fcntl
+import heapq
 import itertools
 import json
 import math
 import os
+import re
 import shlex
 import signal
 import stat
@@ -58,6 +60,77 @@ from vehicle_io import log_schema as ls
 
 _CAN = object()  # builder marker: /can/raw items are written (and decoded) specially
 _REPO_ROOT = Path(__file__).resolve().parent.parent
+
+CAN_REORDER_HOLD_S = 0.25
+"""/can/raw frames wait this long (wall clock) in the writer before they are written in time order:
+frames sent (control thread, stamped when logged) and received (the Notifier's thread, stamped by
+the bus) reach the queue out of time order by up to a thread's scheduling delay."""
+
+_IFNAME_OK = re.compile(r"[A-Za-z0-9_.-]{1,15}")
+
+
+def bus_label(channel: Any) -> str:
+    """The name a raw frame's bus gets in ``/can/raw`` and in candump exports (can-utils needs an
+    interface name of at most 15 characters): a channel that is such a name (``vcan0``, ``can0``,
+    ``239.74.163.2``) is kept, an integer ``n`` becomes ``can<n>``, None ``can0``, and any other
+    (python-can's virtual bus channels, e.g. ``latctl-demo-1a2b3c4d``) ``vcan-`` plus the first
+    8 hex digits of the channel's SHA-1: short, stable, one per bus."""
+    if channel is None:
+        return "can0"
+    if isinstance(channel, int) and not isinstance(channel, bool):
+        return f"can{channel}"
+    text = str(channel)
+    if _IFNAME_OK.fullmatch(text):
+        return text
+    import hashlib
+
+    return "vcan-" + hashlib.sha1(text.encode()).hexdigest()[:8]
+
+
+def bus_channel(bus: Any) -> str | int | None:
+    """The channel a python-can bus was opened on (``vcan0``; a virtual bus's channel name), through
+    wrappers such as ``vehicle_io.can_bus.OwnEchoFilter``; None when it does not say."""
+    for _ in range(4):  # wrappers of wrappers, bounded
+        for attr in ("channel_id", "channel"):  # VirtualBus keeps its name in channel_id
+            ch = getattr(bus, attr, None)
+            if isinstance(ch, (str, int)) and not isinstance(ch, bool):
+                return ch
+        bus = getattr(bus, "_inner", None)
+        if bus is None:
+            return None
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class LogClock:
+    """MCAP ``log_time`` on the drive's own clock (docs/mcap_log.md, *Time*).
+
+    ``log_time = zero_ns + now_s() * 1e9``: the drive clock's reading (a ``ScaledClock``, which
+    runs ``rate`` times faster than the wall clock with ``--speedup``) mapped to the Unix epoch at
+    the wall-clock time ``zero_ns`` when it read 0, so a ``--speedup 4`` drive of 15 s spans 15 s
+    of log time. A wall-clock stamp (python-can's frame timestamps) maps to the same axis with
+    :meth:`from_wall_ns`.
+    """
+
+    now_s: Callable[[], float]
+    """The drive's clock [s]."""
+    rate: float = 1.0
+    """Drive seconds per wall-clock second."""
+    zero_ns: int = 0
+    """Unix time [ns] at which ``now_s()`` read 0."""
+
+    @classmethod
+    def of(cls, clock: Any) -> LogClock:
+        """For a ``vehicle_io.clock.ScaledClock`` (anything with ``now()`` and ``rate``)."""
+        rate = float(getattr(clock, "rate", 1.0))
+        t_s, wall_ns = clock.now(), time.time_ns()
+        return cls(clock.now, rate, wall_ns - round(t_s / rate * 1e9))
+
+    def now_ns(self) -> int:
+        return self.zero_ns + round(self.now_s() * 1e9)
+
+    def from_wall_ns(self, wall_ns: int) -> int:
+        return self.zero_ns + round((wall_ns - self.zero_ns) * self.rate)
 
 
 class LogPathError(ValueError):
@@ -173,17 +246,41 @@ def _build_fix(t_ns: int, p: tuple) -> dict[str, Any]:
     }
 
 
+def _yaw_quaternion(yaw_rad: float) -> dict[str, float]:
+    half = 0.5 * float(yaw_rad)
+    return {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)}
+
+
 def _build_pose(t_ns: int, p: tuple) -> dict[str, Any]:
     x, y, z, yaw, frame_id = p
-    half = 0.5 * float(yaw)
     return {
         "timestamp": _stamp(t_ns),
         "frame_id": frame_id,
-        "pose": {
-            "position": {"x": x, "y": y, "z": z},
-            "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)},
-        },
+        "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": _yaw_quaternion(yaw)},
     }
+
+
+def _build_tf(t_ns: int, p: tuple) -> dict[str, Any]:
+    x, y, z, yaw = p
+    return {
+        "timestamp": _stamp(t_ns),
+        "parent_frame_id": ls.TF_PARENT_FRAME,
+        "child_frame_id": ls.TF_CHILD_FRAME,
+        "translation": {"x": x, "y": y, "z": z},
+        "rotation": _yaw_quaternion(yaw),
+    }
+
+
+def _build_log(t_ns: int, p: tuple) -> dict[str, Any]:
+    level, name, message = p
+    return {"timestamp": _stamp(t_ns), "level": level, "message": message, "name": name, "file": "", "line": 0}
+
+
+def _engage_level(to_state: str, reason: str) -> int:
+    """foxglove.Log level of an engage transition: a disengagement the driver did not ask for is a warning."""
+    if str(to_state) == "engaged" or str(reason).startswith("cancelled by the driver"):
+        return ls.LOG_LEVELS["info"]
+    return ls.LOG_LEVELS["warning"]
 
 
 def _build_nmea(t_ns: int, sentence: str) -> dict[str, Any]:
@@ -270,7 +367,11 @@ class DriveLogger:
     ``output`` is a path or a binary file object with ``write``/``tell``/``flush`` (file objects
     are not closed). ``dbc_path`` enables ``/can/decoded/<MESSAGE>`` channels and is attached to the
     file. ``metadata`` (see :func:`run_metadata`) becomes the ``latctl.run`` Metadata record.
-    ``clock_ns`` stamps calls made without ``t_ns`` (default: Unix time).
+    ``clock_ns`` stamps calls made without ``t_ns`` (default: Unix time); ``clock`` (a
+    :class:`LogClock`, e.g. ``LogClock.of(scaled_clock)``) instead puts every log time on the
+    drive's own clock, python-can's wall-clock frame stamps included. ``bus_name`` labels every raw
+    frame (sent and received) with :func:`bus_label` of the bus's channel; None labels each frame
+    by its ``msg.channel``.
 
     ``lossless=True`` makes the ``log_*`` calls wait for queue space instead of dropping: for
     offline producers faster than the disk (the lockstep simulator, benchmarks), never for the
@@ -284,7 +385,7 @@ class DriveLogger:
         *,
         dbc_path: str | os.PathLike[str] | None = None,
         metadata: Mapping[str, str] | None = None,
-        bus_name: str = "can0",
+        bus_name: str | int | None = None,
         queue_size: int = 50_000,
         flush_interval_s: float = 1.0,
         fsync: bool = False,
@@ -292,12 +393,20 @@ class DriveLogger:
         clock_ns: Callable[[], int] = time.time_ns,
         lossless: bool = False,
         overwrite: bool = False,
+        clock: LogClock | None = None,
     ) -> None:
         if flush_interval_s <= 0:
             raise ValueError("flush_interval_s must be > 0")
-        self._clock_ns = clock_ns
+        self._clock_ns = clock.now_ns if clock is not None else clock_ns
+        self._t_s_zero_ns = clock.zero_ns if clock is not None else None  # t_s arguments are on that clock
+        self._from_wall_ns: Callable[[int], int] = clock.from_wall_ns if clock is not None else int
+        self._hold_ns = round(CAN_REORDER_HOLD_S * (clock.rate if clock is not None else 1.0) * 1e9)
+        self._can_heap: list[tuple[int, int, int, tuple]] = []  # (t_ns, tie, seq, frame), writer thread only
+        self._can_tie = itertools.count()
+        self._can_last_t = -(2**63)
+        self._can_late = 0
         self._lossless = lossless
-        self._bus_name = bus_name
+        self._bus_name = None if bus_name is None else bus_label(bus_name)
         self._flush_interval_s = float(flush_interval_s)
         self._fsync = fsync
         self._chunk_size = int(chunk_size_bytes)
@@ -358,12 +467,14 @@ class DriveLogger:
 
     # ------------------------------------------------------------------ producer side (hot path)
 
-    def _offer(self, idx: int, t_ns: int | None, payload: Any, builder: Callable | None) -> None:
+    def _offer(self, idx: int, t_ns: int | None, payload: Any, builder: Callable | None,
+               pub_ns: int | None = None) -> None:
         seq = next(self._seq[idx])
         if not self._accepting:
             self._drop(idx)
             return
-        item = (builder, idx, seq, self._clock_ns() if t_ns is None else int(t_ns), payload)
+        item = (builder, idx, seq, self._clock_ns() if t_ns is None else int(t_ns), payload,
+                time.time_ns() if pub_ns is None else pub_ns)
         q = self._q
         if len(q) < self._q_max:  # racy by at most the number of producer threads: still bounded
             q.append(item)
@@ -387,7 +498,19 @@ class DriveLogger:
         arrays are copied here so the caller may reuse them.
         """
         snap = {k: (v.copy() if type(v) is np.ndarray else v) for k, v in fields.items()}
-        self._offer(self._i_cycle, t_ns, snap, None)
+        self._offer(self._i_cycle, self._t_ns_of(t_ns, fields.get("t_s")), snap, None)
+
+    def _t_ns_of(self, t_ns: int | None, t_s: Any) -> int | None:
+        """With a LogClock, a call without ``t_ns`` whose ``t_s`` is a time of that clock (the loop's
+        cycle and transition times) is logged at exactly that time, not when the call is made."""
+        if t_ns is None and self._t_s_zero_ns is not None:
+            try:
+                t = float(t_s)
+            except (TypeError, ValueError):
+                return None
+            if math.isfinite(t):
+                return self._t_s_zero_ns + round(t * 1e9)
+        return t_ns
 
     def log_can_rx(self, msg: can.Message) -> None:
         self._log_can(msg, "rx")
@@ -398,16 +521,19 @@ class DriveLogger:
 
     def _log_can(self, msg: can.Message, direction: str) -> None:
         ts = msg.timestamp
-        t_ns = int(round(ts * 1e9)) if ts else self._clock_ns()
-        ch = msg.channel
-        bus = ch if isinstance(ch, str) else (f"can{ch}" if isinstance(ch, int) else self._bus_name)
+        if ts:  # python-can's stamp: wall clock (the kernel's for SocketCAN)
+            wall_ns = int(round(ts * 1e9))
+            t_ns = self._from_wall_ns(wall_ns)
+        else:  # a frame built by us and just sent
+            wall_ns, t_ns = time.time_ns(), self._clock_ns()
+        bus = self._bus_name if self._bus_name is not None else bus_label(msg.channel)
         ext = bool(msg.is_extended_id)
         key = (msg.arbitration_id, ext)
         dec = self._dbc_index.get(key)
         dec_seq = next(self._seq[dec[0]]) if dec is not None else -1
         frame = (msg.arbitration_id, ext, msg.dlc, bytes(msg.data), bus, direction,
                  msg.is_remote_frame, msg.is_error_frame, dec, dec_seq)
-        self._offer(0, t_ns, frame, _CAN)
+        self._offer(0, t_ns, frame, _CAN, wall_ns)
 
     def as_listener(self) -> CanLogListener:
         """A ``can.Listener`` logging received frames, for the loop's ``can.Notifier``."""
@@ -450,9 +576,13 @@ class DriveLogger:
         self, x_m: float, y_m: float, yaw_rad: float, z_m: float = 0.0,
         t_ns: int | None = None, frame_id: str = "enu",
     ) -> None:
-        """CoG pose in the local ENU frame as ``foxglove.PoseInFrame`` on ``/pose``."""
-        self._offer(self._idx[ls.TOPIC_POSE], t_ns,
-                    (float(x_m), float(y_m), float(z_m), float(yaw_rad), frame_id), _build_pose)
+        """CoG pose in the local ENU frame as ``foxglove.PoseInFrame`` on ``/pose``, and the same
+        pose as the ``foxglove.FrameTransform`` map -> vehicle on ``/tf`` (Foxglove's 3D panel)."""
+        if t_ns is None:
+            t_ns = self._clock_ns()  # one time for both
+        x, y, z, yaw = float(x_m), float(y_m), float(z_m), float(yaw_rad)
+        self._offer(self._idx[ls.TOPIC_POSE], t_ns, (x, y, z, yaw, frame_id), _build_pose)
+        self._offer(self._idx[ls.TOPIC_TF], t_ns, (x, y, z, yaw), _build_tf)
 
     def log_reference_path(
         self,
@@ -502,14 +632,25 @@ class DriveLogger:
 
     def log_engage(self, from_state: str, to_state: str, reason: str, t_s: float,
                    t_ns: int | None = None) -> None:
+        """An engage transition on ``/control/engage``, and as a ``foxglove.Log`` line on ``/log``."""
+        t_ns = self._t_ns_of(t_ns, t_s)
+        if t_ns is None:
+            t_ns = self._clock_ns()
         self._offer(self._idx[ls.TOPIC_ENGAGE], t_ns,
                     {"t_s": t_s, "from": str(from_state), "to": str(to_state), "reason": str(reason)}, None)
+        self._offer(self._idx[ls.TOPIC_LOG], t_ns, (_engage_level(to_state, reason), ls.LOG_NAME_ENGAGE,
+                                                    f"{from_state} -> {to_state}: {reason}"), _build_log)
 
     def log_event(self, kind: str, message: str, severity: str = "info", t_s: float | None = None,
                   t_ns: int | None = None, **details: Any) -> None:
-        """An event or fault on ``/events``; severity is info, warning, error or fault."""
+        """An event or fault on ``/events``, and as a ``foxglove.Log`` line on ``/log`` (level from
+        the severity: info, warning, error or fault; ``ls.LOG_LEVELS``)."""
+        if t_ns is None:
+            t_ns = self._clock_ns()
         self._offer(self._idx[ls.TOPIC_EVENTS], t_ns,
                     {"t_s": t_s, "kind": kind, "severity": severity, "message": message, **details}, None)
+        level = ls.LOG_LEVELS.get(str(severity), ls.LOG_LEVELS["unknown"])
+        self._offer(self._idx[ls.TOPIC_LOG], t_ns, (level, ls.LOG_NAME_EVENTS, f"{kind}: {message}"), _build_log)
 
     # ------------------------------------------------------------------ status and shutdown
 
@@ -573,6 +714,7 @@ class DriveLogger:
                     n += 1
                     if n % 256 == 0 and time.monotonic() >= next_flush:
                         break  # a long backlog must not postpone the timed flush
+                self._release_can(writer, final=stopping and not q)
                 if time.monotonic() >= next_flush:
                     self._flush(writer)
                     next_flush = time.monotonic() + self._flush_interval_s
@@ -629,6 +771,7 @@ class DriveLogger:
             "dropped_total": str(sum(dropped.values())),
             "encode_errors": str(self._encode_errors),
             "decode_errors": str(self._decode_errors),
+            "can_late_frames": str(self._can_late),
         }
 
     def _encode(self, obj: Any) -> bytes | None:
@@ -641,16 +784,34 @@ class DriveLogger:
             return None
 
     def _write_item(self, writer: Writer, item: tuple) -> None:
-        builder, idx, seq, t_ns, payload = item
-        if builder is _CAN:
-            self._write_can(writer, seq, t_ns, payload)
+        builder, idx, seq, t_ns, payload, pub_ns = item
+        if builder is _CAN:  # held back and written in time order by _release_can
+            heapq.heappush(self._can_heap, (t_ns, next(self._can_tie), seq, (pub_ns, payload)))
             return
         data = self._encode(builder(t_ns, payload) if builder is not None else payload)
         if data is not None:
-            writer.add_message(self._chan[idx], t_ns, data, t_ns, seq)
+            writer.add_message(self._chan[idx], t_ns, data, pub_ns, seq)
             self._written += 1
 
-    def _write_can(self, writer: Writer, seq: int, t_ns: int, f: tuple) -> None:
+    def _release_can(self, writer: Writer, final: bool) -> None:
+        """Write the held /can/raw frames older than the hold window (all of them when ``final``) in
+        log-time order. A frame that comes later than the window behind frames already written gets
+        the last written log time (its own stays in ``timestamp_ns``) and is counted
+        (``can_late_frames``): /can/raw log times never decrease."""
+        heap = self._can_heap
+        if not heap:
+            return
+        limit = None if final else self._clock_ns() - self._hold_ns
+        while heap and (limit is None or heap[0][0] <= limit):
+            t_ns, _, seq, (pub_ns, frame) = heapq.heappop(heap)
+            log_t = t_ns
+            if t_ns < self._can_last_t:
+                self._can_late += 1
+                log_t = self._can_last_t
+            self._can_last_t = log_t
+            self._write_can(writer, seq, t_ns, log_t, pub_ns, frame)
+
+    def _write_can(self, writer: Writer, seq: int, t_ns: int, log_t: int, pub_ns: int, f: tuple) -> None:
         can_id, ext, dlc, data, bus, direction, remote, error, dec, dec_seq = f
         raw = {"timestamp_ns": t_ns, "bus": bus, "id": can_id, "is_extended": ext,
                "direction": direction, "dlc": dlc, "data": data.hex()}
@@ -658,7 +819,7 @@ class DriveLogger:
             raw["is_remote_frame"] = True
         if error:
             raw["is_error_frame"] = True
-        writer.add_message(self._chan[0], t_ns, encode_json(raw), t_ns, seq)
+        writer.add_message(self._chan[0], log_t, encode_json(raw), pub_ns, seq)
         self._written += 1
         if dec is None or remote or error:
             return
@@ -670,7 +831,7 @@ class DriveLogger:
             return
         out = self._encode({"timestamp_ns": t_ns, "bus": bus, "direction": direction, **signals})
         if out is not None:
-            writer.add_message(self._chan[idx], t_ns, out, t_ns, dec_seq)
+            writer.add_message(self._chan[idx], log_t, out, pub_ns, dec_seq)
             self._written += 1
 
     def _flush(self, writer: Writer) -> None:
@@ -687,7 +848,10 @@ class DriveLogger:
             pass
 
     def _count_leftovers(self) -> None:
-        """Messages still queued when writing stopped count as dropped, per topic."""
+        """Messages still queued (or held for ordering) when writing stopped count as dropped, per topic."""
+        while self._can_heap:
+            self._can_heap.pop()
+            self._drop(0)
         while True:
             try:
                 item = self._q.popleft()
