@@ -17,7 +17,8 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # Subcommand modules, in --help order.
-COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo", "bench", "perf", "tune", "robustness", "select", "soak")
+COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo", "log", "bench", "perf", "tune", "robustness", "select",
+            "soak")
 
 
 class UsageError(Exception):
@@ -25,9 +26,11 @@ class UsageError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vehicle_io.mcap_log import package_version
     from vehicle_io.tool_cli import OneLineParser
 
     parser = OneLineParser(prog="latctl", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"latctl {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"latctl.commands.{name}").add_parser(sub)
@@ -46,6 +49,14 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ValueError, KeyError) as exc:
         msg = exc.args[0] if exc.args else str(exc)
         print(f"latctl {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except ImportError as exc:  # an optional dependency (extra) that is not installed: say which extra
+        from latctl.extras import missing_extra
+
+        advice = missing_extra(exc)
+        if advice is None:
+            raise
+        print(f"latctl {args.command}: error: {advice}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"latctl {args.command}: interrupted", file=sys.stderr)

@@ -25,10 +25,12 @@ import zlib
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from tqdm import tqdm
+
+if TYPE_CHECKING:  # tqdm is in the bench extra: imported when a bar is made, not with this module
+    from tqdm import tqdm
 
 
 def derive_seed(*parts: int | str) -> int:
@@ -141,6 +143,8 @@ class Executor:
 
 def progress(total: int, desc: str, initial: int = 0, enabled: bool = True) -> tqdm:
     """A tqdm bar on stderr with an ETA (silent when not ``enabled``)."""
+    from tqdm import tqdm
+
     return tqdm(total=total, initial=initial, desc=desc, unit="run", file=sys.stderr, disable=not enabled,
                 dynamic_ncols=True, smoothing=0.1)
 

@@ -1,68 +1,10 @@
 #!/usr/bin/env python3
-"""IAE, MLE, M_eps and M_zeta (§5.1.3) of a drive, from its log alone (/control/cycle).
-
-Uses t_s, e_y_cog_m, u_fb and the per-cycle straight and engaged flags logged by the loop, through
-sim.metrics.evaluate_drive, the definition the loop itself reports: the span from the first to the
-last engaged cycle counts (--all-cycles: every cycle, sim.metrics.evaluate).
-"""
-
-from __future__ import annotations
+"""``latctl log metrics``, as a script: the code is latctl/logtools/log_metrics.py (needs latctl importable:
+installed, ``pip install -e .``, or PYTHONPATH set to the checkout)."""
 
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from vehicle_io.log_schema import TOPIC_CYCLE  # noqa: E402
-from vehicle_io.mcap_read import DriveLog, LogError  # noqa: E402
-from vehicle_io.tool_cli import OneLineParser, quiet_broken_pipe  # noqa: E402
-
-quiet_broken_pipe()
-
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("log", type=Path, help="drive log (.mcap)")
-    ap.add_argument("--all-cycles", action="store_true", help="include cycles outside the engaged span")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    args = ap.parse_args(argv)
-    try:
-        log = DriveLog(args.log)
-        c = log.columns(TOPIC_CYCLE)
-        missing = [f for f in ("t_s", "e_y_cog_m", "u_fb", "straight") if f not in c]
-        if missing:
-            raise LogError(f"{args.log}: {TOPIC_CYCLE} lacks {', '.join(missing)}")
-        from sim.metrics import evaluate, evaluate_drive  # scipy: once the input is known to be good
-
-        straight = np.asarray([bool(x) for x in c["straight"]])
-        try:
-            if args.all_cycles or "engaged" not in c:
-                m = evaluate(c["t_s"], c["e_y_cog_m"], c["u_fb"], straight)
-            else:
-                engaged = np.asarray([bool(x) for x in c["engaged"]])
-                if not engaged.any():
-                    raise LogError(f"{args.log}: never engaged (use --all-cycles to evaluate anyway)")
-                m = evaluate_drive(c["t_s"], c["e_y_cog_m"], c["u_fb"], straight, engaged)
-        except ValueError as exc:
-            raise LogError(f"{args.log}: {exc}") from None
-    except (LogError, OSError) as exc:
-        print(f"{ap.prog}: error: {exc}", file=sys.stderr)
-        return 2
-    out = {k: float(v) for k, v in m.items()}
-    out["cycles"] = int(np.asarray(c["t_s"]).size)
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(f"IAE {out['iae_m']:.4f} m  MLE {out['mle_m']:.4f} m  M_eps {out['m_eps']:.4f}  "
-              f"M_zeta {out['m_zeta']:.4f}  ({out['cycles']} cycles)")
-    return 0
-
+from latctl.logtools.log_metrics import main
 
 if __name__ == "__main__":
     sys.exit(main())

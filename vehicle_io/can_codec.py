@@ -16,9 +16,10 @@ import can
 import cantools
 from cantools.database.can import Database, Message
 
+from dbc import contract_path
 from vehicle_io.checksum import frame_checksum
 
-DEFAULT_DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "latctl.dbc"
+DEFAULT_DBC_PATH = contract_path()  # dbc/latctl.dbc, in the checkout or as installed package data
 COUNTER_SIGNAL = "COUNTER"
 CHECKSUM_SIGNAL = "CHECKSUM"
 

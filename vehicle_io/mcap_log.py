@@ -190,8 +190,22 @@ def _build_nmea(t_ns: int, sentence: str) -> dict[str, Any]:
     return {"timestamp_ns": t_ns, "sentence": sentence.rstrip("\r\n")}
 
 
+def package_version() -> str:
+    """The installed latctl distribution's version (importlib.metadata), or ``unknown``."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("latctl")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown"
+
+
 def git_version() -> str:
-    """``git describe --always --dirty`` of the checkout, or ``unknown``."""
+    """The package version, plus ``git describe --always --dirty`` when run from a git checkout
+    (an installed wheel has none: then the package version alone)."""
+    pkg = package_version()
+    if not (_REPO_ROOT / ".git").exists():  # site-packages: never describe an unrelated enclosing repo
+        return pkg
     try:
         out = subprocess.run(
             ["git", "describe", "--always", "--dirty"],
@@ -201,9 +215,10 @@ def git_version() -> str:
             timeout=5,
             check=True,
         )
-        return out.stdout.strip() or "unknown"
+        described = out.stdout.strip()
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
+        return pkg
+    return f"{pkg} (git {described})" if described else pkg
 
 
 def _jsonable(obj: Any) -> Any:

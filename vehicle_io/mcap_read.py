@@ -34,6 +34,7 @@ from mcap.records import Attachment, Channel, Chunk, Footer, Metadata, Schema
 from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import CompressionType, IndexType, Writer
 
+from dbc import contract_path
 from vehicle_io import log_schema as ls
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -144,7 +145,7 @@ class DriveLog:
     ``allow_truncated=False`` (the default) refuses a file without footer (writer killed) with a
     :class:`TruncatedLogError`, and a read that lost messages to a damaged region (fewer messages of
     a topic than the summary's statistics count, or any unreadable region of a file without summary)
-    with a :class:`DamagedLogError`; both tell the user to run tools/recover.py.
+    with a :class:`DamagedLogError`; both tell the user to run `latctl log recover` (tools/recover.py).
     ``allow_truncated=True`` reports instead of refusing (``truncation``, ``damage``,
     ``mismatches``, ``complete``): a walk skips an unreadable region and goes on at the next chunk
     that decompresses with a good CRC. A first pass over the file collects channels, metadata and
@@ -190,11 +191,11 @@ class DriveLog:
         if self.truncation is not None and not allow_truncated:
             raise TruncatedLogError(
                 f"{self.path}: incomplete MCAP file ({self.truncation.reason}; writer killed?) - "
-                f"run tools/recover.py on it first"
+                f"run `latctl log recover` (tools/recover.py) on it first"
             )
         if self._damage and not allow_truncated:  # without a summary nothing tells what the region held
             raise DamagedLogError(f"{self.path}: damaged MCAP file ({self.damage[0].reason}) - "
-                                  f"run tools/recover.py on it first")
+                                  f"run `latctl log recover` (tools/recover.py) on it first")
 
     def _read_footer(self) -> int | None:
         """Where the data section ends by the footer (its DataEnd record), or None without footer."""
@@ -487,7 +488,7 @@ class DriveLog:
         counts = ", ".join(f"{m.topic} {m.read} of {m.expected}" for m in lost[:3])
         raise DamagedLogError(f"{self.path}: damaged MCAP file ({what}"
                               + (f"; messages read/in the summary: {counts}" if counts else "")
-                              + ") - run tools/recover.py on it first")
+                              + ") - run `latctl log recover` (tools/recover.py) on it first")
 
     def _indexed_chunk(self, chunk: Chunk, indexes: dict[int, bytes], want: set[int],
                        out: RawMessages | None) -> None:
@@ -994,7 +995,7 @@ def export_can(frames: CanFrames, path: str | os.PathLike[str] | io.TextIOBase) 
     return len(frames)
 
 
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "latctl.dbc"
+DEFAULT_DBC = contract_path()  # dbc/latctl.dbc, in the checkout or as installed package data
 
 
 def load_dbc(path: str | os.PathLike[str] | None = None, log: DriveLog | None = None) -> Any:
