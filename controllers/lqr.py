@@ -7,7 +7,9 @@ Model: Eq. 7 (corrected, see controllers.linear_model), ZOH at T_s, input = road
 Cost: Eq. 8 with Q = diag(q1..q4) (Eq. 9), R = 1 per rad^2 of road-wheel angle.
 
 A depends on v_x, so the discrete DARE is solved once per grid speed at construction
-(python-control ``dlqr``), and K(v_x) is interpolated linearly per step: on the default 0.5 m/s
+(scipy ``solve_discrete_are``, K = (B'XB + R)^-1 B'XA: what python-control's ``dlqr`` computes
+without slycot, done directly so that the core install needs neither python-control nor the
+matplotlib it pulls in), and K(v_x) is interpolated linearly per step: on the default 0.5 m/s
 grid the interpolation error is below 1e-3 of each gain (worst, 5e-4, on k2 near 1.2 m/s; below
 1e-4 for all gains above 5 m/s). Speeds outside the grid are clamped to it.
 
@@ -19,8 +21,8 @@ maximum steering-wheel angle, Eq. 24), clipped to [-1, 1]. With the vehicle left
 
 from __future__ import annotations
 
-import control
 import numpy as np
+from scipy.linalg import solve, solve_discrete_are
 
 from controllers.families import check_lqr_weights
 from controllers.filters import lqr_derivative
@@ -38,9 +40,11 @@ def gain_table(
     model = discretize(vehicle, speeds_mps, dt_s)
     qm = np.diag(np.asarray(q, dtype=float))
     table = np.empty((len(speeds_mps), 4))
+    r = np.eye(1)
     for i in range(len(speeds_mps)):
-        k, _, _ = control.dlqr(model.a[i], model.b[i][:, None], qm, np.eye(1))
-        table[i] = np.asarray(k).ravel()
+        a, b = model.a[i], model.b[i][:, None]
+        x = solve_discrete_are(a, b, qm, r)
+        table[i] = solve(b.T @ x @ b + r, b.T @ x @ a).ravel()
     return table
 
 
@@ -67,7 +71,7 @@ class LQRController:
         self.speed_grid_mps = grid
         try:
             self.table = gain_table(vehicle, self.q, dt_s, grid)
-        except (control.ControlArgument, np.linalg.LinAlgError, ValueError) as exc:
+        except (np.linalg.LinAlgError, ValueError) as exc:
             raise ValueError(f"setup {setup.name!r}: no LQR gain for q={self.q.tolist()} ({exc})") from None
         self._dtable = np.vstack([np.diff(self.table, axis=0), np.zeros((1, 4))])
         self._v0, self._inv_dv, self._imax = grid[0], 1.0 / steps[0], len(grid) - 1

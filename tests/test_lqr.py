@@ -95,3 +95,17 @@ def test_closed_loop_model_is_stable_over_the_grid() -> None:
         a, b, _ = continuous_matrices(VEH, v)
         ad, bd, *_ = scipy.signal.cont2discrete((a[0], b[0][:, None], np.eye(4), np.zeros((4, 1))), TS)
         assert np.max(np.abs(np.linalg.eigvals(ad - bd @ k[None, :]))) < 1.0
+
+
+def test_gains_equal_python_control_dlqr() -> None:
+    """The DARE solved with scipy directly (the core install has no python-control) gives the gains
+    python-control's ``dlqr`` gave before (it is a test reference now, in the dev extra)."""
+    control = pytest.importorskip("control")
+    from controllers.linear_model import discretize
+    from controllers.lqr import DEFAULT_SPEED_GRID_MPS, gain_table
+
+    q = np.array([PARAMS[k] for k in ("q1", "q2", "q3", "q4")])
+    model = discretize(VEH, DEFAULT_SPEED_GRID_MPS, TS)
+    ref = [np.asarray(control.dlqr(model.a[i], model.b[i][:, None], np.diag(q), np.eye(1))[0]).ravel()
+           for i in range(len(DEFAULT_SPEED_GRID_MPS))]
+    np.testing.assert_allclose(gain_table(VEH, q, TS), np.array(ref), rtol=1e-9, atol=1e-12)

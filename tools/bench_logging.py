@@ -11,27 +11,24 @@ frames/s; 20 Hz control cycles and poses; GGA+RMC NMEA and fixes at 10 Hz):
 
 from __future__ import annotations
 
+import argparse
+import math
+import os
+import resource
+import subprocess
 import sys
+import tempfile
+import threading
+import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import can
+import cantools
+import numpy as np
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import os  # noqa: E402
-import resource  # noqa: E402
-import subprocess  # noqa: E402
-import tempfile  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-
-import can  # noqa: E402
-import cantools  # noqa: E402
-import numpy as np  # noqa: E402
-
-from vehicle_io.mcap_log import DriveLogger, run_metadata  # noqa: E402
-from vehicle_io.mcap_read import DriveLog  # noqa: E402
-from vehicle_io.tool_cli import file_path  # noqa: E402
+from vehicle_io.mcap_log import DriveLogger, run_metadata
+from vehicle_io.mcap_read import DriveLog
+from vehicle_io.tool_cli import file_path
 
 REPO = Path(__file__).resolve().parent.parent
 DBC = REPO / "dbc" / "latctl.dbc"

@@ -16,15 +16,11 @@
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
 import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import argparse  # noqa: E402
-import json  # noqa: E402
-import os  # noqa: E402
-import time  # noqa: E402
+import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
