@@ -3,6 +3,8 @@
 # NON-editable into a fresh venv (dependencies from PyPI), and from a directory outside the
 # checkout run --version, a short demo with a log, and every `latctl log VERB` on that log.
 # Core install first (no extras: `latctl log plot` must name the plot extra), then [plot].
+# LOWEST=1: the dependencies at the lowest versions pyproject.toml declares (uv pip install
+# --resolution lowest-direct, uv from PyPI), to check that the declared lower bounds are true.
 # PY=python3.X picks the interpreter; KEEP=1 keeps the work directory.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
@@ -22,6 +24,19 @@ mkdir -p "$work/src" "$work/dist" "$work/run"
 V="$work/venv/bin"
 "$V/python" -m pip install --quiet --upgrade pip
 "$V/python" -m pip wheel --quiet --no-deps --wheel-dir "$work/dist" "$work/src"
+# install [EXTRA]: the wheel (with EXTRA), non-editable.
+if [ "${LOWEST:-0}" = 1 ]; then
+  "$V/python" -m pip install --quiet uv
+  # lowest-direct lowers only the requirements named on the command line: so name the declared
+  # ones (-r pyproject.toml), then add the wheel itself without resolving again.
+  install() {
+    "$V/uv" pip install --quiet --python "$V/python" --resolution lowest-direct -r "$repo/pyproject.toml" \
+      ${1:+--extra "$1"}
+    "$V/uv" pip install --quiet --python "$V/python" --no-deps "$whl"
+  }
+else
+  install() { "$V/python" -m pip install --quiet "$whl${1:+[$1]}"; }
+fi
 whl=$(ls "$work/dist"/latctl-*.whl)
 "$V/python" - "$whl" <<'EOF'
 import sys, zipfile
@@ -34,8 +49,8 @@ assert not any(n.startswith(("tests/", "tools/")) for n in names), "tests/ or to
 print(f"{sys.argv[1].rsplit('/', 1)[-1]}: {len(names)} files")
 EOF
 
-step "install it (core, non-editable) and run from $work/run"
-"$V/python" -m pip install --quiet "$whl"
+step "install it (core, non-editable$([ "${LOWEST:-0}" = 1 ] && echo ', lowest versions')) and run from $work/run"
+install
 rm -rf "$work/src"  # nothing of the checkout is left to import from
 cd "$work/run"
 "$V/python" -c "import latctl, sys; assert latctl.__file__.startswith(sys.prefix), latctl.__file__"
@@ -67,9 +82,10 @@ if [ "$rc" -ne 2 ] || [ "$(echo "$err" | wc -l)" -ne 1 ] || ! echo "$err" | grep
   echo "log plot without matplotlib: exit $rc, expected one line naming latctl[plot]: $err"; exit 1
 fi
 echo "$err"
-"$V/python" -m pip install --quiet "$whl[plot]"
+install plot
 "$V/latctl" log plot drive.mcap -o plots
 for f in cycle.csv drive.log steer.csv recovered.mcap plots/drive_map.png plots/drive_signals.png; do
   [ -s "$f" ] || { echo "$f missing or empty"; exit 1; }
 done
+[ "${LOWEST:-0}" = 1 ] && "$V/python" -m pip list 2>/dev/null | grep -iE "^(numpy|scipy|osqp|python-can|cantools|crccheck|mcap|zstandard|pynmeagps|pymap3d|pyserial|matplotlib) "
 step "passed"
