@@ -68,6 +68,10 @@ echo "$info" | head -4
 echo "$info" | grep -q "version: $("$V/python" -c 'import importlib.metadata as m; print(m.version("latctl"))')" \
   || { echo "the log does not record the package version"; exit 1; }
 
+step "latctl simulate: LQR (scipy DARE) and MPC (OSQP), which the demo's PID does not use"
+"$V/latctl" simulate --controller lqr-1 -t T1 --no-noise
+"$V/latctl" simulate --controller nlmpc-3 -t T1 --no-noise
+
 step "every latctl log verb"
 "$V/latctl" log info --json drive.mcap > info.json
 "$V/latctl" log csv drive.mcap --topic /control/cycle -o cycle.csv
