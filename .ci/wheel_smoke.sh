@@ -76,7 +76,7 @@ step "every latctl log verb"
 "$V/latctl" log info --json drive.mcap > info.json
 "$V/latctl" log csv drive.mcap --topic /control/cycle -o cycle.csv
 "$V/latctl" log candump drive.mcap drive.log
-"$V/latctl" log decode drive.mcap --message STEER_STATUS --csv steer.csv
+"$V/latctl" log decode drive.mcap --message STEER_STATUS -o steer.csv
 "$V/latctl" log metrics drive.mcap
 "$V/latctl" log recover drive.mcap recovered.mcap
 set +e
