@@ -11,7 +11,6 @@ that docs/mcap_log.md promises, and the panels plot_drive draws.
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 import math
 import re
@@ -314,9 +313,8 @@ def test_documented_fields_match_the_logs(drive_msgs, lockstep_log):
 def test_plot_drive_draws_the_logged_steering(drive_msgs):
     """Every series plot_drive draws is a field the drive's /control/cycle has (the steering panel
     looked for delta_*_rad, which no log has), and the steering panel has both angles."""
-    spec = importlib.util.spec_from_file_location("plot_drive", ROOT / "tools" / "plot_drive.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from latctl.logtools import plot_drive as mod  # tools/plot_drive.py is a wrapper over it
+
     real = {k for m in drive_msgs[ls.TOPIC_CYCLE] for k in m[4]}
     fields = {f for _, series in mod.PANELS for f, _ in series}
     assert fields <= real

@@ -45,7 +45,7 @@ def test_every_package_of_the_checkout_is_installed():
     find = _pyproject()["tool"]["setuptools"]["packages"]["find"]
     shipped = set(find_packages(str(REPO), include=find["include"]))
     on_disk = {".".join(p.parent.relative_to(REPO).parts) for p in REPO.glob("**/__init__.py")
-               if p.parent.relative_to(REPO).parts[0] not in ("tests", "tools", ".venv", "build")}
+               if p.parent.relative_to(REPO).parts[0] not in ("tests", "tools", ".venv", "build", "out")}
     assert on_disk and on_disk <= shipped, sorted(on_disk - shipped)
     assert {"latctl.commands", "latctl.logtools", "dbc"} <= shipped
 
@@ -111,7 +111,7 @@ def test_missing_extra_is_one_line(small_log, tmp_path, monkeypatch, capsys):
     assert len(err) == 1 and "latctl[plot]" in err[0] and err[0].startswith("latctl log plot: error:"), err
     monkeypatch.setitem(sys.modules, "tqdm", None)
     assert cli.main(["bench", "--setups", "lqr-1", "--trajectories", "T1", "--out", str(tmp_path / "b"),
-                     "--workers", "1", "--quiet"]) == 2
+                     "--workers", "1", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "latctl[bench]" in err[0] and err[0].startswith("latctl bench: error:"), err
 
