@@ -59,7 +59,11 @@ def test_memory_is_sampled_on_the_sim_clock(soak):
     t = t - t[0]  # the first sample is the first cycle's
     assert len(res.samples) >= DURATION_S / SAMPLE_S  # every SAMPLE_S from 0, and the last cycle
     assert np.all(np.diff(t) > 0) and t[-1] == pytest.approx(DURATION_S, abs=0.1)
-    assert np.allclose(np.diff(t)[:-1], SAMPLE_S, atol=0.1 + 0.05 * 3)  # on cycles: a miss may shift one
+    # A sample is taken by the first cycle at or after its time (the first: the first cycle, up to
+    # 0.1 s after the schedule's start); a cycle starts at most the drive's worst start lateness after
+    # its slot (RateKeeper skips missed slots), plus one period: three cycles unless the drive was later.
+    late_s = 0.1 + max(0.05 * 3, res.jitter_max_ms / 1e3 + 0.05)
+    assert np.all(np.abs(np.diff(t)[:-1] - SAMPLE_S) <= late_s + 1e-6), (t, late_s, res.deadline_misses)
     assert all(s.rss_kb > 10_000 and s.py_blocks > 10_000 for s in res.samples)
     assert all(math.isnan(s.traced_kb) for s in res.samples)  # tracemalloc off by default
 
