@@ -54,16 +54,18 @@ def test_the_circuit_closes_and_its_speed_plan_never_stops():
 
 
 def test_memory_is_sampled_on_the_sim_clock(soak):
+    """Samples at the first cycle, then at the first cycle at or after each k * SAMPLE_S of the sim
+    clock (its zero is before the stack's start-up, so the first interval is shorter), and at the
+    last cycle. A cycle starts at most the drive's worst start lateness after its slot (RateKeeper
+    skips missed slots) plus one period: three cycles unless the drive was later."""
     res, _ = soak
     t = np.array([s.t_s for s in res.samples])
-    t = t - t[0]  # the first sample is the first cycle's
     assert len(res.samples) >= DURATION_S / SAMPLE_S  # every SAMPLE_S from 0, and the last cycle
-    assert np.all(np.diff(t) > 0) and t[-1] == pytest.approx(DURATION_S, abs=0.1)
-    # A sample is taken by the first cycle at or after its time (the first: the first cycle, up to
-    # 0.1 s after the schedule's start); a cycle starts at most the drive's worst start lateness after
-    # its slot (RateKeeper skips missed slots), plus one period: three cycles unless the drive was later.
-    late_s = 0.1 + max(0.05 * 3, res.jitter_max_ms / 1e3 + 0.05)
-    assert np.all(np.abs(np.diff(t)[:-1] - SAMPLE_S) <= late_s + 1e-6), (t, late_s, res.deadline_misses)
+    assert np.all(np.diff(t) > 0) and t[-1] - t[0] == pytest.approx(DURATION_S, abs=0.1)
+    assert 0.0 <= t[0] < SAMPLE_S
+    late_s = max(0.05 * 3, res.jitter_max_ms / 1e3 + 0.05)
+    after_grid = t[1:-1] - SAMPLE_S * np.arange(1, len(t) - 1)
+    assert np.all((after_grid >= -1e-9) & (after_grid <= late_s + 1e-9)), (t, late_s, res.deadline_misses)
     assert all(s.rss_kb > 10_000 and s.py_blocks > 10_000 for s in res.samples)
     assert all(math.isnan(s.traced_kb) for s in res.samples)  # tracemalloc off by default
 
