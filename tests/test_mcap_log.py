@@ -599,12 +599,13 @@ def _overwrite(src: Path, dst: Path, at: int, seed: int = 17) -> None:
 
 
 def _where(chunks, where: str) -> int:
-    """Offset of the overwrite: inside the largest chunk's compressed data (the last one aside), or
+    """Offset of the overwrite: inside the largest chunk's compressed data (the first one, which holds
+    the channel definitions, and the last one aside; the first: the orphaned-messages test), or
     over the message indexes that follow it from their first record header on (the headers the
     walker steps through: the case that went silent). Chunk boundaries follow the logger's 1 s flush
     timer, which a loaded machine delays or advances (a middle chunk of 2.8 kB was seen), so both
     are located in this run's file."""
-    k = max(range(len(chunks) - 1), key=lambda i: chunks[i][1] - chunks[i][0])
+    k = max(range(1, len(chunks) - 1), key=lambda i: chunks[i][1] - chunks[i][0])
     start, end, _ = chunks[k]
     assert end - start > 2 * OVERWRITE_BYTES  # the overwrite fits inside one chunk record
     if where == "chunk":
@@ -702,3 +703,21 @@ def test_verify_answers_for_a_damaged_file_without_raising(drive, tmp_path):
     strict = DriveLog(bad)
     assert strict.verify() is False and strict.mismatches and "damaged" in strict.problem()
     assert DriveLog(drive.path).verify() is True
+
+
+def test_recover_drops_messages_whose_channel_definition_was_lost(drive, tmp_path):
+    """A file without summary whose first chunk (where the writer records every channel first used)
+    is damaged: the later chunks' messages of channels defined there have no topic; recover keeps
+    what it can rewrite, reports the others as orphaned, and never fails on them (it raised
+    KeyError)."""
+    _, chunks = _chunk_messages(drive.path)
+    start, end, _ = chunks[0]
+    bad = tmp_path / "first_chunk.mcap"
+    _overwrite(drive.path, bad, (start + end) // 2 - OVERWRITE_BYTES // 2 if end - start > 2 * OVERWRITE_BYTES
+               else start + 8)
+    cut_chunk = chunks[-3]
+    bad.write_bytes(bad.read_bytes()[:cut_chunk[0] + (cut_chunk[1] - cut_chunk[0]) // 2])
+    r = recover(bad, tmp_path / "out.mcap")
+    assert not r.source_complete and r.damage
+    assert r.messages == len(_messages_of(tmp_path / "out.mcap"))
+    assert r.messages + r.orphaned > 0

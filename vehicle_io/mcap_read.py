@@ -1065,6 +1065,10 @@ class RecoveryReport:
     (``lost_exact``), else the missing sequence numbers between the first and last kept (a lower
     bound: losses at either end leave no gap; it includes what the logger itself dropped)."""
     lost_exact: bool = False
+    orphaned: int = 0
+    """Messages read from intact chunks whose channel's definition stood in a lost region of a file
+    without summary (a writer records a channel once, where it is first used): their topic and
+    schema are unknown, so they cannot be rewritten."""
 
 
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> RecoveryReport:
@@ -1095,7 +1099,11 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Recover
             w.add_metadata(name, md)
         for a in log.attachments:
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        orphaned = 0
         for cid, seq, t, d in zip(raw.channel_id, raw.sequence, raw.log_time_ns, raw.data, strict=True):
+            if cid not in chan_ids:
+                orphaned += 1
+                continue
             w.add_message(chan_ids[cid], t, d, t, seq)
             topic = log.channels[cid].topic
             counts[topic] = counts.get(topic, 0) + 1
@@ -1103,7 +1111,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Recover
     tr = log.truncation
     return RecoveryReport(
         source_complete=log.complete,
-        messages=len(raw.data),
+        messages=len(raw.data) - orphaned,
         messages_by_topic=counts,
         last_log_time_ns=max(raw.log_time_ns) if raw.log_time_ns else None,
         dropped_bytes=0 if tr is None else tr.dropped_bytes,
@@ -1111,6 +1119,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Recover
         damage=log.damage,
         lost_by_topic=_lost_by_topic(log, raw),
         lost_exact=log.expected_counts is not None,
+        orphaned=orphaned,
     )
 
 

@@ -48,6 +48,8 @@ def run(args: argparse.Namespace, prog: str) -> int:
     lost_total = sum(rep.lost_by_topic.values())
     how = "by the summary's counts" if rep.lost_exact else "missing sequence numbers, at least"
     print(f"  messages lost: {lost_total} ({how})")
+    if rep.orphaned:
+        print(f"  {rep.orphaned} messages of intact chunks dropped: their channel's definition was in a lost region")
     print(f"  {'topic':34s} {'kept':>8s} {'lost':>8s}")
     for topic in sorted(set(rep.messages_by_topic) | set(rep.lost_by_topic)):
         print(f"  {topic:34s} {rep.messages_by_topic.get(topic, 0):8d} {rep.lost_by_topic.get(topic, 0):8d}")
