@@ -62,8 +62,8 @@ import numpy as np
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import VehicleParams, default_vehicle
+from reference.trajectories import Trajectory, get_trajectory
 from sim.sensors import SensorConfig
-from sim.trajectories import Trajectory, get_trajectory
 from vehicle_io.clock import RateKeeper, ScaledClock
 from vehicle_io.cpu_steal import StealMonitor
 

@@ -13,8 +13,8 @@ from controllers.interface import Setup
 from controllers.registry import make_controller
 from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams
-from sim.metrics import evaluate_drive
-from sim.trajectories import Trajectory
+from reference.metrics import evaluate_drive
+from reference.trajectories import Trajectory
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore, start_notifier
 from vehicle_io.clock import ScaledClock
@@ -135,7 +135,7 @@ def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dic
     """The keys of ``latctl simulate --json`` plus the loop's timing figures and disengagements.
 
     The metrics use the stack's own (localized) lateral error from the first to the last engaged
-    cycle (sim.metrics.evaluate_drive), as a real car's log gives them (tools/log_metrics.py).
+    cycle (reference.metrics.evaluate_drive), as a real car's log gives them (tools/log_metrics.py).
     """
     sections = [(x.s_start_m, x.s_end_m) for x in trajectory.straight_sections()]
     straight = np.array([any(a <= s <= b for a, b in sections) for s in res.s_m]) if len(res.s_m) else res.engaged

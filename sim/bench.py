@@ -40,9 +40,10 @@ import numpy as np
 
 from controllers.interface import Setup
 from controllers.registry import load_setups
+from reference.criteria import WORK_ZONE
+from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
 from sim.sensors import SensorConfig
-from sim.trajectories import get_trajectory
 
 TABLE3_SETUPS = tuple(f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i in (1, 2, 3))
 """The 15 setups of Table 3, in the paper's order."""
@@ -52,8 +53,6 @@ BEST_OVER = ("T1", "T2", "T3")
 """§6.2 runs all 15 setups on T1-T3 and picks each family's best for T4 from them."""
 METRICS = ("iae_m", "mle_m", "m_eps", "m_zeta")
 METRIC_LABELS = {"iae_m": "IAE", "mle_m": "MLE", "m_eps": "M_eps", "m_zeta": "M_zeta"}
-WORK_ZONE = {"iae_m": 0.35, "m_eps": 0.25, "m_zeta": 0.7}
-"""Upper limits of the Pareto work zone of §5.2 (IAE in m; M_eps, M_zeta dimensionless)."""
 CSV_COLUMNS = ("setup", "controller", "trajectory", *METRICS, "success", "duration_s")
 MPC_COST_FACTOR = 4.0
 """Rough CPU cost of an nlmpc run relative to the other families (measured: ~7-9 s vs ~2 s on T3)."""

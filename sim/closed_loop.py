@@ -28,27 +28,17 @@ from controllers.observe import ahead_samples_for, observe
 from controllers.registry import make_controller
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
+from reference.criteria import END_TOLERANCE_M, FAIL_LATERAL_ERROR_M, check_initial_offset
+from reference.trajectories import Trajectory
 from sim.pose_filter import BatchPoseFilter
 from sim.sensors import SensorConfig, SensorModel
-from sim.trajectories import Trajectory
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants
 
 CONTROL_PERIOD_S = 0.05  # 20 Hz, §5.1.3 / §6.1
-FAIL_LATERAL_ERROR_M = 3.0  # §5.3
-END_TOLERANCE_M = 1.0
-"""The car stops at the path's end: reaching within 1 m of it counts as the end reached."""
 GUESS_WINDOW_M = 1.0
 """Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
 guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
 a miss only widens the search to the usual +-10 m."""
-
-
-def check_initial_offset(offset_m: float, what: str = "initial_offset_m") -> None:
-    """The start's lateral offset must be finite and below the failure threshold: a car starting at
-    |e_y| >= 3 m has failed (§5.3) before the first step, and a run of no steps has no metrics."""
-    if not (np.isfinite(offset_m) and abs(offset_m) < FAIL_LATERAL_ERROR_M):
-        raise ValueError(f"{what} {offset_m:g} m: must be finite with |offset| < {FAIL_LATERAL_ERROR_M:g} m "
-                         f"(a run fails at |e_y| >= {FAIL_LATERAL_ERROR_M:g} m, §5.3)")
 
 
 @dataclass
@@ -105,7 +95,7 @@ class SimResult:
 
     def metrics(self) -> list[dict]:
         """Per-vehicle IAE, MLE (CoG lateral error), M_eps, M_zeta, duration and success."""
-        from sim.metrics import evaluate
+        from reference.metrics import evaluate
 
         out = []
         for i in range(self.n):

@@ -98,7 +98,8 @@ def error_boxplots(result: BenchResult, out: Path, setups: list[str], name: str,
 
 def spider(result: BenchResult, out: Path) -> str:
     """IAE, M_eps, M_zeta of the best setups, each over its work-zone limit, per trajectory (Fig. 9)."""
-    from sim.bench import METRIC_LABELS, WORK_ZONE
+    from reference.criteria import WORK_ZONE
+    from sim.bench import METRIC_LABELS
 
     plt = _plt()
     trajs = result.trajectories

@@ -21,8 +21,8 @@ import numpy as np
 from controllers.interface import Observation, Setup
 from controllers.registry import get_setup, make_controller
 from controllers.vehicle_params import VehicleParams, default_vehicle
+from reference.trajectories import get_trajectory
 from sim.closed_loop import CONTROL_PERIOD_S, Group, simulate_groups
-from sim.trajectories import get_trajectory
 from sim.vehicle import VehicleVariants
 
 TABLE3_SETUPS = tuple(f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i in (1, 2, 3))

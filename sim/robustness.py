@@ -57,8 +57,8 @@ def job_variants(job: RobustnessJob) -> VehicleVariants:
 
 def run_robustness_job(job: RobustnessJob) -> list[dict[str, Any]]:
     """Success counts of each setup of the job over its variants (one batched run, no recording)."""
+    from reference.trajectories import get_trajectory
     from sim.closed_loop import Group, simulate_groups
-    from sim.trajectories import get_trajectory
 
     t0 = time.perf_counter()
     variants = job_variants(job)
@@ -119,7 +119,7 @@ def run_setups(
         raise ValueError(f"--seed must be >= 0 (got {seed})")
     if group < 1:
         raise ValueError(f"--group must be >= 1 (got {group})")
-    from sim.trajectories import get_trajectory
+    from reference.trajectories import get_trajectory
 
     get_trajectory(trajectory)  # fail early on a bad name
     points = [p for p, _, _ in setups]

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 
 from controllers.interface import Setup
-from sim.tuning import WORK_ZONE, load_front, setup_from_row
+from reference.criteria import WORK_ZONE
+from sim.tuning import load_front, setup_from_row
 
 MIN_SUCCESS = 0.9  # §5.4
 GROUP = 5  # §5.4: "the 5 points with minimum/maximum IAE"

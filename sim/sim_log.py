@@ -13,8 +13,8 @@ import numpy as np
 
 from controllers.interface import Setup
 from controllers.vehicle_params import VehicleParams
+from reference.trajectories import Trajectory
 from sim.closed_loop import SimResult
-from sim.trajectories import Trajectory
 from vehicle_io.mcap_log import DriveLogger, LoggerStatus, run_metadata
 
 _FIELDS = (("s_m", "s_m"), ("e_y_cog_m", "e_y_cog_m"), ("e_y_preview_m", "e_y_preview_m"),

@@ -59,14 +59,14 @@ import can
 import numpy as np
 
 from controllers.vehicle_params import VehicleParams, default_vehicle
-from sim.closed_loop import END_TOLERANCE_M
+from reference.criteria import END_TOLERANCE_M
+from reference.trajectories import Trajectory
 from sim.driver_input import ButtonPress, DriverButtons
 from sim.faults import FaultEvent, FaultInjector, FaultSpec, Trigger
 from sim.nmea_out import epoch_from_enu, sentences
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig, SensorModel
 from sim.steering_ecu import DEFAULT_COMMAND_TIMEOUT_S, PowertrainEcu, SteeringEcu, SteeringLimits, SteerMode
-from sim.trajectories import Trajectory
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore

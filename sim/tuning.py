@@ -45,12 +45,11 @@ import numpy as np
 from controllers.interface import Setup
 from controllers.registry import make_controller
 from controllers.vehicle_params import default_vehicle
+from reference.criteria import WORK_ZONE
 from sim.campaign import Executor, ResultLog, derive_seed, progress, read_csv, write_csv
 
 PENALTY = 100.0
 """Objective value scale of a failed run (see the module docstring)."""
-WORK_ZONE = {"iae_m": 0.35, "m_eps": 0.25, "m_zeta": 0.7}
-"""§5.2: IAE > 0.35 m is poor tracking in curves, M_eps > 0.25 risks instability, M_zeta > 0.7 discomfort."""
 OBJECTIVES = ("iae_m", "m_eps", "m_zeta")
 PER_TRAJECTORY = ("iae_m", "mle_m", "m_eps", "m_zeta", "success", "progress")
 DEFAULT_TRAJECTORIES = ("T1", "T5", "T6")  # §5.2
@@ -188,9 +187,9 @@ def evaluate_chunk(job: TuneJob) -> list[dict[str, Any]]:
     Returns one row per candidate: generation, index, job, parameters, the three objectives (maxima
     over trajectories, penalized on failure), overall success, and per-trajectory metrics.
     """
+    from reference.trajectories import get_trajectory
     from sim.closed_loop import Group, simulate_groups
     from sim.sensors import SensorConfig
-    from sim.trajectories import get_trajectory
     from sim.vehicle import VehicleVariants
 
     vehicle = default_vehicle()

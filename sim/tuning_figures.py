@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from sim.tuning import WORK_ZONE
+from reference.criteria import WORK_ZONE
 
 _VIEWS = (("iae_m", "m_eps"), ("iae_m", "m_zeta"))
 _LABELS = {"iae_m": "IAE [m]", "m_eps": r"$M_\epsilon$", "m_zeta": r"$M_\zeta$"}

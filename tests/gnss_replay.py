@@ -21,10 +21,10 @@ from unittest import mock
 import numpy as np
 
 from controllers.registry import get_setup
+from reference.trajectories import get_trajectory
 from sim import closed_loop
 from sim.sensors import SensorConfig, SensorModel
 from sim.sim_node import GST_FLOOR_M
-from sim.trajectories import get_trajectory
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig, LocalizationStats
 from vehicle_io.nmea import GnssAccuracy, GnssFix, GnssHeading, true_heading_from_enu_yaw
 

@@ -13,10 +13,10 @@ import pytest
 
 from controllers.registry import get_setup
 from latctl.commands import bench as bench_cmd
+from reference.trajectories import get_trajectory
 from sim.bench import CSV_COLUMNS, METRICS, best_setups, table4_markdown, work_zone_violations
 from sim.closed_loop import simulate
 from sim.sensors import SensorConfig
-from sim.trajectories import get_trajectory
 
 SEED = 3
 SETUPS = ("p-1", "pid-1")

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from reference.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 from sim.campaign import Executor, ResultLog, derive_seed, read_csv
-from sim.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 from sim.tuning import TuneConfig, tune
 
 

@@ -39,7 +39,7 @@ def _preset(name: str, kind: str, params: str, d_p0: str = "0.0") -> str:
 
 def _input_files(d: Path) -> dict[str, str]:
     """Hostile inputs of issue #17 ("Also found"): presets, path CSVs and campaign files."""
-    from sim.trajectories import get_trajectory
+    from reference.trajectories import get_trajectory
 
     lqr = "q2 = 0.0002\nq3 = 0.001\nq4 = 0.0002\nn_lqr = 6.158"
     presets = {

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from controllers.interface import Setup
+from reference.trajectories import SpeedLimits, Straight, Trajectory, build_path, get_trajectory, speed_profile
 from sim.closed_loop import Group, simulate, simulate_groups
 from sim.sensors import SensorConfig
-from sim.trajectories import SpeedLimits, Straight, Trajectory, build_path, get_trajectory, speed_profile
 from sim.variants import sample_variants
 
 P1 = Setup("p-test", "p", {"kp": 0.12}, preview_distance_m=2.0, preview_time_s=0.7)

@@ -13,9 +13,9 @@ import pytest
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
+from reference.trajectories import SpeedLimits, Straight, Trajectory, build_path, get_trajectory, speed_profile
 from sim.closed_loop import Group, simulate_groups
 from sim.sensors import SensorConfig
-from sim.trajectories import SpeedLimits, Straight, Trajectory, build_path, get_trajectory, speed_profile
 from sim.vehicle import VehicleVariants
 
 NAMES = [f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i in (1, 2, 3)]

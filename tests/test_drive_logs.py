@@ -11,9 +11,9 @@ import pytest
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import drive_summary, run_virtual_demo
+from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
 from sim.sim_log import write_sim_log
-from sim.trajectories import get_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 KEYS = ("iae_m", "mle_m", "m_eps", "m_zeta")

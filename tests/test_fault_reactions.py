@@ -31,10 +31,10 @@ from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.soak import misses_from_jitter
 from latctl.stack import run_virtual_demo
+from reference.trajectories import get_trajectory
 from sim.driver_input import ButtonPress
 from sim.faults import UNKNOWN_ID, parse_fault
 from sim.steering_ecu import SteerMode
-from sim.trajectories import get_trajectory
 from vehicle_io.can_store import UNKNOWN_MESSAGE
 from vehicle_io.mcap_read import DriveLog
 

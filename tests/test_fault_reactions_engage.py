@@ -28,9 +28,9 @@ import latctl.stack as stack_mod
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import run_virtual_demo
+from reference.trajectories import get_trajectory
 from sim.driver_input import ButtonPress
 from sim.steering_ecu import SteerMode
-from sim.trajectories import get_trajectory
 from vehicle_io.mcap_read import DriveLog
 
 P = default_vehicle()

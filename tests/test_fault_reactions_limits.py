@@ -26,8 +26,8 @@ import latctl.stack as stack_mod
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import run_virtual_demo
+from reference.trajectories import get_trajectory
 from sim.steering_ecu import SteerMode
-from sim.trajectories import get_trajectory
 from vehicle_io.safety_gate import HARD_ANGLE_MARGIN_RAD, HARD_MAX_SW_ANGLE_RAD, HARD_MAX_SW_RATE_RADPS
 
 WIDE = default_vehicle().with_(max_steering_wheel_angle_rad=12.0, max_steering_wheel_rate_radps=17.0)

@@ -22,9 +22,9 @@ import pytest
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import run_virtual_demo
+from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
-from sim.trajectories import get_trajectory
 
 P = default_vehicle()
 KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from controllers.vehicle_params import default_vehicle
+from reference.trajectories import get_trajectory
 from sim.faults import FAULT_KINDS, Trigger, fault_from_mapping, load_faults, parse_fault
 from sim.sensors import SensorConfig
 from sim.sim_node import SimulatorNode
 from sim.steering_ecu import SteeringEcu, SteeringLimits, SteerMode
-from sim.trajectories import get_trajectory
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
 from vehicle_io.localization import LocalFrame

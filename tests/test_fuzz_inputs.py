@@ -17,8 +17,7 @@ from hypothesis import strategies as st
 from controllers.families import MAX_HP
 from controllers.registry import load_setups
 from controllers.vehicle_params import VehicleParams
-from sim.faults import COUNTER_MODULUS, MAX_CAN_FRAMES_PER_S, MAX_NMEA_GARBAGE_BYTES, load_faults, parse_fault
-from sim.trajectories import (
+from reference.trajectories import (
     CHORD_TOLERANCE,
     MAX_CLOSING_GAP_M,
     MAX_DURATION_S,
@@ -32,6 +31,7 @@ from sim.trajectories import (
     build_path,
     speed_profile,
 )
+from sim.faults import COUNTER_MODULUS, MAX_CAN_FRAMES_PER_S, MAX_NMEA_GARBAGE_BYTES, load_faults, parse_fault
 
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

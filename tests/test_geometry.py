@@ -137,7 +137,7 @@ def test_narrow_first_search_finds_the_wide_searchs_sample(name, narrow_m):
     paths: points up to 3.5 m off the path (beyond the 3 m failure bound), guesses mostly within
     the narrow window (2.5 m: one 20 Hz step at 50 m/s; 1 m: the lockstep loop's predicted
     guesses), some far off, which must widen."""
-    from sim.trajectories import get_trajectory
+    from reference.trajectories import get_trajectory
 
     p = get_trajectory(name).path
     rng = np.random.default_rng(len(name) + ord(name[-1]))
@@ -189,7 +189,7 @@ def test_two_newton_iterations_are_converged(name):
     """The default two iterations against four (converged to rounding) on the benchmark paths, and
     the foot point against the path evaluated at the returned s (orthogonality: the offset is
     perpendicular to the path's heading there)."""
-    from sim.trajectories import get_trajectory
+    from reference.trajectories import get_trajectory
 
     p = get_trajectory(name).path
     rng = np.random.default_rng(11)
@@ -212,7 +212,7 @@ def test_one_point_projection_equals_the_batch(name):
     """A single pose (the 20 Hz loop's case, run on plain floats) gets the batch's nearest sample
     exactly and its projection to rounding, for guesses inside the narrow window, outside it (the
     search widens), none (whole path), and near the ends of open paths and the seam of C1."""
-    from sim.trajectories import get_trajectory
+    from reference.trajectories import get_trajectory
 
     p = get_trajectory(name).path
     rng = np.random.default_rng(7)

@@ -29,9 +29,9 @@ from steer_checks import assert_wheel_ramps_out_bounded
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import run_virtual_demo
+from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
-from sim.trajectories import get_trajectory
 
 P = default_vehicle()
 SETUP = get_setup("pid-1")

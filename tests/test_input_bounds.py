@@ -19,11 +19,8 @@ from controllers.observe import AHEAD_SAMPLES
 from controllers.registry import load_setups, make_controller
 from controllers.vehicle_params import default_vehicle
 from latctl.soak import SoakConfig, SoakResult, soak_checks
-from sim.closed_loop import FAIL_LATERAL_ERROR_M, check_initial_offset, simulate
-from sim.faults import COUNTER_MODULUS, MAX_CAN_FRAMES_PER_S, parse_fault
-from sim.robustness import load_success
-from sim.sensors import SensorConfig
-from sim.trajectories import (
+from reference.criteria import FAIL_LATERAL_ERROR_M, check_initial_offset
+from reference.trajectories import (
     CHORD_TOLERANCE,
     MAX_CLOSING_GAP_M,
     MAX_DURATION_S,
@@ -38,6 +35,10 @@ from sim.trajectories import (
     closed_circuit,
     speed_profile,
 )
+from sim.closed_loop import simulate
+from sim.faults import COUNTER_MODULUS, MAX_CAN_FRAMES_PER_S, parse_fault
+from sim.robustness import load_success
+from sim.sensors import SensorConfig
 from sim.tuning import TuneConfig, load_front
 
 VEH = default_vehicle()

@@ -183,8 +183,8 @@ def test_gnss_baud_reaches_the_serial_port():
     from controllers.registry import get_setup
     from controllers.vehicle_params import default_vehicle
     from latctl.stack import build_stack
+    from reference.trajectories import get_trajectory
     from sim.pty_port import PtyPort
-    from sim.trajectories import get_trajectory
     from vehicle_io.can_bus import open_bus
     from vehicle_io.clock import ScaledClock
 

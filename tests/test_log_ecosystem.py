@@ -26,8 +26,8 @@ from mcap.reader import make_reader
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
+from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
-from sim.trajectories import get_trajectory
 from vehicle_io import log_schema as ls
 from vehicle_io.clock import ScaledClock
 from vehicle_io.mcap_log import CAN_REORDER_HOLD_S, DriveLogger, LogClock, bus_label

@@ -1,7 +1,7 @@
 """Drive logging to MCAP: a synthetic drive written and read back, exports, crash safety, never blocking.
 
 References are independent of the code under test: the in-memory arrays the drive was made from,
-cantools decoding, python-can's log readers, mcap's own reader with CRC checks, sim.metrics.
+cantools decoding, python-can's log readers, mcap's own reader with CRC checks, reference.metrics.
 """
 
 from __future__ import annotations
@@ -307,7 +307,7 @@ def test_sequence_numbers_per_channel_without_gaps(log):
 
 
 def test_metrics_from_log_equal_metrics_of_the_arrays(drive):
-    from sim.metrics import evaluate
+    from reference.metrics import evaluate
 
     out = subprocess.run([sys.executable, str(REPO / "tools" / "log_metrics.py"), str(drive.path), "--json"],
                          capture_output=True, text=True, check=True)

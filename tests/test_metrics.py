@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from sim.metrics import (
+from reference.metrics import (
     M_EPS,
     M_ZETA,
     evaluate,

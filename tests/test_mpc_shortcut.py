@@ -137,8 +137,8 @@ def test_shortcut_on_closed_loop_problems(w_du: float) -> None:
     """NLMPC-3 (Table 3's rate weight) and a far more aggressive weight that makes the bounds bind."""
     import dataclasses
 
+    from reference.trajectories import get_trajectory
     from sim.closed_loop import Group, simulate_groups
-    from sim.trajectories import get_trajectory
     from sim.variants import sample_variants
 
     base = get_setup("nlmpc-3")

@@ -15,7 +15,7 @@ from controllers.vehicle_params import default_vehicle
 
 @pytest.mark.parametrize("name", ["T3", "C1"])
 def test_one_pose_equals_its_row_of_the_batch(name):
-    from sim.trajectories import get_trajectory
+    from reference.trajectories import get_trajectory
 
     path, p = get_trajectory(name).path, default_vehicle()
     rng = np.random.default_rng(5)

@@ -75,7 +75,7 @@ def test_core_commands_import_no_bench_package():
     """The parser of every command, and the modules the core commands run, load with the bench and
     plot modules unavailable (a core install); the bench modules are imported only when used."""
     mods = [f"latctl.commands.{c}" for c in CORE_COMMANDS] + [
-        "latctl.stack", "latctl.soak", "vehicle_io.loop", "sim.sim_node", "sim.closed_loop", "sim.metrics",
+        "latctl.stack", "latctl.soak", "vehicle_io.loop", "sim.sim_node", "sim.closed_loop", "reference.metrics",
         *(f"latctl.logtools.{m}" for m, _ in VERBS.values())]
     code = _BLOCK + f"""
 import importlib

@@ -11,8 +11,8 @@ from controllers.command_limits import max_rate_radps
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import drive_summary, run_virtual_demo
+from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
-from sim.trajectories import get_trajectory
 from vehicle_io.can_codec import CanCodec
 
 P = default_vehicle()

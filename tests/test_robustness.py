@@ -7,9 +7,9 @@ import pytest
 import scipy.stats
 
 from controllers.interface import Setup
+from reference.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 from sim.campaign import Executor, derive_seed, read_csv
 from sim.robustness import RobustnessJob, job_variants, run_robustness_job, run_setups
-from sim.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 
 N = 20_000
 

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 import serial
 
+from reference.trajectories import SpeedLimits, Straight, Trajectory, build_path, get_trajectory, speed_profile
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig
 from sim.sim_node import DEFAULT_UTC_START, END_HOLD_S, SimulatorNode
 from sim.steering_ecu import PowertrainMode, SteerMode
-from sim.trajectories import SpeedLimits, Straight, Trajectory, build_path, get_trajectory, speed_profile
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
 from vehicle_io.clock import ScaledClock

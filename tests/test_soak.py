@@ -22,7 +22,7 @@ from latctl.soak import (
     read_rss_kb,
     run_soak,
 )
-from sim.trajectories import SpeedLimits, Straight, Turn, circuit, get_trajectory
+from reference.trajectories import SpeedLimits, Straight, Turn, circuit, get_trajectory
 from vehicle_io.mcap_read import DriveLog
 
 MINI = circuit("mini", [Straight(5.0), Turn(180.0, 10.0, 5.0), Straight(10.0), Turn(180.0, 10.0, 5.0),

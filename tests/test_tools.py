@@ -210,7 +210,7 @@ def test_mcap_to_candump_cli(truth, tmp_path):
 
 
 def test_log_metrics_cli_reports_the_four_metrics(truth):
-    from sim.metrics import evaluate
+    from reference.metrics import evaluate
 
     r = run_tool("log_metrics", truth.path, "--json")
     assert r.returncode == 0, r.stderr

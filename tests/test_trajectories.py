@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sim.trajectories import TRAJECTORY_NAMES, Trajectory, get_trajectory
+from reference.trajectories import TRAJECTORY_NAMES, Trajectory, get_trajectory
 
 TABLE2_LENGTH_M = {"T1": 471.0, "T2": 1391.8, "T3": 354.3, "T4": 500.0, "T5": 2119.6, "T6": 1959.3}
 TABLE2_VMAX_KMH = {"T1": 35, "T2": 71, "T3": 66, "T4": 120, "T5": 100, "T6": 70}

@@ -14,8 +14,8 @@ import math
 import numpy as np
 import pytest
 
+from reference.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 from sim.campaign import Executor, read_csv
-from sim.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 from sim.tuning import OBJECTIVES, PARAM_SPACES, PENALTY, TuneConfig, load_front, tune
 
 

@@ -50,8 +50,8 @@ def vehicle_steps_per_s(n: int, seconds: float) -> float:
 
 def campaign_projection(setup_name: str, variants: int = 200) -> dict:
     from controllers.registry import get_setup
+    from reference.trajectories import get_trajectory
     from sim.closed_loop import simulate
-    from sim.trajectories import get_trajectory
     from sim.variants import sample_variants
 
     t0 = time.process_time()
@@ -69,9 +69,9 @@ def throughput_job(job: tuple[str, int, int, int]) -> dict:
     import dataclasses
 
     from controllers.registry import get_setup
+    from reference.trajectories import get_trajectory
     from sim.campaign import derive_seed
     from sim.closed_loop import Group, simulate_groups
-    from sim.trajectories import get_trajectory
     from sim.variants import sample_variants
 
     name, group, variants, seed = job

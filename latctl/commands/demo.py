@@ -34,9 +34,9 @@ from latctl.commands.common import (
     setup_and_vehicle,
 )
 from latctl.live import StatusLine, status_wanted
+from reference.trajectories import get_trajectory
 from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
-from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
 from vehicle_io.secoc import add_steer_key_arg, steer_key_from_args

@@ -25,7 +25,7 @@ from latctl.commands.common import (
     setup_and_vehicle,
 )
 from latctl.live import StatusLine, status_wanted
-from sim.trajectories import get_trajectory
+from reference.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
 from vehicle_io.gnss_serial import GnssPortError

@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from reference.trajectories import get_trajectory
 from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig
 from sim.sim_node import SimulatorNode, TickStats, TruthSeries
 from sim.steering_ecu import SteerMode
-from sim.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.clock import ScaledClock
@@ -78,7 +78,7 @@ def _remove_link(link: Path, target: str) -> None:
 
 def summary(traj_name: str, length_m: float, truth: TruthSeries, stats: TickStats, end_t: float | None) -> str:
     """Text summary: truth IAE/MLE while engaged (first ACTIVE sample to the end), timing, I/O."""
-    from sim.metrics import iae_m, mle_m  # scipy.signal: seconds to import, not before the pty line
+    from reference.metrics import iae_m, mle_m  # scipy.signal: seconds to import, not before the pty line
 
     lines = []
     if len(truth) == 0:

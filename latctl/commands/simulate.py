@@ -9,9 +9,10 @@ from pathlib import Path
 from controllers.registry import get_setup
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from latctl.commands.common import add_log_args, exit_status, log_keys, log_line, log_path
-from sim.closed_loop import FAIL_LATERAL_ERROR_M, check_initial_offset, simulate
+from reference.criteria import FAIL_LATERAL_ERROR_M, check_initial_offset
+from reference.trajectories import get_trajectory
+from sim.closed_loop import simulate
 from sim.sensors import SensorConfig
-from sim.trajectories import get_trajectory
 from sim.variants import variants_for
 from vehicle_io.tool_cli import finite_float
 

@@ -43,7 +43,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from latctl.soak import SoakConfig, run_soak
-    from sim.trajectories import get_trajectory
+    from reference.trajectories import get_trajectory
 
     if not (math.isfinite(args.hours) and args.hours > 0):
         raise ValueError("--hours must be a positive number")

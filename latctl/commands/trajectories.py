@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from sim.trajectories import TRAJECTORY_NAMES, get_trajectory
+from reference.trajectories import TRAJECTORY_NAMES, get_trajectory
 
 
 def add_parser(sub) -> None:

@@ -34,7 +34,7 @@ def run(args) -> int:
         init = tuple(f"{args.controller}-{k}" for k in (1, 2, 3))
     cfg = TuneConfig(args.controller, trajs, budget=args.budget, seed=args.seed, pop_size=args.pop_size,
                      batch=args.batch, noise=not args.no_noise, initial=init)
-    from sim.trajectories import get_trajectory
+    from reference.trajectories import get_trajectory
 
     for t in trajs:  # fail early on a bad name, before any worker starts
         get_trajectory(t)

@@ -1,8 +1,8 @@
 """IAE, MLE, M_eps and M_zeta (§5.1.3) of a drive, from its log alone (/control/cycle).
 
 Uses t_s, e_y_cog_m, u_fb and the per-cycle straight and engaged flags logged by the loop, through
-sim.metrics.evaluate_drive, the definition the loop itself reports: the span from the first to the
-last engaged cycle counts (--all-cycles: every cycle, sim.metrics.evaluate).
+reference.metrics.evaluate_drive, the definition the loop itself reports: the span from the first to the
+last engaged cycle counts (--all-cycles: every cycle, reference.metrics.evaluate).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace, prog: str) -> int:
         missing = [f for f in ("t_s", "e_y_cog_m", "u_fb", "straight") if f not in c]
         if missing:
             raise LogError(f"{args.log}: {TOPIC_CYCLE} lacks {', '.join(missing)}")
-        from sim.metrics import evaluate, evaluate_drive  # scipy: once the input is known to be good
+        from reference.metrics import evaluate, evaluate_drive  # scipy: once the input is known to be good
 
         straight = np.asarray([bool(x) for x in c["straight"]])
         try:
