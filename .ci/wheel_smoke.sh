@@ -42,7 +42,8 @@ whl=$(ls "$work/dist"/latctl-*.whl)
 import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
 need = ["latctl/commands/drive.py", "latctl/commands/log.py", "latctl/logtools/mcap_info.py", "dbc/latctl.dbc",
-        "controllers/data/presets.toml", "controllers/data/vehicle.toml", "vehicle_io/loop.py", "sim/sim_node.py"]
+        "controllers/data/presets.toml", "controllers/data/vehicle.toml", "vehicle_io/loop.py", "sim/sim_node.py",
+        "reference/trajectories.py"]
 missing = [n for n in need if n not in names]
 assert not missing, f"wheel lacks {missing}"
 assert not any(n.startswith(("tests/", "tools/")) for n in names), "tests/ or tools/ in the wheel"
