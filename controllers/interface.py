@@ -70,7 +70,9 @@ class Controller(Protocol):
     """
 
     name: str
-    diagnostics: dict[str, np.ndarray]
+
+    @property
+    def diagnostics(self) -> dict[str, np.ndarray]: ...  # read-only: a proxy may forward it
 
     def reset(self) -> None: ...
 

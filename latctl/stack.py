@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as _dt
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 import numpy as np
@@ -27,6 +28,9 @@ from vehicle_io.mcap_log import DriveLogger, LogClock, bus_channel, run_metadata
 from vehicle_io.monitors import FROZEN_SIGNALS
 from vehicle_io.safety_gate import TX_MESSAGES
 from vehicle_io.secoc import SecOcSender, SecuredLayout
+
+if TYPE_CHECKING:  # the simulator is imported by the demo alone: `latctl drive` loads no sim module
+    from sim.sim_node import SimulatorNode
 
 ENGAGE_MODES = ("button", "auto")
 """button: engage only on a driver request (DRIVER_INPUT button, terminal key); auto: additionally one
@@ -190,7 +194,7 @@ class VirtualDemo:
     """Outcome of ``run_virtual_demo``: the drive, the simulator node (truth, stats) and the stack."""
 
     result: DriveResult
-    node: object
+    node: SimulatorNode
     stack: Stack
 
 

@@ -406,8 +406,11 @@ def circuit(name: str, segments: list[Straight | Turn], limits: SpeedLimits, pur
     """A closed circuit from segments that end where they start (ValueError if they do not):
     ``Path(closed=True)``, s wraps at the lap length, and a periodic speed profile (no stop at the
     start line; the car starts from rest at s = 0)."""
+    last = segments[-1]
+    if not isinstance(last, Straight):
+        raise ValueError(f"circuit {name}: the last segment must be a straight (the path ends on it)")
     knots_s, _ = _curvature_knots(segments[:-1])
-    open_path = build_path(segments, float(knots_s[-1]) + segments[-1].length_m)
+    open_path = build_path(segments, float(knots_s[-1]) + last.length_m)
     x, y = open_path.x_m.copy(), open_path.y_m.copy()
     gap = math.hypot(x[-1] - x[0], y[-1] - y[0])
     if gap > 1e-6 or abs(open_path.psi_rad[-1] - open_path.psi_rad[0] - 2.0 * math.pi) > 1e-9:

@@ -354,7 +354,7 @@ def table4_markdown(rows: Sequence[dict]) -> str:
             per_traj[t] = r
         for g, m in cols:
             if g == "Mean":
-                rs = [per_traj[t] for t in trajs if per_traj[t] is not None]
+                rs = [r for r in (per_traj[t] for t in trajs) if r is not None]
                 out.append(_Cell(float(np.mean([r[m] for r in rs])) if rs else math.nan,
                                  bool(rs) and all(r["success"] for r in rs)))
             else:

@@ -13,6 +13,7 @@ driven on that trajectory, bins with fewer than 5 samples left out.
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -136,7 +137,7 @@ def spider(result: BenchResult, out: Path) -> str:
     return _save(fig, out, "fig09_spider.png")
 
 
-def error_vs_curvature(result: BenchResult, out: Path, trajs: list[str]) -> str:
+def error_vs_curvature(result: BenchResult, out: Path, trajs: Sequence[str]) -> str:
     """Box plots of e_y binned by path curvature, best setups, one row per trajectory (Fig. 10)."""
     plt = _plt()
     best = _best(result)

@@ -137,15 +137,15 @@ def run_setups(
     log.start()
     rows: list[dict[str, Any] | None] = [None] * len(setups)
     for k, (point, _, extra) in enumerate(setups):
-        raw = done.get(point)
-        if raw is not None:
+        row = done.get(point)
+        if row is not None:
             size = min(group, len(setups) - k // group * group)
-            if int(raw["group_size"]) != size:
-                raise ValueError(f"{log.path} was made with --group {raw['group_size']} batches; rerun with the same "
+            if int(row["group_size"]) != size:
+                raise ValueError(f"{log.path} was made with --group {row['group_size']} batches; rerun with the same "
                                  "--group or delete it")
-            if any(raw[c] != _text(v) for c, v in extra.items()):
+            if any(row[c] != _text(v) for c, v in extra.items()):
                 raise ValueError(f"{log.path}: row of point {point} does not match the front; delete the file")
-            rows[k] = {**extra, **_parse_result(raw)}
+            rows[k] = {**extra, **_parse_result(row)}
     jobs, slots = [], []
     for start in range(0, len(setups), group):
         ks = list(range(start, min(start + group, len(setups))))

@@ -582,7 +582,7 @@ def load_front(front_dir: str | Path) -> tuple[TuneConfig, list[dict[str, Any]]]
             continue  # written by later versions only
         v = camp.get(key)
         ok = isinstance(v, kind) and not (kind is int and isinstance(v, bool))  # JSON true is no count
-        if ok and kind is list:
+        if ok and isinstance(v, list):
             ok = all(isinstance(t, str) for t in v)
         if not ok:
             raise ValueError(f"{meta_path}: field campaign.{key} must be {_KIND_WORDS[kind]} (got {v!r})")

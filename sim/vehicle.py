@@ -223,7 +223,8 @@ class BatchVehicle:
             road = st.sw_angle_rad / p.steering_ratio
             (k1, forces) = self._derivatives(st, road, want_forces=True)
             x0 = (st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.v_y_mps, st.yaw_rate_radps)
-            pred = VehicleState(*(a + h * d for a, d in zip(x0, k1, strict=True)),
+            # type: ignore: mypy cannot count a starred iterable (6 kinematic states + the 3 below).
+            pred = VehicleState(*(a + h * d for a, d in zip(x0, k1, strict=True)),  # type: ignore[call-arg]
                                 st.sw_angle_rad, st.sw_rate_radps, st.accel_applied_mps2)
             k2 = self._derivatives(pred, road)
             new = [a + 0.5 * h * (d1 + d2) for a, d1, d2 in zip(x0, k1, k2, strict=True)]
@@ -240,7 +241,7 @@ class BatchVehicle:
             d1 = np.clip(d1, -ang_max, ang_max)
             w1 = np.where(at_stop & (np.sign(w1) == np.sign(d1)), 0.0, w1)
             acc = st.accel_applied_mps2 + lag * (a_req - st.accel_applied_mps2)
-            st = VehicleState(*new, d1, w1, acc)
+            st = VehicleState(*new, d1, w1, acc)  # type: ignore[call-arg]  # 6 in new (see pred above)
             self.last_forces = forces
         self.state = st
         return st

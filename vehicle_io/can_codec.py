@@ -89,9 +89,12 @@ class CanCodec:
         if not path.is_file():
             raise ValueError(f"DBC file not found: {path}")
         try:
-            self.db: Database = cantools.database.load_file(path, database_format="dbc", strict=True)
+            db = cantools.database.load_file(path, database_format="dbc", strict=True)
         except (cantools.database.errors.Error, cantools.database.UnsupportedDatabaseFormatError) as exc:
             raise ValueError(f"cannot load DBC {path}: {str(exc).splitlines()[0]}") from None
+        if not isinstance(db, Database):  # the dbc format always loads a CAN database
+            raise ValueError(f"cannot load DBC {path}: not a CAN database")
+        self.db: Database = db
         self.dbc_path = path
         self._specs: dict[str, MessageSpec] = {}
         self._by_id: dict[int, Message] = {}
@@ -230,6 +233,8 @@ class CanCodec:
             raw = msg.decode(data, decode_choices=False, scaling=True)
         except Exception as exc:  # noqa: BLE001 - a receiver must survive any payload
             return DecodedFrame(msg.name, fid, {}, False, None, "undecodable", str(exc))
+        if not isinstance(raw, dict):  # a container message decodes to a list; the contract has none
+            return DecodedFrame(msg.name, fid, {}, False, None, "undecodable", "container message")
         signals: dict[str, SignalValue] = {k: v for k, v in raw.items() if isinstance(v, int | float)}
         counter = int(signals.pop(COUNTER_SIGNAL))
         received = int(signals.pop(CHECKSUM_SIGNAL))

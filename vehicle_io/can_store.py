@@ -151,9 +151,10 @@ class CanStore(can.Listener):
         st = self._state[frame.name]
         reason = frame.reason
         if frame.valid_checksum and frame.counter is not None:
-            fresh = st.ref_counter is None or rx - st.ref_time_s > self.timeout_cycles * st.cycle_time_s
-            if not fresh:
-                step = (frame.counter - st.ref_counter) % self.codec.spec(frame.name).counter_modulus
+            ref = st.ref_counter
+            timed_out = rx - st.ref_time_s > self.timeout_cycles * st.cycle_time_s
+            if ref is not None and not timed_out:  # else a fresh reference: no step to judge
+                step = (frame.counter - ref) % self.codec.spec(frame.name).counter_modulus
                 if step == 0:
                     reason = reason or "counter_repeat"
                 elif step != 1:
@@ -165,6 +166,7 @@ class CanStore(can.Listener):
             st.rejected[reason] += 1
             return reason
         st.accepted += 1
+        assert frame.counter is not None  # the codec gives every frame without a counter a reason
         signals = MappingProxyType(frame.signals)
         st.latest = Latest(frame.name, signals, frame.counter, rx, float(msg.timestamp))
         return None

@@ -46,13 +46,13 @@ class RateKeeper:
 
     clock: ScaledClock
     period_s: float
-    start_s: float | None = None
+    start_s: float = field(init=False)
+    """t_0: the clock's time at construction [s]."""
     k: int = 0
     misses: int = 0
 
     def __post_init__(self) -> None:
-        if self.start_s is None:
-            self.start_s = self.clock.now()
+        self.start_s = self.clock.now()
 
     def deadline(self) -> float:
         return self.start_s + self.k * self.period_s

@@ -58,7 +58,12 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from vehicle_io import log_schema as ls
 
-_CAN = object()  # builder marker: /can/raw items are written (and decoded) specially
+
+def _CAN(t_ns: int, payload: Any) -> Any:
+    """Builder marker: /can/raw items are written (and decoded) specially, never built."""
+    raise AssertionError("/can/raw items are written by _release_can")
+
+
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 
 CAN_REORDER_HOLD_S = 0.25
@@ -435,7 +440,10 @@ class DriveLogger:
 
             self._dbc_bytes = Path(dbc_path).read_bytes()
             self._dbc_name = Path(dbc_path).name
-            self._db = cantools.database.load_file(str(dbc_path))
+            db = cantools.database.load_file(str(dbc_path))
+            if not isinstance(db, cantools.database.can.Database):
+                raise ValueError(f"{dbc_path}: not a CAN database")
+            self._db = db
 
         # Channel table: index -> (topic, schema). Fixed topics first, then one per DBC message.
         self._topics: list[str] = list(ls.FIXED_TOPICS)
@@ -482,7 +490,7 @@ class DriveLogger:
 
     # ------------------------------------------------------------------ producer side (hot path)
 
-    def _offer(self, idx: int, t_ns: int | None, payload: Any, builder: Callable | None,
+    def _offer(self, idx: int, t_ns: int | None, payload: Any, builder: Callable[..., Any] | None,
                pub_ns: int | None = None) -> None:
         seq = next(self._seq[idx])
         if not self._accepting:
@@ -899,5 +907,5 @@ def install_signal_handlers(logger: DriveLogger) -> dict[int, Any]:
     def _on_term(signum: int, frame: object) -> None:
         raise SystemExit(128 + signum)
 
-    _on_term.logger = logger  # type: ignore[attr-defined]  (keeps the logger alive with the handler)
+    _on_term.logger = logger  # type: ignore[attr-defined]  # keeps the logger alive with the handler
     return {signal.SIGTERM: signal.signal(signal.SIGTERM, _on_term)}

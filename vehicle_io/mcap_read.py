@@ -23,7 +23,7 @@ import struct
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 import zstandard
@@ -382,7 +382,7 @@ class DriveLog:
                     end += 9 + n
             chunk = _parse(Chunk, mm[pos + 9 : body_end])
             expect = self._chunk_channels.get(pos)
-            if idx and (expect is None or idx.keys() == expect):
+            if idx and want is not None and (expect is None or idx.keys() == expect):  # idx implies want
                 try:
                     self._indexed_chunk(chunk, idx, want, out)
                     return end, 0
@@ -554,14 +554,13 @@ class DriveLog:
         data = stream.read(n) + b"\0\0"  # padding: the header unpack below peeks 2 bytes past a record
         pos, count = 0, 0
         unpack_hdr, unpack_msg = _HDR_CID.unpack_from, _MSG.unpack_from
-        append = out is not None
         while pos < n:
             op, length, cid = unpack_hdr(data, pos)  # cid is only meaningful for messages
             start = pos + 9
             pos = start + length
             if op == 5:  # Opcode.MESSAGE, hot path
                 count += 1
-                if append and (want is None or cid in want):
+                if out is not None and (want is None or cid in want):
                     cid, seq, lt, _ = unpack_msg(data, start)
                     out.channel_id.append(cid)
                     out.sequence.append(seq)
@@ -700,7 +699,7 @@ class ChannelStats:
 
     @property
     def duration_s(self) -> float:
-        return 0.0 if self.first_ns is None else (self.last_ns - self.first_ns) / 1e9
+        return 0.0 if self.first_ns is None or self.last_ns is None else (self.last_ns - self.first_ns) / 1e9
 
 
 def channel_stats(log: DriveLog) -> list[ChannelStats]:
@@ -807,15 +806,15 @@ def aligned_table(log: DriveLog, fields_by_topic: dict[str, list[str] | None],
     single = len(topics) == 1
     for t in topics:
         c = cols[t]
-        keep = [k for k in c if k not in ("log_time_ns", "sequence")] if fields_by_topic[t] is None \
-            else fields_by_topic[t]
+        fields = fields_by_topic[t]
+        keep = [k for k in c if k not in ("log_time_ns", "sequence")] if fields is None else fields
         for k in keep:
             v = c[k] if t == base else align_previous(base_t, c["log_time_ns"], c[k])
             out[k if single else f"{t}:{k}"] = v
     return out
 
 
-def write_csv(table: dict[str, np.ndarray], out: io.TextIOBase | str | os.PathLike[str]) -> None:
+def write_csv(table: dict[str, np.ndarray], out: TextIO | str | os.PathLike[str]) -> None:
     """CSV with a header; floats as ``repr`` (exact round trip), NaN and None as empty cells,
     lists and dicts as JSON. Cells are formatted a column at a time (C-level ``map``)."""
     cols = [_cell_strings(v) for v in table.values()]
@@ -974,7 +973,7 @@ def iter_can_messages(frames: CanFrames) -> Iterator[Any]:
 CAN_EXPORT_SUFFIXES = (".log", ".asc", ".blf")
 
 
-def export_can(frames: CanFrames, path: str | os.PathLike[str] | io.TextIOBase) -> int:
+def export_can(frames: CanFrames, path: str | os.PathLike[str] | TextIO) -> int:
     """Write frames as candump ``.log``, Vector ``.asc`` or ``.blf`` (by suffix) with python-can; a
     text stream (e.g. ``sys.stdout``) gets candump ``.log`` lines."""
     import can

@@ -146,11 +146,11 @@ class _Mac:
         self._keyed = CMAC(algorithms.AES(key))
         self._data_id = layout.frame_id.to_bytes(2, "big")
 
-    def data_to_authenticate(self, payload: bytes, fv: int) -> bytes:
+    def data_to_authenticate(self, payload: bytes | bytearray, fv: int) -> bytes:
         p = payload
         return self._data_id + bytes(p[i] for i in self.layout.authentic_bytes) + fv.to_bytes(FV_BYTES, "big")
 
-    def mac(self, payload: bytes, fv: int) -> bytes:
+    def mac(self, payload: bytes | bytearray, fv: int) -> bytes:
         """The frame's MAC bytes for ``payload`` (its authentic bytes) and the full ``fv``."""
         c = self._keyed.copy()
         c.update(self.data_to_authenticate(payload, fv))

@@ -140,6 +140,7 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
     with StopSignals() as stop:
         try:
             child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
+            assert child.stdout is not None  # stdout=PIPE
             try:
                 first = child.stdout.readline().strip()
                 if not first.startswith("GNSS pty:"):

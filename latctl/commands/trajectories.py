@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 from reference.trajectories import TRAJECTORY_NAMES, get_trajectory
 
@@ -15,7 +16,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name in TRAJECTORY_NAMES:
         tr = get_trajectory(name)
         lim = tr.limits
@@ -40,9 +41,9 @@ def run(args) -> int:
     print(f"{'name':4} {'length m':>9} {'dur s':>6} {'vmax km/h':>9} {'ax+':>4} {'ax-':>4} {'ay':>4} "
           f"{'straights (s)':<28} purpose")
     for r in rows:
-        lim = r["limits"]
+        rl = r["limits"]
         st = ", ".join(f"{d:.1f}" for d in r["straight_durations_s"])
         print(f"{r['name']:4} {r['length_m']:9.1f} {r['duration_s']:6.1f} {r['max_speed_mps'] * 3.6:9.1f} "
-              f"{lim['max_accel_mps2']:4.1f} {lim['max_decel_mps2']:4.1f} {lim['max_lat_accel_mps2']:4.1f} "
+              f"{rl['max_accel_mps2']:4.1f} {rl['max_decel_mps2']:4.1f} {rl['max_lat_accel_mps2']:4.1f} "
               f"{r['straight_sections']}: {st:<25} {r['purpose']}")
     return 0

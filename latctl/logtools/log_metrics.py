@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,7 @@ def run(args: argparse.Namespace, prog: str) -> int:
         from reference.metrics import evaluate, evaluate_drive  # scipy: once the input is known to be good
 
         straight = np.asarray([bool(x) for x in c["straight"]])
+        m: Mapping[str, float | np.ndarray]  # evaluate: floats for one run; evaluate_drive: floats
         try:
             if args.all_cycles or "engaged" not in c:
                 m = evaluate(c["t_s"], c["e_y_cog_m"], c["u_fb"], straight)

@@ -15,6 +15,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from latctl.logtools import tool_main
 from vehicle_io.mcap_read import DriveLog, LogError, channel_stats
@@ -34,7 +35,7 @@ def run(args: argparse.Namespace, prog: str) -> int:
         return 2
     firsts = [s.first_ns for s in stats if s.first_ns is not None]
     lasts = [s.last_ns for s in stats if s.last_ns is not None]
-    info = {
+    info: dict[str, Any] = {  # the --json document
         "path": str(log.path),
         "size_bytes": log.size_bytes,
         "complete": log.complete,
