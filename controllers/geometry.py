@@ -13,7 +13,8 @@ list-based search with the batch's windows, tested equal to the batch.
 from __future__ import annotations
 
 import bisect
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -77,6 +78,11 @@ class Path:
     kappa_1pm: np.ndarray
     closed: bool = False
     """A closed circuit: the last sample coincides with the first and s wraps at ``length_m``."""
+    # derived in __post_init__: segment lengths, curvature slopes, unwrapped heading, _anchor_table
+    _ds: np.ndarray = field(init=False, repr=False, compare=False)
+    _dkappa: np.ndarray = field(init=False, repr=False, compare=False)
+    _psi_u: np.ndarray = field(init=False, repr=False, compare=False)
+    _anchors: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         n = len(self.s_m)
@@ -214,6 +220,7 @@ class Path:
         i0 = min(bisect.bisect_right(sl, s) - 1, n - 2)
 
         def argmin(w: int) -> tuple[int, int]:
+            idx: Sequence[int]
             if 0 <= i0 - w and i0 + w < n - 1:
                 idx = range(i0 - w, i0 + w + 1)
                 d2 = [(a - x) * (a - x) + (b - y) * (b - y) for a, b in zip(xl[i0 - w : i0 + w + 1],

@@ -72,7 +72,7 @@ class MFCController:
         np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u)  # (np.clip is several times slower)
         u_ff = obs.u_ff
         np.subtract(self._applied.apply(u_ff, u, obs.v_x_mps), u_ff, out=self._u_prev)
-        self.diagnostics = {"mfc_f_hat": f_hat, "mfc_alpha": alpha if np.ndim(alpha) else self._alpha_arr}
+        self.diagnostics = {"mfc_f_hat": f_hat, "mfc_alpha": np.asarray(alpha) if np.ndim(alpha) else self._alpha_arr}
         return u
 
 

@@ -29,13 +29,13 @@ def ahead_samples_for(kinds: Iterable[str]) -> int:
 def observe(
     path: Path,
     params: VehicleParams,
-    x_m: np.ndarray,
-    y_m: np.ndarray,
-    psi_rad: np.ndarray,
-    v_mps: np.ndarray,
-    yaw_rate_radps: np.ndarray,
-    preview_m: np.ndarray,
-    s_guess: np.ndarray | None,
+    x_m: np.ndarray | float,
+    y_m: np.ndarray | float,
+    psi_rad: np.ndarray | float,
+    v_mps: np.ndarray | float,
+    yaw_rate_radps: np.ndarray | float,
+    preview_m: np.ndarray | float,
+    s_guess: np.ndarray | float | None,
     dt_s: float,
     ahead_samples: int = AHEAD_SAMPLES,
     fast_window_m: float | None = FAST_WINDOW_M,
@@ -52,12 +52,12 @@ def observe(
     (the same formulas, controllers.elementwise); the Observation holds arrays either way.
     """
     if type(x_m) is float or np.shape(x_m) == (1,):  # one pose (the 20 Hz loop): the same formulas on floats
-        x, y, psi, v, r, d_p = (first_float(a) for a in (x_m, y_m, psi_rad, v_mps, yaw_rate_radps, preview_m))
-        v, g = max(v, 0.0), None if s_guess is None else first_float(s_guess)
-        errs, rates = _observe_point(path, params, x, y, psi, v, r, d_p, g, fast_window_m, FLOAT_OPS)
+        xf, yf, psif, vf, rf, d_p = (first_float(a) for a in (x_m, y_m, psi_rad, v_mps, yaw_rate_radps, preview_m))
+        vf, g = max(vf, 0.0), None if s_guess is None else first_float(s_guess)
+        errs, rates = _observe_point(path, params, xf, yf, psif, vf, rf, d_p, g, fast_window_m, FLOAT_OPS)
         err = TrackingErrors(*(np.array([e]) for e in errs))
         e_y_rate, e_psi_rate, vy, u_ff = (np.array([q]) for q in rates)
-        v, r = np.array([v]), np.array([r])
+        v, r = np.array([vf]), np.array([rf])
     else:
         x = np.asarray(x_m, dtype=float)
         v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)

@@ -6,7 +6,7 @@ acceleration as feedforward is only there to make the vehicle follow the planned
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,6 +31,7 @@ class SpeedController:
     def step(self, v_ref_mps, a_ff_mps2, v_mps, dt_s: float):
         """The acceleration request: (n,) arrays, or floats for a controller of n = 1."""
         ops = ops_for(v_ref_mps, a_ff_mps2, v_mps)
+        integral: float | np.ndarray
         if ops is FLOAT_OPS:
             integral = float(self.integral[0])
         else:
@@ -46,7 +47,7 @@ class SpeedController:
         if ops is FLOAT_OPS:
             self.integral[0] = integral
         else:
-            self.integral = integral
+            self.integral = np.asarray(integral)  # already an array: the annotation's union narrowed
         return a_ff_mps2 + self.kp_1ps * err + integral
 
 
@@ -61,6 +62,7 @@ class SpeedPlan:
     closed: bool = False
     """A circuit driven lap after lap: the (periodic) profile is read modulo the lap length, the car
     never stops, and ``end_tolerance_m`` becomes -inf so no end-of-path check fires."""
+    _accel: np.ndarray = field(init=False, repr=False, compare=False)  # d(v^2/2)/ds, set in __post_init__
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_accel", np.gradient(0.5 * self.speed_mps * self.speed_mps, self.s_m))
@@ -71,7 +73,8 @@ class SpeedPlan:
     def length_m(self) -> float:
         return float(self.s_m[-1] - self.s_m[0])
 
-    def reference(self, s_m: np.ndarray, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def reference(self, s_m: np.ndarray | float, v_mps: np.ndarray | float
+                  ) -> tuple[np.ndarray | float, np.ndarray | float]:
         """(v_ref, a_ff) at arc lengths s for speeds v (arrays, or floats).
 
         The profile is read a little ahead (1 m + 0.5 s) so the car leaves standstill, with a 1 m/s
@@ -83,8 +86,8 @@ class SpeedPlan:
         if self.closed:
             s_first = float(self.s_m[0])
             s_look = s_first + (s_look - s_first) % self.length_m
-        v_ref = np.interp(s_look, self.s_m, self.speed_mps)
-        a_ff = np.interp(s_look, self.s_m, self._accel)
+        v_ref: float | np.ndarray = np.interp(s_look, self.s_m, self.speed_mps)
+        a_ff: float | np.ndarray = np.interp(s_look, self.s_m, self._accel)
         if ops is FLOAT_OPS:
             v_ref, a_ff = float(v_ref), float(a_ff)
         v_ref = ops.where(s_m < float(self.s_m[-1]) - self.end_tolerance_m, ops.maximum(v_ref, 1.0), 0.0)

@@ -366,7 +366,7 @@ def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
 
     bus = open_bus(cfg.interface, cfg.channel, own_ids=latctl.stack.stack_tx_ids())  # first: a bad interface
     # is one error line, no child
-    cmd = [sys.executable, "-m", "latctl.cli", "sim", "-i", cfg.interface,
+    cmd = [sys.executable, "-m", "latctl.cli", "sim", "-i", str(cfg.interface),
            *(["-c", str(cfg.channel)] if cfg.channel is not None else []), "-t", cfg.trajectory,
            "--rate", repr(cfg.rate), "--seed", str(cfg.seed), "--max-time", repr(cfg.duration_s + 60.0),
            "--reengage-after", repr(REENGAGE_AFTER_S)]
@@ -374,6 +374,7 @@ def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
         cmd.append("--no-noise")
     stack = None
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
+    assert child.stdout is not None  # stdout=PIPE
     try:
         first = child.stdout.readline().strip()
         if not first.startswith("GNSS pty:"):
@@ -498,6 +499,8 @@ def check_log(path, cycles: int, commands_passed: int, transitions: int, sent: d
         return {**out, "complete": False, "counts_match": False, "error": str(exc)}
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        return {**out, "complete": False, "counts_match": False, "error": "no summary or statistics"}
     topic = {c.id: c.topic for c in summary.channels.values()}
     counts = {topic[i]: n for i, n in summary.statistics.channel_message_counts.items()}
     stats = log.metadata.get("latctl.log_stats", {})

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -100,7 +101,7 @@ class SimResult:
         out = []
         for i in range(self.n):
             m = self.active[:, i]
-            row = {"trajectory": self.trajectory, "controller": self.setups[i]}
+            row: dict[str, Any] = {"trajectory": self.trajectory, "controller": self.setups[i]}
             row.update(evaluate(self.t_s[m], self.e_y_cog_m[m, i], self.u_fb[m, i], self.straight[m, i]))
             row.update(duration_s=float(self.duration_s[i]), success=bool(self.success[i]))
             out.append(row)
@@ -220,10 +221,12 @@ def simulate_groups(
         u_fb = np.zeros(n)
         for g, sl in zip(groups, slices, strict=True):
             obs = obs_all.take(sl)
+            ctrl = g.controller
+            assert ctrl is not None  # made before the first step
             t0 = time.perf_counter_ns()
-            u_fb[sl] = g.controller.step(obs)
+            u_fb[sl] = ctrl.step(obs)
             step_time[g.setup.name][k] = (time.perf_counter_ns() - t0) * 1e-9
-            for key, val in g.controller.diagnostics.items():
+            for key, val in ctrl.diagnostics.items():
                 if record:
                     arr = diag.setdefault(key, _nan((n_steps, n)))
                     arr[k, sl] = val

@@ -105,6 +105,7 @@ class SensorModel:
                           hy + self._gm_xy[1] + self._noise(c.gnss_position_jitter_m),
                           hpsi + self._gm_psi + self._noise(c.gnss_heading_jitter_rad))
             self._gnss_t = th
+        assert self._gnss is not None  # the first call always samples a fix (_last_gnss_t = -inf)
         gx, gy, gpsi = self._gnss
         return Measurements(
             gnss_x_m=gx, gnss_y_m=gy, gnss_psi_rad=gpsi, gnss_age_s=t_s - self._gnss_t, gnss_new=new,

@@ -280,14 +280,16 @@ class SimulatorNode:
         """Press engage ``reengage_after_s`` after the steering is seen out of ACTIVE (at the start or
         after a release), and again as long after each press while it stays out (a refused request
         needs a new one)."""
+        after = self.reengage_after_s
+        assert after is not None  # called with a safety driver only (tick)
         if self.eps.mode == SteerMode.ACTIVE:
             self._next_reengage_s = None
         elif self._next_reengage_s is None:
-            self._next_reengage_s = t + self.reengage_after_s
+            self._next_reengage_s = t + after
         if self._next_reengage_s is not None and t >= self._next_reengage_s - _SCHEDULE_TOL:
             self.press("engage", t)
             self.reengage_presses += 1
-            self._next_reengage_s = t + self.reengage_after_s
+            self._next_reengage_s = t + after
 
     def inject_fault(self, at_s: float, duration_s: float = math.inf, *, ecu: str = "steering") -> None:
         """A fault of ``ecu`` (``steering``, ``powertrain`` or ``both``) from ``at_s`` for ``duration_s``."""
@@ -365,6 +367,7 @@ class SimulatorNode:
         if name is None or not self.store.valid(name, t):
             return
         latest = self.store.get(name)
+        assert latest is not None  # valid: accepted before
         sig = latest.signals
         if name == STEER_CMD:
             self.eps.on_command(t, sig["ANGLE_REQ_RAD"], sig["ENABLE"] == 1, float(self.car.state.v_x_mps[0]),
@@ -393,9 +396,10 @@ class SimulatorNode:
         self._tx_count[name] = n + 1
         msg = self.codec.encode(name, signals, n, clip=True)
         if inj.tx_active:
-            msg = inj.transmit(self._t, name, msg)
-            if msg is None:
+            sent = inj.transmit(self._t, name, msg)
+            if sent is None:
                 return
+            msg = sent
         self._put(msg)
 
     def _put(self, msg: can.Message) -> None:
@@ -441,7 +445,7 @@ class SimulatorNode:
             elif name == "WHEEL_SPEEDS":
                 self._send(name, dict.fromkeys(("FL_MPS", "FR_MPS", "RL_MPS", "RR_MPS"), speed))
             elif name == "DRIVER_INPUT":
-                self._send(name, self.buttons.state(t))
+                self._send(name, {**self.buttons.state(t)})  # dict[str, int] -> dict[str, float]
             else:
                 self._send(name, {"ACCEL_ACTUAL_MPS2": float(st.accel_applied_mps2[0]), "SPEED_MPS": speed,
                                   "MODE": int(self.pt.mode)})
@@ -490,6 +494,7 @@ class SimulatorNode:
             data = inj.nmea(data)
             if data is None:
                 return
+        assert self.gnss_port is not None  # called with a GNSS port only (tick)
         self.gnss_port.write(data)
         self.gnss_epochs += 1
 
@@ -499,7 +504,8 @@ class SimulatorNode:
         t_meas = t - meas.gnss_age_s
         inj = self.faults
         gx, gy, psi = float(meas.gnss_x_m[0]), float(meas.gnss_y_m[0]), float(meas.gnss_psi_rad[0])
-        quality, sigma, back_s = FixQuality.RTK_FIXED, 0.0, 0.0
+        quality: int = FixQuality.RTK_FIXED
+        sigma, back_s = 0.0, 0.0
         if inj.gnss_faults:
             quality, sigma = inj.gnss_quality(FixQuality.RTK_FIXED)
             de, dn, back_s = inj.gnss_shift(psi)

@@ -354,7 +354,7 @@ class SteeringEcu(_CommandGate):
         self.commands_ignored += 1
         if latch:
             self._consecutive_rejections += 1
-            if self._consecutive_rejections >= self.limits.fault_after:
+            if self.limits is not None and self._consecutive_rejections >= self.limits.fault_after:
                 self._limit_fault = True
                 self._armed = False
                 self._consecutive_rejections = 0
@@ -362,18 +362,22 @@ class SteeringEcu(_CommandGate):
         return False
 
     def _trim(self, t_s: float) -> None:
-        recent = self._recent
-        while recent and recent[0][0] < t_s - self.limits.history_s - _TIME_EPS_S:
+        recent, lim = self._recent, self.limits
+        assert lim is not None  # the rate history exists with limits only (on_command)
+        while recent and recent[0][0] < t_s - lim.history_s - _TIME_EPS_S:
             recent.popleft()
 
     def _remember(self, t_s: float, value: float) -> None:
         """Keep a used request's angle (ENABLE=0 ones follow the wheel) as rate history."""
-        if math.isfinite(value) and abs(value) <= self.limits.max_angle_rad + self.limits.angle_margin_rad:
+        lim = self.limits
+        assert lim is not None  # called with limits only (on_command)
+        if math.isfinite(value) and abs(value) <= lim.max_angle_rad + lim.angle_margin_rad:
             self._recent.append((t_s, value))
         self._trim(t_s)
 
     def _check_limits(self, t_s: float, value: float, speed_mps: float) -> str | None:
         lim = self.limits
+        assert lim is not None  # called with limits only (on_command)
         if not math.isfinite(value) or abs(value) > lim.max_angle_rad + lim.angle_margin_rad:
             return "angle"
         self._trim(t_s)

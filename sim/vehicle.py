@@ -199,7 +199,7 @@ class BatchVehicle:
             return deriv, TyreForces(fyf, fyr, fzf, fzr)
         return deriv
 
-    def step(self, sw_angle_ref_rad: np.ndarray, accel_request_mps2: np.ndarray, duration_s: float,
+    def step(self, sw_angle_ref_rad: np.ndarray | float, accel_request_mps2: np.ndarray | float, duration_s: float,
              sw_rate_ref_radps: np.ndarray | float = 0.0) -> VehicleState:
         """Advance all vehicles by ``duration_s`` (a whole number of substeps) with inputs held (ZOH).
 

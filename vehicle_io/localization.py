@@ -84,6 +84,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from datetime import time
 from enum import StrEnum
+from typing import cast
 
 import numpy as np
 import pymap3d
@@ -108,6 +109,8 @@ class LocalFrame:
     lat0_deg: float
     lon0_deg: float
     h0_m: float = 0.0
+    _ecef0: tuple[float, float, float] = field(init=False, repr=False, compare=False)  # set in __post_init__
+    _trig0: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (abs(self.lat0_deg) < 90.0 and abs(self.lon0_deg) <= 180.0):
@@ -646,7 +649,7 @@ class Localization:
         x, y, psi = self._estimate_from_raw(raw)
         age = t_s - self._t_k
         detail = ""
-        if t_s - self._odo_t > cfg.max_odometry_age_s:
+        if self._odo_t is None or t_s - self._odo_t > cfg.max_odometry_age_s:
             reason = Reason.ODOMETRY_TIMEOUT
         elif self._latch is not None:
             reason, detail = self._latch
@@ -727,4 +730,4 @@ def kalman_update(x: tuple[float, float, float], P: Cov, rows, innov, var) -> tu
         xs = [xs[i] + k[i] * nu for i in range(3)]
         Pm = [[Pm[i][j] - k[i] * ph[j] for j in range(3)] for i in range(3)]
     sym = tuple(tuple(0.5 * (Pm[i][j] + Pm[j][i]) for j in range(3)) for i in range(3))
-    return (xs[0], xs[1], xs[2]), sym
+    return (xs[0], xs[1], xs[2]), cast(Cov, sym)  # 3 x 3 by construction

@@ -31,6 +31,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -82,7 +83,12 @@ class DriveLogger(Protocol):
 
     def log_can_tx(self, msg: can.Message) -> None: ...
 
-    def log_event(self, kind: str, message: str, severity: str = "info", t_s: float | None = None) -> None: ...
+    def log_event(self, kind: str, message: str, severity: str = "info", t_s: float | None = None,
+                  **details: Any) -> None: ...
+
+    def log_fix(self, latitude_deg: float, longitude_deg: float, altitude_m: float = 0.0) -> None: ...
+
+    def log_pose(self, x_m: float, y_m: float, yaw_rad: float) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -201,7 +207,7 @@ class ControlLoop:
         config: LoopConfig = LoopConfig(),
         engage: EngageMachine | None = None,
         logger: DriveLogger | None = None,
-        straight_sections: list[tuple[float, float]] = (),
+        straight_sections: Sequence[tuple[float, float]] = (),
         gate: SafetyGate | None = None,
         frozen_signals: tuple[monitors.FrozenSignal, ...] = monitors.FROZEN_SIGNALS,
         steer_auth: SecOcSender | None = None,
@@ -287,7 +293,7 @@ class ControlLoop:
         t_start = time.perf_counter()
         c_start = time.thread_time()
         vals, failures = self._inputs(t)
-        imu, ws, steer = vals["IMU"], vals["WHEEL_SPEEDS"], vals["STEER_STATUS"]
+        imu, ws, status = vals["IMU"], vals["WHEEL_SPEEDS"], vals["STEER_STATUS"]
         if imu is not None and ws is not None:
             sig = ws.signals
             v = 0.5 * (sig["RL_MPS"] + sig["RR_MPS"])  # rear wheels: free-rolling on a front-wheel-drive car
@@ -305,7 +311,7 @@ class ControlLoop:
                 self.logger.log_pose(pose.x_m, pose.y_m, pose.psi_rad)
         if not pose.valid:
             failures["pose"] = f"{pose.reason}: {pose.detail}" if pose.detail else pose.reason
-        sw_meas = float(steer.signals["ANGLE_RAD"]) if steer is not None else self._cmd_prev
+        sw_meas = float(status.signals["ANGLE_RAD"]) if status is not None else self._cmd_prev
         rec: dict[str, Any] = {"t_s": t, "pose_valid": pose.valid, "sw_angle_meas_rad": sw_meas}
         u_ff = u_fb = 0.0
         a_req = 0.0
@@ -348,6 +354,8 @@ class ControlLoop:
             cmd = sw_meas  # follow the wheel: engaging causes no step
             a_req = 0.0
         ctx = GateContext(t, engaged, sw_meas, rec.get("v_mps", 0.0))
+        steer: can.Message | None  # None: the gate blocked even the disengaged commands
+        accel: can.Message | None
         steer = self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": int(engaged)}, self._tx_count,
                                   clip=True)
         accel = self.codec.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": a_req, "ENABLE": int(engaged)}, self._tx_count,
