@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # Small matrices everywhere: a threaded BLAS only adds hand-off overhead (see latctl/cli.py).
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: setup demo test lint mutation clean
+.PHONY: setup demo test test-fast lint mutation clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,8 +22,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not socketcan"
 
+# Without the long closed-loop and real-time tests (marker `slow`, each > ~5 s): a few minutes.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow and not socketcan"
+
+# Style, types ([tool.mypy] in pyproject.toml) and dead code (false positives, each with its reason,
+# in .vulture_whitelist.py; tests count as users: a counter only a test reads is observable state).
+VULTURE_PATHS := controllers reference vehicle_io sim latctl tools tests .vulture_whitelist.py
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/mypy
+	$(BIN)/vulture $(VULTURE_PATHS) --min-confidence 60
 
 # Mutation testing of the safety-critical modules against their fast unit tests (issue #17; minutes each).
 mutation: $(STAMP)

@@ -31,8 +31,6 @@ import scipy.linalg
 
 from controllers.vehicle_params import VehicleParams
 
-N_STATES = 4
-
 
 @dataclass(frozen=True)
 class DiscreteModel:

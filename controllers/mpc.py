@@ -111,7 +111,7 @@ class MPCController:
         self.settings = dict(DEFAULT_OSQP_SETTINGS, **(osqp_settings or {}))
         self.shortcut = shortcut
         hp, hc = self.hp, self.hc
-        self._u_scale = vehicle.max_steering_wheel_angle_rad / vehicle.steering_ratio
+        self._u_scale = vehicle.max_road_wheel_angle_rad
         # Lower-triangular Toeplitz index: T[r, j] = a[r - j] for r >= j, else the zero pad a[hp].
         r, j = np.meshgrid(np.arange(hp), np.arange(hp), indexing="ij")
         self._toeplitz_idx = np.where(r >= j, r - j, hp)

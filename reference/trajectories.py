@@ -97,9 +97,6 @@ class Trajectory:
     def duration_s(self) -> float:
         return float(self.time_s()[-1])
 
-    def speed_at(self, s_m: np.ndarray) -> np.ndarray:
-        return np.interp(s_m, self.path.s_m, self.speed_mps)
-
     def straight_sections(self) -> list[StraightSection]:
         """Runs with |kappa| < 0.01 1/m lasting more than 5 s at the planned speed (§5.1.3)."""
         straight = np.abs(self.path.kappa_1pm) < STRAIGHT_KAPPA_1PM

@@ -136,8 +136,3 @@ def sentences(epoch: GnssEpoch, talker: str = "GN", high_precision: bool = True,
         else:
             raise ValueError(f"unsupported NMEA sentence {sid!r} (GGA, RMC, HDT, GST)")
     return b"".join(out)
-
-
-def lat_resolution_m(high_precision: bool) -> float:
-    """Quantisation step of the written latitude [m] (1 arc-minute of latitude ~ 1852 m)."""
-    return 1852.0 * (1e-7 if high_precision else 1e-5)

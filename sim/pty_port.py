@@ -12,7 +12,6 @@ from __future__ import annotations
 import fcntl
 import os
 import tty
-from types import TracebackType
 
 
 class PtyPort:
@@ -77,6 +76,5 @@ class PtyPort:
     def __enter__(self) -> PtyPort:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(self, *_exc_info: object) -> None:
         self.close()

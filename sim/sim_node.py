@@ -30,7 +30,7 @@ starts late runs at once; more than ``MAX_BACKLOG_S`` behind (an overloaded mach
 the node has caught up, so a backlog never bursts onto the bus and the car never slows down in time;
 the stack sees what an overloaded ECU would give it: frames missing, counters still continuous.
 
-Faults (``add_fault``, ``inject_fault``, ``trigger_driver_override``) act through a
+Faults (the ``faults`` argument, ``inject_fault``, ``trigger_driver_override``) act through a
 ``sim.faults.FaultInjector``: on the frames sent and received, on the sensor values, on the NMEA
 writer and on the ECUs and vehicle parameters. Every start and end is kept in ``fault_events`` and,
 once ``attach_logger`` has given the node a drive logger, written to its ``/events`` as kind
@@ -299,10 +299,6 @@ class SimulatorNode:
             raise ValueError("inject_fault: at_s finite, duration_s > 0")
         dur = Trigger(float(duration_s), "s") if math.isfinite(duration_s) else None
         self.faults.add(FaultSpec("actuator_fault", {"ecu": ecu}, Trigger(float(at_s), "s"), dur))
-
-    def add_fault(self, spec: FaultSpec) -> None:
-        """Schedule a fault of sim.faults (ValueError, one line, if it cannot apply to this node)."""
-        self.faults.add(spec)
 
     @property
     def fault_events(self) -> list[FaultEvent]:

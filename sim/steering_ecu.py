@@ -183,7 +183,6 @@ class _CommandGate:
         self._armed = True
         self._fault = False
         self.commands_used = 0
-        self.commands_ignored = 0
 
     def _blocked(self, t_s: float) -> bool:
         return self._fault
@@ -193,7 +192,6 @@ class _CommandGate:
         self.now_s = max(self.now_s, float(t_s))
         self._last_rx_s = float(t_s)
         if self._blocked(t_s):
-            self.commands_ignored += 1
             return False
         self._value = float(value)
         self._enable = bool(enable)
@@ -211,10 +209,6 @@ class _CommandGate:
     @property
     def fault(self) -> bool:
         return self._fault
-
-    @property
-    def armed(self) -> bool:
-        return self._armed
 
     def alive(self, t_s: float) -> bool:
         return t_s - self._last_rx_s <= self.command_timeout_s + _TIME_EPS_S
@@ -351,7 +345,6 @@ class SteeringEcu(_CommandGate):
         self.now_s = max(self.now_s, t_s)
         self._last_rx_s = t_s  # a refused frame still keeps the stream alive
         self.limit_rejections[why] += 1
-        self.commands_ignored += 1
         if latch:
             self._consecutive_rejections += 1
             if self.limits is not None and self._consecutive_rejections >= self.limits.fault_after:

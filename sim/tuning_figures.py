@@ -102,18 +102,3 @@ def plot_robustness(rows: Sequence[Mapping[str, Any]], success: Sequence[float],
                     title: str = "Monte Carlo success") -> Path:
     """Fig. 5 for one controller: the front coloured by Monte Carlo success rate."""
     return plot_front(rows, path, title=title, success=success)
-
-
-def plot_fronts(fronts: Mapping[str, Sequence[Mapping[str, Any]]], path: str | Path) -> Path:
-    """Fig. 4 with several controllers' fronts overlaid (label -> front rows)."""
-    fig = Figure(figsize=(16, 4.8), layout="constrained")
-    ax3, axes2 = _axes(fig)
-    for label, rows in fronts.items():
-        p = _xyz(rows)
-        line = ax3.scatter(p[:, 0], p[:, 1], p[:, 2], s=10, label=label)
-        color = line.get_facecolor()[0] if len(p) else None
-        axes2[0].scatter(p[:, 0], p[:, 1], s=10, color=color, label=label)
-        axes2[1].scatter(p[:, 0], p[:, 2], s=10, color=color, label=label)
-    axes2[0].legend(fontsize=8)
-    fig.suptitle("Pareto fronts")
-    return _save(fig, path)

@@ -372,7 +372,7 @@ def test_frozen_signal_holds_its_first_value_and_imu_bias_adds_a_step():
     yaw = np.array([CODEC.decode(m).signals["YAW_RATE_RADPS"] for _, m in bus.of("IMU")])
     w = _window(t, 1.0, 2.0)
     assert np.ptp(yaw[w]) == 0.0 and np.ptp(yaw[~w]) > 0.0  # noise elsewhere
-    biased, bb, _ = run_node(["imu_bias:yaw=0.02,ay=0.5@1s+1s"], noise=False)
+    _, bb, _ = run_node(["imu_bias:yaw=0.02,ay=0.5@1s+1s"], noise=False)
     _, b0, _ = run_node([], noise=False)
     d = np.array([[CODEC.decode(m).signals[k] - CODEC.decode(m0).signals[k] for k in ("YAW_RATE_RADPS",
                                                                                       "ACCEL_LAT_MPS2")]

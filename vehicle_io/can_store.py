@@ -177,9 +177,6 @@ class CanStore(can.Listener):
         """Call ``callback(event)`` for every frame received (accepted or not), in the receive thread."""
         self._callbacks.append(callback)
 
-    def remove_frame_callback(self, callback: Callable[[RxEvent], object]) -> None:
-        self._callbacks.remove(callback)
-
     # --- reading (control loop) -----------------------------------------------------------------
 
     def _st(self, name: str) -> _MessageState:

@@ -14,7 +14,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 
 import serial
 
@@ -77,7 +76,6 @@ class GnssSerialReader:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._serial: serial.SerialBase | None = None
-        self.bytes_read = 0
         self.callback_errors = 0
         self.error: str | None = None
         """Why the reader thread ended early (device unplugged...), None while fine."""
@@ -115,7 +113,6 @@ class GnssSerialReader:
             if not data:
                 continue
             rx = self._clock()
-            self.bytes_read += len(data)
             self._handle(data, rx)
 
     def _handle(self, data: bytes, rx: float) -> None:
@@ -189,6 +186,5 @@ class GnssSerialReader:
     def __enter__(self) -> GnssSerialReader:
         return self if self._thread is not None else self.start()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(self, *_exc_info: object) -> None:
         self.stop()

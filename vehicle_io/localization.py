@@ -379,14 +379,6 @@ class Localization:
         while len(hist) > 2 and hist[1][0] < horizon:
             hist.popleft()
 
-    def update_speed(self, t_s: float, v_mps: float) -> None:
-        """Wheel speed alone (yaw rate held at its last value)."""
-        self.update_odometry(t_s, v_mps, self._r)
-
-    def update_yaw_rate(self, t_s: float, yaw_rate_radps: float) -> None:
-        """IMU yaw rate alone (speed held at its last value)."""
-        self.update_odometry(t_s, self._v, yaw_rate_radps)
-
     def _raw_at(self, t: float) -> tuple[float, float, float] | None:
         """The raw dead-reckoned pose at t: interpolated in the history, extrapolated past its end."""
         if self._odo_t is None:

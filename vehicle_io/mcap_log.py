@@ -17,7 +17,8 @@ running, and is reported by :meth:`DriveLogger.status`.
 Clean shutdown: :meth:`DriveLogger.close` or the context manager finishes the file (summary,
 indexes, footer). The writer thread is a daemon and an ``atexit`` hook closes the logger, so any
 normal interpreter exit (including ``SystemExit`` and ``KeyboardInterrupt`` after SIGINT) still
-yields a complete file. The CLI calls :func:`install_signal_handlers` so that SIGTERM does too.
+yields a complete file. :func:`install_signal_handlers` makes SIGTERM do so too, for a program
+that embeds the logger (the CLI's ``StopSignals`` instead stops the loop at its next cycle).
 
 One writer per file: a path is created for the drive (an existing regular file only with
 ``overwrite=True``) and locked (``fcntl.flock``, exclusive, non-blocking) while it is written, so a

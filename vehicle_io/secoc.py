@@ -106,10 +106,6 @@ class SecuredLayout:
     authentic_bytes: tuple[int, ...]
     """Every other byte, in payload order: authenticated as they are."""
 
-    @property
-    def freshness_bits(self) -> int:
-        return 8
-
     @classmethod
     def from_codec(cls, codec, name: str = "STEER_CMD") -> SecuredLayout:
         """The layout of ``name`` in ``codec``'s DBC; ValueError unless FRESHNESS is one whole byte and
