@@ -36,6 +36,10 @@ import scipy.signal
 
 CONTROL_RATE_HZ = 20.0
 """Control frequency assumed by the paper (§5.1.3)."""
+METRICS = ("iae_m", "mle_m", "m_eps", "m_zeta")
+"""The keys of ``evaluate`` and ``evaluate_drive``, in the paper's order."""
+METRIC_LABELS = {"iae_m": "IAE", "mle_m": "MLE", "m_eps": "M_eps", "m_zeta": "M_zeta"}
+"""How tables and figures name them."""
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ import tempfile
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,25 +41,23 @@ import numpy as np
 from controllers.interface import Setup
 from controllers.registry import load_setups
 from reference.criteria import WORK_ZONE
+from reference.metrics import METRIC_LABELS, METRICS
 from reference.trajectories import get_trajectory
+from sim.bench_results import (
+    CSV_COLUMNS,
+    FAMILY_ORDER,
+    BenchResult,
+    RunData,
+    index_rows,
+)
 from sim.closed_loop import simulate
 from sim.sensors import SensorConfig
 
 TABLE3_SETUPS = tuple(f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i in (1, 2, 3))
 """The 15 setups of Table 3, in the paper's order."""
-FAMILY_ORDER = ("lqr", "mfc", "samfc", "pid", "nlmpc")
 DEFAULT_TRAJECTORIES = ("T1", "T2", "T3", "T4")
-BEST_OVER = ("T1", "T2", "T3")
-"""§6.2 runs all 15 setups on T1-T3 and picks each family's best for T4 from them."""
-METRICS = ("iae_m", "mle_m", "m_eps", "m_zeta")
-METRIC_LABELS = {"iae_m": "IAE", "mle_m": "MLE", "m_eps": "M_eps", "m_zeta": "M_zeta"}
-CSV_COLUMNS = ("setup", "controller", "trajectory", *METRICS, "success", "duration_s")
 MPC_COST_FACTOR = 4.0
 """Rough CPU cost of an nlmpc run relative to the other families (measured: ~7-9 s vs ~2 s on T3)."""
-
-
-def family_label(kind: str) -> str:
-    return kind.upper()
 
 
 # ---- input ---------------------------------------------------------------------------------------
@@ -128,25 +126,6 @@ class Job:
     noise: bool
 
 
-@dataclass
-class RunData:
-    """One (setup, trajectory) run, compact: float64 metrics, float32 active samples for the figures."""
-
-    setup: str
-    kind: str
-    trajectory: str
-    metrics: dict
-    """iae_m, mle_m, m_eps, m_zeta, duration_s (float), success (bool), from SimResult.metrics()."""
-    t_s: np.ndarray
-    e_y_cog_m: np.ndarray
-    u_fb: np.ndarray
-    kappa_1pm: np.ndarray
-    step_time_s: np.ndarray
-    """Controller compute time of every control step [s]."""
-    wall_s: float
-    """Worker time of the whole run [s]."""
-
-
 def run_job(job: Job) -> RunData:
     """Worker entry point: one closed-loop run on the nominal vehicle."""
     t0 = time.perf_counter()
@@ -167,40 +146,6 @@ def run_job(job: Job) -> RunData:
 
 def _job_cost(job: Job, durations: dict[str, float]) -> float:
     return durations[job.trajectory] * (MPC_COST_FACTOR if job.setup.kind == "nlmpc" else 1.0)
-
-
-@dataclass
-class BenchResult:
-    runs: list[RunData]
-    setups: list[str]
-    """Setup names, grouped by family in FAMILY_ORDER (others after), given order within a family."""
-    kinds: dict[str, str]
-    trajectories: list[str]
-    seed: int
-    noise: bool
-    workers: int
-    wall_s: float
-    info: dict = field(default_factory=dict)
-
-    def run(self, setup: str, trajectory: str) -> RunData:
-        for r in self.runs:
-            if r.setup == setup and r.trajectory == trajectory:
-                return r
-        raise KeyError(f"no run of {setup} on {trajectory}")
-
-    def rows(self) -> list[dict]:
-        """Long-form results (CSV_COLUMNS), in table order."""
-        out = []
-        for s in self.setups:
-            for t in self.trajectories:
-                m = self.run(s, t).metrics
-                out.append({"setup": s, "controller": family_label(self.kinds[s]), "trajectory": t,
-                            **{k: float(m[k]) for k in METRICS}, "success": bool(m["success"]),
-                            "duration_s": float(m["duration_s"])})
-        return out
-
-    def best_setups(self) -> dict[str, str]:
-        return best_setups(self.rows())
 
 
 def order_setups(setups: Sequence[Setup]) -> list[Setup]:
@@ -293,36 +238,6 @@ def read_csv(path: Path) -> list[dict]:
     return rows
 
 
-def _index(rows: Sequence[dict]) -> tuple[list[str], list[str], dict[str, str], dict[tuple[str, str], dict]]:
-    setups, trajs, fam, cell = [], [], {}, {}
-    for r in rows:
-        if r["setup"] not in fam:
-            setups.append(r["setup"])
-            fam[r["setup"]] = r["controller"]
-        if r["trajectory"] not in trajs:
-            trajs.append(r["trajectory"])
-        cell[r["setup"], r["trajectory"]] = r
-    return setups, trajs, fam, cell
-
-
-def best_setups(rows: Sequence[dict], over: Sequence[str] = BEST_OVER) -> dict[str, str]:
-    """Family label -> its setup with the minimum mean IAE (successful first) over the trajectories
-    ``over`` that were run, or over all trajectories if none of them was."""
-    setups, trajs, fam, cell = _index(rows)
-    trajs = [t for t in trajs if t in over] or trajs
-    out: dict[str, str] = {}
-    for family in dict.fromkeys(fam.values()):
-        members = [s for s in setups if fam[s] == family]
-
-        def key(s: str) -> tuple[bool, float]:
-            runs = [cell[s, t] for t in trajs if (s, t) in cell]
-            ok = all(r["success"] for r in runs)
-            return (not ok, float(np.mean([r["iae_m"] for r in runs])))
-
-        out[family] = min(members, key=key)
-    return out
-
-
 @dataclass
 class _Cell:
     value: float
@@ -342,7 +257,7 @@ def table4_markdown(rows: Sequence[dict]) -> str:
     M_zeta per trajectory, then their means over the trajectories. Bold: the minimum of each column
     among the setup rows, and separately among the mean rows.
     """
-    setups, trajs, fam, cell = _index(rows)
+    setups, trajs, fam, cell = index_rows(rows)
     groups = [t for t in trajs] + ["Mean"]
     cols = [(g, m) for g in groups for m in METRICS]
 
@@ -466,10 +381,6 @@ def runtime_stats(result: BenchResult, trajectory: str) -> list[dict]:
     return out
 
 
-def runtime_trajectory(result: BenchResult) -> str:
-    return "T1" if "T1" in result.trajectories else result.trajectories[0]
-
-
 def report_markdown(result: BenchResult, figures: Sequence[tuple[str, str]], command_line: str) -> str:
     """report.md: links to the table and figures, environment, seed, command, wall time, checks."""
     rows = result.rows()
@@ -497,7 +408,7 @@ def report_markdown(result: BenchResult, figures: Sequence[tuple[str, str]], com
         lines += ["| Setup | Trajectory | Metric | Value | Limit |", "|---|---|---|---:|---:|"]
         lines += [f"| {v['setup']} | {v['trajectory']} | {METRIC_LABELS.get(v['metric'], v['metric'])} | "
                   f"{v['value']:.3f} | {v['limit']:g} |" for v in viol]
-    rt = runtime_trajectory(result)
+    rt = result.runtime_trajectory()
     lines += ["", f"## Controller runtime per step on {rt} (Fig. 14)", "",
               "Measured with the worker processes sharing the machine's cores, so indicative only.", "",
               "| Setup | mean ms | std ms | p99 ms | max ms |", "|---|---:|---:|---:|---:|"]

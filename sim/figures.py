@@ -1,7 +1,7 @@
 """PNG figures of the benchmark like the paper's Figs. 7-14 (§6.2), drawn with matplotlib's Agg backend.
 
 Imported lazily by ``sim.bench`` (matplotlib is slow to import). Every function takes a
-``sim.bench.BenchResult`` and writes one PNG; ``write_figures`` writes them all and returns
+``sim.bench_results.BenchResult`` and writes one PNG; ``write_figures`` writes them all and returns
 (title, file name) pairs for the report.
 
 Choices the paper leaves open: spider axes (Fig. 9) are each metric divided by its §5.2 work-zone
@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from sim.bench import BenchResult
+    from sim.bench_results import BenchResult
 
 FAMILY_COLORS = {"lqr": "tab:blue", "mfc": "tab:orange", "samfc": "tab:green", "pid": "tab:red",
                  "nlmpc": "tab:purple"}
@@ -100,7 +100,7 @@ def error_boxplots(result: BenchResult, out: Path, setups: list[str], name: str,
 def spider(result: BenchResult, out: Path) -> str:
     """IAE, M_eps, M_zeta of the best setups, each over its work-zone limit, per trajectory (Fig. 9)."""
     from reference.criteria import WORK_ZONE
-    from sim.bench import METRIC_LABELS
+    from reference.metrics import METRIC_LABELS
 
     plt = _plt()
     trajs = result.trajectories
@@ -214,8 +214,6 @@ def runtime_boxplot(result: BenchResult, out: Path, t: str) -> str:
 
 def write_figures(result: BenchResult, out: str | Path) -> list[tuple[str, str]]:
     """All figures into ``out``; returns (title, file name) pairs in paper order."""
-    from sim.bench import runtime_trajectory
-
     out = Path(out)
     figs = [
         ("Fig. 7: lateral error of every setup (box plots and histograms)",
@@ -235,6 +233,6 @@ def write_figures(result: BenchResult, out: str | Path) -> list[tuple[str, str]]
         label = f"Fig. {num}: " if num else ""
         figs.append((f"{label}lateral error and u_fb over time on {t}",
                      timeseries(result, out, t, f"timeseries_{_safe(t)}.png")))
-    rt = runtime_trajectory(result)
+    rt = result.runtime_trajectory()
     figs.append((f"Fig. 14: controller runtime on {rt}", runtime_boxplot(result, out, rt)))
     return figs

@@ -13,8 +13,10 @@ import pytest
 
 from controllers.registry import get_setup
 from latctl.commands import bench as bench_cmd
+from reference.metrics import METRICS
 from reference.trajectories import get_trajectory
-from sim.bench import CSV_COLUMNS, METRICS, best_setups, table4_markdown, work_zone_violations
+from sim.bench import table4_markdown, work_zone_violations
+from sim.bench_results import CSV_COLUMNS, best_setups
 from sim.closed_loop import simulate
 from sim.sensors import SensorConfig
 
