@@ -24,10 +24,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve, solve_discrete_are
 
-from controllers.families import check_lqr_weights
 from controllers.filters import lqr_derivative
 from controllers.interface import Observation, Setup
 from controllers.linear_model import discretize
+from controllers.setup_checks import check_lqr_weights
 from controllers.vehicle_params import VehicleParams
 
 DEFAULT_SPEED_GRID_MPS = np.arange(1.0, 40.0 + 1e-9, 0.5)

@@ -50,11 +50,11 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
-from controllers.families import check_horizons
 from controllers.filters import AppliedCommand
 from controllers.geometry import feedforward
 from controllers.interface import Observation, Setup
 from controllers.linear_model import generator_terms
+from controllers.setup_checks import check_horizons
 from controllers.vehicle_params import VehicleParams
 
 OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)

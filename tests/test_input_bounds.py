@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from test_faults import run_node
 
-from controllers.families import MAX_HP
 from controllers.geometry import Path
 from controllers.interface import Setup
 from controllers.observe import AHEAD_SAMPLES
 from controllers.registry import load_setups, make_controller
+from controllers.setup_checks import MAX_HP
 from controllers.vehicle_params import default_vehicle
 from latctl.soak import SoakConfig, SoakResult, soak_checks
 from reference.criteria import FAIL_LATERAL_ERROR_M, check_initial_offset
