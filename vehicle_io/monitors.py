@@ -36,15 +36,7 @@ Each monitor turns a symptom into a one-line failure reason for the loop's engag
   one before. Gaps between 5 and 10 cycle times are invisible to the store (its timeout is 10 cycles,
   the counters stay continuous).
 
-What is not detectable, and the exposure (issue #8): a *constant* CAN delay shifts every frame by the
-same time, so arrival spacing, counters and checksums are unchanged; without a sender timestamp on
-the frames it cannot be seen at all (only its onset, a single gap). It adds its full value to the
-latency of the signal (yaw rate, wheel speed, measured steering angle) and, on the commands, to the
-actuator's. A delay with jitter of a cycle time or more reorders frames, which the counter check
-already rejects (errors); jitter below a cycle bunches frames by at most one cycle (gaps <= 2 cycle
-times), which is below this monitor's threshold and below one loop period of extra age. GNSS data
-age is observable only with the stack's clock synchronised to GNSS time (PPS); the localization
-assumes a fixed receiver latency, so a GNSS latency beyond it is not detected either.
+What they cannot detect (a constant CAN delay, GNSS latency beyond the assumed one): docs/architecture.md.
 """
 
 from __future__ import annotations

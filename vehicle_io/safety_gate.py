@@ -18,20 +18,10 @@ Absolute limits. The vehicle file sets the limits (``GateLimits.for_vehicle``), 
 bounds that no file can widen: the gate uses min(limit, hard bound) for every frame, whatever
 ``GateLimits`` it was given (a NaN limit counts as the hard bound, a negative one blocks):
 
-- angle: the DBC's range of STEER_CMD.ANGLE_REQ_RAD (+-9 rad) and ``HARD_MAX_SW_ANGLE_RAD`` = 480 deg
-  (8.3776 rad). The DBC states it (CM_ of ANGLE_REQ_RAD: the stack clips to 8.3776 rad; +-9 rad is
-  the encoding range with margin, and a value clamped by ``clip=True`` lands on its edge, so the
-  edge itself must never pass); 480 deg is about 2.7 turns lock to lock, inside the 2.5-3.5 turns
-  of production passenger cars. (openpilot's safety code bounds the angle of angle-controlled
-  cars at 360 deg, opendbc ``STEER_ANGLE_MAX``; our delta_max of Eq. 24 is the shipped car's lock.)
+- angle: the DBC's range of STEER_CMD.ANGLE_REQ_RAD (+-9 rad, its edge excluded: ``clip=True``
+  clamps onto it) and ``HARD_MAX_SW_ANGLE_RAD`` = 480 deg (8.3776 rad, the DBC's CM_ of ANGLE_REQ_RAD);
 - rate: ``HARD_MAX_SW_RATE_RADPS`` = 500 deg/s (8.73 rad/s) to 10 m/s, 30 % of it from 40 m/s
-  (the schedule of controllers.command_limits). 500 deg/s is the fault/comfort cap openpilot
-  puts on angle requests of production EPSs (opendbc Hyundai CAN-FD angle steering: 5 deg per
-  10 ms frame; its Tesla EPS faults at 12 deg per 20 ms frame, 600 deg/s); the shipped car's EPS
-  sustains 400 deg/s. This is an actuator bound, not a comfort one: ISO 11270 (LKA: lateral
-  acceleration 3 m/s^2, jerk 5 m/s^3, the limits openpilot's lateral code uses) would allow only
-  J*L*R_S/v^2 = 1.9 rad/s at 10 m/s on this car, below what the paper's trajectories need, so it
-  is not a hard bound here;
+  (the schedule of controllers.command_limits);
 - margins: at most two DBC quantization steps (0.002 rad);
 - acceleration: the DBC's range of ACCEL_CMD.ACCEL_REQ_MPS2 (-10..5 m/s^2);
 - a frame judged with a non-finite time is blocked; a non-finite speed gets the lowest rate of the
@@ -43,7 +33,8 @@ history (issue #17: the same hole in the simulated EPS).
 
 Time base: the gate measures the rate between the timestamps of the frames it is given (the cycle
 times of the loop); the loop's limiter steps by the same timestamps (vehicle_io.loop), so a
-rate-saturated command passes whatever the jitter of the cycle times.
+rate-saturated command passes whatever the jitter of the cycle times. Why the hard bounds are these
+(production EPSs, openpilot, ISO 11270): docs/architecture.md.
 """
 
 from __future__ import annotations
