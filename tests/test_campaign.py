@@ -80,6 +80,7 @@ def test_unreachable_scheduler_is_a_clear_error():
             pass
 
 
+@pytest.mark.slow
 def test_tuning_through_pool_and_dask_is_identical(cluster, tmp_path):
     traj = _short_trajectory(tmp_path / "short.csv")
     cfg = TuneConfig("p", (traj,), budget=8, pop_size=4, batch=2, seed=5)

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # every bad-input case as a latctl subprocess (module fixture, tens of seconds)
+
 ROOT = Path(__file__).resolve().parents[1]
 CASE_TIMEOUT_S = 120.0
 

@@ -79,6 +79,7 @@ def test_logger_locks_its_file_and_refuses_an_existing_one(tmp_path):
     assert not path.exists()
 
 
+@pytest.mark.slow
 def test_existing_log_needs_force_and_force_never_takes_a_file_being_written(tmp_path):
     """`simulate --log X` on an existing X: one line, status 2, X untouched; with --force a new log.
     Then a demo writes X while a second run asks for the same X with --force: it fails naming X, and
@@ -114,6 +115,7 @@ def test_existing_log_needs_force_and_force_never_takes_a_file_being_written(tmp
     ["simulate", "-t", "T1"],
     ["demo", "--max-time", "1", "--speedup", "4", "--no-noise"],
 ])
+@pytest.mark.slow
 def test_unwritable_log_keeps_the_summary_and_fails_in_one_line(tmp_path, command):
     """/dev/full takes the open and refuses every write (ENOSPC): the run's whole summary still
     prints (text and --json), then one error line naming the log and the error, and status 1."""

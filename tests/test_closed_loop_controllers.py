@@ -39,6 +39,7 @@ def offset_run():
     return _run(traj, initial_offset_m=1.0, sensors=SensorConfig(enabled=False))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_initial_offset_never_grows_and_converges(offset_run, name: str) -> None:
     i = NAMES.index(name)

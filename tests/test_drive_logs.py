@@ -26,6 +26,7 @@ def _log_metrics(path: Path) -> dict:
     return json.loads(out.stdout)
 
 
+@pytest.mark.slow
 def test_lockstep_log_metrics_equal_the_run(tmp_path):
     traj, setup = get_trajectory("T3"), get_setup("lqr-1")
     res = simulate(traj, setup, seed=5)
@@ -36,6 +37,7 @@ def test_lockstep_log_metrics_equal_the_run(tmp_path):
         assert got[k] == pytest.approx(own[k], abs=1e-9), k
 
 
+@pytest.mark.slow
 def test_realtime_log_metrics_equal_the_loop(tmp_path):
     traj, setup = get_trajectory("T3"), get_setup("pid-1")
     demo = run_virtual_demo(traj, setup, default_vehicle(), speedup=1.0, seed=3, log_path=tmp_path / "d.mcap")

@@ -38,6 +38,8 @@ from sim.steering_ecu import SteerMode
 from vehicle_io.can_store import UNKNOWN_MESSAGE
 from vehicle_io.mcap_read import DriveLog
 
+pytestmark = pytest.mark.slow  # real-time drives with injected faults
+
 P = default_vehicle()
 SETUP = get_setup("pid-1")
 CYCLE_S = 0.05

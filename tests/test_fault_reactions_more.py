@@ -29,6 +29,8 @@ from sim.driver_input import ButtonPress
 from sim.faults import parse_fault
 from vehicle_io.mcap_read import DriveLog
 
+pytestmark = pytest.mark.slow  # real-time drives with injected faults
+
 P = default_vehicle()
 CYCLE_S = 0.05
 SLACK_S = 0.04

@@ -26,6 +26,8 @@ from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
 
+pytestmark = pytest.mark.slow  # real-time drives with injected faults
+
 P = default_vehicle()
 KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
 CYCLE_S, TICK_S, SLACK_S = 0.05, 0.01, 0.04

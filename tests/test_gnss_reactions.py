@@ -33,6 +33,8 @@ from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
 
+pytestmark = pytest.mark.slow  # one real-time drive per GNSS fault case (module fixture per case)
+
 P = default_vehicle()
 SETUP = get_setup("pid-1")
 CYCLE_S = 0.05

@@ -57,6 +57,7 @@ def _nlmpc(hp: int, hc: int = 3) -> Setup:
     return Setup(f"nlmpc-hp{hp}", "nlmpc", {"hp": hp, "hc": hc, "w_du": 225.0}, 0.0, 0.4)
 
 
+@pytest.mark.slow
 def test_the_longest_horizon_is_what_the_observation_carries_and_it_still_drives():
     """hp reads curvature samples 0..hp of the Observation, so MAX_HP = AHEAD_SAMPLES - 1 (31 >
     Table 3's 21). At the bound the MPC builds and tracks a straight from a 0.5 m offset (the car
@@ -102,6 +103,7 @@ def test_lqr_weights_must_be_finite_and_weigh_the_lateral_error(q, match):
     one_line(exc)
 
 
+@pytest.mark.slow
 def test_lqr_weights_at_their_bounds_still_stabilize():
     """q2 = q3 = q4 = 0 (their bound) with a small q1 > 0: every grid speed's closed loop
     A - B K has all poles strictly inside the unit circle."""

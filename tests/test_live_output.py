@@ -42,6 +42,7 @@ def json_demo():
     return _latctl(*DEMO, "--json")
 
 
+@pytest.mark.slow
 def test_json_stdout_is_one_object_while_stderr_has_the_events(json_demo):
     """stdout: exactly one JSON object (a consumer's json.loads of all of it works); stderr: the
     engagement, the injected fault's start and end (the simulator node), the disengagement with the
@@ -61,6 +62,7 @@ def test_json_stdout_is_one_object_while_stderr_has_the_events(json_demo):
     assert "\x1b[K" not in err
 
 
+@pytest.mark.slow
 def test_quiet_keeps_warnings_only():
     """-q: the engagement (INFO) is not printed, the disengagement (WARNING) still is."""
     r = _latctl("-q", *DEMO, "--json")
@@ -97,6 +99,7 @@ def _run_on_a_terminal(*args: str) -> str:
     return b"".join(chunks).decode("utf-8", "replace")
 
 
+@pytest.mark.slow
 def test_status_line_on_a_terminal_only_and_not_with_q():
     """On a terminal: a redrawn status line (carriage return + erase) at 2 Hz with the state, speed,
     e_y, steering and misses: a 3 s drive redraws it about 6 times (at least 3 on a loaded machine);

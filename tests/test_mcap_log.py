@@ -614,6 +614,7 @@ def _where(chunks, where: str) -> int:
     return end
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["chunk", "message_indexes"])
 def test_overwritten_4kib_is_damaged_with_counts_and_recover_salvages_the_rest(drive, tmp_path, where):
     """4 KiB of random bytes overwritten in the middle of a complete log. Reference (mcap library): a
@@ -664,6 +665,7 @@ def test_overwritten_4kib_is_damaged_with_counts_and_recover_salvages_the_rest(d
     assert DriveLog(out, validate_crcs=True).verify()
 
 
+@pytest.mark.slow
 def test_recover_goes_on_past_a_bad_chunk_of_a_file_without_summary(drive, tmp_path):
     """A writer killed (no summary) in a file with a damaged middle chunk: recover skips that chunk and
     keeps every chunk after it up to the cut, instead of stopping at the first bad one. Lost counts

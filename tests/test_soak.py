@@ -25,6 +25,8 @@ from latctl.soak import (
 from reference.trajectories import SpeedLimits, Straight, Turn, circuit, get_trajectory
 from vehicle_io.mcap_read import DriveLog
 
+pytestmark = pytest.mark.slow  # accelerated soak runs (~30 s fixture, a two-process run ~25 s)
+
 MINI = circuit("mini", [Straight(5.0), Turn(180.0, 10.0, 5.0), Straight(10.0), Turn(180.0, 10.0, 5.0),
                         Straight(5.0)], SpeedLimits(8.0, 1.5, 2.0, 2.5))
 DURATION_S, SAMPLE_S, WARMUP_S = 28.0, 4.0, 8.0

@@ -45,6 +45,7 @@ def _f(rows) -> np.ndarray:
     return np.array([[float(r[k]) for k in OBJECTIVES] for r in rows])
 
 
+@pytest.mark.slow
 def test_front_is_non_dominated_complete_and_in_bounds(cfg, reference):
     out, res = reference
     assert len(res.evaluations) == cfg.budget
@@ -72,6 +73,7 @@ def test_front_is_non_dominated_complete_and_in_bounds(cfg, reference):
     assert (out / "pareto_front.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_objectives_are_the_per_trajectory_metrics(cfg, reference):
     _, res = reference
     t = cfg.trajectories[0]
@@ -82,6 +84,7 @@ def test_objectives_are_the_per_trajectory_metrics(cfg, reference):
             assert r["iae_m"] == pytest.approx(PENALTY * (2.0 - r[f"{t}:progress"]))
 
 
+@pytest.mark.slow
 def test_initial_presets_enter_generation_0(cfg, reference):
     from controllers.registry import get_setup
 
@@ -95,6 +98,7 @@ def test_initial_presets_enter_generation_0(cfg, reference):
         tune(TuneConfig("p", cfg.trajectories, budget=4, pop_size=2, initial=("pid-1",)), "unused-dir-never-written")
 
 
+@pytest.mark.slow
 def test_load_front_round_trips(cfg, reference):
     out, res = reference
     cfg2, front = load_front(out)
@@ -103,6 +107,7 @@ def test_load_front_round_trips(cfg, reference):
     assert [r["kp"] for r in front] == [r["kp"] for r in res.front]
 
 
+@pytest.mark.slow
 def test_interrupted_campaign_resumes_to_the_same_result(cfg, reference, tmp_path):
     ref_out, _ = reference
     seen = []
@@ -129,6 +134,7 @@ def test_interrupted_campaign_resumes_to_the_same_result(cfg, reference, tmp_pat
     assert resumed == {key(r): r for r in read_csv(ref_out / "evaluations.csv")}
 
 
+@pytest.mark.slow
 def test_rerun_of_a_finished_campaign_computes_nothing(cfg, reference):
     out, res = reference
     with Executor(workers=1) as ex:
@@ -137,6 +143,7 @@ def test_rerun_of_a_finished_campaign_computes_nothing(cfg, reference):
     assert [r["kp"] for r in again.front] == [r["kp"] for r in res.front]
 
 
+@pytest.mark.slow
 def test_different_arguments_are_refused(cfg, reference):
     out, _ = reference
     other = TuneConfig(cfg.controller, cfg.trajectories, budget=cfg.budget, pop_size=cfg.pop_size, batch=cfg.batch,

@@ -119,6 +119,7 @@ def test_batched_equals_single_runs():
         np.testing.assert_allclose(single.state.as_array()[:, 0], batch.state.as_array()[:, i], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_substep_converges_to_fine_reference():
     """The default substep agrees with a 1 ms run of a slalom to millimetres laterally."""
     out = []

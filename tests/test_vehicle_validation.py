@@ -72,6 +72,7 @@ def test_each_range_end_is_accepted_and_just_beyond_is_refused(key):
         assert _range_error(dict(base, **{key: v})).startswith(f"vehicle TOML: {key} = "), (key, v)
 
 
+@pytest.mark.slow
 def test_the_cli_refuses_it_in_one_line(tmp_path):
     path = _toml(tmp_path, "mass_kg", "-5.0")
     p = subprocess.run([sys.executable, "-m", "latctl.cli", "simulate", "--vehicle", str(path)],
