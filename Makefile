@@ -27,9 +27,9 @@ lint: $(STAMP)
 
 # Mutation testing of the safety-critical modules against their fast unit tests (issue #17; minutes each).
 mutation: $(STAMP)
-	MUTATION_K="not cli" tools/mutation.sh vehicle_io/safety_gate.py tests/test_safety_gate.py tests/test_safety_gate_property.py
-	MUTATION_K="not cli" tools/mutation.sh vehicle_io/engage.py tests/test_engage.py
-	tools/mutation.sh vehicle_io/monitors.py tests/test_monitors.py
+	MUTATION_K="not cli" tools/mutation.sh vehicle_io/safety_gate.py tests/vehicle_io/test_safety_gate.py tests/vehicle_io/test_safety_gate_property.py
+	MUTATION_K="not cli" tools/mutation.sh vehicle_io/engage.py tests/vehicle_io/test_engage.py
+	tools/mutation.sh vehicle_io/monitors.py tests/vehicle_io/test_monitors.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Mutation testing (mutmut 3) of one module against the fast unit tests that exercise it (issue #17).
 #
-#   tools/mutation.sh vehicle_io/monitors.py tests/test_monitors.py
+#   tools/mutation.sh vehicle_io/monitors.py tests/vehicle_io/test_monitors.py
 #
 # mutmut reads its configuration from ./pyproject.toml; to leave the project's pyproject alone (and let
 # several modules be tested without sharing one [tool.mutmut] table) each run is done in a fresh scratch
@@ -17,7 +17,7 @@
 set -euo pipefail
 
 if [ "$#" -lt 2 ]; then
-    echo "usage: tools/mutation.sh MODULE.py TEST_FILE... (e.g. vehicle_io/monitors.py tests/test_monitors.py)" >&2
+    echo "usage: tools/mutation.sh MODULE.py TEST_FILE... (e.g. vehicle_io/monitors.py tests/vehicle_io/test_monitors.py)" >&2
     exit 2
 fi
 module=$1
@@ -35,12 +35,12 @@ name=$(echo "${module%.py}" | tr / .)
 work=out/mutation/$name
 rm -rf "$work"  # mutmut reuses what is already in mutants/: start from the worktree as it is now
 mkdir -p "$work"
-cp -r controllers vehicle_io sim latctl dbc tests "$work"/
+cp -r controllers reference vehicle_io sim latctl dbc tests "$work"/
 find "$work" -name __pycache__ -prune -exec rm -rf {} +
 
 package=${module%%/*}
 others=()
-for d in controllers vehicle_io sim latctl dbc; do [ "$d" = "$package" ] || others+=("\"$d\""); done
+for d in controllers reference vehicle_io sim latctl dbc; do [ "$d" = "$package" ] || others+=("\"$d\""); done
 tests=$(printf '"%s", ' "$@")
 {
     echo "# written by tools/mutation.sh"

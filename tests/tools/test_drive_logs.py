@@ -15,7 +15,7 @@ from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
 from sim.sim_log import write_sim_log
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 KEYS = ("iae_m", "mle_m", "m_eps", "m_zeta")
 
 

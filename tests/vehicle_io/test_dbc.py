@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from controllers.vehicle_params import default_vehicle
 from vehicle_io.can_codec import DEFAULT_DBC_PATH, CanCodec
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DBC = REPO / "dbc" / "latctl.dbc"
 EXPECTED_CYCLES_MS = {
     "STEER_CMD": 50,

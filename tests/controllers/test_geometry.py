@@ -3,11 +3,11 @@ scipy's Fresnel integrals)."""
 
 import numpy as np
 import pytest
-from path_points import points_off_path
 from scipy.special import fresnel
 
 from controllers.geometry import Path, feedforward, tracking_errors, wrap_angle
 from controllers.vehicle_params import default_vehicle
+from tests.support.path_points import points_off_path
 
 
 def _circle(radius=25.0, n=300, closed=True):

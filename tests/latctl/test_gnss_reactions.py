@@ -24,7 +24,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from steer_checks import assert_wheel_ramps_out_bounded
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
@@ -32,6 +31,7 @@ from latctl.stack import run_virtual_demo
 from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
+from tests.support.steer_checks import assert_wheel_ramps_out_bounded
 
 P = default_vehicle()
 SETUP = get_setup("pid-1")

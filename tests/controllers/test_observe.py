@@ -5,12 +5,12 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
-from path_points import points_off_path
 
 from controllers.geometry import Path, wrap_angle
 from controllers.observe import observe
 from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import default_vehicle
+from tests.support.path_points import points_off_path
 
 
 @pytest.mark.parametrize("name", ["T3", "C1"])

@@ -21,7 +21,7 @@ import pytest
 from vehicle_io.mcap_log import DriveLogger, LogPathError, remove_log
 from vehicle_io.mcap_read import DriveLog
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 ENV.pop("CAN_INTERFACE", None)
 

@@ -10,7 +10,6 @@ import math
 
 import numpy as np
 import pytest
-from test_faults import run_node
 
 from controllers.families import MAX_HP
 from controllers.geometry import Path
@@ -40,6 +39,7 @@ from sim.faults import COUNTER_MODULUS, MAX_CAN_FRAMES_PER_S, parse_fault
 from sim.robustness import load_success
 from sim.sensors import SensorConfig
 from sim.tuning import TuneConfig, load_front
+from tests.sim.test_faults import run_node
 
 VEH = default_vehicle()
 
@@ -361,7 +361,7 @@ def test_counter_skip_by_must_change_the_4_bit_counter():
         one_line(exc)
     assert parse_fault("can_counter_skip:by=2.0@1s").params["by"] == 2  # a TOML float that is whole
     node, bus, _ = run_node([f"can_counter_skip:msg=IMU,by={COUNTER_MODULUS - 1}@1s+1s"], duration=2.5)
-    from test_faults import CODEC
+    from tests.sim.test_faults import CODEC
 
     ctr = [CODEC.decode(m).counter for _, m in bus.of("IMU")]
     steps = np.mod(np.diff(ctr), COUNTER_MODULUS)

@@ -16,10 +16,10 @@ from dataclasses import dataclass, replace
 from datetime import datetime, time, timedelta
 
 import pytest
-from gnss_replay import replay
 
 from sim.sensors import SensorConfig, SensorModel
 from sim.sim_node import GST_FLOOR_M
+from tests.support.gnss_replay import replay
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig, Pose
 from vehicle_io.nmea import GnssAccuracy, GnssFix, GnssHeading, true_heading_from_enu_yaw
 

@@ -18,9 +18,9 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from test_faults import CODEC, commands, run_node
 
 from sim.steering_ecu import SteerMode
+from tests.sim.test_faults import CODEC, commands, run_node
 from vehicle_io.checksum import frame_checksum
 from vehicle_io.secoc import (
     DEFAULT_WINDOW,
@@ -33,7 +33,7 @@ from vehicle_io.secoc import (
     write_key,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RFC_KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
 OTHER_KEY = bytes.fromhex("000102030405060708090a0b0c0d0e0f")
 LAYOUT = SecuredLayout.from_codec(CODEC)

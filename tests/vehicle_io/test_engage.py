@@ -325,6 +325,6 @@ def test_bad_press_specs_are_one_line_errors(text, words):
 def test_the_cli_refuses_a_bad_press_in_one_line(tmp_path):
     p = subprocess.run([sys.executable, "-m", "latctl.cli", "demo", "--press", "hoot@1s", "--no-log"],
                        capture_output=True, text=True, timeout=120, cwd=tmp_path,
-                       env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+                       env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
     assert p.returncode == 2 and p.stderr.strip() == (
         "latctl demo: error: button press: unknown button 'hoot' (buttons: engage, cancel)")

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_faults import CODEC, run_node
 
 from sim.steering_ecu import SteerMode
+from tests.sim.test_faults import CODEC, run_node
 
 DELAY_S = 0.5
 TICK_S = 0.01

@@ -18,7 +18,7 @@ import pytest
 
 from vehicle_io.mcap_log import DriveLogger, run_metadata
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 TOOLS = REPO / "tools"
 DBC = REPO / "dbc" / "latctl.dbc"
 T0_NS = 1_650_000_000_000_000_000

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from steer_checks import assert_wheel_ramps_out_bounded
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
@@ -27,6 +26,7 @@ from latctl.stack import run_virtual_demo
 from reference.trajectories import get_trajectory
 from sim.driver_input import ButtonPress
 from sim.faults import parse_fault
+from tests.support.steer_checks import assert_wheel_ramps_out_bounded
 from vehicle_io.mcap_read import DriveLog
 
 P = default_vehicle()

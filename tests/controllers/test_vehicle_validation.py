@@ -15,7 +15,7 @@ import pytest
 
 from controllers.vehicle_params import PLAUSIBLE_RANGES, VehicleParams, default_vehicle, validate_vehicle
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = resources.files("controllers").joinpath("data/vehicle.toml").read_text()
 
 

@@ -24,7 +24,7 @@ import tarfile
 from pathlib import Path
 
 VERSION = "2.1.0"
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 _EXPORT = re.compile(r"^exports\.(\w+) = (\{.*?^\});$", re.M | re.S)
 HOW = (f"needs the @foxglove/schemas npm package: `npm pack @foxglove/schemas@{VERSION}` and set "
        "FOXGLOVE_SCHEMAS to the .tgz (or npm on the PATH, or node_modules/@foxglove/schemas)")

@@ -21,19 +21,19 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from foxglove_schemas import upstream_schemas
 from mcap.reader import make_reader
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
+from tests.support.foxglove_schemas import upstream_schemas
 from vehicle_io import log_schema as ls
 from vehicle_io.clock import ScaledClock
 from vehicle_io.mcap_log import CAN_REORDER_HOLD_S, DriveLogger, LogClock, bus_label
 from vehicle_io.mcap_read import DriveLog, can_frames, export_can
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SPEEDUP = 2.0
 DRIVE_S = 16.0
 PERIOD_S = 0.05

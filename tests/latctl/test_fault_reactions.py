@@ -25,7 +25,6 @@ import sys
 
 import numpy as np
 import pytest
-from steer_checks import assert_wheel_ramps_out_bounded
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
@@ -35,6 +34,7 @@ from reference.trajectories import get_trajectory
 from sim.driver_input import ButtonPress
 from sim.faults import UNKNOWN_ID, parse_fault
 from sim.steering_ecu import SteerMode
+from tests.support.steer_checks import assert_wheel_ramps_out_bounded
 from vehicle_io.can_store import UNKNOWN_MESSAGE
 from vehicle_io.mcap_read import DriveLog
 

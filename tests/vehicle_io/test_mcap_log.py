@@ -39,7 +39,7 @@ from vehicle_io.mcap_read import (
     recover,
 )
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 DBC = REPO / "dbc" / "latctl.dbc"
 T0_NS = 1_700_000_000_000_000_000
 TICK_NS = 10_000_000

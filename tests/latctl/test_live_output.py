@@ -26,7 +26,7 @@ from latctl import live
 from latctl.cli import build_parser
 from vehicle_io.loop import ControlLoop
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 FAULT_AT_S = 2.5
 DEMO = ["demo", "--no-log", "--max-time", "4", "--fault", f"actuator_fault@{FAULT_AT_S}s+0.5s"]

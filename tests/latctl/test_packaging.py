@@ -20,7 +20,7 @@ from latctl import cli
 from latctl.logtools import VERBS
 from vehicle_io.mcap_log import DriveLogger, run_metadata
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 BENCH_MODULES = ("pymoo", "dask", "distributed", "matplotlib", "tqdm")  # the bench and plot extras
 CORE_COMMANDS = ("drive", "sim", "demo", "simulate", "trajectories", "soak", "log")
 

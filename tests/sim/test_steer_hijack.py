@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_faults import CODEC, commands, run_node
 
 from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
+from tests.sim.test_faults import CODEC, commands, run_node
 
 START_S = 1.0
 OBEYED_S = 0.05 + 0.01  # one stack cycle + one node tick
