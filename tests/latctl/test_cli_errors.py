@@ -100,7 +100,7 @@ CASES.update({
     "drive-gnss": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/nonexistent-gnss"], "cannot open GNSS"),
     "drive-gnss-baud": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/null", "--gnss-baud", "0"],
                         "--gnss-baud must be in 1..4000000"),
-    # a drive log is never overwritten silently (tests/test_cli_logs.py: --force, the lock)
+    # a drive log is never overwritten silently (tests/latctl/test_cli_logs.py: --force, the lock)
     "demo-log-exists": (["demo", "--log", "{existing}"], "exists; --force overwrites it"),
     "soak-log-exists": (["soak", "--log", "{existing}"], "exists; --force"),
     "simulate-log-exists": (["simulate", "--log", "{existing}"], "exists; --force"),

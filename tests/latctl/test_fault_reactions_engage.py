@@ -1,5 +1,5 @@
 """Engagement on request only, and a controller's non-finite output, through the CAN simulator
-(latctl.stack.run_virtual_demo at real time, as tests/test_fault_reactions.py), ``--engage button``.
+(latctl.stack.run_virtual_demo at real time, as tests/latctl/test_fault_reactions.py), ``--engage button``.
 
 One drive of T3 with pid-1; the simulated driver presses DRIVER_INPUT buttons (sim.driver_input):
 engage at 1.5 s, takes the wheel (override) 3-4 s and presses engage during it (refused), engage at
@@ -10,8 +10,8 @@ Bounds (from the contract, not from a run):
   cycle), the loop takes the request in its next cycle (50 ms); the checks have passed for longer
   than the 0.3 s settle time by then, so the engagement follows within ``PRESS_LATENCY_S`` = one
   DRIVER_INPUT cycle + one loop cycle + ``SLACK_S`` (node tick and thread latency, as in
-  tests/test_fault_reactions.py);
-- the override disengages within one cycle + one STEER_STATUS period (tests/test_realtime.py);
+  tests/latctl/test_fault_reactions.py);
+- the override disengages within one cycle + one STEER_STATUS period (tests/latctl/test_realtime.py);
   the NaN output in the cycle that computes it (+ slack for the 10 ms steps of the stub's clock);
 - after each disengagement the stack stays disengaged until the next press: never re-engaged by
   itself; while disengaged every STEER_CMD has ENABLE=0 and follows the measured wheel.

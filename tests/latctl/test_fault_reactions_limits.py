@@ -2,8 +2,8 @@
 gate's hard bounds and a controller that saturates the rate limit every cycle, at real time (the
 issue saw the gate block the stack's own command, "rate: 7.03 rad/s above 6.98", at ``--speedup 2``
 because the limiter assumed 50 ms per cycle; jittered and sped-up timestamps are covered exactly
-in tests/test_safety_gate.py; here the real loop's jitter on a real clock: a faster clock shrinks
-the 100 ms CAN timeouts below what a loaded machine keeps, as tests/test_fault_reactions.py says).
+in tests/vehicle_io/test_safety_gate.py; here the real loop's jitter on a real clock: a faster clock shrinks
+the 100 ms CAN timeouts below what a loaded machine keeps, as tests/latctl/test_fault_reactions.py says).
 
 The vehicle (plausible for a TOML: 12 rad of wheel angle, 17 rad/s of rate) is wider than the hard
 bounds of vehicle_io.safety_gate (480 deg, 500 deg/s, 30 % of it from 40 m/s). The stub's u_fb is

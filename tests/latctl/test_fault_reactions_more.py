@@ -1,5 +1,5 @@
 """Reactions to the faults of issue #8 that only vehicle_io.monitors detects, injected by the simulator
-node over the virtual CAN bus at real time (the demo helper of tests/test_fault_reactions.py).
+node over the virtual CAN bus at real time (the demo helper of tests/latctl/test_fault_reactions.py).
 
 Bounds (from the monitors' thresholds, not from a run), after the fault starts:
 - frozen yaw rate: 9 fresh samples unchanged (0.45 s) after the first frozen one, which the loop
@@ -12,7 +12,7 @@ Bounds (from the monitors' thresholds, not from a run), after the fault starts:
   command's last step, <= 0.105 rad at the rate limit above 30 m/s), so from the first cycle of such a
   stretch: the 0.25 s persistence plus one cycle (the monitor compares the previous command);
 each plus one 50 ms loop cycle and ``SLACK_S`` (node tick and thread latency), as in
-tests/test_fault_reactions.py. A clean drive must not be flagged by any monitor.
+tests/latctl/test_fault_reactions.py. A clean drive must not be flagged by any monitor.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ Bounds (from the contract and the rules, not from a run):
   receiver; the EPS is ACTIVE only on the stack's requests (every reference while active is an angle
   the stack sent, to the DBC's 0.001 rad step) and READY (wheel held) after the stack's ENABLE=0;
 - the stack still sees the other sender (its monitor, independent of the MAC) and disengages within
-  one 50 ms cycle plus ``SLACK_S`` of the first foreign frame (tests/test_fault_reactions_sender.py).
+  one 50 ms cycle plus ``SLACK_S`` of the first foreign frame (tests/latctl/test_fault_reactions_sender.py).
 """
 
 from __future__ import annotations

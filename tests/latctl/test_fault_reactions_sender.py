@@ -1,5 +1,5 @@
 """The stack's reaction to a second sender of STEER_CMD (``steer_hijack``, issue #17 item 3), through
-the CAN simulator at real time (the demo helper of tests/test_fault_reactions.py; pid-1 on T4).
+the CAN simulator at real time (the demo helper of tests/latctl/test_fault_reactions.py; pid-1 on T4).
 
 Bounds (from the contract and the rules, not from a run), after the first foreign frame (the fault's
 start, on the node's 10 ms tick):

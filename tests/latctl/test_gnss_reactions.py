@@ -13,7 +13,7 @@ each + one loop cycle (the loop reads the latest solution once a cycle) + SLACK_
 10 ms tick and thread latency on a loaded machine) + one T_GNSS per epoch the loop never saw (two
 epochs inside one cycle: node epochs written - fixes the stack received, over the drive).
 The true lateral error (the node's truth) stays below 1 m until the disengagement, and after the
-first release the wheel ramps out as the EPS's hold allows (tests/steer_checks.py). Nothing is
+first release the wheel ramps out as the EPS's hold allows (tests/support/steer_checks.py). Nothing is
 asserted after the disengagement (whether the stack re-engages is the engage machine's business).
 """
 

@@ -1,6 +1,6 @@
 """The bounds put on user input by issue #17 ("Also found"), at the place that owns each rule: a
 value beyond its bound is a one-line ValueError naming the value, and the bound itself still works.
-The command-line side (one line, exit status 2) is in tests/test_cli_errors.py.
+The command-line side (one line, exit status 2) is in tests/latctl/test_cli_errors.py.
 """
 
 from __future__ import annotations

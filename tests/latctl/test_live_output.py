@@ -4,7 +4,7 @@ faults and deadline misses on stderr through Python logging, a status line on a 
 one spelling of progress options.
 
 The demo subprocesses are short (``--max-time`` a few seconds, real time): the automatic request
-engages about 0.9 s after the start (settle time after the first valid pose, tests/test_realtime.py).
+engages about 0.9 s after the start (settle time after the first valid pose, tests/latctl/test_realtime.py).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 soak): the stack never re-engages by itself (issue #17), so a soak's car carries a driver who presses
 the DRIVER_INPUT engage button a fixed delay after the steering is seen out of ACTIVE (at the start,
 after a release), and again as long after each press while it stays out. The node runs on an
-instant clock against scripted stack commands (tests/test_faults.py), so times are exact to the
+instant clock against scripted stack commands (tests/sim/test_faults.py), so times are exact to the
 node's 10 ms tick."""
 
 from __future__ import annotations

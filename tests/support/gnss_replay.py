@@ -1,5 +1,5 @@
-"""Offline replay of the simulator's sensors through the stack's Localization (imported by name by the
-tests; ``python tests/gnss_replay.py`` prints the rejection counts over T1..T6).
+"""Offline replay of the simulator's sensors through the stack's Localization (tests.support.gnss_replay;
+``python -m tests.support.gnss_replay`` prints the rejection counts over T1..T6).
 
 A lockstep closed-loop drive (sim.closed_loop, pid-1) samples sim.sensors' SensorModel every 50 ms:
 the GNSS solution (Gauss-Markov + white error, 50 ms latency, 20 Hz), the wheel speed and the

@@ -1,5 +1,4 @@
-"""Checks on the simulated steering shared by the fault-reaction tests (imported by name: pytest puts
-tests/ on sys.path)."""
+"""Checks on the simulated steering shared by the fault-reaction tests (tests.support.steer_checks)."""
 
 from __future__ import annotations
 

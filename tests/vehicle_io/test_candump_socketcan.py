@@ -5,7 +5,7 @@ the Debian archive and unpack it without root, on the host (the VM sees the host
 
     apt-get download can-utils && dpkg -x can-utils_*.deb /tmp/can-utils
     CAN_UTILS=/tmp/can-utils ../shared/vcan-vm/run --timeout 900 -- \\
-        env PYTHONPATH=$PWD .venv/bin/python -m pytest -q -m socketcan tests/test_candump_socketcan.py
+        env PYTHONPATH=$PWD .venv/bin/python -m pytest -q -m socketcan tests/vehicle_io/test_candump_socketcan.py
 
 ``CAN_UTILS`` is the directory ``dpkg -x`` filled (``usr/bin/canplayer`` inside it); without it
 ``candump`` and ``canplayer`` are looked up on the PATH. The test skips, saying so, when vcan0

@@ -88,7 +88,7 @@ def lockstep_log(tmp_path_factory):
 
 def test_every_foxglove_message_validates_against_the_upstream_schemas(drive, lockstep_log):
     """Every JSON message of every ``foxglove.*`` channel of both logs is valid under the JSON
-    schema of the same name from @foxglove/schemas (tests/foxglove_schemas.py: upstream, not our
+    schema of the same name from @foxglove/schemas (tests/support/foxglove_schemas.py: upstream, not our
     copy); the Log and FrameTransform channels are among them. A wrong level proves the validator
     bites."""
     jsonschema = pytest.importorskip("jsonschema", reason="jsonschema is in the dev extras: pip install -e .[dev]")

@@ -96,7 +96,7 @@ def test_counts_passed_and_violations():
 
 ABSURD = P.with_(max_steering_wheel_angle_rad=100.0, max_steering_wheel_rate_radps=1000.0)
 """A vehicle file asking for 100 rad and 1000 rad/s (the issue's): TOML validation refuses it
-(tests/test_vehicle_validation.py); built in code it must still not widen the gate."""
+(tests/controllers/test_vehicle_validation.py); built in code it must still not widen the gate."""
 
 
 @pytest.mark.parametrize("limits", [

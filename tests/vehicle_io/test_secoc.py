@@ -2,7 +2,7 @@
 against RFC 4493, the truncation and byte layout against the README's worked example and a by-hand
 assembly of the data to authenticate, the receiver's freshness reconstruction (wraparound, replay,
 window), the key file, and the simulated EPS with a key on virtual time (sim.sim_node with a scripted
-stack, the helpers of tests/test_faults.py).
+stack, the helpers of tests/sim/test_faults.py).
 
 References are independent of the code under test: RFC 4493's published vectors, the README's
 example (the contract another implementation checks itself against), the DBC codec decoding frames.
