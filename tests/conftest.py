@@ -1,4 +1,6 @@
-"""Shared pytest setup. SocketCAN: tests marked ``socketcan`` skip unless vcan0 is usable."""
+"""Shared pytest setup: SocketCAN (tests marked ``socketcan`` skip unless vcan0 is usable) and the
+fixtures many tests need: the default vehicle, a controller setup by name, a short trajectory's CSV.
+Plain builders that tests call with arguments (observations, trajectories) are in tests/support/."""
 
 from __future__ import annotations
 
@@ -6,6 +8,11 @@ import socket
 from pathlib import Path
 
 import pytest
+
+from controllers.interface import Setup
+from controllers.registry import get_setup
+from controllers.vehicle_params import VehicleParams, default_vehicle
+from tests.support.trajectories import short_trajectory
 
 VCAN = "vcan0"
 
@@ -35,3 +42,24 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 def vcan0() -> str:
     """Name of the usable SocketCAN test interface (the marker's check has passed)."""
     return VCAN
+
+
+@pytest.fixture(scope="session")
+def vehicle() -> VehicleParams:
+    """The shipped vehicle (Table 1 + controllers/data/vehicle.toml); frozen, so shared by all tests."""
+    return default_vehicle()
+
+
+@pytest.fixture
+def setup(request: pytest.FixtureRequest) -> Setup:
+    """The preset named by indirect parametrisation, ``@pytest.mark.parametrize("setup", ["pid-1"],
+    indirect=True)``; pid-1 (the cheapest Table 3 setup) when the test does not name one."""
+    return get_setup(getattr(request, "param", "pid-1"))
+
+
+@pytest.fixture(scope="session")
+def short_trajectory_csv(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """Path of tests.support.trajectories.short_trajectory() written once as CSV (campaigns read paths)."""
+    path = tmp_path_factory.mktemp("traj") / "short.csv"
+    short_trajectory().to_csv(path)
+    return str(path)

@@ -11,6 +11,7 @@ from controllers.interface import Observation, Setup
 from controllers.linear_model import continuous_matrices
 from controllers.lqr import LQRController
 from controllers.vehicle_params import default_vehicle
+from tests.support.observation import observation
 
 VEH = default_vehicle()
 TS = 0.05
@@ -29,13 +30,9 @@ def _reference_gain(vx: float, q: list[float]) -> np.ndarray:
 
 
 def _obs(n: int, e_y: float, e_psi: float, vx: float) -> Observation:
-    full = lambda x: np.full(n, float(x))  # noqa: E731
-    return Observation(
-        e_y_cog_m=full(e_y), e_y_preview_m=full(e_y), e_psi_rad=full(e_psi), e_y_rate_mps=full(99.0),
-        e_psi_rate_radps=full(99.0), v_x_mps=full(vx), v_y_mps=full(0.0), yaw_rate_radps=full(0.0),
-        kappa_1pm=full(0.0), kappa_preview_1pm=full(0.0), kappa_ahead_1pm=np.zeros((n, 5)), u_ff=full(0.0),
-        dt_s=TS,
-    )  # fmt: skip
+    """The LQR differentiates the errors itself (Eq. 10): the measured rates are set far off."""
+    return observation(n, e_y_cog_m=e_y, e_y_preview_m=e_y, e_psi_rad=e_psi, e_y_rate_mps=99.0,
+                       e_psi_rate_radps=99.0, v_x_mps=vx, k_ahead=5, dt_s=TS)
 
 
 @pytest.mark.parametrize("vx", [1.0, 5.5, 12.0, 20.0, 33.5, 40.0])

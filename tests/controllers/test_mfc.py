@@ -10,6 +10,7 @@ import pytest
 from controllers.interface import Observation, Setup
 from controllers.mfc import MFCController, SAMFCController
 from controllers.vehicle_params import default_vehicle
+from tests.support.observation import observation
 
 VEH = default_vehicle()
 TS = 0.05
@@ -17,12 +18,9 @@ C = 1.5
 
 
 def _obs(y1: float, vx: float, u_ff: float = 0.0) -> Observation:
-    a = lambda x: np.array([float(x)])  # noqa: E731
-    return Observation(
-        e_y_cog_m=a(y1 + 7.0), e_y_preview_m=a(y1), e_psi_rad=a(0.3), e_y_rate_mps=a(5.0),
-        e_psi_rate_radps=a(5.0), v_x_mps=a(vx), v_y_mps=a(0.0), yaw_rate_radps=a(0.0), kappa_1pm=a(0.0),
-        kappa_preview_1pm=a(0.0), kappa_ahead_1pm=np.zeros((1, 4)), u_ff=a(u_ff), dt_s=TS,
-    )  # fmt: skip
+    """The iPD reads y1 (and v_x for SAMFC's alpha) only: the other errors and rates are set far from zero."""
+    return observation(e_y_cog_m=y1 + 7.0, e_y_preview_m=y1, e_psi_rad=0.3, e_y_rate_mps=5.0, e_psi_rate_radps=5.0,
+                       v_x_mps=vx, u_ff=u_ff, dt_s=TS)
 
 
 def _rate_step(vx: float) -> float:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.optimize
@@ -12,6 +14,7 @@ from controllers.interface import Observation, Setup
 from controllers.linear_model import continuous_matrices
 from controllers.mpc import OSQP_SOLVED, MPCController
 from controllers.vehicle_params import default_vehicle
+from tests.support.observation import observation
 
 VEH = default_vehicle()
 TS = 0.05
@@ -29,8 +32,8 @@ def _random_obs(rng: np.random.Generator, n: int = 1, scale: float = 1.0) -> Obs
     k0, k1, k2 = rng.uniform(-0.03, 0.03, (3, n))
     t = np.linspace(0.0, 1.0, K_AHEAD)[None, :]
     ka = np.where(t < 0.5, k0[:, None] + (k1 - k0)[:, None] * 2 * t, k1[:, None] + (k2 - k1)[:, None] * (2 * t - 1))
-    return Observation(
-        e_y_cog_m=scale * f(-1, 1), e_y_preview_m=f(-9, 9), e_psi_rad=scale * f(-0.05, 0.05),
+    return observation(
+        n, e_y_cog_m=scale * f(-1, 1), e_y_preview_m=f(-9, 9), e_psi_rad=scale * f(-0.05, 0.05),
         e_y_rate_mps=scale * f(-0.5, 0.5), e_psi_rate_radps=scale * f(-0.05, 0.05), v_x_mps=f(3, 30),
         v_y_mps=f(-9, 9), yaw_rate_radps=f(-9, 9), kappa_1pm=ka[:, 0], kappa_preview_1pm=ka[:, 0],
         kappa_ahead_1pm=ka, u_ff=_ff(ka[:, 0]), dt_s=TS,
@@ -107,7 +110,7 @@ def test_unconstrained_plan_is_the_least_squares_solution() -> None:
     setup = Setup("nlmpc-t", "nlmpc", {"hp": 13, "hc": 4, "w_du": 26.08}, 0.234, 0.0)
     ctl = MPCController(setup, VEH, n=1, dt_s=TS, osqp_settings=TIGHT)
     obs = _random_obs(rng, scale=0.002)
-    obs = Observation(**{**obs.__dict__, "kappa_ahead_1pm": np.zeros((1, K_AHEAD)), "u_ff": np.zeros(1)})
+    obs = dataclasses.replace(obs, kappa_ahead_1pm=np.zeros((1, K_AHEAD)), u_ff=np.zeros(1))
     ctl.step(obs)
     qp = ctl.last_qp
     d = np.eye(4) - np.eye(4, k=-1)
@@ -154,14 +157,14 @@ def test_fallback_applies_the_shifted_previous_plan() -> None:
     setup = Setup("nlmpc-t", "nlmpc", {"hp": 13, "hc": 4, "w_du": 26.08}, 0.0, 0.0)
     ctl = MPCController(setup, VEH, n=1, dt_s=TS, shortcut=False)  # the fallback is OSQP's
     obs = _random_obs(rng, scale=0.2)
-    obs = Observation(**{**obs.__dict__, "v_x_mps": np.array([8.0])})
+    obs = dataclasses.replace(obs, v_x_mps=np.array([8.0]))
     ctl.step(obs)
     assert not ctl.diagnostics["mpc_fallback"][0]
     plan = ctl.plan[0].copy()
     for s in ctl._solvers:
         s.update_settings(max_iter=1)
     # same operating point, feedforward consistent with the previous move so the shifted move is feasible
-    obs2 = Observation(**{**obs.__dict__, "u_ff": obs.u_ff})
+    obs2 = dataclasses.replace(obs)
     u = ctl.step(obs2)
     assert ctl.diagnostics["mpc_fallback"][0]
     assert ctl.diagnostics["mpc_status"][0] != OSQP_SOLVED
@@ -173,12 +176,7 @@ def test_fallback_applies_the_shifted_previous_plan() -> None:
 def test_sign_left_of_path_steers_right() -> None:
     setup = Setup("nlmpc-t", "nlmpc", {"hp": 11, "hc": 3, "w_du": 15.0}, 0.0, 0.0)
     ctl = MPCController(setup, VEH, n=1, dt_s=TS)
-    z = np.zeros(1)
-    obs = Observation(
-        e_y_cog_m=np.array([0.5]), e_y_preview_m=np.array([0.5]), e_psi_rad=z, e_y_rate_mps=z, e_psi_rate_radps=z,
-        v_x_mps=np.array([10.0]), v_y_mps=z, yaw_rate_radps=z, kappa_1pm=z, kappa_preview_1pm=z,
-        kappa_ahead_1pm=np.zeros((1, K_AHEAD)), u_ff=z, dt_s=TS,
-    )  # fmt: skip
+    obs = observation(e_y_cog_m=0.5, e_y_preview_m=0.5, v_x_mps=10.0, k_ahead=K_AHEAD, dt_s=TS)
     assert ctl.step(obs)[0] < 0.0
 
 
@@ -196,9 +194,7 @@ def test_batch_equals_single_vehicle_controllers() -> None:
         obs = _random_obs(rng, n=3, scale=0.5)
         u = batch.step(obs)
         for i, ctl in enumerate(singles):
-            one = Observation(
-                **{k: (v[i : i + 1] if isinstance(v, np.ndarray) else v) for k, v in obs.__dict__.items()}
-            )
+            one = obs.take(slice(i, i + 1))
             np.testing.assert_allclose(ctl.step(one), u[i : i + 1], rtol=0, atol=1e-12)
             np.testing.assert_array_equal(ctl.diagnostics["mpc_iterations"], batch.diagnostics["mpc_iterations"][i])
 
@@ -219,9 +215,8 @@ def test_discrete_model_table_matches_expm():
     import scipy.linalg
 
     from controllers.registry import get_setup, make_controller
-    from controllers.vehicle_params import default_vehicle
 
-    c = make_controller(get_setup("nlmpc-3"), default_vehicle(), 1, 0.05)
+    c = make_controller(get_setup("nlmpc-3"), VEH, 1, 0.05)
     v = np.random.default_rng(3).uniform(1.0, 50.0, 200)
     g0, g_inv_v, g_v2 = c._gen_terms
     ref = scipy.linalg.expm(g0 + g_inv_v / v[:, None, None] + g_v2 * (v * v)[:, None, None])

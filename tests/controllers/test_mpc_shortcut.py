@@ -16,6 +16,7 @@ from controllers.interface import Observation, Setup
 from controllers.mpc import OSQP_SOLVED, MPCController
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
+from tests.support.observation import observation
 
 VEH = default_vehicle()
 TS = 0.05
@@ -27,8 +28,8 @@ def _random_obs(rng: np.random.Generator, n: int, scale: float) -> Observation:
     f = lambda lo, hi: rng.uniform(lo, hi, n)  # noqa: E731
     ka = np.cumsum(rng.normal(0.0, 0.002, (n, K_AHEAD)), axis=1) + rng.uniform(-0.02, 0.02, (n, 1))
     u_ff = np.clip(VEH.steering_ratio / VEH.max_steering_wheel_angle_rad * np.arctan(VEH.wheelbase_m * ka[:, 0]), -1, 1)
-    return Observation(
-        e_y_cog_m=scale * f(-1, 1), e_y_preview_m=f(-1, 1), e_psi_rad=scale * f(-0.05, 0.05),
+    return observation(
+        n, e_y_cog_m=scale * f(-1, 1), e_y_preview_m=f(-1, 1), e_psi_rad=scale * f(-0.05, 0.05),
         e_y_rate_mps=scale * f(-0.5, 0.5), e_psi_rate_radps=scale * f(-0.05, 0.05), v_x_mps=f(2, 30),
         v_y_mps=f(-1, 1), yaw_rate_radps=f(-1, 1), kappa_1pm=ka[:, 0], kappa_preview_1pm=ka[:, 0],
         kappa_ahead_1pm=ka, u_ff=u_ff, dt_s=TS,

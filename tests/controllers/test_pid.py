@@ -8,6 +8,7 @@ import pytest
 
 from controllers.interface import Observation, Setup
 from controllers.pid import PIDController
+from tests.support.observation import observation
 
 TS = 0.05
 K = 100
@@ -15,12 +16,8 @@ T = np.arange(K) * TS
 
 
 def _obs(y1: float, u_ff: float = 0.0) -> Observation:
-    a = lambda x: np.array([float(x)])  # noqa: E731
-    return Observation(
-        e_y_cog_m=a(-3.0), e_y_preview_m=a(y1), e_psi_rad=a(0.0), e_y_rate_mps=a(0.0), e_psi_rate_radps=a(0.0),
-        v_x_mps=a(10.0), v_y_mps=a(0.0), yaw_rate_radps=a(0.0), kappa_1pm=a(0.0), kappa_preview_1pm=a(0.0),
-        kappa_ahead_1pm=np.zeros((1, 4)), u_ff=a(u_ff), dt_s=TS,
-    )  # fmt: skip
+    """PID reads the preview error y1 only: the CoG error is set apart from it."""
+    return observation(e_y_cog_m=-3.0, e_y_preview_m=y1, u_ff=u_ff, dt_s=TS)
 
 
 def _eq19(kp: float, ki: float, kd: float, n: float) -> control.TransferFunction:

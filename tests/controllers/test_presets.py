@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.interface import Controller, Observation, Setup
-from controllers.registry import get_setup, load_setups, make_controller
-from controllers.vehicle_params import default_vehicle
+from controllers.interface import Controller, Setup
+from controllers.registry import load_setups, make_controller
+from controllers.vehicle_params import VehicleParams, default_vehicle
+from tests.support.observation import observation
 
 # Table 3 of the paper (d_p read as d_p0).
 TABLE3 = {
@@ -31,15 +32,6 @@ TABLE3 = {
 VEH = default_vehicle()
 
 
-def _obs(n: int, e_y: float) -> Observation:
-    f = lambda x: np.full(n, float(x))  # noqa: E731
-    return Observation(
-        e_y_cog_m=f(e_y), e_y_preview_m=f(e_y), e_psi_rad=f(0.0), e_y_rate_mps=f(0.0), e_psi_rate_radps=f(0.0),
-        v_x_mps=f(12.0), v_y_mps=f(0.0), yaw_rate_radps=f(0.0), kappa_1pm=f(0.0), kappa_preview_1pm=f(0.0),
-        kappa_ahead_1pm=np.zeros((n, 32)), u_ff=f(0.0), dt_s=0.05,
-    )  # fmt: skip
-
-
 def test_all_fifteen_presets_carry_table3() -> None:
     setups = load_setups()
     assert set(TABLE3) <= set(setups)
@@ -52,17 +44,17 @@ def test_all_fifteen_presets_carry_table3() -> None:
         assert s.preview_distance_m == d_p0
 
 
-@pytest.mark.parametrize("name", sorted(TABLE3))
-def test_preset_constructs_and_steps(name: str) -> None:
-    ctl = make_controller(get_setup(name), VEH, n=3, dt_s=0.05)
+@pytest.mark.parametrize("setup", sorted(TABLE3), indirect=True)
+def test_preset_constructs_and_steps(setup: Setup, vehicle: VehicleParams) -> None:
+    ctl = make_controller(setup, vehicle, n=3, dt_s=0.05)
     assert isinstance(ctl, Controller)
     ctl.reset()
     for _ in range(3):
-        u = ctl.step(_obs(3, 0.5))
+        u = ctl.step(observation(3, e_y_cog_m=0.5, e_y_preview_m=0.5, v_x_mps=12.0, k_ahead=32))
         assert u.shape == (3,) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
         for key, val in ctl.diagnostics.items():
             assert np.shape(val) == (3,), key
-    if name not in ("mfc-1", "mfc-2", "mfc-3", "samfc-1"):  # pure-derivative iPDs ignore a constant offset
+    if setup.name not in ("mfc-1", "mfc-2", "mfc-3", "samfc-1"):  # pure-derivative iPDs ignore a constant offset
         assert np.all(u < 0.0)  # left of the path -> steer right
 
 

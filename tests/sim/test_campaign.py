@@ -6,16 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from reference.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 from sim.campaign import Executor, ResultLog, derive_seed, read_csv
 from sim.tuning import TuneConfig, tune
-
-
-def _short_trajectory(path) -> str:
-    lim = SpeedLimits(10.0, 2.0, 3.0, 3.0)
-    p = build_path([Straight(50), Turn(30, 40, 10), Straight(0)], 130.0)
-    Trajectory("S1", "test", p, speed_profile(p, lim), lim).to_csv(path)
-    return str(path)
 
 
 def _square_and_seed(x: int) -> tuple[int, int]:
@@ -80,9 +72,8 @@ def test_unreachable_scheduler_is_a_clear_error():
             pass
 
 
-def test_tuning_through_pool_and_dask_is_identical(cluster, tmp_path):
-    traj = _short_trajectory(tmp_path / "short.csv")
-    cfg = TuneConfig("p", (traj,), budget=8, pop_size=4, batch=2, seed=5)
+def test_tuning_through_pool_and_dask_is_identical(cluster, tmp_path, short_trajectory_csv):
+    cfg = TuneConfig("p", (short_trajectory_csv,), budget=8, pop_size=4, batch=2, seed=5)
     with Executor(workers=2) as ex:
         pool = tune(cfg, tmp_path / "pool", executor=ex, show_progress=False, figures=False)
     with Executor(dask=cluster) as ex:

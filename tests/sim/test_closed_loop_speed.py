@@ -11,12 +11,13 @@ from controllers.interface import Observation
 from controllers.observe import PROFILE_FREE_KINDS
 from controllers.registry import get_setup, load_setups, make_controller
 from controllers.vehicle_params import default_vehicle
+from tests.support.observation import observation
 
 
 def _obs(rng: np.random.Generator, n: int, k: int) -> Observation:
     f = lambda lo, hi: rng.uniform(lo, hi, n)  # noqa: E731
-    return Observation(
-        e_y_cog_m=f(-1, 1), e_y_preview_m=f(-1, 1), e_psi_rad=f(-0.1, 0.1), e_y_rate_mps=f(-0.5, 0.5),
+    return observation(
+        n, e_y_cog_m=f(-1, 1), e_y_preview_m=f(-1, 1), e_psi_rad=f(-0.1, 0.1), e_y_rate_mps=f(-0.5, 0.5),
         e_psi_rate_radps=f(-0.1, 0.1), v_x_mps=f(2, 30), v_y_mps=f(-0.5, 0.5), yaw_rate_radps=f(-0.3, 0.3),
         kappa_1pm=f(-0.02, 0.02), kappa_preview_1pm=f(-0.02, 0.02), kappa_ahead_1pm=rng.uniform(-0.03, 0.03, (n, k)),
         u_ff=f(-0.2, 0.2), dt_s=0.05,

@@ -7,23 +7,16 @@ import pytest
 import scipy.stats
 
 from controllers.interface import Setup
-from reference.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 from sim.campaign import Executor, derive_seed, read_csv
 from sim.robustness import RobustnessJob, job_variants, run_robustness_job, run_setups
 
 N = 20_000
 
 
-def _short_trajectory(path) -> str:
-    lim = SpeedLimits(10.0, 2.0, 3.0, 3.0)
-    p = build_path([Straight(50), Turn(30, 40, 10), Straight(0)], 130.0)
-    Trajectory("S1", "test", p, speed_profile(p, lim), lim).to_csv(path)
-    return str(path)
-
-
 @pytest.fixture(scope="module")
-def traj(tmp_path_factory) -> str:
-    return _short_trajectory(tmp_path_factory.mktemp("traj") / "short.csv")
+def traj(short_trajectory_csv) -> str:
+    """The trajectory every robustness run here drives (by path, as a campaign job names it)."""
+    return short_trajectory_csv
 
 
 STABLE = Setup("p-stable", "p", {"kp": 0.12}, 2.0, 0.7)  # the p-1 baseline

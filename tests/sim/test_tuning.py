@@ -14,23 +14,13 @@ import math
 import numpy as np
 import pytest
 
-from reference.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
 from sim.campaign import Executor, read_csv
 from sim.tuning import OBJECTIVES, PARAM_SPACES, PENALTY, TuneConfig, load_front, tune
 
 
-def _short_trajectory(path) -> str:
-    """130 m: a 7.9 s straight, a 30 deg turn, a 7 s straight (17 s at <= 10 m/s): two M_eps sections."""
-    lim = SpeedLimits(10.0, 2.0, 3.0, 3.0)
-    p = build_path([Straight(50), Turn(30, 40, 10), Straight(0)], 130.0)
-    Trajectory("S1", "test", p, speed_profile(p, lim), lim).to_csv(path)
-    return str(path)
-
-
 @pytest.fixture(scope="module")
-def cfg(tmp_path_factory) -> TuneConfig:
-    traj = _short_trajectory(tmp_path_factory.mktemp("traj") / "short.csv")
-    return TuneConfig("p", (traj,), budget=8, pop_size=4, batch=2, seed=3, initial=("p-1",))
+def cfg(short_trajectory_csv) -> TuneConfig:
+    return TuneConfig("p", (short_trajectory_csv,), budget=8, pop_size=4, batch=2, seed=3, initial=("p-1",))
 
 
 @pytest.fixture(scope="module")

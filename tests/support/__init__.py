@@ -1,1 +1,2 @@
-"""Helpers shared by tests of several packages (plain functions, imported as tests.support.<module>)."""
+"""Helpers shared by tests of several packages (plain functions, imported as tests.support.<module>),
+and the tests of those helpers."""
