@@ -32,7 +32,6 @@ from reference.trajectories import (
     Turn,
     build_path,
     closed_circuit,
-    speed_profile,
 )
 from sim.closed_loop import simulate
 from sim.faults import COUNTER_MODULUS, MAX_CAN_FRAMES_PER_S, parse_fault
@@ -40,6 +39,7 @@ from sim.robustness import load_success
 from sim.sensors import SensorConfig
 from sim.tuning import TuneConfig, load_front
 from tests.sim.test_faults import run_node
+from tests.support.trajectories import straight_trajectory
 
 VEH = default_vehicle()
 
@@ -63,9 +63,7 @@ def test_the_longest_horizon_is_what_the_observation_carries_and_it_still_drives
     converges: |e_y| at the end well below the start); one more sample is refused before any
     hp x hp array is allocated."""
     assert MAX_HP == AHEAD_SAMPLES - 1 >= 21
-    path = build_path([Straight(80.0)], 80.0)
-    lim = SpeedLimits(10.0, 2.0, 2.0, 4.0)
-    r = simulate(Trajectory("s", "test", path, speed_profile(path, lim), lim), _nlmpc(MAX_HP),
+    r = simulate(straight_trajectory(80.0, 10.0), _nlmpc(MAX_HP),
                  initial_offset_m=0.5, sensors=SensorConfig(enabled=False))
     e = r.series("e_y_cog_m", 0)
     assert r.success[0] and np.all(np.isfinite(e)) and abs(e[-1]) < 0.1
@@ -259,9 +257,7 @@ def test_the_initial_offset_is_below_the_failure_threshold():
         with pytest.raises(ValueError, match="|offset| < 3 m") as exc:
             check_initial_offset(bad, "--offset")
         one_line(exc)
-    path = _straight(60.0)
-    lim = SpeedLimits(10.0, 2.0, 2.0, 4.0)
-    r = simulate(Trajectory("s", "test", path, speed_profile(path, lim), lim),
+    r = simulate(straight_trajectory(60.0, 10.0),
                  Setup("p", "p", {"kp": 0.12}, 2.0, 0.7), initial_offset_m=0.99 * FAIL_LATERAL_ERROR_M,
                  sensors=SensorConfig(enabled=False))
     assert len(r.t_s) > 2 and math.isfinite(r.metrics()[0]["iae_m"])

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from controllers.interface import Setup
-from reference.trajectories import SpeedLimits, Straight, Trajectory, build_path, get_trajectory, speed_profile
+from reference.trajectories import get_trajectory
 from sim.closed_loop import Group, simulate, simulate_groups
 from sim.sensors import SensorConfig
 from sim.variants import sample_variants
+from tests.support.trajectories import straight_trajectory
 
 P1 = Setup("p-test", "p", {"kp": 0.12}, preview_distance_m=2.0, preview_time_s=0.7)
 
@@ -24,12 +25,6 @@ def test_completes_and_reports_success(t3):
     assert np.abs(e).max() == pytest.approx(r.max_abs_e_y_m[0]) and r.max_abs_e_y_m[0] < 3.0
     assert abs(r.duration_s[0] - t3.duration_s) < 3.0
     assert r.series("s_m", 0)[-1] >= t3.length_m - 1.0
-
-
-def straight_trajectory(length_m=250.0, v_mps=15.0):
-    path = build_path([Straight(length_m)], length_m)
-    lim = SpeedLimits(v_mps, 2.0, 2.0, 4.0)
-    return Trajectory("straight", "test", path, speed_profile(path, lim), lim)
 
 
 def test_initial_offset_decays():

@@ -13,10 +13,11 @@ import pytest
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from reference.trajectories import SpeedLimits, Straight, Trajectory, build_path, get_trajectory, speed_profile
+from reference.trajectories import Trajectory, get_trajectory
 from sim.closed_loop import Group, simulate_groups
 from sim.sensors import SensorConfig
 from sim.vehicle import VehicleVariants
+from tests.support.trajectories import straight_trajectory
 
 NAMES = [f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i in (1, 2, 3)]
 # iPDs with K_p = 0: e'' = -K_d e' leaves a constant offset
@@ -32,11 +33,7 @@ def _run(traj: Trajectory, **kw):
 
 @pytest.fixture(scope="module")
 def offset_run():
-    length = 700.0
-    path = build_path([Straight(length)], length)
-    limits = SpeedLimits(15.0, 2.0, 2.0, 4.0)
-    traj = Trajectory("straight", "1 m offset", path, speed_profile(path, limits), limits)
-    return _run(traj, initial_offset_m=1.0, sensors=SensorConfig(enabled=False))
+    return _run(straight_trajectory(700.0), initial_offset_m=1.0, sensors=SensorConfig(enabled=False))
 
 
 @pytest.mark.parametrize("name", NAMES)

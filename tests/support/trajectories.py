@@ -1,4 +1,4 @@
-"""Small trajectories for the campaign tests (tuning, robustness, the Dask backend)."""
+"""Small trajectories shared by tests: the campaigns' short S1, straights for initial-offset runs."""
 
 from __future__ import annotations
 
@@ -10,3 +10,10 @@ def short_trajectory() -> Trajectory:
     lim = SpeedLimits(10.0, 2.0, 3.0, 3.0)
     p = build_path([Straight(50), Turn(30, 40, 10), Straight(0)], 130.0)
     return Trajectory("S1", "test", p, speed_profile(p, lim), lim)
+
+
+def straight_trajectory(length_m: float = 250.0, v_mps: float = 15.0) -> Trajectory:
+    """A straight of length_m at up to v_mps (accelerations 2 m/s^2, lateral 4 m/s^2): initial-offset runs."""
+    path = build_path([Straight(length_m)], length_m)
+    lim = SpeedLimits(v_mps, 2.0, 2.0, 4.0)
+    return Trajectory("straight", "test", path, speed_profile(path, lim), lim)
