@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import pty
+import re
 import select
 import subprocess
 import sys
@@ -55,8 +56,11 @@ def test_json_stdout_is_one_object_while_stderr_has_the_events(json_demo):
     assert "fault start actuator_fault" in err and "fault end actuator_fault" in err, err
     dis = [ln for ln in err.splitlines() if ": disengaged: " in ln]
     assert dis and "actuator" in dis[0] and dis[0].startswith("WARNING"), err
-    # the disengagement printed is the one the summary lists, at the same drive time
-    assert row["disengagements"] and f"t={row['disengagements'][0]['t_s']:.2f} s" in dis[0]
+    # the disengagement printed is the one the summary lists, at the same drive time: the line prints
+    # it to 0.01 s, the summary to 0.001 s (so 2.545 there may be 2.55 here: both round the raw time)
+    logged = re.search(r"t=(\d+\.\d+) s: disengaged", dis[0])
+    assert row["disengagements"] and logged, dis[0]
+    assert abs(float(logged.group(1)) - row["disengagements"][0]["t_s"]) <= 0.005 + 0.0005, dis[0]
     assert row["disengagements"][0]["t_s"] >= FAULT_AT_S
     assert "\x1b[K" not in err
 
