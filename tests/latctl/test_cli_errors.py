@@ -1,0 +1,175 @@
+"""Bad input on the command line: every case exits with status 2 and one line on stderr, never a
+traceback. Each case runs ``python -m latctl.cli ...`` in a subprocess (as a user would); they run
+concurrently, a handful per command.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from importlib import resources
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow  # every bad-input case as a latctl subprocess (module fixture, tens of seconds)
+
+ROOT = Path(__file__).resolve().parents[2]
+CASE_TIMEOUT_S = 120.0
+
+
+def _bad_files(d: Path) -> dict[str, str]:
+    bad_csv = d / "bad.csv"
+    bad_csv.write_text("s,x,y,psi,kappa,v\n0,0,0,0,0,1\n1,1,0,0,0,nan\n")
+    bad_toml = d / "vehicle.toml"
+    text = resources.files("controllers").joinpath("data/vehicle.toml").read_text()
+    bad_toml.write_text(text.replace("mass_kg = 1372.0", "mass_kg = [1, 2]"))
+    bad_faults = d / "faults.toml"
+    bad_faults.write_text('[[fault]]\nkind = "can_loss"\nstart = "soon"\n')
+    existing = d / "old.mcap"
+    existing.write_bytes(b"an earlier drive")
+    return {"csv": str(bad_csv), "toml": str(bad_toml), "faults": str(bad_faults), "dir": str(d),
+            "existing": str(existing)}
+
+
+def _preset(name: str, kind: str, params: str, d_p0: str = "0.0") -> str:
+    return (f'[{name}]\nkind = "{kind}"\npreview_distance_m = {d_p0}\npreview_time_s = 0.175\n'
+            f'[{name}.params]\n{params}\n')
+
+
+def _input_files(d: Path) -> dict[str, str]:
+    """Hostile inputs of issue #17 ("Also found"): presets, path CSVs and campaign files."""
+    from reference.trajectories import get_trajectory
+
+    lqr = "q2 = 0.0002\nq3 = 0.001\nq4 = 0.0002\nn_lqr = 6.158"
+    presets = {
+        "lqr_nan": _preset("lqr-nan", "lqr", "q1 = nan\n" + lqr),
+        "lqr_neg": _preset("lqr-neg", "lqr", "q1 = -1.0\n" + lqr),
+        "mpc_big": _preset("mpc-big", "nlmpc", "hp = 100000\nhc = 3\nw_du = 225.0"),
+        "gain_nan": _preset("pid-nan", "pid", "kp = nan\nkd = 0.03\nn_pid = 8.0"),
+        "preview_nan": _preset("pid-dp", "pid", "kp = 0.16\nkd = 0.03\nn_pid = 8.0", d_p0="nan"),
+    }
+    out = {}
+    for key, text in presets.items():
+        (d / f"{key}.toml").write_text(text)
+        out[key] = str(d / f"{key}.toml")
+    t1 = d / "t1.csv"
+    get_trajectory("T1").to_csv(t1)
+    header, cols, *rows = t1.read_text().splitlines()
+    cells = [r.split(",") for r in rows]
+    variants = {
+        "stopped": (header, [c[:5] + ["0"] + c[6:] for c in cells]),  # every speed 0
+        "spike": (header, [c[:2] + [f"{float(c[2]) + 500.0 * (i == 800):.10f}"] + c[3:] for i, c in enumerate(cells)]),
+        "open_closed": (header.replace("closed=0", "closed=1"), cells),  # T1 ends 371 m from its start
+    }
+    for key, (head, body) in variants.items():
+        (d / f"{key}.csv").write_text("\n".join([head, cols, *(",".join(c) for c in body)]) + "\n")
+        out[key] = str(d / f"{key}.csv")
+    for key, meta in {"camp5": '{"campaign": 5}', "camplist": "[1]"}.items():
+        (d / key).mkdir()
+        (d / key / "tune.json").write_text(meta)
+        out[key] = str(d / key)
+    return out
+
+
+# (command line, words expected in the error line); argparse-level cases separately.
+CASES = {
+    "simulate-controller": (["simulate", "--controller", "nope"], "unknown controller setup"),
+    "simulate-trajectory": (["simulate", "-t", "T9"], "unknown trajectory"),
+    "simulate-bad-csv": (["simulate", "-t", "{csv}"], "speeds must be finite"),
+    "simulate-variants": (["simulate", "--variants", "0"], "--variants"),
+    "simulate-vehicle": (["simulate", "--vehicle", "{toml}"], "mass_kg must be a number"),
+    "sim-fault": (["sim", "-i", "virtual", "-c", "x", "--fault", "bogus@1s"], "unknown kind"),
+    "sim-faults-file": (["sim", "-i", "virtual", "-c", "x", "--faults", "{faults}"], "START"),
+    "sim-rate": (["sim", "-i", "virtual", "-c", "x", "--rate", "-1"], "--rate"),
+    "demo-fault": (["demo", "--fault", "can_loss:p=200@1s"], "0..100"),
+    "demo-speedup": (["demo", "--speedup", "0"], "--speedup"),
+    "demo-max-time": (["demo", "--max-time", "-5", "--no-log"], "--max-time"),
+    "demo-can-channel": (["demo", "-i", "socketcan", "-c", "nonexistent0", "--no-log"], "cannot open CAN bus"),
+    "bench-setups": (["bench", "--setups", "nope", "--trajectories", "T1", "-o", "{dir}/b", "--no-progress"], "nope"),
+    "tune-trajectory": (["tune", "--controller", "pid", "--trajectories", "T9", "--budget", "10", "--out",
+                         "{dir}/t", "--no-progress"], "unknown trajectory"),
+    "select-front": (["select", "--front", "{dir}/nofront"], "nofront"),
+    "soak-hours": (["soak", "--hours", "0"], "--hours"),
+    "soak-open-path": (["soak", "-t", "T1", "--no-log"], "closed circuit"),
+}
+CASES.update({
+    "sim-rate-word": (["sim", "--rate", "abc"], "invalid float value"),
+    "simulate-missing-csv": (["simulate", "-t", "{dir}/missing.csv"], "missing.csv"),
+    "trajectories-export": (["trajectories", "--export", "/dev/null/x"], "/dev/null/x"),
+    "drive-gnss": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/nonexistent-gnss"], "cannot open GNSS"),
+    "drive-gnss-baud": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/null", "--gnss-baud", "0"],
+                        "--gnss-baud must be in 1..4000000"),
+    # a drive log is never overwritten silently (tests/latctl/test_cli_logs.py: --force, the lock)
+    "demo-log-exists": (["demo", "--log", "{existing}"], "exists; --force overwrites it"),
+    "soak-log-exists": (["soak", "--log", "{existing}"], "exists; --force"),
+    "simulate-log-exists": (["simulate", "--log", "{existing}"], "exists; --force"),
+    "drive-log-exists": (["drive", "-i", "virtual", "-c", "x", "--gnss", "/dev/null", "--log", "{existing}"],
+                         "exists; --force"),
+    "demo-log-dir": (["demo", "--log", "{dir}"], "is a directory"),
+})
+# Issue #17, "Also found": each was a traceback, a huge allocation or silently accepted before.
+CASES.update({
+    "lqr-q-nan": (["simulate", "--presets", "{lqr_nan}", "--controller", "lqr-nan"], "param q1 must be finite"),
+    "lqr-q-negative": (["simulate", "--presets", "{lqr_neg}", "--controller", "lqr-neg"],
+                       "q1 must be finite and > 0"),
+    "nlmpc-hp-huge": (["simulate", "--presets", "{mpc_big}", "--controller", "mpc-big"], "hp must be in 1..31"),
+    "preset-gain-nan": (["simulate", "--presets", "{gain_nan}", "--controller", "pid-nan"], "param kp must be finite"),
+    "preset-preview-nan": (["simulate", "--presets", "{preview_nan}", "--controller", "pid-dp"],
+                           "preview_distance_m must be a finite number >= 0"),
+    "simulate-offset-nan": (["simulate", "--offset", "nan"], "--offset: 'nan' is not a finite number"),
+    "simulate-offset-range": (["simulate", "--offset", "3.5"], "--offset 3.5 m: must be finite with |offset| < 3 m"),
+    "csv-speeds-zero": (["simulate", "-t", "{stopped}"], "planned speed 0 from s = 0.00 to 471.00 m"),
+    "csv-spike": (["simulate", "-t", "{spike}"], "are 500 m apart for 0.25 m of arc length"),
+    "csv-closed-open": (["simulate", "-t", "{open_closed}"], "closed=1 but the path ends 371 m from its start"),
+    "robustness-campaign-int": (["robustness", "--front", "{camp5}", "--no-progress"],
+                                "tune.json: field campaign must be an object (got 5)"),
+    "select-campaign-int": (["select", "--front", "{camp5}"], "tune.json: field campaign must be an object (got 5)"),
+    "select-campaign-list": (["select", "--front", "{camplist}"], "tune.json: expected a JSON object"),
+    "tune-budget": (["tune", "--controller", "pid", "--budget", "-5", "--out", "{dir}/tb", "--no-progress"],
+                    "--budget -5: must be at least 2"),
+    "demo-garbage-rate": (["demo", "--no-log", "--fault", "can_garbage:rate=1e9@1s"], "rate must be <= 21276.6"),
+    "demo-counter-skip": (["demo", "--no-log", "--fault", "can_counter_skip:by=16@1s"],
+                          "a skip of 16 wraps the 4-bit counter to no skip"),
+})
+
+
+def _argv(args: list[str]) -> list[str]:
+    return [sys.executable, "-m", "latctl.cli", *args]
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    files = {**_bad_files(d), **_input_files(d)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
+    env.pop("CAN_INTERFACE", None)  # python-can's config must not pick an interface for the cases
+    cases = CASES
+
+    def run(item):
+        name, (args, _) = item
+        argv = _argv([a.format(**files) for a in args])
+        try:
+            p = subprocess.run(argv, capture_output=True, text=True, timeout=CASE_TIMEOUT_S, cwd=files["dir"], env=env)
+            return name, (p.returncode, p.stdout, p.stderr)
+        except subprocess.TimeoutExpired:
+            return name, (None, "", f"timed out after {CASE_TIMEOUT_S} s")
+
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        return dict(pool.map(run, cases.items()))
+
+
+def _check(result, words):
+    rc, out, err = result
+    assert "Traceback" not in err and "Traceback" not in out, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2, (rc, err)
+    assert len(lines) == 1, err
+    assert lines[0].startswith("latctl ") and ": error: " in lines[0] and words in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_bad_input_exits_2_with_one_line(results, name):
+    _check(results[name], CASES[name][1])
