@@ -1,48 +1,54 @@
-"""The few elementwise functions the per-pose formulas need, for numpy arrays or for plain floats.
+"""Compiled per-pose kernels: the decorator, and the conversion of any pose input to the one array form.
 
-The geometry and the observation are written once against an ``Ops``: a batch runs them on (N,)
-arrays (``ARRAY_OPS``), a single pose, the 20 Hz loop's case, on Python floats (``FLOAT_OPS``),
-where each numpy call on a one-element array costs ten to twenty times its arithmetic.
+The per-pose formulas (projection, errors, feedforward, limits, speed control) are written once, as
+numba functions on floats; a batch kernel calls them per element, for N = 800 vehicles and for the
+20 Hz loop's one pose alike. Each kernel is compiled for one signature (C-contiguous float64
+arrays, see ``column``), on its first call, and cached on disk (``kernel``).
+
+numba checks a cached kernel against the modification time of its own file only: a kernel calls
+kernels of its own module, never another module's, so an edit can never leave a stale one.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
-from typing import NamedTuple
+import warnings
 
+import numba
 import numpy as np
 
 
-class Ops(NamedTuple):
-    cos: Callable
-    sin: Callable
-    atan: Callable
-    where: Callable
-    """where(condition, a, b)"""
-    minimum: Callable
-    maximum: Callable
+def kernel(fn):
+    """``numba.njit(cache=True)`` with numpy's error model (a division by zero gives inf/nan, as on
+    arrays). Where no cache directory is writable (a read-only install and home), numba refuses
+    ``cache=True`` when the function is defined: then compile without the disk cache."""
+    try:
+        return numba.njit(cache=True, error_model="numpy")(fn)
+    except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available for file ..."
+        warnings.warn(f"numba disk cache unavailable, kernels compile in each process: {exc}", stacklevel=2)
+        return numba.njit(error_model="numpy")(fn)
 
 
-ARRAY_OPS = Ops(np.cos, np.sin, np.arctan, np.where, np.minimum, np.maximum)
-FLOAT_OPS = Ops(math.cos, math.sin, math.atan, lambda c, a, b: a if c else b, min, max)
+def column(a, n: int | None = None) -> np.ndarray:
+    """A pose input (float, 0-d or (n,) array, any dtype) as the kernels' C-contiguous float64 (n,)
+    array: the one form they are compiled for, so no call specialises a kernel anew mid-drive.
+    A float or (1,) value is broadcast to n when n is given."""
+    a = np.ascontiguousarray(a, dtype=np.float64)  # a float becomes (1,)
+    if a.ndim != 1:
+        a = a.reshape(-1)
+    if n is not None and a.shape[0] != n:
+        a = np.ascontiguousarray(np.broadcast_to(a, (n,)))
+    return a
 
 
-def wrap(a):
-    """Wrap an angle to [-pi, pi) (``%`` is numpy's mod on arrays, Python's on floats: the same rule)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+def is_one_pose(*values) -> bool:
+    """Every value a plain number: one pose's floats (the 20 Hz loop), which a kernel on floats takes
+    directly; anything else (arrays of any shape) goes per element through its batch kernel."""
+    return all(isinstance(v, (float, int)) for v in values)  # np.float64 is a float
 
 
-def ops_for(*values) -> Ops:
-    """FLOAT_OPS when every value is a plain Python number, else ARRAY_OPS."""
-    return FLOAT_OPS if all(type(v) in (float, int) for v in values) else ARRAY_OPS
-
-
-def first_float(a) -> float:
-    """One pose's value as a float: a float itself, or the element of a (1,) array."""
-    return a if type(a) is float else float(np.ravel(a)[0])
-
-
-def clip(x, lo, hi, ops: Ops):
-    """min(max(x, lo), hi) elementwise (np.clip's result, also for floats)."""
-    return ops.minimum(ops.maximum(x, lo), hi)
+def columns(*values) -> tuple[tuple[np.ndarray, ...], tuple[int, ...]]:
+    """Values broadcast to one shape, each as a C-contiguous float64 1-D array, and that shape (for
+    the batch kernel's result: ``out.reshape(shape)``)."""
+    arrays = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))
+    shape = arrays[0].shape if arrays else ()
+    return tuple(column(a) for a in arrays), shape

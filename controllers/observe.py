@@ -3,12 +3,13 @@ real-time loop, so both feed the controllers exactly the same quantities)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import numpy as np
 
-from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops, first_float
-from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors_point
+from controllers.elementwise import column, kernel
+from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors
 from controllers.interface import Observation
 from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import VehicleParams
@@ -48,29 +49,22 @@ def observe(
     v_y from ``lateral_speed_estimate`` (the car measures no lateral speed). ``ahead_samples`` is
     the length of the curvature profile (a caller whose controllers do not read it may ask for 1);
     ``fast_window_m`` the projections' narrow first search (controllers.geometry.tracking_errors).
-    Poses are (N,) arrays; one pose may come as floats or (1,) arrays and is computed on floats
-    (the same formulas, controllers.elementwise); the Observation holds arrays either way.
+    Poses are (N,) arrays or one pose's floats (the 20 Hz loop); the Observation holds (N,) arrays
+    either way, computed by the same kernels (controllers.elementwise).
     """
-    if type(x_m) is float or np.shape(x_m) == (1,):  # one pose (the 20 Hz loop): the same formulas on floats
-        x, y, psi, v, r, d_p = (first_float(a) for a in (x_m, y_m, psi_rad, v_mps, yaw_rate_radps, preview_m))
-        v, g = max(v, 0.0), None if s_guess is None else first_float(s_guess)
-        errs, rates = _observe_point(path, params, x, y, psi, v, r, d_p, g, fast_window_m, FLOAT_OPS)
-        err = TrackingErrors(*(np.array([e]) for e in errs))
-        e_y_rate, e_psi_rate, vy, u_ff = (np.array([q]) for q in rates)
-        v, r = np.array([v]), np.array([r])
-    else:
-        x = np.asarray(x_m, dtype=float)
-        v = np.maximum(np.asarray(v_mps, dtype=float), 0.0)
-        r = np.asarray(yaw_rate_radps, dtype=float)
-        preview = np.broadcast_to(np.asarray(preview_m, dtype=float), x.shape)
-        errs, (e_y_rate, e_psi_rate, vy, u_ff) = _observe_point(
-            path, params, x, np.asarray(y_m, dtype=float), np.asarray(psi_rad, dtype=float), v, r, preview, s_guess,
-            fast_window_m, ARRAY_OPS)
-        err = TrackingErrors(*errs)
+    x = column(x_m)
+    n = len(x)
+    v = np.maximum(column(v_mps, n), 0.0)
+    r = column(yaw_rate_radps, n)
+    err = tracking_errors(path, x, y_m, psi_rad, preview_m, s_guess, fast_window_m=fast_window_m)
+    u_ff = feedforward(err.kappa_preview_1pm, params.wheelbase_m, params.steering_ratio,
+                       params.max_steering_wheel_angle_rad)
+    vy = lateral_speed_estimate(params, v, r)
+    e_y_rate, e_psi_rate = _frenet_rates(err.e_y_cog_m, err.e_psi_rad, err.kappa_1pm, v, vy, r)
     if ahead_samples == 1:  # the curvature at s itself: the projection's
         ahead = err.kappa_1pm[:, None]
     else:
-        ahead = path.curvature_at(err.s_m[:, None] + (v * dt_s)[:, None] * np.arange(ahead_samples)[None, :])
+        ahead = path.curvature_ahead(err.s_m, v * dt_s, ahead_samples)
     obs = Observation(
         e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
         e_y_rate_mps=e_y_rate, e_psi_rate_radps=e_psi_rate, v_x_mps=v, v_y_mps=vy,
@@ -79,13 +73,12 @@ def observe(
     return obs, err
 
 
-def _observe_point(path: Path, params: VehicleParams, x, y, psi, v, r, preview, s_guess, fast_window_m, ops: Ops):
-    """The errors (TrackingErrors' field order) and (e_y rate, e_psi rate, v_y, u_ff): arrays or floats."""
-    errs = tracking_errors_point(path, x, y, psi, preview, s_guess, fast_window_m=fast_window_m, ops=ops)
-    _, e_y, e_psi, kappa, _, _, kappa_preview, _ = errs
-    u_ff = feedforward(kappa_preview, params.wheelbase_m, params.steering_ratio, params.max_steering_wheel_angle_rad,
-                       ops)
-    vy = lateral_speed_estimate(params, v, r)
-    c, s = ops.cos(e_psi), ops.sin(e_psi)
-    s_dot = (v * c - vy * s) / ops.maximum(1.0 - kappa * e_y, 0.1)
-    return errs, (vy * c + v * s, r - kappa * s_dot, vy, u_ff)
+@kernel
+def _frenet_rates(e_y, e_psi, kappa, v, vy, r):
+    """(2, N): e_y rate and e_psi rate (the Frenet kinematics of the CoG, see ``observe``)."""
+    out = np.empty((2, e_y.shape[0]))
+    for k in range(e_y.shape[0]):
+        c, s = math.cos(e_psi[k]), math.sin(e_psi[k])
+        s_dot = (v[k] * c - vy[k] * s) / np.maximum(1.0 - kappa[k] * e_y[k], 0.1)
+        out[0, k], out[1, k] = vy[k] * c + v[k] * s, r[k] - kappa[k] * s_dot
+    return out

@@ -10,7 +10,50 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.elementwise import FLOAT_OPS, clip, ops_for
+from controllers.elementwise import column, columns, is_one_pose, kernel
+
+
+@kernel
+def _speed_one(v_ref, a_ff, v, integral, kp, ki, integral_limit, dt_s):
+    """(a_req, integral) of SpeedController.step for one vehicle."""
+    err = v_ref - v
+    integral = np.minimum(np.maximum(integral + ki * err * dt_s, -integral_limit), integral_limit)
+    # Held at standstill but asked to move: a negative integral (left from braking) must not keep
+    # the car parked.
+    if v < 0.3 and v_ref > 0.0:
+        integral = np.maximum(integral, 0.0)
+    return a_ff + kp * err + integral, integral
+
+
+@kernel
+def _speed_batch(v_ref, a_ff, v, integral, kp, ki, integral_limit, dt_s):
+    a_req, new_integral = np.empty_like(v), np.empty_like(v)
+    for k in range(v.shape[0]):
+        a_req[k], new_integral[k] = _speed_one(v_ref[k], a_ff[k], v[k], integral[k], kp, ki, integral_limit, dt_s)
+    return a_req, new_integral
+
+
+@kernel
+def _reference_one(s, v, s_m, speed_mps, accel_mps2, end_tolerance_m, closed):
+    """(v_ref, a_ff) of SpeedPlan.reference at one arc length and speed."""
+    s_look = s + 1.0 + 0.5 * v
+    if closed:
+        s_first = s_m[0]
+        s_look = s_first + (s_look - s_first) % (s_m[s_m.shape[0] - 1] - s_first)
+    v_ref = np.interp(s_look, s_m, speed_mps)
+    a_ff = np.interp(s_look, s_m, accel_mps2)
+    v_ref = np.maximum(v_ref, 1.0) if s < s_m[s_m.shape[0] - 1] - end_tolerance_m else 0.0
+    if a_ff < 0.0 and v <= v_ref:
+        a_ff = 0.0
+    return v_ref, a_ff
+
+
+@kernel
+def _reference_batch(s, v, s_m, speed_mps, accel_mps2, end_tolerance_m, closed):
+    v_ref, a_ff = np.empty_like(s), np.empty_like(s)
+    for k in range(s.shape[0]):
+        v_ref[k], a_ff[k] = _reference_one(s[k], v[k], s_m, speed_mps, accel_mps2, end_tolerance_m, closed)
+    return v_ref, a_ff
 
 
 @dataclass
@@ -30,24 +73,14 @@ class SpeedController:
 
     def step(self, v_ref_mps, a_ff_mps2, v_mps, dt_s: float):
         """The acceleration request: (n,) arrays, or floats for a controller of n = 1."""
-        ops = ops_for(v_ref_mps, a_ff_mps2, v_mps)
-        if ops is FLOAT_OPS:
-            integral = float(self.integral[0])
-        else:
-            v_ref_mps, a_ff_mps2, v_mps = np.asarray(v_ref_mps), np.asarray(a_ff_mps2), np.asarray(v_mps)
-            integral = self.integral
-        err = v_ref_mps - v_mps
-        lim = self.integral_limit_mps2
-        integral = clip(integral + self.ki_1ps2 * err * dt_s, -lim, lim, ops)
-        # Held at standstill but asked to move: a negative integral (left from braking) must not keep
-        # the car parked.
-        parked = (v_mps < 0.3) & (v_ref_mps > 0.0)
-        integral = ops.where(parked, ops.maximum(integral, 0.0), integral)
-        if ops is FLOAT_OPS:
-            self.integral[0] = integral
-        else:
-            self.integral = integral
-        return a_ff_mps2 + self.kp_1ps * err + integral
+        gains = float(self.kp_1ps), float(self.ki_1ps2), float(self.integral_limit_mps2), float(dt_s)
+        if is_one_pose(v_ref_mps, a_ff_mps2, v_mps):
+            a_req, self.integral[0] = _speed_one(float(v_ref_mps), float(a_ff_mps2), float(v_mps),
+                                                 float(self.integral[0]), *gains)
+            return a_req
+        (v_ref, a_ff, v), shape = columns(v_ref_mps, a_ff_mps2, v_mps)
+        a_req, self.integral = _speed_batch(v_ref, a_ff, v, column(self.integral, len(v)), *gains)
+        return a_req.reshape(shape)
 
 
 @dataclass(frozen=True)
@@ -63,6 +96,9 @@ class SpeedPlan:
     never stops, and ``end_tolerance_m`` becomes -inf so no end-of-path check fires."""
 
     def __post_init__(self) -> None:
+        for name in ("s_m", "speed_mps"):  # the kernels' one array form
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=np.float64))
+        object.__setattr__(self, "closed", bool(self.closed))
         object.__setattr__(self, "_accel", np.gradient(0.5 * self.speed_mps * self.speed_mps, self.s_m))
         if self.closed:
             object.__setattr__(self, "end_tolerance_m", -np.inf)
@@ -78,15 +114,9 @@ class SpeedPlan:
         creep floor until the end; braking feedforward only while faster than the reference, or the
         plan's deceleration into the final stop would park the car short of the end.
         """
-        ops = ops_for(s_m, v_mps)
-        s_look = s_m + 1.0 + 0.5 * v_mps
-        if self.closed:
-            s_first = float(self.s_m[0])
-            s_look = s_first + (s_look - s_first) % self.length_m
-        v_ref = np.interp(s_look, self.s_m, self.speed_mps)
-        a_ff = np.interp(s_look, self.s_m, self._accel)
-        if ops is FLOAT_OPS:
-            v_ref, a_ff = float(v_ref), float(a_ff)
-        v_ref = ops.where(s_m < float(self.s_m[-1]) - self.end_tolerance_m, ops.maximum(v_ref, 1.0), 0.0)
-        a_ff = ops.where((a_ff < 0.0) & (v_mps <= v_ref), 0.0, a_ff)
-        return v_ref, a_ff
+        consts = self.s_m, self.speed_mps, self._accel, float(self.end_tolerance_m), self.closed
+        if is_one_pose(s_m, v_mps):
+            return _reference_one(float(s_m), float(v_mps), *consts)
+        (s, v), shape = columns(s_m, v_mps)
+        v_ref, a_ff = _reference_batch(s, v, *consts)
+        return v_ref.reshape(shape), a_ff.reshape(shape)
