@@ -23,8 +23,10 @@ def kernel(fn):
     ``cache=True`` when the function is defined: then compile without the disk cache."""
     try:
         return numba.njit(cache=True, error_model="numpy")(fn)
-    except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available for file ..."
-        warnings.warn(f"numba disk cache unavailable, kernels compile in each process: {exc}", stacklevel=2)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available for file ..."
+        # One message for all kernels (the default filter shows a message once per location).
+        warnings.warn("no writable numba cache directory (next to the package, the user's cache or "
+                      "NUMBA_CACHE_DIR): the kernels compile in each process", stacklevel=1)
         return numba.njit(error_model="numpy")(fn)
 
 

@@ -8,11 +8,13 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from controllers.command_limits import limit_command
 from controllers.elementwise import column, kernel
 from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors
 from controllers.interface import Observation
+from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.state_estimate import lateral_speed_estimate
-from controllers.vehicle_params import VehicleParams
+from controllers.vehicle_params import VehicleParams, default_vehicle
 
 AHEAD_SAMPLES = 32
 """Curvature samples ahead in an Observation (>= the longest MPC horizon of Table 3, 21)."""
@@ -82,3 +84,18 @@ def _frenet_rates(e_y, e_psi, kappa, v, vy, r):
         s_dot = (v[k] * c - vy[k] * s) / np.maximum(1.0 - kappa[k] * e_y[k], 0.1)
         out[0, k], out[1, k] = vy[k] * c + v[k] * s, r[k] - kappa[k] * s_dot
     return out
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's disk cache) every kernel a cycle of the 20 Hz loop runs, with the
+    loop's argument types: their first call costs ~0.5 s cached and seconds uncached, which must not
+    fall into the first cycle. Called by vehicle_io.loop.ControlLoop before its first cycle; every
+    later call of any batch size reuses these compilations (controllers.elementwise.column)."""
+    s = np.linspace(0.0, 10.0, 11)
+    path = Path(s, s, np.zeros_like(s), np.zeros_like(s), np.zeros_like(s))
+    for ahead in (1, AHEAD_SAMPLES):
+        observe(path, default_vehicle(), 1.0, 0.5, 0.0, 5.0, 0.0, 2.0, 1.0, 0.05, ahead)
+        observe(path, default_vehicle(), 1.0, 0.5, 0.0, 5.0, 0.0, 2.0, None, 0.05, ahead)
+    limit_command(default_vehicle(), 0.1, 0.0, 5.0, 0.05)
+    SpeedController(1).step(5.0, 0.0, 4.0, 0.05)
+    SpeedPlan(s, np.full_like(s, 5.0)).reference(1.0, 5.0)

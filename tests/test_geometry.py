@@ -1,12 +1,14 @@
 """Path geometry on analytic straight, circle and clothoid (independent references: closed forms and
 scipy's Fresnel integrals)."""
 
+from dataclasses import fields
+
 import numpy as np
 import pytest
 from path_points import points_off_path
 from scipy.special import fresnel
 
-from controllers.geometry import Path, feedforward, tracking_errors, wrap_angle
+from controllers.geometry import FAST_WINDOW_M, Path, feedforward, tracking_errors, wrap_angle
 from controllers.vehicle_params import default_vehicle
 
 
@@ -207,28 +209,96 @@ def test_two_newton_iterations_are_converged(name):
     np.testing.assert_allclose(along, 0.0, atol=1e-9)
 
 
+def _poses_near_and_far(p, m, rng):
+    """Poses near the path (within 3.5 m, guesses inside the narrow window) and far off it (up to
+    12 m, guesses up to 9 m away: the nearest sample lies on the narrow window's edge, the search
+    widens), plus the samples at the ends of an open path (the windows clip) or the seam of a closed
+    one (they wrap)."""
+    s = np.concatenate([rng.uniform(p.s_m[0], p.s_m[-1], m - 6), p.s_m[[0, 1, 2, -3, -2, -1]]])
+    far = rng.uniform(size=m) < 0.3
+    off = np.where(far, rng.uniform(-12.0, 12.0, m), rng.uniform(-3.5, 3.5, m))
+    x, y, psi_path = points_off_path(p, s, off)
+    guess = s + np.where(far, rng.uniform(-9.0, 9.0, m), rng.uniform(-2.5, 2.5, m))
+    return x, y, psi_path, guess, far
+
+
 @pytest.mark.parametrize("name", ["T1", "T6", "C1"])
 def test_one_point_projection_equals_the_batch(name):
-    """A single pose (the 20 Hz loop's case, run on plain floats) gets the batch's nearest sample
-    exactly and its projection to rounding, for guesses inside the narrow window, outside it (the
-    search widens), none (whole path), and near the ends of open paths and the seam of C1."""
+    """A single pose (the 20 Hz loop's case: floats, or (1,) arrays) gets row k of the batch of 800
+    bit for bit: nearest sample, projection and tracking errors, for guesses inside the narrow
+    window, far outside it (the search widens), none (whole path), and near the ends of open paths
+    and the seam of C1. One kernel serves both; this pins that nothing specialises N = 1."""
     from reference.trajectories import get_trajectory
 
     p = get_trajectory(name).path
     rng = np.random.default_rng(7)
-    m = 300
-    s = np.concatenate([rng.uniform(p.s_m[0], p.s_m[-1], m - 6), p.s_m[[0, 1, 2, -3, -2, -1]]])
-    off = rng.uniform(-3.5, 3.5, m)
-    x, y, _ = points_off_path(p, s, off)
-    guess = s + np.where(rng.uniform(size=m) < 0.7, rng.uniform(-2.5, 2.5, m), rng.uniform(-9.0, 9.0, m))
+    m = 800
+    x, y, psi_path, guess, far = _poses_near_and_far(p, m, rng)
+    psi, d_p = psi_path + rng.uniform(-0.5, 0.5, m), rng.uniform(0.0, 12.0, m)
     for g in (guess, None):
         batch_i = p.nearest_sample(x, y, g, 10.0)
+        wide_only = p.nearest_sample(x, y, g, 10.0, fast_window_m=None)
+        if g is not None:  # the far poses do take the widened search somewhere
+            narrow_only = p.nearest_sample(x, y, g, FAST_WINDOW_M, fast_window_m=None)
+            assert np.any((narrow_only != wide_only) & far)
+        np.testing.assert_array_equal(batch_i, wide_only)
         batch = p.project(x, y, g)
-        for k in range(m):
-            gk = None if g is None else g[k : k + 1]
-            assert p.nearest_sample(x[k : k + 1], y[k : k + 1], gk, 10.0)[0] == batch_i[k]
-            one = p.project(x[k : k + 1], y[k : k + 1], gk)
-            for a, b in ((one.s_m, batch.s_m), (one.e_y_m, batch.e_y_m), (one.psi_path_rad, batch.psi_path_rad),
-                         (one.kappa_1pm, batch.kappa_1pm)):
-                assert a.shape == (1,)
-                np.testing.assert_allclose(a[0], b[k], rtol=0, atol=1e-12)
+        errs = tracking_errors(p, x, y, psi, d_p, g)
+        for k in range(0, m, 3):
+            sl = slice(k, k + 1)
+            gk = None if g is None else float(g[k])
+            assert p.nearest_sample(float(x[k]), float(y[k]), gk, 10.0)[0] == batch_i[k]
+            for one in (p.project(x[sl], y[sl], None if g is None else g[sl]), p.project(float(x[k]), float(y[k]), gk)):
+                for f in fields(one):
+                    assert getattr(one, f.name).shape == (1,)
+                    assert getattr(one, f.name)[0] == getattr(batch, f.name)[k], f.name
+            one = tracking_errors(p, float(x[k]), float(y[k]), float(psi[k]), float(d_p[k]), gk)
+            for f in fields(one):
+                assert getattr(one, f.name)[0] == getattr(errs, f.name)[k], f.name
+
+
+def test_curvature_ahead_on_a_clothoid():
+    """The clothoid's curvature is linear in s, kappa = c s: the profile ahead equals c (s + k ds)
+    to rounding, and equals curvature_at on the same grid exactly."""
+    p, c = _clothoid()
+    rng = np.random.default_rng(4)
+    s, ds = rng.uniform(0.0, 40.0, 50), rng.uniform(0.0, 0.6, 50)
+    ahead = p.curvature_ahead(s, ds, 32)
+    grid = s[:, None] + ds[:, None] * np.arange(32)[None, :]
+    np.testing.assert_allclose(ahead, c * np.minimum(grid, p.s_m[-1]), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(ahead, p.curvature_at(grid))
+
+
+@pytest.mark.parametrize("user_cache_writable", [True, False])
+def test_kernels_run_from_a_read_only_install(tmp_path, user_cache_writable):
+    """An installed wheel: the package's own __pycache__ cannot be written (here it is a file, which
+    stops root too). numba then caches in the user's cache directory; where that cannot be written
+    either, ``kernel`` compiles without a disk cache and says so once, instead of failing at import."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path as FsPath
+
+    import controllers.elementwise
+
+    pkg = tmp_path / "site" / "controllers"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    shutil.copy(controllers.elementwise.__file__, pkg / "elementwise.py")
+    (pkg / "k.py").write_text("from controllers.elementwise import kernel\n\n\n@kernel\ndef f(x):\n    return x + 1.0\n"
+                              "\n\n@kernel\ndef g(x):\n    return f(x) * 2.0\n")
+    (pkg / "__pycache__").write_text("")
+    home = tmp_path / "home"
+    home.mkdir()
+    if not user_cache_writable:
+        (home / ".cache").write_text("")
+    env = {k: v for k, v in __import__("os").environ.items() if not k.startswith(("NUMBA_", "XDG_"))}
+    env.update(HOME=str(home), PYTHONPATH=str(tmp_path / "site"), PYTHONDONTWRITEBYTECODE="1")
+    run = subprocess.run([sys.executable, "-c", "from controllers.k import g; print(g(1.0))"], env=env, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120, check=True)
+    assert run.stdout.strip() == "4.0"
+    cached = list(FsPath(home).glob(".cache/numba/**/*.nbi")) if user_cache_writable else []
+    if user_cache_writable:
+        assert len(cached) == 2 and "numba" not in run.stderr, run.stderr
+    else:
+        assert run.stderr.count("UserWarning: no writable numba cache directory") == 1, run.stderr

@@ -40,7 +40,7 @@ import numpy as np
 from controllers.command_limits import limit_command
 from controllers.geometry import Path
 from controllers.interface import Controller, Setup
-from controllers.observe import ahead_samples_for, observe
+from controllers.observe import ahead_samples_for, observe, warm_up
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams
 from vehicle_io import monitors
@@ -222,6 +222,7 @@ class ControlLoop:
             max_steering_wheel_rate_radps=min(vehicle.max_steering_wheel_rate_radps, self.gate.rate_at(0.0)))
         self._t_prev: float | None = None
         self.speed = SpeedController(1)
+        warm_up()  # the numba kernels' first calls (0.5-2 s), here rather than in the first cycle
         self._s_est: float | None = None
         self._ahead = ahead_samples_for([setup.kind])
         self._cmd_prev = 0.0
