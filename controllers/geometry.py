@@ -66,15 +66,27 @@ def _clothoid_point(x0, y0, psi0, k0, sigma, dk):
 
 
 @kernel
-def _segment_one(s_m, closed, s):
+def _segment_one(s_m, closed, s, hint):
     """Segment index i and local offset sigma in [0, ds_i] for the arc length s (wrapped on a closed
-    path, clamped to an open one's ends)."""
+    path, clamped to an open one's ends). i is np.searchsorted(s_m, s, "right") - 1 capped at n - 2,
+    found by a short walk forward from ``hint`` where s lies at or past sample ``hint`` (the next
+    point of a profile ahead: a bisection costs ~100 ns on a 2 km path), else by bisection."""
     n, s_first = s_m.shape[0], s_m[0]
     if closed:
         s = s_first + (s - s_first) % (s_m[n - 1] - s_first)
     else:
         s = np.minimum(np.maximum(s, s_first), s_m[n - 1])
-    i = min(np.searchsorted(s_m, s, side="right") - 1, n - 2)  # s >= s_m[0]: i >= 0
+    i = -1
+    if 0 <= hint and s_m[hint] <= s:
+        i = hint
+        for _ in range(8):
+            if i >= n - 2 or s_m[i + 1] > s:
+                break
+            i += 1
+        else:
+            i = -1
+    if i < 0:
+        i = min(np.searchsorted(s_m, s, side="right") - 1, n - 2)  # s >= s_m[0]: i >= 0
     return i, s - s_m[i]
 
 
@@ -112,7 +124,7 @@ def _nearest_one(tab, s_m, closed, x, y, s_guess, has_guess, w_narrow, w_wide):
     wide one only), or the whole path without a guess."""
     if not has_guess:
         return _whole_path_argmin(tab, x, y)
-    i0 = _segment_one(s_m, closed, s_guess)[0]
+    i0 = _segment_one(s_m, closed, s_guess, -1)[0]
     if w_narrow == 0:
         return _window_argmin(tab, closed, x, y, i0, w_wide)[0]
     best, col = _window_argmin(tab, closed, x, y, i0, w_narrow)
@@ -202,7 +214,7 @@ def _evaluate_batch(tab, s_m, closed, s):
     """(4, M): x, y, psi (wrapped), kappa at arc lengths s."""
     out = np.empty((4, s.shape[0]))
     for k in range(s.shape[0]):
-        i, sigma = _segment_one(s_m, closed, s[k])
+        i, sigma = _segment_one(s_m, closed, s[k], -1)
         x, y, psi, kappa = _clothoid_point(tab[i, _X], tab[i, _Y], tab[i, _PSI], tab[i, _KAPPA], sigma,
                                            tab[i, _DK_FWD])
         out[0, k], out[1, k], out[2, k], out[3, k] = x, y, _wrap(psi), kappa
@@ -210,27 +222,29 @@ def _evaluate_batch(tab, s_m, closed, s):
 
 
 @kernel
-def _curvature_one(tab, s_m, closed, s):
-    """The curvature at arc length s (linear over a segment)."""
-    i, sigma = _segment_one(s_m, closed, s)
-    return sigma * tab[i, _DK_FWD] + tab[i, _KAPPA]
+def _curvature_one(kappa_dk, s_m, closed, s, hint):
+    """(curvature at arc length s (linear over a segment), its segment index); kappa_dk: (n, 2)
+    curvature and slope per sample (Path._kappa_dk: a sixth of the anchor table's cache lines)."""
+    i, sigma = _segment_one(s_m, closed, s, hint)
+    return sigma * kappa_dk[i, 1] + kappa_dk[i, 0], i
 
 
 @kernel
-def _curvature_batch(tab, s_m, closed, s):
+def _curvature_batch(kappa_dk, s_m, closed, s):
     out = np.empty(s.shape[0])
     for k in range(s.shape[0]):
-        out[k] = _curvature_one(tab, s_m, closed, s[k])
+        out[k] = _curvature_one(kappa_dk, s_m, closed, s[k], -1)[0]
     return out
 
 
 @kernel
-def _curvature_ahead_batch(tab, s_m, closed, s, spacing, samples):
+def _curvature_ahead_batch(kappa_dk, s_m, closed, s, spacing, samples):
     """(N, K): curvature at s + k * spacing, k = 0 .. samples - 1."""
     out = np.empty((s.shape[0], samples))
     for k in range(s.shape[0]):
+        i = -1
         for j in range(samples):
-            out[k, j] = _curvature_one(tab, s_m, closed, s[k] + spacing[k] * j)
+            out[k, j], i = _curvature_one(kappa_dk, s_m, closed, s[k] + spacing[k] * j, i)
     return out
 
 
@@ -267,6 +281,7 @@ class Path:
         if np.any(np.diff(self.s_m) <= 0.0):
             raise ValueError("path: s must be strictly increasing")
         object.__setattr__(self, "_anchors", self._anchor_table())
+        object.__setattr__(self, "_kappa_dk", np.ascontiguousarray(self._anchors[:, [_KAPPA, _DK_FWD]]))
         object.__setattr__(self, "_half_widths", {})
 
     def _anchor_table(self) -> np.ndarray:
@@ -309,12 +324,13 @@ class Path:
 
     def curvature_at(self, s: np.ndarray) -> np.ndarray:
         """Curvature at arc lengths s (any shape)."""
-        return _curvature_batch(self._anchors, self.s_m, self.closed, column(s)).reshape(np.shape(s))[()]
+        return _curvature_batch(self._kappa_dk, self.s_m, self.closed, column(s)).reshape(np.shape(s))[()]
 
     def curvature_ahead(self, s_m: np.ndarray, spacing_m: np.ndarray, samples: int) -> np.ndarray:
         """(N, samples): the curvature at s + k * spacing, k = 0 .. samples - 1, per point."""
         s = column(s_m)
-        return _curvature_ahead_batch(self._anchors, self.s_m, self.closed, s, column(spacing_m, len(s)), int(samples))
+        return _curvature_ahead_batch(self._kappa_dk, self.s_m, self.closed, s, column(spacing_m, len(s)),
+                                      int(samples))
 
     # -- projection -----------------------------------------------------------------------------
 

@@ -34,25 +34,39 @@ def _speed_batch(v_ref, a_ff, v, integral, kp, ki, integral_limit, dt_s):
 
 
 @kernel
-def _reference_one(s, v, s_m, speed_mps, accel_mps2, end_tolerance_m, closed):
-    """(v_ref, a_ff) of SpeedPlan.reference at one arc length and speed."""
+def _look_ahead(s, v, s_m, closed):
+    """Where SpeedPlan.reference reads the profile: 1 m + 0.5 s ahead (modulo a closed lap)."""
     s_look = s + 1.0 + 0.5 * v
     if closed:
         s_first = s_m[0]
         s_look = s_first + (s_look - s_first) % (s_m[s_m.shape[0] - 1] - s_first)
-    v_ref = np.interp(s_look, s_m, speed_mps)
-    a_ff = np.interp(s_look, s_m, accel_mps2)
-    v_ref = np.maximum(v_ref, 1.0) if s < s_m[s_m.shape[0] - 1] - end_tolerance_m else 0.0
-    if a_ff < 0.0 and v <= v_ref:
-        a_ff = 0.0
-    return v_ref, a_ff
+    return s_look
 
 
 @kernel
-def _reference_batch(s, v, s_m, speed_mps, accel_mps2, end_tolerance_m, closed):
+def _reference_from_profile(s, v, v_plan, a_plan, s_stop):
+    """(v_ref, a_ff) from the profile's speed and acceleration at the look-ahead point."""
+    v_ref = np.maximum(v_plan, 1.0) if s < s_stop else 0.0
+    return v_ref, 0.0 if a_plan < 0.0 and v <= v_ref else a_plan
+
+
+@kernel
+def _reference_one(s, v, s_m, speed_mps, accel_mps2, s_stop, closed):
+    s_look = _look_ahead(s, v, s_m, closed)
+    return _reference_from_profile(s, v, np.interp(s_look, s_m, speed_mps), np.interp(s_look, s_m, accel_mps2),
+                                   s_stop)
+
+
+@kernel
+def _reference_batch(s, v, s_m, speed_mps, accel_mps2, s_stop, closed):
+    s_look = np.empty_like(s)
+    for k in range(s.shape[0]):
+        s_look[k] = _look_ahead(s[k], v[k], s_m, closed)
+    # One np.interp of the array: numba's per-element np.interp allocates, 15 times the cost.
+    v_plan, a_plan = np.interp(s_look, s_m, speed_mps), np.interp(s_look, s_m, accel_mps2)
     v_ref, a_ff = np.empty_like(s), np.empty_like(s)
     for k in range(s.shape[0]):
-        v_ref[k], a_ff[k] = _reference_one(s[k], v[k], s_m, speed_mps, accel_mps2, end_tolerance_m, closed)
+        v_ref[k], a_ff[k] = _reference_from_profile(s[k], v[k], v_plan[k], a_plan[k], s_stop)
     return v_ref, a_ff
 
 
@@ -114,7 +128,8 @@ class SpeedPlan:
         creep floor until the end; braking feedforward only while faster than the reference, or the
         plan's deceleration into the final stop would park the car short of the end.
         """
-        consts = self.s_m, self.speed_mps, self._accel, float(self.end_tolerance_m), self.closed
+        s_stop = float(self.s_m[-1]) - self.end_tolerance_m  # stop from here on (never on a closed lap)
+        consts = self.s_m, self.speed_mps, self._accel, s_stop, self.closed
         if is_one_pose(s_m, v_mps):
             return _reference_one(float(s_m), float(v_mps), *consts)
         (s, v), shape = columns(s_m, v_mps)

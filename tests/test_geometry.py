@@ -259,7 +259,9 @@ def test_one_point_projection_equals_the_batch(name):
 
 def test_curvature_ahead_on_a_clothoid():
     """The clothoid's curvature is linear in s, kappa = c s: the profile ahead equals c (s + k ds)
-    to rounding, and equals curvature_at on the same grid exactly."""
+    to rounding, and equals curvature_at on the same grid exactly (its segment search walks on
+    from the previous point's segment; curvature_at bisects), also across C1's seam and past an
+    open path's end."""
     p, c = _clothoid()
     rng = np.random.default_rng(4)
     s, ds = rng.uniform(0.0, 40.0, 50), rng.uniform(0.0, 0.6, 50)
@@ -267,6 +269,14 @@ def test_curvature_ahead_on_a_clothoid():
     grid = s[:, None] + ds[:, None] * np.arange(32)[None, :]
     np.testing.assert_allclose(ahead, c * np.minimum(grid, p.s_m[-1]), rtol=0, atol=1e-15)
     np.testing.assert_array_equal(ahead, p.curvature_at(grid))
+    from reference.trajectories import get_trajectory
+
+    for name in ("C1", "T2"):
+        q = get_trajectory(name).path
+        s = np.concatenate([rng.uniform(q.s_m[0], q.s_m[-1], 50), q.s_m[-1] - rng.uniform(0, 5, 10)])
+        ds = rng.uniform(0.0, 3.0, 60)  # up to 12 samples a step: the walk gives up, bisects
+        grid = s[:, None] + ds[:, None] * np.arange(32)[None, :]
+        np.testing.assert_array_equal(q.curvature_ahead(s, ds, 32), q.curvature_at(grid))
 
 
 @pytest.mark.parametrize("user_cache_writable", [True, False])
