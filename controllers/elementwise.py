@@ -12,12 +12,16 @@ kernels of its own module, never another module's, so an edit can never leave a 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
+from typing import TypeVar
 
 import numba
 import numpy as np
 
+F = TypeVar("F", bound=Callable)
 
-def kernel(fn):
+
+def kernel(fn: F) -> F:
     """``numba.njit(cache=True)`` with numpy's error model (a division by zero gives inf/nan, as on
     arrays). Where no cache directory is writable (a read-only install and home), numba refuses
     ``cache=True`` when the function is defined: then compile without the disk cache."""
