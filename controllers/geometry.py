@@ -26,6 +26,8 @@ FAST_WINDOW_M = 2.5
 """Narrow first search of the projection [m]: covers a 20 Hz step at 50 m/s (see Path.nearest_sample)."""
 NEWTON_ITERATIONS = 2
 """Newton iterations of a projection (see Path.project)."""
+# Typed constants, not literals: a literal argument makes numba compile an inner kernel a second time.
+_GUESSED = np.bool_(True)
 _NO_GUESS = np.empty(0)
 """s_guess of a kernel that searches the whole path."""
 # Columns of Path._anchors (see Path._anchor_table).
@@ -124,7 +126,7 @@ def _nearest_one(tab, s_m, closed, x, y, s_guess, has_guess, w_narrow, w_wide):
     wide one only), or the whole path without a guess."""
     if not has_guess:
         return _whole_path_argmin(tab, x, y)
-    i0 = _segment_one(s_m, closed, s_guess, -1)[0]
+    i0 = _segment_one(s_m, closed, s_guess, np.int64(-1))[0]
     if w_narrow == 0:
         return _window_argmin(tab, closed, x, y, i0, w_wide)[0]
     best, col = _window_argmin(tab, closed, x, y, i0, w_narrow)
@@ -203,7 +205,7 @@ def _errors_batch(tab, s_m, closed, x, y, psi, preview, s_guess, w_narrow, w_wid
         d_p = preview[k]
         s, e_y, psi_path, kappa = _project_one(tab, s_m, closed, x[k], y[k], g, has_guess, w_narrow, w_wide, it)
         xp, yp = x[k] + d_p * math.cos(psi[k]), y[k] + d_p * math.sin(psi[k])
-        s_p, e_y_p, _, kappa_p = _project_one(tab, s_m, closed, xp, yp, s + d_p, True, w_narrow, w_wide, it)
+        s_p, e_y_p, _, kappa_p = _project_one(tab, s_m, closed, xp, yp, s + d_p, _GUESSED, w_narrow, w_wide, it)
         out[0, k], out[1, k], out[2, k], out[3, k] = s, e_y, _wrap(psi[k] - psi_path), kappa
         out[4, k], out[5, k], out[6, k], out[7, k] = s_p, e_y_p, kappa_p, d_p
     return out
@@ -214,7 +216,7 @@ def _evaluate_batch(tab, s_m, closed, s):
     """(4, M): x, y, psi (wrapped), kappa at arc lengths s."""
     out = np.empty((4, s.shape[0]))
     for k in range(s.shape[0]):
-        i, sigma = _segment_one(s_m, closed, s[k], -1)
+        i, sigma = _segment_one(s_m, closed, s[k], np.int64(-1))
         x, y, psi, kappa = _clothoid_point(tab[i, _X], tab[i, _Y], tab[i, _PSI], tab[i, _KAPPA], sigma,
                                            tab[i, _DK_FWD])
         out[0, k], out[1, k], out[2, k], out[3, k] = x, y, _wrap(psi), kappa
@@ -233,7 +235,7 @@ def _curvature_one(kappa_dk, s_m, closed, s, hint):
 def _curvature_batch(kappa_dk, s_m, closed, s):
     out = np.empty(s.shape[0])
     for k in range(s.shape[0]):
-        out[k] = _curvature_one(kappa_dk, s_m, closed, s[k], -1)[0]
+        out[k] = _curvature_one(kappa_dk, s_m, closed, s[k], np.int64(-1))[0]
     return out
 
 
@@ -242,7 +244,7 @@ def _curvature_ahead_batch(kappa_dk, s_m, closed, s, spacing, samples):
     """(N, K): curvature at s + k * spacing, k = 0 .. samples - 1."""
     out = np.empty((s.shape[0], samples))
     for k in range(s.shape[0]):
-        i = -1
+        i = np.int64(-1)  # typed: a literal first value compiles _curvature_one twice
         for j in range(samples):
             out[k, j], i = _curvature_one(kappa_dk, s_m, closed, s[k] + spacing[k] * j, i)
     return out
