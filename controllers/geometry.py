@@ -198,7 +198,7 @@ def _nearest_batch(tab, s_m, closed, x, y, s_guess, w_narrow, w_wide):
 def _errors_batch(tab, s_m, closed, x, y, psi, preview, s_guess, w_narrow, w_wide):
     """(8, N) in TrackingErrors' field order; the preview point P_p = CoG + d_p (cos psi, sin psi) is
     projected with the guess s + d_p."""
-    n, has_guess, it = x.shape[0], s_guess.shape[0] > 0, NEWTON_ITERATIONS
+    n, has_guess, it = x.shape[0], s_guess.shape[0] > 0, np.int64(NEWTON_ITERATIONS)  # typed (see _GUESSED)
     out = np.empty((8, n))
     for k in range(n):
         g = s_guess[k] if has_guess else 0.0
