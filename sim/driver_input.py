@@ -3,7 +3,8 @@
 A press is scheduled as ``BUTTON@START[+HOLD]`` on the node's clock: ``engage@3s`` holds the engage
 button from 3 s for ``DEFAULT_HOLD_S`` (three 50 ms frames, a short human press), ``cancel@12s+0.5s``
 holds cancel for 0.5 s. ``latctl sim --press SPEC`` and ``latctl demo --press SPEC`` take them
-(repeatable); ``SimulatorNode.press`` schedules one from a test.
+(repeatable); ``SimulatorNode.press`` schedules one from a test. ``SafetyDriver`` is the driver of an
+unattended run who presses engage whenever the steering has been out of ACTIVE for a while.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 
 BUTTONS = ("engage", "cancel")
 DEFAULT_HOLD_S = 0.15
+_SCHEDULE_TOL_S = 1e-9  # tick times are not exact binary fractions
 _PRESS_RE = re.compile(r"^\s*(\w+)\s*@\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*s?\s*"
                        r"(?:\+\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*s?)?\s*$")
 
@@ -68,6 +70,32 @@ class DriverButtons:
                 if p.at_s <= t_s < p.at_s + p.hold_s:
                     down[p.button] = 1
         return {"ENGAGE_BTN": down["engage"], "CANCEL_BTN": down["cancel"]}
+
+
+class SafetyDriver:
+    """Presses engage ``reengage_after_s`` after the steering is seen out of ACTIVE (at the start or
+    after a release), and again as long after each press while it stays out (a refused request needs
+    a new one). The stack never re-engages by itself: unattended runs (the soak) need this driver."""
+
+    def __init__(self, buttons: DriverButtons, reengage_after_s: float) -> None:
+        if not (math.isfinite(reengage_after_s) and reengage_after_s > 0):
+            raise ValueError(f"re-engage delay must be a positive number of seconds, not {reengage_after_s}")
+        self.buttons = buttons
+        self.reengage_after_s = float(reengage_after_s)
+        self.presses = 0
+        """Engage presses made."""
+        self._next_s: float | None = None
+
+    def update(self, t_s: float, steering_active: bool) -> None:
+        """At node time ``t_s``, seeing whether the EPS is ACTIVE (after its update of that tick)."""
+        if steering_active:
+            self._next_s = None
+        elif self._next_s is None:
+            self._next_s = t_s + self.reengage_after_s
+        if self._next_s is not None and t_s >= self._next_s - _SCHEDULE_TOL_S:
+            self.buttons.add(ButtonPress("engage", float(t_s)))
+            self.presses += 1
+            self._next_s = t_s + self.reengage_after_s
 
 
 def add_press_args(parser) -> None:

@@ -171,7 +171,10 @@ _QUALITIES = {"float": FixQuality.RTK_FLOAT, "single": FixQuality.GPS, "gps": Fi
               "dgps": FixQuality.DGPS, "none": FixQuality.INVALID, "invalid": FixQuality.INVALID,
               "fixed": FixQuality.RTK_FIXED}
 _ECUS = ("steering", "powertrain", "both")
-_PHYSICAL = frozenset({"override", "actuator_fault", "actuator_saturation", "friction", "mass"})
+ECU_FAULTS = frozenset({"override", "actuator_fault"})
+"""Kinds the ECUs apply (sim.node.ecus)."""
+PLANT_FAULTS = frozenset({"actuator_saturation", "friction", "mass"})
+"""Kinds the vehicle applies (sim.node.plant)."""
 _CAN_TX = frozenset({"can_loss", "can_delay", "can_batch", "can_corrupt", "can_counter_skip", "can_silence"})
 _CAN_RX = frozenset({"can_loss", "can_delay", "can_batch", "can_corrupt", "can_silence"})
 _SIGNAL = frozenset({"freeze", "imu_bias", "can_counter_skip"})
@@ -414,6 +417,39 @@ class FaultEvent:
     text: str
 
 
+@dataclass(frozen=True)
+class OverrideEdge:
+    """A driver override starting (for ``duration_s``; inf: until its end edge) or ending."""
+
+    start: bool
+    duration_s: float = math.inf
+
+
+@dataclass(frozen=True)
+class EcuFaults:
+    """What the active faults make the ECUs do (``FaultInjector.ecu_faults``)."""
+
+    overrides: tuple[OverrideEdge, ...]
+    """Override edges of this step, in order; an end only when no override stays active."""
+    steering: bool
+    """The EPS is faulty (``actuator_fault`` with ecu steering or both)."""
+    powertrain: bool
+
+
+@dataclass(frozen=True)
+class PlantFaults:
+    """What the active faults make of the vehicle (``FaultInjector.plant_faults``); None: nominal."""
+
+    friction: float | None = None
+    """Friction coefficient mu."""
+    mass_kg: float | None = None
+    """The new mass [kg] (NaN: the nominal one, changed by ``add_mass_kg``)."""
+    add_mass_kg: float = 0.0
+    max_sw_angle_rad: float | None = None
+    """Achievable |steering-wheel angle| (the tighter of this and the vehicle's) [rad]."""
+    max_sw_rate_radps: float | None = None
+
+
 @dataclass
 class _Fault:
     index: int
@@ -470,7 +506,6 @@ class FaultInjector:
         self._seq = 0
         self._ids = np.array([codec.spec(n).frame_id for n in codec.message_names])
         self._names = {codec.spec(n).frame_id: n for n in codec.message_names}
-        self._nominal: tuple | None = None
         self._refresh()
 
     # --- schedule ---------------------------------------------------------------------------------
@@ -514,9 +549,10 @@ class FaultInjector:
         """Nothing pending or active and no frame in flight: the node's hooks can be skipped."""
         return not (self._pending or self._active or self._tx_delay or self._rx_delay)
 
-    def step(self, t_s: float, dist_m: float, node) -> list[FaultEvent]:
-        """Start and end the faults due at node time ``t_s`` and distance ``dist_m``; apply the ones
-        that change the ECUs or the vehicle to ``node`` (``eps``, ``pt``, ``car``, ``params``)."""
+    def step(self, t_s: float, dist_m: float) -> list[FaultEvent]:
+        """Start and end the faults due at node time ``t_s`` and distance ``dist_m``; the events.
+        Each seam of the node applies its own: the CAN and GNSS hooks below read the active faults,
+        ``ecu_faults`` and ``plant_faults`` say what the ECUs and the vehicle are to do."""
         if not self._pending and not self._active:
             return []
         out: list[FaultEvent] = []
@@ -541,8 +577,6 @@ class FaultInjector:
                 out.append(self._event(f, "end", t_s, dist_m))
         if out:
             self._refresh()
-            if any(e.kind in _PHYSICAL for e in out):
-                self._apply_physical(node, t_s, out)
         return out
 
     def _event(self, f: _Fault, phase: str, t_s: float, dist_m: float) -> FaultEvent:
@@ -564,40 +598,34 @@ class FaultInjector:
 
     # --- ECUs and vehicle -----------------------------------------------------------------------
 
-    def _apply_physical(self, node, t_s: float, events: list[FaultEvent]) -> None:
-        car = node.car
-        if self._nominal is None:
-            self._nominal = (car.variants.friction.copy(), car.variants.mass_kg.copy(), car.params)
-        mu0, m0, p0 = self._nominal
-        act = self._active
-        by_kind = {k: [f for f in act if f.spec.kind == k] for k in _PHYSICAL}
+    def ecu_faults(self, events: Iterable[FaultEvent]) -> EcuFaults:
+        """What the ECUs are to do after ``events`` (of one ``step``): the driver-override edges
+        among them, in order, and which ECUs are faulty now."""
+        act = [f for f in self._active if f.spec.kind == "actuator_fault"]
+        overriding = any(f.spec.kind == "override" for f in self._active)
+        edges = []
         for ev in events:  # override: edges (the ECU keeps its own timer)
             if ev.kind != "override":
                 continue
-            f = self._faults[ev.index]
             if ev.phase == "start":
-                d = f.spec.duration
-                node.eps.trigger_driver_override(d.value if d is not None and d.unit == "s" else math.inf, t_s)
-            elif not by_kind["override"]:
-                node.eps.end_driver_override(t_s)
-        eps_fault = any(f.spec.params["ecu"] in ("steering", "both") for f in by_kind["actuator_fault"])
-        pt_fault = any(f.spec.params["ecu"] in ("powertrain", "both") for f in by_kind["actuator_fault"])
-        if node.eps.fault != eps_fault:
-            node.eps.inject_fault(eps_fault)
-        if node.pt.fault != pt_fault:
-            node.pt.inject_fault(pt_fault)
-        fr = by_kind["friction"]
-        car.variants.friction[:] = fr[-1].spec.params["mu"] if fr else mu0
-        ms = by_kind["mass"]
-        if ms:
-            q = ms[-1].spec.params
-            car.variants.mass_kg[:] = (q["kg"] if not math.isnan(q["kg"]) else m0) + q["add_kg"]
-        else:
-            car.variants.mass_kg[:] = m0
-        sat = by_kind["actuator_saturation"]
-        angle = min([p0.max_steering_wheel_angle_rad] + [f.spec.params["angle"] for f in sat])
-        rate = min([p0.max_steering_wheel_rate_radps] + [f.spec.params["rate"] for f in sat])
-        car.params = p0.with_(max_steering_wheel_angle_rad=angle, max_steering_wheel_rate_radps=rate) if sat else p0
+                d = self._faults[ev.index].spec.duration
+                edges.append(OverrideEdge(True, d.value if d is not None and d.unit == "s" else math.inf))
+            elif not overriding:
+                edges.append(OverrideEdge(False))
+        return EcuFaults(tuple(edges), any(f.spec.params["ecu"] in ("steering", "both") for f in act),
+                         any(f.spec.params["ecu"] in ("powertrain", "both") for f in act))
+
+    def plant_faults(self) -> PlantFaults:
+        """The vehicle's friction, mass and achievable steering under the active faults (the latest
+        friction and mass fault win; saturation: the tightest of the active ones)."""
+        by_kind = {k: [f for f in self._active if f.spec.kind == k] for k in PLANT_FAULTS}
+        fr, ms, sat = by_kind["friction"], by_kind["mass"], by_kind["actuator_saturation"]
+        q = ms[-1].spec.params if ms else None
+        return PlantFaults(
+            friction=fr[-1].spec.params["mu"] if fr else None,
+            mass_kg=None if q is None else q["kg"], add_mass_kg=0.0 if q is None else q["add_kg"],
+            max_sw_angle_rad=min(f.spec.params["angle"] for f in sat) if sat else None,
+            max_sw_rate_radps=min(f.spec.params["rate"] for f in sat) if sat else None)
 
     # --- CAN: the node's frames -------------------------------------------------------------------
 
