@@ -16,7 +16,10 @@ the end of the run. Examples::
 CAN faults act where the node meets the bus: frames the node sends (sensors, ECU status) and the
 command frames it receives; ``msg=all`` (the default) means every frame in both directions. The
 GNSS faults act on the NMEA writer, the actuator and vehicle faults on the ECUs and on the vehicle
-model (its parameters and the ``variants`` arrays, replaced in place).
+model (its parameters and the ``variants`` arrays, replaced in place). The injector decides which
+faults are active and what they do; each seam of the node (sim.node) applies its own: the CAN front
+end and the GNSS output call the hooks below, the ECUs and the plant take ``ecu_faults`` and
+``plant_faults``.
 
 Randomness (which frames are lost or corrupted, delays, garbage) comes from one numpy Generator per
 fault, seeded from the node's seed and the fault's index, so a run is reproducible and adding a

@@ -10,6 +10,7 @@ frames of dbc/latctl.dbc at their cycle times and NMEA on a pseudo-terminal at t
 - ``CanFrontEnd`` (sim.node.can_frontend): commands in, status and sensor frames out;
 - ``GnssOutput`` (sim.node.gnss_output): the receiver's NMEA;
 - ``PathProgress`` (sim.node.progress) and ``TruthRecorder`` (sim.node.truth);
+- ``TickSchedule`` (sim.node.schedule): the deadlines, catch-up ticks and tick timing;
 - the driver's buttons and the safety driver (sim.driver_input), the faults (sim.faults).
 
 One tick every 10 ms of the node's clock (``ScaledClock``: rate > 1 runs faster than real time), on
@@ -26,7 +27,7 @@ absolute deadlines t_k = k * 10 ms of that clock:
 
 Everything runs in the caller's thread (``run``) or one thread of its own (``start``), so the parts
 need no locks. Times (events, truth, the store) are the node clock's seconds. The physics never
-leaves the clock: a tick that starts late runs at once; more than ``MAX_BACKLOG_S`` behind (an
+leaves the clock (sim.node.schedule): a tick that starts late runs at once; more than ``MAX_BACKLOG_S`` behind (an
 overloaded machine), ticks run *unpublished* (bus drained, ECUs, sensors sampled, physics stepped,
 but no frames or NMEA sent) until the node has caught up, so a backlog never bursts onto the bus and
 the car never slows down in time; the stack sees what an overloaded ECU would give it: frames
@@ -44,14 +45,11 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
-from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 
 import can
-import numpy as np
 
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.trajectories import Trajectory
@@ -62,6 +60,7 @@ from sim.node.ecus import Ecus
 from sim.node.gnss_output import GST_FLOOR_M, GnssOutput
 from sim.node.plant import Plant
 from sim.node.progress import PathProgress
+from sim.node.schedule import TickSchedule
 from sim.node.truth import TruthRecorder, TruthSeries
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig
@@ -167,12 +166,10 @@ class SimulatorNode:
         self.truth_recorder = TruthRecorder(trajectory.path)
         self.record_truth = bool(record_truth)
 
+        self.schedule = TickSchedule(clock, TICK_S, MAX_BACKLOG_S, None if record_truth else UNRECORDED_TICK_TIMES)
         self.logger = None
         self._logged_events = 0
         self._log_lock = threading.Lock()
-        self._tick_times: deque[tuple[float, float]] = deque(maxlen=None if record_truth else UNRECORDED_TICK_TIMES)
-        self.late_ticks = 0
-        self.unpublished_ticks = 0
         self.error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._ran = False
@@ -331,36 +328,19 @@ class SimulatorNode:
         if self._ran:
             raise RuntimeError("SimulatorNode.run: a node runs once (make a new one)")
         self._ran = True
-        stop = stop_event or threading.Event()
         self._warm_up()
-        k = math.ceil(self.clock.now() / TICK_S - _SCHEDULE_TOL)
-        k_last = None if max_duration_s is None else k + round(max_duration_s / TICK_S)
-        progress = self.progress
         try:
-            while not stop.is_set():
-                deadline = k * TICK_S
-                self.clock.sleep_until(deadline)
-                behind = self.clock.now() - deadline
-                publish = behind <= MAX_BACKLOG_S
-                if not publish:
-                    self.unpublished_ticks += 1
-                if behind > TICK_S:
-                    self.late_ticks += 1
-                w0, c0 = time.perf_counter(), time.thread_time()
-                self._tick(k, publish)
-                if publish:  # the representative cost; catch-up ticks skip the I/O
-                    self._tick_times.append((time.perf_counter() - w0, time.thread_time() - c0))
-                k += 1
-                end_t = progress.end_t_s
-                if end_t is not None and k * TICK_S >= end_t + END_HOLD_S - _SCHEDULE_TOL:
-                    break
-                if k_last is not None and k >= k_last:
-                    break
+            self.schedule.run(self._tick, stop_event or threading.Event(), max_duration_s, self._finished)
         except Exception as exc:
-            log.exception("simulator node: tick %d failed", k)
+            log.exception("simulator node: tick %d failed", self.schedule.k)
             self.error = exc
             raise
         return self.stats()
+
+    def _finished(self, k: int) -> bool:
+        """Tick ``k`` is ``END_HOLD_S`` after the car stopped at the path's end."""
+        end_t = self.progress.end_t_s
+        return end_t is not None and k * TICK_S >= end_t + END_HOLD_S - _SCHEDULE_TOL
 
     def _warm_up(self) -> None:
         """Run the costly first calls (cantools, pymap3d, pynmeagps, numpy paths) once before the
@@ -404,15 +384,13 @@ class SimulatorNode:
         return self.truth_recorder.series(self.progress.track())
 
     def stats(self) -> TickStats:
-        times = np.array(self._tick_times, dtype=float).reshape(-1, 2)
-        n = len(times)
-        wall = np.percentile(times[:, 0], [50, 99, 100]) if n else np.full(3, math.nan)
-        cpu = np.percentile(times[:, 1], [50, 99]) if n else np.full(2, math.nan)
+        sched = self.schedule
+        n, wall, cpu = sched.percentiles()
         gnss_port = self.gnss.port if self.gnss is not None else None
         return TickStats(
             ticks=n, p50_s=float(wall[0]), p99_s=float(wall[1]), max_s=float(wall[2]),
-            cpu_p50_s=float(cpu[0]), cpu_p99_s=float(cpu[1]), late_ticks=self.late_ticks,
-            unpublished_ticks=self.unpublished_ticks,
+            cpu_p50_s=float(cpu[0]), cpu_p99_s=float(cpu[1]), late_ticks=sched.late_ticks,
+            unpublished_ticks=sched.unpublished_ticks,
             send_errors=self.can.send_errors, frames_sent=self.can.frames_sent, gnss_epochs=self.gnss_epochs,
             gnss_writes_dropped=gnss_port.writes_dropped if gnss_port is not None else 0,
         )

@@ -3,7 +3,7 @@
 They stand where the real ECUs stand in §5.1.1 / §6.1: the stack sends a steering-wheel angle and an
 acceleration request at 20 Hz and "dedicated digital positioning controllers" execute them. What the
 ECUs add is the gatekeeping every production actuator does before obeying a remote request. No bus
-and no clock here: the caller hands in each accepted command frame and the time (``sim.sim_node``
+and no clock here: the caller hands in each accepted command frame and the time (``sim.node.can_frontend``
 does it from a ``CanStore`` that judged checksum and counter), so the rules test without a bus.
 
 Rules shared by both ECUs (times in seconds on the caller's clock):

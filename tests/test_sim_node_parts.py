@@ -10,6 +10,7 @@ resolutions; the references are independent (hand-computed geometry, the codec's
 from __future__ import annotations
 
 import math
+import threading
 from datetime import datetime
 
 import numpy as np
@@ -33,9 +34,10 @@ from sim.node.ecus import EcuOutput, Ecus
 from sim.node.gnss_output import GST_FLOOR_M, GnssOutput
 from sim.node.plant import Plant
 from sim.node.progress import PROJECT_EVERY, PathProgress
+from sim.node.schedule import TickSchedule
 from sim.node.truth import TruthRecorder
 from sim.sensors import SensorConfig, SensorModel
-from sim.sim_node import DEFAULT_UTC_START, TICK_S
+from sim.sim_node import DEFAULT_UTC_START, MAX_BACKLOG_S, TICK_S
 from sim.steering_ecu import PowertrainMode, SteerMode
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.localization import LocalFrame
@@ -369,3 +371,49 @@ def test_safety_driver_presses_engage_after_the_delay_and_repeats_while_out():
     assert driver.presses == 2
     with pytest.raises(ValueError, match="re-engage delay"):
         SafetyDriver(buttons, 0.0)
+
+
+class JumpyClock:
+    """Virtual time; the sleeps listed in ``late`` (tick k: seconds) wake that much after the deadline."""
+
+    rate = 1.0
+
+    def __init__(self, late: dict[int, float], t0: float = 0.0) -> None:
+        self.t, self.late = t0, late
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t_s: float) -> None:
+        self.t = max(self.t, t_s + self.late.get(round(t_s / TICK_S), 0.0))
+
+
+def test_tick_schedule_runs_late_ticks_unpublished_until_caught_up():
+    """Tick 5 wakes 85 ms late (more than the 50 ms backlog): it and the ticks after it whose
+    deadlines have passed by more than 50 ms run unpublished (5..8: 85, 75, 65, 55 ms behind), 9
+    (45 ms) publishes again; late ticks (over one period behind) are 5..12 (85 .. 15 ms); every k
+    runs once, in order; only published ticks are timed; a schedule starts at the first deadline at
+    or after now."""
+    seen = []
+    sched = TickSchedule(JumpyClock({5: 0.085}, t0=0.0), TICK_S, MAX_BACKLOG_S)
+    sched.run(lambda k, publish: seen.append((k, publish)), threading.Event(), max_duration_s=0.2)
+    assert [k for k, _ in seen] == list(range(20)) and sched.k == 20
+    assert [k for k, p in seen if not p] == [5, 6, 7, 8] and sched.unpublished_ticks == 4
+    assert sched.late_ticks == 8
+    n, wall, cpu = sched.percentiles()
+    assert n == 16 and np.all(wall >= 0) and np.all(cpu >= 0)
+    later = TickSchedule(JumpyClock({}, t0=0.123), TICK_S, MAX_BACKLOG_S)
+    later.run(lambda k, publish: seen.append((k, publish)), threading.Event(),
+              finished=lambda k: k >= 20)
+    assert [k for k, _ in seen[20:]] == list(range(13, 20))  # from ceil(0.123 / 0.01), until finished
+
+
+def test_tick_schedule_tells_which_tick_failed():
+    def tick(k, publish):
+        if k == 3:
+            raise RuntimeError("boom")
+
+    sched = TickSchedule(JumpyClock({}), TICK_S, MAX_BACKLOG_S)
+    with pytest.raises(RuntimeError, match="boom"):
+        sched.run(tick, threading.Event())
+    assert sched.k == 3

@@ -7,7 +7,8 @@
   times with counters and checksums); the CAN faults;
 - ``gnss_output``: the receiver's NMEA on the serial port; the GNSS faults;
 - ``progress``: the distance along the path (distance-triggered faults, the end of the run);
-- ``truth``: the true state of every tick.
+- ``truth``: the true state of every tick;
+- ``schedule``: the ticks on the node clock's deadlines (late, unpublished, timed).
 
 Which faults are active is decided once, by sim.faults.FaultInjector; each part applies its own.
 """
