@@ -60,8 +60,8 @@ class DriverButtons:
         with self._lock:
             self.presses.append(press)
 
-    def state(self, t_s: float) -> dict[str, int]:
-        """ENGAGE_BTN and CANCEL_BTN (1 pressed) at node time ``t_s``."""
+    def state(self, t_s: float) -> dict[str, float]:
+        """ENGAGE_BTN and CANCEL_BTN (1 pressed, 0 not; ints) at node time ``t_s``: a frame's signals."""
         down = {b: 0 for b in BUTTONS}
         with self._lock:
             if any(p.at_s + p.hold_s <= t_s for p in self.presses):  # over: forgotten (a soak's stay few)

@@ -139,6 +139,8 @@ class CanFrontEnd:
         if name is None or not self.store.valid(name, t_s):
             return
         latest = self.store.get(name)
+        if latest is None:  # valid implies a frame was kept; for the type checker
+            return
         sig = latest.signals
         if name == STEER_CMD:
             eps.on_command(t_s, sig["ANGLE_REQ_RAD"], sig["ENABLE"] == 1, v_mps, latest.counter)
@@ -200,9 +202,10 @@ class CanFrontEnd:
         self.tx_count[name] = n + 1
         msg = self.codec.encode(name, signals, n, clip=True)
         if inj.tx_active:
-            msg = inj.transmit(t_s, name, msg)
-            if msg is None:
-                return
+            held = inj.transmit(t_s, name, msg)
+            if held is None:
+                return  # lost, or held back (``release`` sends it when due)
+            msg = held
         self.put(msg)
 
     def put(self, msg: can.Message) -> None:

@@ -66,7 +66,8 @@ class GnssOutput:
         t_meas = t_s - meas.gnss_age_s
         inj = self.faults
         gx, gy, psi = float(meas.gnss_x_m[0]), float(meas.gnss_y_m[0]), float(meas.gnss_psi_rad[0])
-        quality, sigma, back_s = FixQuality.RTK_FIXED, 0.0, 0.0
+        quality: int = FixQuality.RTK_FIXED
+        sigma, back_s = 0.0, 0.0
         if inj.gnss_faults:
             quality, sigma = inj.gnss_quality(FixQuality.RTK_FIXED)
             de, dn, back_s = inj.gnss_shift(psi)
