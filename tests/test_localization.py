@@ -317,7 +317,7 @@ def test_gst_std_sets_the_measurement_weight(std_m: float | None) -> None:
 
 def test_sequential_update_equals_the_joint_kalman_update() -> None:
     # independent reference: the textbook joint update K = P H^T (H P H^T + R)^-1 with numpy
-    from vehicle_io.localization import kalman_update, propagate_cov
+    from vehicle_io.localization_kernels import kalman_update, propagate_cov
 
     rng = np.random.default_rng(5)
     for _ in range(50):
@@ -327,10 +327,27 @@ def test_sequential_update_equals_the_joint_kalman_update() -> None:
         R = np.diag(rng.uniform(0.01, 1.0, len(H)))
         x, nu = rng.normal(size=3), rng.normal(size=len(H))
         K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
-        xs, Ps = kalman_update(tuple(x), tuple(map(tuple, P)), [tuple(h) for h in H], list(nu), list(np.diag(R)))
+        xs, Ps = x.copy(), P.copy()
+        kalman_update(xs, Ps, H, nu, np.diag(R).copy())  # in place
         np.testing.assert_allclose(xs, x + K @ nu, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(np.array(Ps), P - K @ H @ P, rtol=1e-9, atol=1e-12)
-        dx, dy, q1, q2 = rng.normal(size=4)
+        np.testing.assert_allclose(Ps, P - K @ H @ P, rtol=1e-9, atol=1e-12)
+        dx, dy, q1, q2, q3, psi = rng.normal(size=6)
         F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
-        np.testing.assert_allclose(np.array(propagate_cov(tuple(map(tuple, P)), dx, dy, q1, q2)),
-                                   F @ P @ F.T + np.diag([q1, q1, q2]), rtol=1e-12, atol=1e-12)
+        n = np.array([-math.sin(psi), math.cos(psi), 0.0])
+        out = np.empty((3, 3))
+        propagate_cov(P, dx, dy, q1, q2, q3, psi, out)
+        np.testing.assert_allclose(out, F @ P @ F.T + np.diag([q1, q1, q2]) + q3 * np.outer(n, n),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_the_compiled_wrap_equals_nmea_wrap_pi() -> None:
+    """The kernels' wrap_pi (no math.remainder in numba) equals vehicle_io.nmea.wrap_pi bit for bit,
+    on random angles and on the multiples of pi/2 where the remainder's ties and the (-pi, pi] end
+    are decided."""
+    from vehicle_io.localization_kernels import wrap_pi as compiled
+    from vehicle_io.nmea import wrap_pi
+
+    rng = np.random.default_rng(9)
+    angles = list(rng.uniform(-60.0, 60.0, 20000)) + [k * math.pi / 2 for k in range(-40, 41)]
+    angles += [math.nextafter(a, d) for a in (math.pi, -math.pi, 3 * math.pi) for d in (0.0, 10.0)]
+    assert [compiled(float(a)) for a in angles] == [wrap_pi(float(a)) for a in angles]

@@ -16,6 +16,19 @@ correcting the pose at a past instant t_m is *exact* by changing that transform 
 stamped at its measurement time t_m = rx time - latency is fused at t_m, and the pose at the loop
 time costs one extrapolation and one transform (O(1), no re-integration).
 
+Batched core: the filter is written once, for N vehicles (``BatchLocalization``, which the lockstep
+simulation runs for up to 800 vehicles); ``Localization`` is the car's N = 1 use of it, an adapter that
+turns the NMEA records into the core's input row (local ENU position, GST std, UTC of day,
+measurement time). Its steps are scalar code per vehicle compiled with numba
+(vehicle_io.localization_kernels), looped over the batch, each vehicle's record in one (N,)
+structured array and its history in a ring. Why not numpy with masks: the gates branch per vehicle
+(epoch, quality, consistency, latches, re-initialisation) and a late fix interpolates a history of
+its own, so masked arrays would compute every branch for all, and at N = 1 numpy's ~1 us per call on
+(1,) arrays, a few hundred calls a cycle, is more than the car's cycle budget. Measured on the T1
+sequence (2 cores under load): the car's cycle (odometry, GNSS, pose) 19 us median, against 51 us
+for the previous pure-Python filter; N = 800: 0.4 ms a step, a few % of a lockstep step. Compiled
+once per machine (numba's cache: ~15 s), loaded in ~0.5 s when the first instance is made.
+
 Gates, in this order, on every GGA received (``update_gnss``):
 
 1. Epoch: the fix's UTC time of day (GGA) must advance past the last fix's (midnight rollover: a
@@ -80,7 +93,6 @@ epochs (rejected fixes, dead reckoning meanwhile: harmless).
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from datetime import time
 from enum import StrEnum
@@ -88,6 +100,7 @@ from enum import StrEnum
 import numpy as np
 import pymap3d
 
+from vehicle_io import localization_kernels as kernels
 from vehicle_io.nmea import (
     FixQuality,
     GnssAccuracy,
@@ -95,7 +108,6 @@ from vehicle_io.nmea import (
     GnssHeading,
     GnssVelocity,
     enu_yaw_from_true_heading,
-    wrap_pi,
 )
 
 _WGS84 = pymap3d.Ellipsoid.from_name("wgs84")
@@ -264,6 +276,9 @@ class LocalizationConfig:
             raise ValueError("history_s must cover the GNSS latency plus one GNSS period")
         if not (0.0 < self.gate_false_alarm < 1.0 and self.timing_std_s >= 0.0 and self.stuck_after_s > 0.0):
             raise ValueError("0 < gate_false_alarm < 1, timing_std_s >= 0 and stuck_after_s > 0 are required")
+        if not all(0 <= q < 63 for q in self.accepted_fix_qualities):
+            raise ValueError("accepted_fix_qualities must be GGA qualities (0..62), "
+                             f"got {sorted(self.accepted_fix_qualities)}")
 
     @property
     def gate_chi2(self) -> float:
@@ -301,125 +316,180 @@ class LocalizationStats:
     """Largest d^2 = nu^T S^-1 nu of a fused fix (compare with LocalizationConfig.gate_chi2)."""
 
 
-def _rot(theta: float, x: float, y: float) -> tuple[float, float]:
-    c, s = math.cos(theta), math.sin(theta)
-    return c * x - s * y, s * x + c * y
+_REASONS = (Reason.OK, Reason.NOT_INITIALISED, Reason.ODOMETRY_TIMEOUT, Reason.FIX_QUALITY, Reason.GNSS_TIMEOUT,
+            Reason.GNSS_STUCK, Reason.GNSS_TIME_BACK, Reason.GNSS_INCONSISTENT)
+"""Reason of each code of the kernels (localization_kernels.R_*)."""
+_HISTORY_CAPACITY = 64
+"""Initial dead-reckoning history per vehicle (2 s at 20 Hz is 41 samples); doubled when full (a
+power of two: the kernels index the ring with a mask)."""
+
+
+def _config_record(cfg: LocalizationConfig) -> np.ndarray:
+    mask = sum(1 << q for q in cfg.accepted_fix_qualities)
+    return np.array([tuple(float(getattr(cfg, name)) for name in kernels.CONFIG_FIELDS)
+                     + (cfg.reinit_after_rejections, mask)], kernels.CONFIG_DTYPE)
+
+
+@dataclass(frozen=True)
+class PoseBatch:
+    """Each vehicle's pose at the time asked for, as Pose's fields in (N,) arrays."""
+
+    t_s: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    psi_rad: np.ndarray
+    v_mps: np.ndarray
+    yaw_rate_radps: np.ndarray
+    reason: np.ndarray
+    """Reason codes (int): ``reasons`` names them; 0 is "ok"."""
+    fix_quality: np.ndarray
+    age_s: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        """True where the pose may be used for control."""
+        return self.reason == kernels.R_OK
+
+    @property
+    def reasons(self) -> list[str]:
+        return [_REASONS[k].value for k in self.reason]
+
+
+class BatchLocalization:
+    """The localization filter for N vehicles at once (module docstring); each vehicle independent.
+
+    Inputs per cycle, as the car's loop gives them: ``update_odometry`` (wheel speed, yaw rate),
+    ``update_gnss`` (GNSS_DTYPE rows: ``fixes_from_enu`` for a simulated receiver, the N = 1
+    ``Localization`` for NMEA records), then ``pose``.
+    """
+
+    def __init__(self, n: int, config: LocalizationConfig | None = None) -> None:
+        if n < 1:
+            raise ValueError(f"a localization batch needs at least one vehicle, got {n}")
+        self.n = n
+        self.cfg = config or LocalizationConfig()
+        self._cfg = _config_record(self.cfg)
+        self._state = kernels.initial_state(n)
+        self._hist = np.zeros((n, _HISTORY_CAPACITY, 4))
+        kernels.warm_up(self._cfg)
+
+    def set_engaged(self, engaged) -> None:
+        """Whether each vehicle is steered from its pose (bool or (N,)): re-initialisations wait for
+        False, and consecutive rejections while True make the pose invalid (module docstring)."""
+        self._state["engaged"] = engaged
+
+    def update_odometry(self, t_s, v_mps, yaw_rate_radps) -> None:
+        """Wheel speed and yaw rate of every vehicle sampled at t_s ((N,) arrays, or t_s one float)."""
+        longest = kernels.odometry_batch(self._state, self._hist, self._cfg, self._column(t_s),
+                                         self._column(v_mps), self._column(yaw_rate_radps))
+        self._room(longest)
+
+    def _column(self, values) -> np.ndarray:
+        """(N,) contiguous floats (the one array type the kernels are compiled for)."""
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(values, dtype=float), (self.n,)))
+
+    def update_odometry_of(self, i: int, t_s: float, v_mps: float, yaw_rate_radps: float) -> None:
+        """update_odometry of vehicle i alone (the car's N = 1 case: plain floats, no arrays)."""
+        self._room(kernels.odometry_step(self._state, self._hist, self._cfg, i, t_s, v_mps, yaw_rate_radps))
+
+    def _room(self, longest: int) -> None:
+        """Keep a free slot in every history ring: a full one doubles (oldest sample first)."""
+        cap = self._hist.shape[1]
+        if longest < cap:
+            return
+        st = self._state
+        idx = (st["hist_start"][:, None] + np.arange(cap)) % cap
+        grown = np.zeros((self.n, 2 * cap, 4))
+        grown[:, :cap] = np.take_along_axis(self._hist, idx[:, :, None], axis=1)
+        st["hist_start"] = 0
+        self._hist = grown
+
+    def update_gnss(self, gnss: np.ndarray) -> np.ndarray:
+        """Fuse each vehicle's latest GNSS solution (GNSS_DTYPE, (N,)); True where a fix was fused.
+        A solution already seen (same rx time) is ignored, so the latest may be passed every cycle."""
+        if gnss.shape != (self.n,) or gnss.dtype != kernels.GNSS_DTYPE:
+            raise ValueError(f"GNSS input: {self.n} rows of localization_kernels.GNSS_DTYPE expected")
+        fused = np.zeros(self.n, dtype=bool)
+        kernels.gnss_batch(self._state, self._hist, self._cfg, gnss, fused)
+        return fused
+
+    def pose(self, t_s) -> PoseBatch:
+        """Every vehicle's pose predicted to t_s (one float or (N,)), with its validity for control."""
+        t = self._column(t_s)
+        out, reason, quality = np.empty((6, self.n)), np.empty(self.n, np.int64), np.empty(self.n, np.int64)
+        kernels.pose_batch(self._state, self._hist, self._cfg, t, out, reason, quality)
+        return PoseBatch(t, out[0], out[1], out[2], out[3], out[4], reason, quality, out[5])
+
+    def pose_of(self, i: int, t_s: float) -> Pose:
+        """Vehicle i's pose at t_s as a Pose, with the detail of an invalid one."""
+        t_s = float(t_s)
+        x, y, psi, v, r, code, quality, age = kernels.pose_one(self._state, self._hist, self._cfg, i, t_s)
+        reason = _REASONS[code]
+        detail = self._detail(i, code) if code >= kernels.R_GNSS_STUCK else ""
+        return Pose(t_s, x, y, psi, v, r, code == kernels.R_OK, reason.value, int(quality), age, detail)
+
+    def _detail(self, i: int, code: int) -> str:
+        st = self._state[i]
+        if code == kernels.R_GNSS_STUCK:
+            return f"UTC {_hms(st['stuck_utc_s'])} received for {st['stuck_held_s']:.2f} s"
+        if code == kernels.R_GNSS_TIME_BACK:
+            return f"UTC {_hms(st['latch_a'])} is {st['latch_b']:.2f} s before the last fix's"
+        return (f"fix {st['latch_a']:.2f} m from dead reckoning ({int(st['latch_b'])} in a row outside the "
+                f"gate, {st['latch_c']:.2f} m in that direction)")
+
+    def stats_of(self, i: int) -> LocalizationStats:
+        """Vehicle i's counters (a snapshot)."""
+        st = self._state[i]
+        reasons = {why: int(st["reinit_" + why]) for why in kernels.REINIT_WHY if st["reinit_" + why]}
+        return LocalizationStats(**{name: int(st[name]) for name in kernels.COUNTERS},
+                                 nis_max=float(st["nis_max"]), reinit_reasons=reasons)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(N, 3, 3) covariance of [x, y, psi] at each vehicle's last GNSS update (m^2, m rad, rad^2)."""
+        return self._state["P"].copy()
+
+
+def fixes_from_enu(rx_s, t_meas_s, utc_s, quality, x_m, y_m, std_m, heading_psi_rad) -> np.ndarray:
+    """GNSS inputs (N,) of a receiver whose solution is already in the local frame (the simulated
+    one): the fix with its UTC time of day [s] (GGA resolution), quality, GST std [m] on both axes
+    and the epoch's dual-antenna heading, all received at rx_s and measured at t_meas_s. The epoch
+    check compares (x, y, quality) as the fix's content."""
+    n = len(x_m)
+    g = kernels.empty_gnss(n)
+    g["fix"] = g["has_utc"] = g["has_position"] = g["heading"] = True
+    g["fix_rx_s"] = g["heading_rx_s"] = rx_s
+    g["fix_t_meas_s"] = g["heading_t_meas_s"] = t_meas_s
+    g["utc_s"] = utc_s
+    g["quality"] = quality
+    g["x_m"], g["y_m"] = x_m, y_m
+    g["std_e_m"] = g["std_n_m"] = std_m
+    g["heading_psi_rad"] = heading_psi_rad
+    g["key"][:, 0], g["key"][:, 1], g["key"][:, 3] = x_m, y_m, quality
+    return g
 
 
 class Localization:
-    """GNSS + odometry fusion; one instance per vehicle, called from one thread (the loop)."""
+    """The car's localization: the filter for one vehicle (N = 1 of BatchLocalization) fed the NMEA
+    records (GGA, HDT, GST, RMC) as the GNSS reader gives them; called from one thread (the loop)."""
 
     def __init__(self, frame: LocalFrame, config: LocalizationConfig | None = None) -> None:
         self.frame = frame
-        self.cfg = config or LocalizationConfig()
-        self.stats = LocalizationStats()
-        # raw dead reckoning: latest state and inputs, and its history (t, x, y, psi), psi unwrapped
-        self._odo_t: float | None = None
-        self._raw = (0.0, 0.0, 0.0)
-        self._v = 0.0
-        self._r = 0.0
-        self._hist: deque[tuple[float, float, float, float]] = deque()
-        # raw -> estimate transform, and the filter at the last update
-        self._theta = 0.0
-        self._bx = 0.0
-        self._by = 0.0
-        self._initialised = False
-        self._t_k = -math.inf
-        self._p_k = (0.0, 0.0)
-        self._P: Cov = _zero_cov()
-        self._consecutive_rejections = 0
-        self._last_fix_rx = -math.inf
-        self._last_heading_rx = -math.inf
-        self._latest_quality = -1
-        self._latest_quality_t = -math.inf
-        self._arm = (self.cfg.antenna_forward_m, self.cfg.antenna_left_m)
-        self._engaged = False
-        # epoch check: the last fix's UTC (seconds of the day) and content, when that UTC was first seen
-        self._utc_s: float | None = None
-        self._fix_key: tuple | None = None
-        self._utc_first_rx = -math.inf
-        self._epoch_rejected_rx = -math.inf
-        self._stuck: str | None = None
-        """Why the receiver counts as stuck (None: it is not)."""
-        self._latch: tuple[Reason, str] | None = None
-        """gnss_time_back / gnss_inconsistent and its detail, until a re-initialisation."""
+        self._core = BatchLocalization(1, config)
+        self.cfg = self._core.cfg
+        self._gnss = kernels.empty_gnss(1)
+        self._packed: tuple = (None, None, None, None)
+        """The records in self._gnss (the loop passes the reader's latest every cycle)."""
 
     def set_engaged(self, engaged: bool) -> None:
         """Tell whether the loop is engaged (steering from this pose): re-initialisations wait for
         False, and consecutive rejections while True make the pose invalid (module docstring)."""
-        self._engaged = bool(engaged)
+        self._core.set_engaged(bool(engaged))
 
-    # ---------------------------------------------------------------- odometry
     def update_odometry(self, t_s: float, v_mps: float, yaw_rate_radps: float) -> None:
         """Wheel speed and IMU yaw rate sampled at t_s; integrates the dead reckoning (trapezoidal)."""
-        t_s, v_mps, yaw_rate_radps = float(t_s), float(v_mps), float(yaw_rate_radps)
-        if self._odo_t is None:
-            self._odo_t, self._v, self._r = t_s, v_mps, yaw_rate_radps
-            self._hist.append((t_s, 0.0, 0.0, 0.0))
-            return
-        dt = t_s - self._odo_t
-        if dt <= 0.0:  # duplicate or out of order: keep the newest inputs only
-            self._v, self._r = v_mps, yaw_rate_radps
-            return
-        x, y, psi = self._raw
-        v_avg = 0.5 * (self._v + v_mps)
-        dpsi = 0.5 * (self._r + yaw_rate_radps) * dt
-        psi_mid = psi + 0.5 * dpsi
-        x += v_avg * dt * math.cos(psi_mid)
-        y += v_avg * dt * math.sin(psi_mid)
-        psi += dpsi
-        self._raw = (x, y, psi)
-        self._odo_t, self._v, self._r = t_s, v_mps, yaw_rate_radps
-        hist = self._hist
-        hist.append((t_s, x, y, psi))
-        horizon = t_s - self.cfg.history_s
-        while len(hist) > 2 and hist[1][0] < horizon:
-            hist.popleft()
+        self._core.update_odometry_of(0, float(t_s), float(v_mps), float(yaw_rate_radps))
 
-    def update_speed(self, t_s: float, v_mps: float) -> None:
-        """Wheel speed alone (yaw rate held at its last value)."""
-        self.update_odometry(t_s, v_mps, self._r)
-
-    def update_yaw_rate(self, t_s: float, yaw_rate_radps: float) -> None:
-        """IMU yaw rate alone (speed held at its last value)."""
-        self.update_odometry(t_s, self._v, yaw_rate_radps)
-
-    def _raw_at(self, t: float) -> tuple[float, float, float] | None:
-        """The raw dead-reckoned pose at t: interpolated in the history, extrapolated past its end."""
-        if self._odo_t is None:
-            return None
-        if t >= self._odo_t:
-            x, y, psi = self._raw
-            dt = t - self._odo_t
-            psi_mid = psi + 0.5 * self._r * dt
-            return (x + self._v * dt * math.cos(psi_mid), y + self._v * dt * math.sin(psi_mid),
-                    psi + self._r * dt)
-        hist = self._hist
-        if t < hist[0][0]:
-            return None
-        i = len(hist) - 2
-        while hist[i][0] > t:  # late fixes are recent: scan from the newest end
-            i -= 1
-        t0, x0, y0, p0 = hist[i]
-        t1, x1, y1, p1 = hist[i + 1]
-        a = (t - t0) / (t1 - t0)
-        return x0 + a * (x1 - x0), y0 + a * (y1 - y0), p0 + a * (p1 - p0)
-
-    def _estimate_from_raw(self, raw: tuple[float, float, float]) -> tuple[float, float, float]:
-        x, y = _rot(self._theta, raw[0], raw[1])
-        return x + self._bx, y + self._by, raw[2] + self._theta
-
-    def _anchor(self, t: float, raw: tuple[float, float, float], est: tuple[float, float, float],
-                P: Cov) -> None:
-        """Make ``est`` the estimate at t: new raw -> estimate transform, new filter anchor."""
-        raw = (float(raw[0]), float(raw[1]), float(raw[2]))
-        ex, ey, epsi = float(est[0]), float(est[1]), float(est[2])
-        self._theta = epsi - raw[2]
-        rx, ry = _rot(self._theta, raw[0], raw[1])
-        self._bx, self._by = ex - rx, ey - ry
-        self._t_k, self._p_k, self._P = float(t), (ex, ey), P
-
-    # ---------------------------------------------------------------- GNSS
     def update_gnss(self, fix: GnssFix | None, heading: GnssHeading | None = None,
                     accuracy: GnssAccuracy | None = None, velocity: GnssVelocity | None = None) -> bool:
         """Fuse the latest GNSS solution; returns True if a fix was fused.
@@ -429,302 +499,56 @@ class Localization:
         within ``pairing_window_s`` of it; a newer HDT alone is fused at its own measurement time.
         ``velocity`` (course over ground) only serves to initialise the heading without HDT.
         """
-        fused = False
-        if fix is not None and fix.rx_time_s > self._last_fix_rx:
-            self._last_fix_rx = fix.rx_time_s
-            self.stats.fixes_received += 1
-            if self._epoch_advances(fix):
-                fused = self._on_fix(fix, heading, accuracy, velocity)
-            else:
-                self._epoch_rejected_rx = fix.rx_time_s
-        if heading is not None and heading.rx_time_s > self._last_heading_rx:
-            if (abs(heading.rx_time_s - self._epoch_rejected_rx) <= self.cfg.pairing_window_s
-                    or self._stuck is not None or self._latch is not None):
-                self._last_heading_rx = heading.rx_time_s  # dropped with its epoch / while the GNSS is suspect
-            elif self._initialised:
-                self._last_heading_rx = heading.rx_time_s
-                self._fuse_heading(heading.rx_time_s - self.cfg.gnss_latency_s, heading.psi_rad)
-            elif fix is not None and abs(heading.rx_time_s - fix.rx_time_s) <= self.cfg.pairing_window_s:
-                # the fix came a cycle before its epoch's HDT: start from both now
-                self._last_heading_rx = heading.rx_time_s
-                fused = self._on_fix(fix, heading, accuracy, velocity)
-        return fused
+        records = (fix, heading, accuracy, velocity)
+        if any(a is not b for a, b in zip(records, self._packed, strict=True)):
+            self._gnss[0] = self._pack(fix, heading, accuracy, velocity)
+            self._packed = records
+        return bool(self._core.update_gnss(self._gnss)[0])
 
-    def _epoch_advances(self, fix: GnssFix) -> bool:
-        """The epoch check (module docstring, gate 1): True if the fix's UTC is past the last fix's."""
-        st, u = self.stats, fix.utc_time
-        if u is None:
-            st.rejected_no_utc += 1
-            return False
-        sec = _seconds_of_day(u)
-        key = tuple(None if math.isnan(v) else v for v in (fix.lat_deg, fix.lon_deg, fix.alt_msl_m)) + (
-            fix.quality, fix.num_sats)
-        rx = float(fix.rx_time_s)
-        d = math.inf if self._utc_s is None else _utc_step_s(self._utc_s, sec)
-        if d > _UTC_RESOLUTION_S / 2:  # a new epoch
-            self._utc_s, self._fix_key, self._utc_first_rx, self._stuck = sec, key, rx, None
-            return True
-        if d >= -_UTC_RESOLUTION_S / 2:  # the same epoch again
-            if key == self._fix_key:
-                st.rejected_utc_repeated += 1
-            else:
-                st.rejected_utc_stale += 1
-            held = rx - self._utc_first_rx
-            if held >= self.cfg.stuck_after_s:
-                self._stuck = f"UTC {_hms(u)} received for {held:.2f} s"
-            return False
-        st.rejected_utc_backwards += 1
-        self._latch = (Reason.GNSS_TIME_BACK, f"UTC {_hms(u)} is {-d:.2f} s before the last fix's")
-        self._utc_s, self._fix_key, self._utc_first_rx, self._stuck = sec, key, rx, None  # the new time line
-        return False
+    def _pack(self, fix: GnssFix | None, heading: GnssHeading | None, accuracy: GnssAccuracy | None,
+              velocity: GnssVelocity | None) -> tuple:
+        """The records as one GNSS_DTYPE row: the fix in the local frame at its measurement time
+        (rx - gnss_latency_s), its UTC of day, content and GST (when paired by rx time)."""
+        cfg, nan = self.cfg, math.nan
+        fix_row: tuple = (False, nan, nan, False, nan, (nan,) * 5, -1, False, nan, nan, nan, nan)
+        if fix is not None:
+            x, y = (self.frame.to_enu(fix.lat_deg, fix.lon_deg, fix.height_m)[:2] if fix.has_position
+                    else (nan, nan))
+            std_e = std_n = nan
+            if accuracy is not None and abs(accuracy.rx_time_s - fix.rx_time_s) <= cfg.pairing_window_s:
+                std_e, std_n = accuracy.std_lon_m, accuracy.std_lat_m
+            u = fix.utc_time
+            key = (fix.lat_deg, fix.lon_deg, fix.alt_msl_m, fix.quality, fix.num_sats)
+            fix_row = (True, fix.rx_time_s, fix.rx_time_s - cfg.gnss_latency_s, u is not None,
+                       _seconds_of_day(u) if u is not None else nan, key, int(fix.quality), fix.has_position,
+                       float(x), float(y), std_e, std_n)
+        heading_row = ((True, heading.rx_time_s, heading.rx_time_s - cfg.gnss_latency_s, heading.psi_rad)
+                       if heading is not None else (False, nan, nan, nan))
+        course_row: tuple = (False, nan, nan, nan)
+        if velocity is not None and velocity.valid and math.isfinite(velocity.course_deg):
+            course_row = (True, velocity.rx_time_s, velocity.speed_mps, enu_yaw_from_true_heading(velocity.course_deg))
+        return fix_row + heading_row + course_row
 
-    def _on_fix(self, fix: GnssFix, heading: GnssHeading | None, accuracy: GnssAccuracy | None,
-                velocity: GnssVelocity | None) -> bool:
-        cfg, st = self.cfg, self.stats
-        t_m = float(fix.rx_time_s) - cfg.gnss_latency_s
-        self._latest_quality, self._latest_quality_t = fix.quality, t_m
-        if fix.quality not in cfg.accepted_fix_qualities or not fix.has_position:
-            st.rejected_quality += 1
-            return False
-        raw = self._raw_at(t_m)
-        if raw is None or t_m <= self._t_k:
-            st.rejected_stale += 1
-            return False
-        zx, zy, _ = self.frame.to_enu(fix.lat_deg, fix.lon_deg, fix.height_m)
-        std = cfg.pos_std_m
-        std_e = std_n = std
-        if accuracy is not None and abs(accuracy.rx_time_s - fix.rx_time_s) <= cfg.pairing_window_s:
-            std_e = max(accuracy.std_lon_m, cfg.min_pos_std_m) if math.isfinite(accuracy.std_lon_m) else std
-            std_n = max(accuracy.std_lat_m, cfg.min_pos_std_m) if math.isfinite(accuracy.std_lat_m) else std
-        hdg_psi = None
-        if heading is not None and abs(heading.rx_time_s - fix.rx_time_s) <= cfg.pairing_window_s:
-            hdg_psi = heading.psi_rad
-            self._last_heading_rx = max(self._last_heading_rx, heading.rx_time_s)
-
-        reinit = None
-        if not self._initialised:
-            reinit = "init"
-        elif self._engaged:  # never re-initialise under the controller: the latch disengages first
-            if self._latch is not None:
-                return False
-        elif self._latch is not None:
-            reinit = "time_back" if self._latch[0] is Reason.GNSS_TIME_BACK else "inconsistent"
-        elif t_m - self._t_k > cfg.reinit_after_outage_s:
-            reinit = "outage"
-        elif self._consecutive_rejections >= cfg.reinit_after_rejections:
-            reinit = "rejections"
-        if reinit is not None:
-            return self._initialise(t_m, raw, float(zx), float(zy), std_e, std_n, hdg_psi, velocity, reinit)
-
-        # predict the estimate and its covariance to t_m
-        est = self._estimate_from_raw(raw)
-        P = self._propagate(t_m, est)
-        px, py, psi = est
-        lf, ll = self._arm
-        c, s = math.cos(psi), math.sin(psi)
-        hx, hy = px + c * lf - s * ll, py + s * lf + c * ll
-        nu = (float(zx) - hx, float(zy) - hy)
-        rows = [[1.0, 0.0, -s * lf - c * ll], [0.0, 1.0, c * lf - s * ll]]
-        d2, radius = self._gate(P, nu, rows[0][2], rows[1][2], std_e**2, std_n**2, c, s)
-        dist = math.hypot(nu[0], nu[1])
-        across = c * nu[1] - s * nu[0]
-        if abs(across) > cfg.gate_m or d2 > cfg.gate_chi2:
-            st.rejected_jump += 1
-            self._consecutive_rejections += 1
-            if self._engaged and self._consecutive_rejections >= cfg.reinit_after_rejections:
-                st.reinit_deferred += 1
-                self._latch = (Reason.GNSS_INCONSISTENT, f"fix {dist:.2f} m from dead reckoning "
-                               f"({self._consecutive_rejections} in a row outside the gate, "
-                               f"{min(radius, cfg.gate_m * dist / max(abs(across), 1e-9)):.2f} m "
-                               "in that direction)")
-            return False
-        self._consecutive_rejections = 0
-        st.nis_max = max(st.nis_max, d2)
-        innov, var = [float(nu[0]), float(nu[1])], [std_e**2, std_n**2]
-        if hdg_psi is not None:  # the epoch's HDT in the same update
-            nu_psi = wrap_pi(hdg_psi - psi)
-            if abs(nu_psi) <= cfg.gate_heading_rad:
-                rows.append([0.0, 0.0, 1.0])
-                innov.append(nu_psi)
-                var.append(cfg.heading_std_rad**2)
-                st.headings_fused += 1
-            else:
-                st.rejected_heading += 1
-        x, P = kalman_update(est, P, rows, innov, var)
-        self._anchor(t_m, raw, x, P)
-        st.fixes_fused += 1
-        return True
-
-    def _gate(self, P: Cov, nu: tuple[float, float], a: float, b: float, var_e: float, var_n: float,
-              c: float, s: float) -> tuple[float, float]:
-        """d^2 = nu^T S^-1 nu of an antenna-position innovation, and the gate's radius along nu [m].
-
-        S = H P H^T + R + R_t with H = [[1, 0, a], [0, 1, b]] (a, b: the lever arm's d/dpsi),
-        R = diag(var_e, var_n) and R_t = (v timing_std_s)^2 u u^T, u = (c, s) the heading."""
-        vt2 = (self._v * self.cfg.timing_std_s) ** 2
-        s11 = P[0][0] + 2.0 * a * P[0][2] + a * a * P[2][2] + var_e + vt2 * c * c
-        s22 = P[1][1] + 2.0 * b * P[1][2] + b * b * P[2][2] + var_n + vt2 * s * s
-        s12 = P[0][1] + b * P[0][2] + a * P[1][2] + a * b * P[2][2] + vt2 * c * s
-        det = s11 * s22 - s12 * s12
-        x, y = nu
-        d2 = (s22 * x * x - 2.0 * s12 * x * y + s11 * y * y) / det
-        n2 = x * x + y * y
-        radius = math.sqrt(self.cfg.gate_chi2 * n2 / d2) if d2 > 0.0 else math.inf
-        return d2, radius
-
-    def _propagate(self, t_m: float, est: tuple[float, float, float]) -> Cov:
-        """Covariance of the estimate at t_m from the one at the last update (closed-form over the gap)."""
-        cfg = self.cfg
-        dt = t_m - self._t_k
-        dx, dy = est[0] - self._p_k[0], est[1] - self._p_k[1]
-        # a heading error at t_k displaces the pose at t_m by the travelled vector turned by 90 deg:
-        # F = [[1, 0, -dy], [0, 1, dx], [0, 0, 1]], P' = F P F^T + diag(q_pos, q_pos, q_psi)
-        q_pos = cfg.pos_noise_m2ps * dt + (cfg.speed_scale_std**2) * (dx * dx + dy * dy)
-        v, r = abs(self._v), abs(self._r)
-        vy_std = cfg.sideslip_per_yaw_rate_m * r + cfg.sideslip_per_lat_accel_s2pm * v * v * r
-        return propagate_cov(self._P, dx, dy, q_pos, cfg.yaw_noise_rad2ps * dt, (vy_std * dt) ** 2, est[2])
-
-    def _fuse_heading(self, t_m: float, psi_meas: float) -> None:
-        cfg = self.cfg
-        if t_m < self._t_k - cfg.pairing_window_s:
-            self.stats.rejected_stale += 1
-            return
-        t_m = max(t_m, self._t_k)
-        raw = self._raw_at(t_m)
-        if raw is None:
-            self.stats.rejected_stale += 1
-            return
-        est = self._estimate_from_raw(raw)
-        P = self._propagate(t_m, est) if t_m > self._t_k else self._P
-        nu = wrap_pi(psi_meas - est[2])
-        if abs(nu) > cfg.gate_heading_rad:
-            self.stats.rejected_heading += 1
-            return
-        x, P = kalman_update(est, P, [(0.0, 0.0, 1.0)], [nu], [cfg.heading_std_rad**2])
-        self._anchor(t_m, raw, x, P)
-        self.stats.headings_fused += 1
-
-    def _initialise(self, t_m: float, raw: tuple[float, float, float], zx: float, zy: float,
-                    std_e: float, std_n: float, hdg_psi: float | None, velocity: GnssVelocity | None,
-                    why: str) -> bool:
-        cfg = self.cfg
-        if hdg_psi is not None:
-            psi, psi_var = hdg_psi, cfg.heading_std_rad**2
-        elif (velocity is not None and velocity.valid and velocity.speed_mps >= cfg.course_init_min_speed_mps
-              and math.isfinite(velocity.course_deg)
-              and abs(velocity.rx_time_s - self._last_fix_rx) <= cfg.pairing_window_s):
-            psi, psi_var = enu_yaw_from_true_heading(velocity.course_deg), cfg.course_init_std_rad**2
-        elif self._initialised:  # re-initialisation: keep the dead-reckoned heading
-            est = self._estimate_from_raw(raw)
-            psi, psi_var = est[2], self._propagate(t_m, est)[2][2]
-        else:
-            self.stats.waiting_heading += 1  # no heading to start from yet: wait for HDT or motion
-            return False
-        lf, ll = self._arm
-        c, s = math.cos(psi), math.sin(psi)
-        est = (zx - (c * lf - s * ll), zy - (s * lf + c * ll), psi)
-        self._anchor(t_m, raw, est, ((std_e**2, 0.0, 0.0), (0.0, std_n**2, 0.0), (0.0, 0.0, psi_var)))
-        self._initialised = True
-        self._consecutive_rejections = 0
-        self._latch = None
-        st = self.stats
-        st.fixes_fused += 1
-        if why != "init":
-            st.reinitialisations += 1
-            st.reinit_reasons[why] = st.reinit_reasons.get(why, 0) + 1
-        return True
-
-    # ---------------------------------------------------------------- output
     def pose(self, t_s: float) -> Pose:
         """The pose predicted to t_s (the loop's time), with its validity for control."""
-        cfg = self.cfg
-        t_s = float(t_s)
-        raw = self._raw_at(t_s)
-        if not self._initialised or raw is None:
-            return Pose(t_s, math.nan, math.nan, math.nan, self._v, self._r, False,
-                        Reason.NOT_INITIALISED.value, self._latest_quality, math.inf)
-        x, y, psi = self._estimate_from_raw(raw)
-        age = t_s - self._t_k
-        detail = ""
-        if t_s - self._odo_t > cfg.max_odometry_age_s:
-            reason = Reason.ODOMETRY_TIMEOUT
-        elif self._latch is not None:
-            reason, detail = self._latch
-        elif self._stuck is not None:
-            reason, detail = Reason.GNSS_STUCK, self._stuck
-        elif (self._latest_quality not in cfg.accepted_fix_qualities
-              and t_s - self._latest_quality_t <= cfg.max_dead_reckoning_s):
-            reason = Reason.FIX_QUALITY
-        elif age > cfg.max_dead_reckoning_s:
-            reason = Reason.GNSS_TIMEOUT
-        else:
-            reason = Reason.OK
-        return Pose(t_s, x, y, wrap_pi(psi), self._v, self._r, reason is Reason.OK, reason.value,
-                    self._latest_quality, age, detail)
+        return self._core.pose_of(0, t_s)
+
+    @property
+    def stats(self) -> LocalizationStats:
+        return self._core.stats_of(0)
 
     @property
     def covariance(self) -> np.ndarray:
         """Covariance of [x, y, psi] at the last GNSS update (m^2, m rad, rad^2)."""
-        return np.array(self._P)
-
-
-_UTC_RESOLUTION_S = 0.01
-"""GGA time resolution (hhmmss.ss): UTCs closer than half of it are one epoch."""
-_DAY_S = 86400.0
+        return self._core.covariance[0]
 
 
 def _seconds_of_day(u: time) -> float:
     return u.hour * 3600.0 + u.minute * 60.0 + u.second + u.microsecond * 1e-6
 
 
-def _hms(u: time) -> str:
+def _hms(seconds_of_day: float) -> str:
     """hh:mm:ss.ss, the GGA resolution."""
-    return f"{u.hour:02d}:{u.minute:02d}:{u.second + u.microsecond * 1e-6:05.2f}"
-
-
-def _utc_step_s(last_s: float, now_s: float) -> float:
-    """now - last for two UTC times of day [s], across midnight: in [-12 h, 12 h)."""
-    return (now_s - last_s + _DAY_S / 2) % _DAY_S - _DAY_S / 2
-
-
-Cov = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
-"""A 3x3 covariance of [x, y, psi] as nested tuples: the filter's matrices are tiny, and plain floats
-cost a fraction of numpy's per-call overhead in the 20 Hz cycle."""
-
-
-def _zero_cov() -> Cov:
-    return ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-
-
-def propagate_cov(P: Cov, dx: float, dy: float, q_pos: float, q_psi: float, q_across: float = 0.0,
-                  psi: float = 0.0) -> Cov:
-    """F P F^T + diag(q_pos, q_pos, q_psi) + q_across n n^T with F = [[1, 0, -dy], [0, 1, dx], [0, 0, 1]]
-    and n = (-sin psi, cos psi, 0), the normal to the heading psi."""
-    fp = [[P[0][j] - dy * P[2][j] for j in range(3)], [P[1][j] + dx * P[2][j] for j in range(3)], list(P[2])]
-    out = [(r[0] - dy * r[2], r[1] + dx * r[2], r[2]) for r in fp]
-    nx, ny = -math.sin(psi), math.cos(psi)
-    qxy = q_across * nx * ny
-    return ((out[0][0] + q_pos + q_across * nx * nx, out[0][1] + qxy, out[0][2]),
-            (out[1][0] + qxy, out[1][1] + q_pos + q_across * ny * ny, out[1][2]),
-            (out[2][0], out[2][1], out[2][2] + q_psi))
-
-
-def kalman_update(x: tuple[float, float, float], P: Cov, rows, innov, var) -> tuple[tuple[float, float, float], Cov]:
-    """Kalman measurement update with independent measurements (R diagonal), one at a time.
-
-    ``rows[i]`` is H's row i, ``innov[i]`` its innovation against the prior ``x``, ``var[i]`` its
-    variance. With R diagonal the sequential scalar updates equal the joint update; each innovation
-    is corrected for what the earlier ones already moved (H linear). P symmetrised at the end.
-    """
-    x0 = x
-    xs = list(x)
-    Pm = [list(r) for r in P]
-    for h, nu0, r in zip(rows, innov, var, strict=True):
-        ph = [Pm[i][0] * h[0] + Pm[i][1] * h[1] + Pm[i][2] * h[2] for i in range(3)]
-        s = h[0] * ph[0] + h[1] * ph[1] + h[2] * ph[2] + r
-        nu = nu0 - sum(h[i] * (xs[i] - x0[i]) for i in range(3))
-        k = [v / s for v in ph]
-        xs = [xs[i] + k[i] * nu for i in range(3)]
-        Pm = [[Pm[i][j] - k[i] * ph[j] for j in range(3)] for i in range(3)]
-    sym = tuple(tuple(0.5 * (Pm[i][j] + Pm[j][i]) for j in range(3)) for i in range(3))
-    return (xs[0], xs[1], xs[2]), sym
+    h, rest = divmod(float(seconds_of_day), 3600.0)
+    m, s = divmod(rest, 60.0)
+    return f"{int(h):02d}:{int(m):02d}:{s:05.2f}"
