@@ -1,7 +1,7 @@
 """Closed-loop simulation without I/O: controllers at 20 Hz (zero-order hold) on the batched vehicle.
 
-Each control period (``dt_s`` = T_s = 0.05 s): sensors are sampled, the pose is dead-reckoned with
-wheel speed and yaw rate and corrected by the delayed GNSS solution (sim.pose_filter), errors and the
+Each control period (``dt_s`` = T_s = 0.05 s): sensors are sampled, the car's localization fuses
+wheel speed, yaw rate and the delayed GNSS fix (vehicle_io.localization, batched), errors and the
 feedforward come from the shared geometry (controllers.geometry), each controller computes u_fb
 for its own vehicles, delta_t of Eq. 24 goes through the shared command limits, a speed controller
 tracks the planned profile, and the vehicle is integrated over the period in 10 ms substeps (see
@@ -30,9 +30,9 @@ from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.criteria import END_TOLERANCE_M, FAIL_LATERAL_ERROR_M, check_initial_offset
 from reference.trajectories import Trajectory
-from sim.pose_filter import BatchPoseFilter
 from sim.sensors import SensorConfig, SensorModel
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants
+from vehicle_io.localization import BatchLocalization, LocalizationConfig
 
 CONTROL_PERIOD_S = 0.05  # 20 Hz, §5.1.3 / §6.1
 GUESS_WINDOW_M = 1.0
@@ -173,7 +173,8 @@ def simulate_groups(
     st.psi_rad[:] = psi0
     car.reset(st)
     sens = SensorModel(sensors, n, seed)
-    pose = BatchPoseFilter(n)
+    loc = BatchLocalization(n, LocalizationConfig(gnss_latency_s=sensors.gnss_latency_s))
+    loc.set_engaged(True)  # steered from the first cycle: no re-initialisation under the controller
     speed = SpeedController(n)
 
     plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)
@@ -202,13 +203,13 @@ def simulate_groups(
         ay = (forces.fy_front_n + forces.fy_rear_n) / variants.mass_kg if forces is not None else np.zeros(n)
         meas = sens.measure(t, st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.yaw_rate_radps,
                             st.accel_applied_mps2, ay, st.sw_angle_rad)
-        v_hat, r_hat = meas.speed_mps, meas.yaw_rate_radps
-        # Pose at "now": dead reckoning corrected by the delayed GNSS solution (sim.pose_filter).
-        if k > 0:
-            pose.predict(v_hat, r_hat, dt)
-        if meas.gnss_new or not pose.initialised:
-            pose.correct(meas.gnss_x_m, meas.gnss_y_m, meas.gnss_psi_rad, meas.gnss_age_s, v_hat, r_hat)
-        x_hat, y_hat, psi_hat = pose.x, pose.y, pose.psi
+        # Pose at "now": the car's localization on the sensors, as the loop calls it each cycle.
+        loc.update_odometry(t, meas.speed_mps, meas.yaw_rate_radps)
+        loc.update_gnss(meas.gnss_fixes())
+        pose = loc.pose(t)
+        x_hat, y_hat, psi_hat, v_hat, r_hat = pose.x_m, pose.y_m, pose.psi_rad, pose.v_mps, pose.yaw_rate_radps
+        if record:  # what the car's loop would disengage on (never on a clean run): kept per sample
+            diag.setdefault("pose_valid", _nan((n_steps, n)))[k] = pose.valid
         s_guess = s_est + v_hat * dt if k > 0 else s_est
         obs_all, err = observe(path, p, x_hat, y_hat, psi_hat, v_hat, r_hat, d_p0 + v_hat * t_p, s_guess, dt,
                                ahead, GUESS_WINDOW_M)

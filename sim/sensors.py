@@ -1,15 +1,27 @@
 """Simulated sensors as the real car has them: RTK-GNSS position and heading with cm-level noise and
 a latency, IMU yaw rate and accelerations with noise and bias, wheel speeds, steering-wheel angle.
 
+The GNSS solution carries what the receiver's NMEA gives the car's localization (vehicle_io.localization):
+its output and measurement times, UTC time of day (GGA resolution), fix quality and GST std, beside
+the position and dual-antenna heading; ``Measurements.gnss_fixes`` hands it over in the filter's form.
+
 Reproducible from a seed (one numpy Generator per SensorModel) and switchable off (``enabled=False``
 returns the truth with no latency).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from vehicle_io.localization import fixes_from_enu
+from vehicle_io.nmea import FixQuality
+
+GST_FLOOR_M = 0.005
+"""The smallest GST std a receiver reports (they claim 5 mm at best), e.g. with the noise off [m]."""
+_GGA_TIME_RESOLUTION_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -36,22 +48,50 @@ class SensorConfig:
     imu_accel_sigma_mps2: float = 0.05
     wheel_speed_sigma_mps: float = 0.02
     sw_angle_sigma_rad: float = 0.002
+    utc_start_s: float = 12 * 3600.0
+    """UTC time of day at t = 0 [s] (GGA times are this + the measurement time, modulo a day)."""
+
+    @property
+    def gst_sigma_m(self) -> float:
+        """The position std the receiver reports in GST: its RTK accuracy, floored at GST_FLOOR_M [m]."""
+        sigma = math.hypot(self.gnss_position_sigma_m, self.gnss_position_jitter_m) if self.enabled else 0.0
+        return max(sigma, GST_FLOOR_M)
 
 
 @dataclass
 class Measurements:
-    """One sample of every sensor (batched, shape (N,)). ``gnss_new`` flags a new GNSS solution."""
+    """One sample of every sensor (batched, shape (N,)). The GNSS fields are the latest solution:
+    ``gnss_new`` flags a new one (output at this sample's time)."""
 
     gnss_x_m: np.ndarray
+    """Antenna position East in the local frame [m]."""
     gnss_y_m: np.ndarray
+    """... North [m]."""
     gnss_psi_rad: np.ndarray
+    """Dual-antenna heading (HDT) as ENU yaw [rad]."""
     gnss_age_s: float
+    """Time since the solution's measurement [s]."""
     gnss_new: bool
     yaw_rate_radps: np.ndarray
     accel_x_mps2: np.ndarray
     accel_y_mps2: np.ndarray
     speed_mps: np.ndarray
     sw_angle_rad: np.ndarray
+    gnss_output_s: np.ndarray
+    """When the receiver output the solution (the car's rx time) [s]."""
+    gnss_t_meas_s: np.ndarray
+    """When it was measured (output - latency; the first samples of a run: the start) [s]."""
+    gnss_utc_s: np.ndarray
+    """Its UTC time of day (GGA, 10 ms resolution) [s]."""
+    gnss_quality: np.ndarray
+    """Its GGA fix quality (4: RTK fixed)."""
+    gnss_std_m: np.ndarray
+    """Its GST std of latitude and longitude [m]."""
+
+    def gnss_fixes(self) -> np.ndarray:
+        """The solution as vehicle_io.localization's GNSS input rows (GGA + HDT + GST)."""
+        return fixes_from_enu(self.gnss_output_s, self.gnss_t_meas_s, self.gnss_utc_s, self.gnss_quality,
+                              self.gnss_x_m, self.gnss_y_m, self.gnss_std_m, self.gnss_psi_rad)
 
 
 def _gauss_markov(rng: np.random.Generator, e: np.ndarray, sigma: float, tau_s: float, dt_s: float) -> np.ndarray:
@@ -78,6 +118,8 @@ class SensorModel:
         self._last_gnss_t = -np.inf
         self._gnss: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._gnss_t = 0.0
+        self._gnss_epoch: tuple[np.ndarray, ...] = ()
+        """The latest solution's output time, measurement time, UTC, quality and std, each (N,)."""
 
     def _noise(self, sigma: float) -> np.ndarray:
         return self.rng.normal(0.0, sigma, self.n) if self.config.enabled and sigma > 0 else np.zeros(self.n)
@@ -93,9 +135,8 @@ class SensorModel:
         new = t_s - self._last_gnss_t >= 1.0 / c.gnss_rate_hz - 1e-9 or not c.enabled
         if new:
             self._last_gnss_t = t_s
+            # the newest sample at least the latency old (at the start of a run, the first: younger)
             th, hx, hy, hpsi = self._history[0]
-            if th > t_s - latency + 1e-9:  # start of the run: nothing that old yet
-                th, hx, hy, hpsi = self._history[0]
             if c.enabled:
                 dt = 1.0 / c.gnss_rate_hz
                 self._gm_xy = _gauss_markov(self.rng, self._gm_xy, c.gnss_position_sigma_m,
@@ -105,7 +146,11 @@ class SensorModel:
                           hy + self._gm_xy[1] + self._noise(c.gnss_position_jitter_m),
                           hpsi + self._gm_psi + self._noise(c.gnss_heading_jitter_rad))
             self._gnss_t = th
+            utc = (np.round((c.utc_start_s + th) / _GGA_TIME_RESOLUTION_S) * _GGA_TIME_RESOLUTION_S) % 86400.0
+            self._gnss_epoch = (np.full(self.n, float(t_s)), np.full(self.n, float(th)), np.full(self.n, utc),
+                                np.full(self.n, int(FixQuality.RTK_FIXED)), np.full(self.n, c.gst_sigma_m))
         gx, gy, gpsi = self._gnss
+        out_s, meas_s, utc_s, quality, std = self._gnss_epoch
         return Measurements(
             gnss_x_m=gx, gnss_y_m=gy, gnss_psi_rad=gpsi, gnss_age_s=t_s - self._gnss_t, gnss_new=new,
             yaw_rate_radps=np.asarray(yaw_rate_radps) + self.gyro_bias + self._noise(c.imu_yaw_rate_sigma_radps),
@@ -113,4 +158,5 @@ class SensorModel:
             accel_y_mps2=np.asarray(accel_y_mps2) + self._noise(c.imu_accel_sigma_mps2),
             speed_mps=np.maximum(np.asarray(v_x_mps) + self._noise(c.wheel_speed_sigma_mps), 0.0),
             sw_angle_rad=np.asarray(sw_angle_rad) + self._noise(c.sw_angle_sigma_rad),
+            gnss_output_s=out_s, gnss_t_meas_s=meas_s, gnss_utc_s=utc_s, gnss_quality=quality, gnss_std_m=std,
         )

@@ -49,9 +49,9 @@ def test_drive_completes_engaged_without_disengagement(full_drive, t3):
 
 
 def test_same_metrics_as_lockstep_within_tolerance(full_drive, t3):
-    """Over CAN the sensors, localization filter and timing differ from the lockstep simulation
-    (Kalman filter vs complementary filter, frame latency, ZOH phase): the tolerance is 0.05 m or
-    30 % on IAE and 0.3 m on MLE of the true CoG error."""
+    """Over CAN the sensors and timing differ from the lockstep simulation (NMEA and CAN
+    quantisation, frame latency and jitter, ZOH phase; both run the one localization filter): the
+    tolerance is 0.05 m or 30 % on IAE and 0.3 m on MLE of the true CoG error."""
     lock = simulate(t3, get_setup("pid-1"), seed=1).metrics()[0]
     truth = full_drive.node.truth()
     e = truth.e_y_m[np.isfinite(truth.e_y_m)]
