@@ -12,7 +12,6 @@ reader thread waking late on a loaded machine).
 
 from __future__ import annotations
 
-import math
 import sys
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -24,7 +23,6 @@ from controllers.registry import get_setup
 from reference.trajectories import get_trajectory
 from sim import closed_loop
 from sim.sensors import SensorConfig, SensorModel
-from sim.sim_node import GST_FLOOR_M
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig, LocalizationStats
 from vehicle_io.nmea import GnssAccuracy, GnssFix, GnssHeading, true_heading_from_enu_yaw
 
@@ -60,7 +58,7 @@ def replay(name: str, seed: int = 0, rx_delay_s: float = 0.0, config: Localizati
     frame = LocalFrame(traj.origin_lat_deg, traj.origin_lon_deg)
     cfg = config or LocalizationConfig(gnss_latency_s=sensors.gnss_latency_s)
     loc = Localization(frame, cfg)
-    std = max(math.hypot(sensors.gnss_position_sigma_m, sensors.gnss_position_jitter_m), GST_FLOOR_M)
+    std = sensors.gst_sigma_m
     rng = np.random.default_rng(seed + 1000)
     invalid = 0
     for t, m in samples:

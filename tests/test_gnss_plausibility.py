@@ -9,7 +9,6 @@ node writes). Bounds come from the rules in vehicle_io/localization.py's docstri
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -19,7 +18,6 @@ import pytest
 from gnss_replay import replay
 
 from sim.sensors import SensorConfig, SensorModel
-from sim.sim_node import GST_FLOOR_M
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig, Pose
 from vehicle_io.nmea import GnssAccuracy, GnssFix, GnssHeading, true_heading_from_enu_yaw
 
@@ -27,7 +25,7 @@ FRAME = LocalFrame(40.3129, -3.4834, 0.0)
 PERIOD_S = 0.05
 V_MPS = 10.0
 SENSORS = SensorConfig()
-GST_M = max(math.hypot(SENSORS.gnss_position_sigma_m, SENSORS.gnss_position_jitter_m), GST_FLOOR_M)
+GST_M = SENSORS.gst_sigma_m
 UTC0 = datetime(2024, 5, 6, 12, 0, 0)
 
 WARMUP = 2
