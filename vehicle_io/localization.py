@@ -17,17 +17,18 @@ stamped at its measurement time t_m = rx time - latency is fused at t_m, and the
 time costs one extrapolation and one transform (O(1), no re-integration).
 
 Batched core: the filter is written once, for N vehicles (``BatchLocalization``, which the lockstep
-simulation runs for up to 800 vehicles); ``Localization`` is the car's N = 1 use of it, an adapter that
-turns the NMEA records into the core's input row (local ENU position, GST std, UTC of day,
+simulation runs for up to 800 vehicles); ``Localization`` is the car's N = 1 use of it, an adapter
+that turns the NMEA records into the core's input row (local ENU position, GST std, UTC of day,
 measurement time). Its steps are scalar code per vehicle compiled with numba
 (vehicle_io.localization_kernels), looped over the batch, each vehicle's record in one (N,)
-structured array and its history in a ring. Why not numpy with masks: the gates branch per vehicle
-(epoch, quality, consistency, latches, re-initialisation) and a late fix interpolates a history of
-its own, so masked arrays would compute every branch for all, and at N = 1 numpy's ~1 us per call on
-(1,) arrays, a few hundred calls a cycle, is more than the car's cycle budget. Measured on the T1
-sequence (2 cores under load): the car's cycle (odometry, GNSS, pose) 19 us median, against 51 us
-for the previous pure-Python filter; N = 800: 0.4 ms a step, a few % of a lockstep step. Compiled
-once per machine (numba's cache: ~15 s), loaded in ~0.5 s when the first instance is made.
+structured array and its history in a ring. Why compiled: the gates branch per vehicle (epoch,
+quality, consistency, latches, re-initialisation) and a late fix interpolates a history of its own,
+so numpy with masks would compute every branch for all, and at N = 1 numpy costs 1.5-4 us a call on
+(1,) arrays, a few hundred calls a cycle, more than the car's cycle budget; plain Python per vehicle
+is 50 us each, 40 ms a step at N = 800. Measured on the T1 sequence (2 cores under load): the car's
+cycle (odometry, GNSS, pose) 19 us median against 51 us for the previous pure-Python filter;
+N = 800: 0.4 ms a step, a few % of a lockstep step. Compiled once per machine (numba's cache,
+~15 s), loaded in ~0.5 s when the first instance is made.
 
 Gates, in this order, on every GGA received (``update_gnss``):
 
