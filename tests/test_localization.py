@@ -335,7 +335,7 @@ def test_sequential_update_equals_the_joint_kalman_update() -> None:
         F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
         n = np.array([-math.sin(psi), math.cos(psi), 0.0])
         out = np.empty((3, 3))
-        propagate_cov(P, dx, dy, q1, q2, q3, psi, out)
+        propagate_cov(P, dx, dy, q1, q2, q3, math.cos(psi), math.sin(psi), out)
         np.testing.assert_allclose(out, F @ P @ F.T + np.diag([q1, q1, q2]) + q3 * np.outer(n, n),
                                    rtol=1e-12, atol=1e-12)
 

@@ -35,8 +35,10 @@ STATE_DTYPE = np.dtype([
     # raw dead reckoning: the latest sample and inputs (psi unwrapped); the history is beside the state
     ("has_odo", "?"), ("odo_t", "f8"), ("raw_x", "f8"), ("raw_y", "f8"), ("raw_psi", "f8"),
     ("v", "f8"), ("r", "f8"), ("hist_start", "i8"), ("hist_len", "i8"),
-    # raw -> estimate transform (rotation theta, translation b), the filter at the last update
-    ("theta", "f8"), ("bx", "f8"), ("by", "f8"), ("initialised", "?"), ("t_k", "f8"),
+    # raw -> estimate transform (rotation theta with its cos and sin, translation b), the filter at
+    # the last update
+    ("theta", "f8"), ("cos_theta", "f8"), ("sin_theta", "f8"), ("bx", "f8"), ("by", "f8"),
+    ("initialised", "?"), ("t_k", "f8"),
     ("pk_x", "f8"), ("pk_y", "f8"), ("P", "f8", (3, 3)),
     ("consecutive_rejections", "i8"), ("last_fix_rx", "f8"), ("last_heading_rx", "f8"),
     ("latest_quality", "i8"), ("latest_quality_ok", "?"), ("latest_quality_t", "f8"), ("engaged", "?"),
@@ -88,6 +90,7 @@ def initial_state(n: int) -> np.ndarray:
     for name in ("t_k", "last_fix_rx", "last_heading_rx", "latest_quality_t", "utc_first_rx", "epoch_rejected_rx"):
         s[name] = -np.inf
     s["latest_quality"] = -1
+    s["cos_theta"] = 1.0
     return s
 
 
@@ -117,7 +120,7 @@ def _utc_step_s(last_s: float, now_s: float) -> float:
 
 # ---------------------------------------------------------------- matrices
 @_jit
-def propagate_cov(P, dx, dy, q_pos, q_psi, q_across, psi, out):
+def propagate_cov(P, dx, dy, q_pos, q_psi, q_across, cos_psi, sin_psi, out):
     """out = F P F^T + diag(q_pos, q_pos, q_psi) + q_across n n^T with F = [[1, 0, -dy], [0, 1, dx],
     [0, 0, 1]] and n = (-sin psi, cos psi, 0), the normal to the heading psi (out may not be P)."""
     for j in range(3):
@@ -127,7 +130,7 @@ def propagate_cov(P, dx, dy, q_pos, q_psi, q_across, psi, out):
     for i in range(3):
         out[i, 0] = out[i, 0] - dy * out[i, 2]
         out[i, 1] = out[i, 1] + dx * out[i, 2]
-    nx, ny = -math.sin(psi), math.cos(psi)
+    nx, ny = -sin_psi, cos_psi
     qxy = q_across * nx * ny
     out[0, 0] = out[0, 0] + q_pos + q_across * nx * nx
     out[0, 1] = out[0, 1] + qxy
@@ -230,7 +233,7 @@ def _raw_at(st, h, t):
 
 @_jit
 def _estimate(st, rx, ry, rpsi):
-    c, s = math.cos(st.theta), math.sin(st.theta)
+    c, s = st.cos_theta, st.sin_theta
     return c * rx - s * ry + st.bx, s * rx + c * ry + st.by, rpsi + st.theta
 
 
@@ -238,7 +241,7 @@ def _estimate(st, rx, ry, rpsi):
 def _anchor(st, t, rx, ry, rpsi, x, P):
     """Make x = [x, y, psi] the estimate at t: new raw -> estimate transform, new filter anchor."""
     st.theta = x[2] - rpsi
-    c, s = math.cos(st.theta), math.sin(st.theta)
+    st.cos_theta, st.sin_theta = c, s = math.cos(st.theta), math.sin(st.theta)
     st.bx, st.by = x[0] - (c * rx - s * ry), x[1] - (s * rx + c * ry)
     st.t_k, st.pk_x, st.pk_y = t, x[0], x[1]
     st.P[:, :] = P
@@ -246,20 +249,21 @@ def _anchor(st, t, rx, ry, rpsi, x, P):
 
 # ---------------------------------------------------------------- the filter
 @_jit
-def _propagate(st, c, t_m, ex, ey, epsi, out):
-    """out = covariance of the estimate at t_m from the one at the last update (closed form over the gap)."""
+def _propagate(st, c, t_m, ex, ey, cs, sn, out):
+    """out = covariance of the estimate at t_m (position ex, ey; heading cos cs, sin sn) from the one
+    at the last update (closed form over the gap)."""
     dt = t_m - st.t_k
     dx, dy = ex - st.pk_x, ey - st.pk_y
     # a heading error at t_k displaces the pose at t_m by the travelled vector turned by 90 deg
     q_pos = c.pos_noise_m2ps * dt + (c.speed_scale_std**2) * (dx * dx + dy * dy)
     v, r = abs(st.v), abs(st.r)
     vy_std = c.sideslip_per_yaw_rate_m * r + c.sideslip_per_lat_accel_s2pm * v * v * r
-    propagate_cov(st.P, dx, dy, q_pos, c.yaw_noise_rad2ps * dt, (vy_std * dt) ** 2, epsi, out)
+    propagate_cov(st.P, dx, dy, q_pos, c.yaw_noise_rad2ps * dt, (vy_std * dt) ** 2, cs, sn, out)
 
 
 @_jit
 def _gate(st, c, P, nux, nuy, a, b, var_e, var_n, cs, sn):
-    """d^2 = nu^T S^-1 nu of an antenna-position innovation, and the gate's radius along nu [m].
+    """d^2 = nu^T S^-1 nu of an antenna-position innovation.
 
     S = H P H^T + R + R_t with H = [[1, 0, a], [0, 1, b]] (a, b: the lever arm's d/dpsi),
     R = diag(var_e, var_n) and R_t = (v timing_std_s)^2 u u^T, u = (cs, sn) the heading."""
@@ -268,10 +272,7 @@ def _gate(st, c, P, nux, nuy, a, b, var_e, var_n, cs, sn):
     s22 = P[1, 1] + 2.0 * b * P[1, 2] + b * b * P[2, 2] + var_n + vt2 * sn * sn
     s12 = P[0, 1] + b * P[0, 2] + a * P[1, 2] + a * b * P[2, 2] + vt2 * cs * sn
     det = s11 * s22 - s12 * s12
-    d2 = (s22 * nux * nux - 2.0 * s12 * nux * nuy + s11 * nuy * nuy) / det
-    n2 = nux * nux + nuy * nuy
-    radius = math.sqrt(c.gate_chi2 * n2 / d2) if d2 > 0.0 else math.inf
-    return d2, radius
+    return (s22 * nux * nux - 2.0 * s12 * nux * nuy + s11 * nuy * nuy) / det
 
 
 @_jit
@@ -325,7 +326,7 @@ def _initialise(st, h, c, g, t_m, rx, ry, rpsi, std_e, std_n, has_hdg, hdg_psi, 
         psi, psi_var = g.course_psi_rad, c.course_init_std_rad**2
     elif st.initialised:  # re-initialisation: keep the dead-reckoned heading
         ex, ey, psi = _estimate(st, rx, ry, rpsi)
-        _propagate(st, c, t_m, ex, ey, psi, Pm)
+        _propagate(st, c, t_m, ex, ey, math.cos(psi), math.sin(psi), Pm)
         psi_var = Pm[2, 2]
     else:
         st.waiting_heading += 1  # no heading to start from yet: wait for HDT or motion
@@ -389,19 +390,21 @@ def _on_fix(st, h, c, g, w):
     # predict the estimate and its covariance to t_m
     Pm, H, innov, var, xv = w[0], w[1], w[2, 0], w[3, 0], w[4, 0]
     ex, ey, epsi = _estimate(st, rx, ry, rpsi)
-    _propagate(st, c, t_m, ex, ey, epsi, Pm)
-    lf, ll = c.antenna_forward_m, c.antenna_left_m
     cs, sn = math.cos(epsi), math.sin(epsi)
+    _propagate(st, c, t_m, ex, ey, cs, sn, Pm)
+    lf, ll = c.antenna_forward_m, c.antenna_left_m
     nux, nuy = g.x_m - (ex + cs * lf - sn * ll), g.y_m - (ey + sn * lf + cs * ll)
     a, b = -sn * lf - cs * ll, cs * lf - sn * ll
-    d2, radius = _gate(st, c, Pm, nux, nuy, a, b, std_e**2, std_n**2, cs, sn)
-    dist = math.hypot(nux, nuy)
+    d2 = _gate(st, c, Pm, nux, nuy, a, b, std_e**2, std_n**2, cs, sn)
     across = cs * nuy - sn * nux
     if abs(across) > c.gate_m or d2 > c.gate_chi2:
         st.rejected_jump += 1
         st.consecutive_rejections += 1
         if st.engaged and st.consecutive_rejections >= c.reinit_after_rejections:
             st.reinit_deferred += 1
+            dist = math.hypot(nux, nuy)
+            # the gate's radius along nu: the chi-square bound's, or gate_m's across the heading
+            radius = math.sqrt(c.gate_chi2 * (nux * nux + nuy * nuy) / d2) if d2 > 0.0 else math.inf
             st.latch, st.latch_a, st.latch_b = R_GNSS_INCONSISTENT, dist, st.consecutive_rejections
             st.latch_c = min(radius, c.gate_m * dist / max(abs(across), 1e-9))
         return False
@@ -440,7 +443,7 @@ def _fuse_heading(st, h, c, t_m, psi_meas, w):
     Pm, H, innov, var, xv = w[0], w[1], w[2, 0], w[3, 0], w[4, 0]
     ex, ey, epsi = _estimate(st, rx, ry, rpsi)
     if t_m > st.t_k:
-        _propagate(st, c, t_m, ex, ey, epsi, Pm)
+        _propagate(st, c, t_m, ex, ey, math.cos(epsi), math.sin(epsi), Pm)
     else:
         Pm[:, :] = st.P
     nu = wrap_pi(psi_meas - epsi)
