@@ -28,7 +28,8 @@ so numpy with masks would compute every branch for all, and at N = 1 numpy costs
 is 50 us each, 40 ms a step at N = 800. Measured on the T1 sequence (2 cores under load): the car's
 cycle (odometry, GNSS, pose) 19 us median against 51 us for the previous pure-Python filter;
 N = 800: 0.4 ms a step, a few % of a lockstep step. Compiled once per machine (numba's cache,
-~15 s), loaded in ~0.5 s when the first instance is made.
+~15 s), loaded in ~0.5 s when this module is imported (not in the car's first cycle, nor after a
+simulator node has started its clock: latctl.stack.run_virtual_demo builds the stack after that).
 
 Gates, in this order, on every GGA received (``update_gnss``):
 
@@ -372,7 +373,6 @@ class BatchLocalization:
         self._cfg = _config_record(self.cfg)
         self._state = kernels.initial_state(n)
         self._hist = np.zeros((n, _HISTORY_CAPACITY, 4))
-        kernels.warm_up(self._cfg)
 
     def set_engaged(self, engaged) -> None:
         """Whether each vehicle is steered from its pose (bool or (N,)): re-initialisations wait for
@@ -553,3 +553,6 @@ def _hms(seconds_of_day: float) -> str:
     h, rest = divmod(float(seconds_of_day), 3600.0)
     m, s = divmod(rest, 60.0)
     return f"{int(h):02d}:{int(m):02d}:{s:05.2f}"
+
+
+kernels.warm_up(_config_record(LocalizationConfig()))  # at import: module docstring (Batched core)
