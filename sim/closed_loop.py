@@ -1,32 +1,32 @@
 """Closed-loop simulation without I/O: controllers at 20 Hz (zero-order hold) on the batched vehicle.
 
 Each control period (``dt_s`` = T_s = 0.05 s): sensors are sampled, the pose is dead-reckoned with
-wheel speed and yaw rate and corrected by the delayed GNSS solution (sim.pose_filter), errors and the
-feedforward come from the shared geometry (controllers.geometry), each controller computes u_fb
-for its own vehicles, delta_t of Eq. 24 goes through the shared command limits, a speed controller
-tracks the planned profile, and the vehicle is integrated over the period in 10 ms substeps (see
-sim.vehicle for why that step).
+wheel speed and yaw rate and corrected by the delayed GNSS solution (sim.pose_filter), and the car's
+lateral pipeline (controllers.lateral_step: errors and feedforward, each controller's u_fb for its
+own vehicles, Eq. 24, the shared command limits, the speed controller) gives the commands; the
+vehicle is integrated over the period in 10 ms substeps (see sim.vehicle for why that step).
 
 Several setups can share one vehicle batch (``simulate_groups``): each controller owns a slice of
 the batch. That is how campaigns run many setups x variants in one set of numpy calls.
 
 Success (§5.3): the end of the trajectory is reached and |e_y| at the CoG stays below 3 m
-throughout. A vehicle that fails or finishes stops being recorded (its samples are masked out).
+throughout. A vehicle that fails or finishes stops being recorded (its samples are masked out); so
+does one whose controller output faults (controllers.lateral_step: it raised, or gave a non-finite
+or out-of-range value), which the car would disengage: its run fails, the reason in
+``SimResult.faults``.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from controllers.command_limits import limit_command
 from controllers.geometry import wrap_angle
 from controllers.interface import Controller, Setup
-from controllers.observe import ahead_samples_for, observe
+from controllers.lateral_step import CommandInput, LateralStep, PoseInput, SetupSlice
 from controllers.registry import make_controller
-from controllers.speed_control import SpeedController, SpeedPlan
+from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.criteria import END_TOLERANCE_M, FAIL_LATERAL_ERROR_M, check_initial_offset
 from reference.trajectories import Trajectory
@@ -80,6 +80,8 @@ class SimResult:
     step_time_s: dict[str, np.ndarray] = field(default_factory=dict)
     """Per-step controller compute time of each setup [s]."""
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    faults: dict[int, str] = field(default_factory=dict)
+    """Vehicle -> why its run ended in a fault of the pipeline (controllers.lateral_step), with the time."""
 
     @property
     def success(self) -> np.ndarray:
@@ -152,17 +154,10 @@ def simulate_groups(
     dt = CONTROL_PERIOD_S
     variants = VehicleVariants.concat([g.variants for g in groups])
     n = variants.n
-    slices, start = [], 0
     for g in groups:
-        slices.append(slice(start, start + g.variants.n))
-        start += g.variants.n
         if g.controller is None:
             g.controller = make_controller(g.setup, p, g.variants.n, dt)
-        g.controller.reset()
-    ahead = ahead_samples_for(g.setup.kind for g in groups)
     names = [g.setup.name for g in groups for _ in range(g.variants.n)]
-    d_p0 = np.concatenate([np.full(g.variants.n, g.setup.preview_distance_m) for g in groups])
-    t_p = np.concatenate([np.full(g.variants.n, g.setup.preview_time_s) for g in groups])
 
     path = trajectory.path
     car = BatchVehicle(p, variants, substep_s)
@@ -174,9 +169,11 @@ def simulate_groups(
     car.reset(st)
     sens = SensorModel(sensors, n, seed)
     pose = BatchPoseFilter(n)
-    speed = SpeedController(n)
-
     plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)
+    lateral = LateralStep(path, plan, p, [SetupSlice(g.setup, g.controller, g.variants.n) for g in groups], dt,
+                          fast_window_m=GUESS_WINDOW_M, s_start_m=0.0)
+    lateral.reset()
+
     length = path.length_m
     t_max = t_max_s if t_max_s is not None else 1.5 * trajectory.duration_s + 30.0
     n_steps = int(np.ceil(t_max / dt)) + 1
@@ -192,7 +189,8 @@ def simulate_groups(
     end_reached = np.zeros(n, dtype=bool)
     max_ey = np.zeros(n)
     duration = np.full(n, np.nan)
-    s_est = np.zeros(n)
+    engaged = np.ones(n, dtype=bool)  # from the start; a fault disengages a vehicle for good
+    faults: dict[int, str] = {}
     sw_cmd_prev = np.zeros(n)
     k = 0
     for k in range(n_steps):
@@ -202,52 +200,47 @@ def simulate_groups(
         ay = (forces.fy_front_n + forces.fy_rear_n) / variants.mass_kg if forces is not None else np.zeros(n)
         meas = sens.measure(t, st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.yaw_rate_radps,
                             st.accel_applied_mps2, ay, st.sw_angle_rad)
+        # -- pose estimate -> x_hat, y_hat, psi_hat, v_hat, r_hat (sim.pose_filter): dead reckoning
+        # corrected by the delayed GNSS solution, at "now"
         v_hat, r_hat = meas.speed_mps, meas.yaw_rate_radps
-        # Pose at "now": dead reckoning corrected by the delayed GNSS solution (sim.pose_filter).
         if k > 0:
             pose.predict(v_hat, r_hat, dt)
         if meas.gnss_new or not pose.initialised:
             pose.correct(meas.gnss_x_m, meas.gnss_y_m, meas.gnss_psi_rad, meas.gnss_age_s, v_hat, r_hat)
         x_hat, y_hat, psi_hat = pose.x, pose.y, pose.psi
-        s_guess = s_est + v_hat * dt if k > 0 else s_est
-        obs_all, err = observe(path, p, x_hat, y_hat, psi_hat, v_hat, r_hat, d_p0 + v_hat * t_p, s_guess, dt,
-                               ahead, GUESS_WINDOW_M)
-        s_est = err.s_m
-        u_ff = obs_all.u_ff
+        # -- the car's pipeline (controllers.lateral_step)
+        trk = lateral.observe(PoseInput(x_hat, y_hat, psi_hat, v_hat, r_hat))
+        out = lateral.command(trk, CommandInput(engaged, False, meas.sw_angle_rad, sw_cmd_prev, dt))
+        sw_cmd, a_req = out.sw_angle_cmd_rad, out.accel_req_mps2
+        for i, why in {**trk.speed_faults, **out.output_faults}.items():
+            if engaged[i]:  # the car would disengage: this vehicle's run fails here
+                faults[i] = f"t={t:.2f} s: {why}"
+                engaged[i] = False
+        for g, step_s in zip(groups, out.step_time_s, strict=True):
+            step_time[g.setup.name][k] = step_s
+        if record:
+            for key, val in out.diagnostics.items():
+                diag.setdefault(key, _nan((n_steps, n)))[k] = val
         # Truth for the success criterion and the recorded e_y (the evaluation uses the real error).
-        true_err = path.project(st.x_m, st.y_m, s_est, fast_window_m=GUESS_WINDOW_M)
+        true_err = path.project(st.x_m, st.y_m, trk.s_m, fast_window_m=GUESS_WINDOW_M)
         e_true = true_err.e_y_m
-        u_fb = np.zeros(n)
-        for g, sl in zip(groups, slices, strict=True):
-            obs = obs_all.take(sl)
-            t0 = time.perf_counter_ns()
-            u_fb[sl] = g.controller.step(obs)
-            step_time[g.setup.name][k] = (time.perf_counter_ns() - t0) * 1e-9
-            for key, val in g.controller.diagnostics.items():
-                if record:
-                    arr = diag.setdefault(key, _nan((n_steps, n)))
-                    arr[k, sl] = val
-        # Eq. 24, then the shared command limits (angle, speed-scheduled rate).
-        sw_cmd = limit_command(p, p.max_steering_wheel_angle_rad * (u_ff + u_fb), sw_cmd_prev, v_hat, dt)
         sw_rate = (sw_cmd - sw_cmd_prev) / dt
         sw_cmd_prev = sw_cmd
-        v_ref, a_ff = plan.reference(err.s_m, v_hat)
-        a_req = speed.step(v_ref, a_ff, v_hat, dt)
 
         live = ~done
         max_ey = np.where(live, np.maximum(max_ey, np.abs(e_true)), max_ey)
         row = k if record else 0
         if record:
-            vals = dict(s_m=true_err.s_m, e_y_cog_m=e_true, e_y_preview_m=err.e_y_preview_m,
+            vals = dict(s_m=true_err.s_m, e_y_cog_m=e_true, e_y_preview_m=trk.e_y_preview_m,
                         e_psi_rad=wrap_angle(st.psi_rad - true_err.psi_path_rad), kappa_1pm=true_err.kappa_1pm,
-                        u_ff=u_ff, u_fb=u_fb, sw_angle_ref_rad=sw_cmd, sw_angle_rad=st.sw_angle_rad,
+                        u_ff=trk.u_ff, u_fb=out.u_fb, sw_angle_ref_rad=sw_cmd, sw_angle_rad=st.sw_angle_rad,
                         v_mps=st.v_x_mps, x_m=st.x_m, y_m=st.y_m, psi_rad=st.psi_rad)
             for key in rec:
                 buf[key][row] = vals[key]
             active[row] = live
         reached = live & (true_err.s_m >= length - END_TOLERANCE_M)
-        failed = live & (np.abs(e_true) >= FAIL_LATERAL_ERROR_M)
-        end_reached |= reached
+        failed = live & ((np.abs(e_true) >= FAIL_LATERAL_ERROR_M) | ~engaged)
+        end_reached |= reached & engaged
         finished = reached | failed
         duration = np.where(finished, t, duration)
         done |= finished
@@ -263,5 +256,5 @@ def simulate_groups(
         **{key: buf[key][:t_len] for key in rec},
         active=active[:t_len], straight=straight, end_reached=end_reached, max_abs_e_y_m=max_ey,
         duration_s=duration, step_time_s={key: v[: k + 1] for key, v in step_time.items()},
-        diagnostics={key: v[:t_len] for key, v in diag.items()},
+        diagnostics={key: v[:t_len] for key, v in diag.items()}, faults=faults,
     )
