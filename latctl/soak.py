@@ -12,12 +12,11 @@ the rate the pair sustains. With an ``interface`` (any python-can interface but 
 clock of the same rate, as on a real car: then the memory measured is the stack's alone, and the
 node's frame counts come from its summary (the per-message log check is left out).
 
-Why the soak drives ``ControlLoop.cycle`` itself instead of ``ControlLoop.run``: ``run`` keeps every
-cycle's record for its DriveResult (~0.9 kB a cycle by tracemalloc, ~60 MB an hour), which is growth by
-design and would hide a leak. The driver here is ``run``'s loop (the same RateKeeper, the same
-garbage-collector policy: collect and freeze at the start, automatic collection off, a young
-collection every ``gc_every_cycles`` cycles) with streaming statistics instead of the records, and
-the node runs with ``record_truth=False``. Whatever memory still grows is a leak.
+Why the soak gives ``ControlLoop.run`` its own record sink (vehicle_io.loop.CycleSink): by default
+``run`` keeps every cycle's record for its DriveResult (~0.9 kB a cycle by tracemalloc, ~60 MB an
+hour), which is growth by design and would hide a leak. The soak's sink (``SoakStats``) keeps
+streaming statistics instead of the records (the drive log still gets every record), and the node
+runs with ``record_truth=False``. Whatever memory still grows is a leak.
 
 Laps: the loop and the speed plan were written for open paths (``SpeedPlan.reference`` commands a
 stop in the last metre and the loop ends there); ``build_stack`` gives the loop a ``SpeedPlan(closed=True)``
@@ -47,7 +46,6 @@ the soak.
 
 from __future__ import annotations
 
-import gc
 import math
 import re
 import sys
@@ -64,8 +62,7 @@ from controllers.registry import get_setup
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.trajectories import Trajectory, get_trajectory
 from sim.sensors import SensorConfig
-from vehicle_io.clock import RateKeeper, ScaledClock
-from vehicle_io.cpu_steal import StealMonitor
+from vehicle_io.clock import ScaledClock
 
 REENGAGE_AFTER_S = 1.0
 """The simulated safety driver's delay from a release of the steering to pressing engage [s, node time]."""
@@ -309,7 +306,7 @@ def _build(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, bus, gnss_
                        argv=["soak", f"duration={cfg.duration_s}", f"rate={cfg.rate}",
                              f"interface={cfg.interface or 'virtual'}"], frozen_check=cfg.noise,
                         engage="auto")  # a simulator run: one automatic engagement at the start
-    stack.loop.stop_event = stop_event  # _drive runs while it is clear
+    stack.loop.stop_event = stop_event  # the drive runs while it is clear
     return stack
 
 
@@ -333,7 +330,7 @@ def _one_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
         stack = _build(cfg, traj, vehicle, stack_bus, port.slave_path, clock, stop_event)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
-        _drive(stack, cfg, res, clock, wall0, progress, lambda: node.error)
+        _drive(stack, cfg, res, wall0, progress, lambda: node.error)
     finally:
         stop.set()
         try:
@@ -380,7 +377,7 @@ def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
             raise ValueError(f"soak: latctl sim did not start: {first or 'no output'}")
         clock = ScaledClock(cfg.rate)
         stack = _build(cfg, traj, vehicle, bus, first.split(":", 1)[1].strip(), clock, stop_event)
-        _drive(stack, cfg, res, clock, wall0, progress,
+        _drive(stack, cfg, res, wall0, progress,
                lambda: None if child.poll() is None else RuntimeError(f"exited with {child.returncode}"))
     finally:
         if child.poll() is None:
@@ -399,78 +396,77 @@ def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
     return stack, None
 
 
-def _drive(stack, cfg: SoakConfig, res: SoakResult, clock: ScaledClock, wall0: float, progress,
-           node_error) -> None:
-    """``ControlLoop.run``'s schedule with streaming statistics (module docstring); ``node_error()``
-    is the simulator's failure, if any (checked every cycle)."""
-    loop = stack.loop
-    hist = np.zeros(COMPUTE_BINS + 1, dtype=np.int64)
-    abs_sum, abs_n, mle = 0.0, 0, 0.0
-    next_sample = 0.0
-    gc_was_enabled = gc.isenabled()
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    keeper = RateKeeper(clock, loop.cfg.period_s)
-    steal = StealMonitor(loop.cfg.period_s / clock.rate, sample_every_cycles=loop.cfg.gc_every_cycles)
-    steal.sample()
-    n, dist, s_last, err, first_engaged = 0, 0.0, math.nan, None, None
-    lap_m = loop.path.length_m
-    try:
-        while not loop.stop_event.is_set():
-            jitter = keeper.wait()
-            t = clock.now() - jitter
-            rec = loop.cycle(t, jitter)
-            n += 1
-            if n % loop.cfg.gc_every_cycles == 0:
-                gc.collect(0)
-            steal.after_cycle(keeper.misses)
-            loop.note_misses(t, keeper.misses)  # a warning line when the count grew (vehicle_io.loop)
-            ms = rec["compute_ms"]
-            hist[min(int(ms / COMPUTE_BIN_MS), COMPUTE_BINS)] += 1
-            res.compute_max_ms = max(res.compute_max_ms, ms)
-            res.jitter_max_ms = max(res.jitter_max_ms, rec["jitter_ms"])
-            if rec["engaged"]:
-                if first_engaged is None:
-                    first_engaged = n - 1
-                res.engaged_cycles += 1
-                e = abs(rec.get("e_y_cog_m", math.nan))
-                if math.isfinite(e):
-                    abs_sum, abs_n, mle = abs_sum + e, abs_n + 1, max(mle, e)
-            if t >= next_sample - 1e-9:
-                s = _sample(t, wall0, stack)
-                res.samples.append(s)
-                if progress is not None:
-                    progress(s)
-                next_sample += cfg.sample_every_s
-            s_now = rec.get("s_m", math.nan)
-            if math.isfinite(s_now):
-                if math.isfinite(s_last):  # progress along the circuit, across its start
-                    dist += (s_now - s_last + 0.5 * lap_m) % lap_m - 0.5 * lap_m
-                s_last = s_now
-            if (err := node_error()) is not None or t - keeper.start_s >= cfg.duration_s:
-                break
-    finally:
-        gc.unfreeze()
-        if gc_was_enabled:
-            gc.enable()
-    res.cycles = n
-    res.engaged_fraction = res.engaged_cycles / (n - first_engaged) if first_engaged is not None else 0.0
-    res.deadline_misses = keeper.misses
-    steal.sample()
-    res.deadline_misses_in_steal, res.cpu_steal_s = steal.misses_in_steal, steal.total_s
-    if res.samples and res.samples[-1].t_s < t - 1e-9:
-        res.samples.append(_sample(t, wall0, stack))
-    res.disengagements = [{"t_s": round(tr.t_s, 3), "reason": tr.reason} for tr in loop.engage.transitions
-                          if tr.to_state == "disengaged"]
-    cum = np.cumsum(hist)
-    if n:
-        res.compute_p50_ms = float(np.searchsorted(cum, 0.5 * n) + 0.5) * COMPUTE_BIN_MS
-        res.compute_p99_ms = float(np.searchsorted(cum, 0.99 * n) + 0.5) * COMPUTE_BIN_MS
-    res.iae_mean_m = abs_sum / abs_n if abs_n else math.nan
-    res.mle_m = mle if abs_n else math.nan
-    res.laps, res.distance_m = int(dist // lap_m), dist
-    if err is not None:
+class SoakStats:
+    """The soak's cycle-record sink (vehicle_io.loop.CycleSink): streaming statistics of the drive
+    into ``res`` (bounded memory for any duration), a memory sample every ``cfg.sample_every_s`` of
+    simulated time, and the end of the drive when the simulator fails (``node_error()``, checked
+    every cycle)."""
+
+    def __init__(self, stack, cfg: SoakConfig, res: SoakResult, wall0: float, progress, node_error) -> None:
+        self.stack, self.cfg, self.res, self.wall0 = stack, cfg, res, wall0
+        self.progress, self.node_error = progress, node_error
+        self.hist = np.zeros(COMPUTE_BINS + 1, dtype=np.int64)
+        self.abs_sum, self.abs_n, self.mle = 0.0, 0, 0.0
+        self.next_sample = 0.0
+        self.n, self.dist, self.s_last, self.t_last = 0, 0.0, math.nan, math.nan
+        self.first_engaged: int | None = None
+        self.error: BaseException | None = None
+        self.lap_m = stack.loop.path.length_m
+
+    def append(self, rec: dict) -> bool:
+        res = self.res
+        t = self.t_last = rec["t_s"]
+        self.n += 1
+        ms = rec["compute_ms"]
+        self.hist[min(int(ms / COMPUTE_BIN_MS), COMPUTE_BINS)] += 1
+        res.compute_max_ms = max(res.compute_max_ms, ms)
+        res.jitter_max_ms = max(res.jitter_max_ms, rec["jitter_ms"])
+        if rec["engaged"]:
+            if self.first_engaged is None:
+                self.first_engaged = self.n - 1
+            res.engaged_cycles += 1
+            e = abs(rec.get("e_y_cog_m", math.nan))
+            if math.isfinite(e):
+                self.abs_sum, self.abs_n, self.mle = self.abs_sum + e, self.abs_n + 1, max(self.mle, e)
+        if t >= self.next_sample - 1e-9:
+            s = _sample(t, self.wall0, self.stack)
+            res.samples.append(s)
+            if self.progress is not None:
+                self.progress(s)
+            self.next_sample += self.cfg.sample_every_s
+        s_now = rec.get("s_m", math.nan)
+        if math.isfinite(s_now):
+            if math.isfinite(self.s_last):  # progress along the circuit, across its start
+                self.dist += (s_now - self.s_last + 0.5 * self.lap_m) % self.lap_m - 0.5 * self.lap_m
+            self.s_last = s_now
+        self.error = self.node_error()
+        return self.error is not None
+
+    def finish(self, drive) -> None:
+        """The figures of the whole drive (``drive``: the loop's DriveResult) into ``res``."""
+        res, n = self.res, self.n
+        res.cycles = n
+        res.engaged_fraction = res.engaged_cycles / (n - self.first_engaged) if self.first_engaged is not None else 0.0
+        res.deadline_misses = drive.deadline_misses
+        res.deadline_misses_in_steal, res.cpu_steal_s = drive.deadline_misses_in_steal, drive.cpu_steal_s
+        if res.samples and res.samples[-1].t_s < self.t_last - 1e-9:
+            res.samples.append(_sample(self.t_last, self.wall0, self.stack))
+        res.disengagements = drive.disengagements
+        cum = np.cumsum(self.hist)
+        if n:
+            res.compute_p50_ms = float(np.searchsorted(cum, 0.5 * n) + 0.5) * COMPUTE_BIN_MS
+            res.compute_p99_ms = float(np.searchsorted(cum, 0.99 * n) + 0.5) * COMPUTE_BIN_MS
+        res.iae_mean_m = self.abs_sum / self.abs_n if self.abs_n else math.nan
+        res.mle_m = self.mle if self.abs_n else math.nan
+        res.laps, res.distance_m = int(self.dist // self.lap_m), self.dist
+
+
+def _drive(stack, cfg: SoakConfig, res: SoakResult, wall0: float, progress, node_error) -> None:
+    """``ControlLoop.run`` with the soak's sink; ``node_error()`` is the simulator's failure, if any."""
+    stats = SoakStats(stack, cfg, res, wall0, progress, node_error)
+    stats.finish(stack.loop.run(stats))
+    if stats.error is not None:
+        err = stats.error
         raise RuntimeError(f"simulator node failed: {type(err).__name__}: {err}")
 
 

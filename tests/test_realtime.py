@@ -156,11 +156,11 @@ def test_short_gnss_outage_is_bridged(t3):
 
 
 def test_safety_gate_blocks_a_broken_limiter_and_disengages(t3, monkeypatch):
-    """A bug in the loop's own limiting (here: a 1 rad step on every command) never reaches the car."""
-    import vehicle_io.loop as loop_mod
+    """A bug in the stack's own limiting (here: a 1 rad step on every command) never reaches the car."""
+    import controllers.lateral_step as step_mod
 
-    real = loop_mod.limit_command
-    monkeypatch.setattr(loop_mod, "limit_command", lambda p, cmd, prev, v, dt: real(p, cmd, prev, v, dt) + 1.0)
+    real = step_mod.limit_command
+    monkeypatch.setattr(step_mod, "limit_command", lambda p, cmd, prev, v, dt: real(p, cmd, prev, v, dt) + 1.0)
     demo = run_virtual_demo(t3, get_setup("pid-1"), P, speedup=SPEEDUP, seed=2, t_max_s=4.0)
     res = demo.result
     dis = res.disengagements

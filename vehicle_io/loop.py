@@ -1,11 +1,11 @@
 """The 20 Hz lateral control loop of Fig. 1, over CAN and GNSS.
 
 Each cycle, on an absolute-deadline schedule: read the latest valid CAN inputs (steering status,
-IMU, wheel speeds) and GNSS solution, localize (pose predicted to the cycle time), compute the
-errors and the feedforward with the shared geometry (controllers.geometry), run the controller
-(any preset: the same objects the lockstep simulation uses), form delta_t of Eq. 24, apply the
-shared command limits (maximum angle, speed-scheduled maximum rate) and send STEER_CMD; a speed
-controller tracks the planned profile through ACCEL_CMD.
+IMU, wheel speeds) and GNSS solution, localize (pose predicted to the cycle time), and run the
+lateral pipeline the lockstep simulation runs (controllers.lateral_step, N = 1: errors and
+feedforward, controller, Eq. 24, the shared command limits, the speed controller) in its two
+phases around the engage decision; send STEER_CMD and ACCEL_CMD. Everything car-specific stays here:
+the CAN inputs and their monitors, the engage machine, the safety gate, SecOC, encoding, logging.
 
 While not engaged the steering command follows the measured angle, so engaging causes no step,
 and the controller is reset at the engage transition. The engage state machine (vehicle_io.engage)
@@ -37,11 +37,10 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from controllers.command_limits import limit_command
 from controllers.geometry import Path
 from controllers.interface import Controller, Setup
-from controllers.observe import ahead_samples_for, observe
-from controllers.speed_control import SpeedController, SpeedPlan
+from controllers.lateral_step import CommandInput, LateralStep, PoseInput, SetupSlice
+from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams
 from vehicle_io import monitors
 from vehicle_io.can_codec import CanCodec
@@ -62,8 +61,6 @@ MAX_ENGAGED_LATERAL_ERROR_M = 2.0
 MAX_ENGAGED_HEADING_ERROR_RAD = 0.6
 log = logging.getLogger(__name__)
 """Transitions only (engage, disengage and why, refusals, deadline misses): never a line per cycle."""
-MAX_NORMALIZED_ACTION = 1.0
-"""u_fb (controllers.interface: clipped to [-1, 1]) and u_ff (Eq. 25: in [-1, 1]); beyond is a fault."""
 
 
 _SEVERITY_LEVEL = {"info": logging.INFO, "warning": logging.WARNING, "fault": logging.ERROR}
@@ -83,6 +80,21 @@ class DriveLogger(Protocol):
     def log_can_tx(self, msg: can.Message) -> None: ...
 
     def log_event(self, kind: str, message: str, severity: str = "info", t_s: float | None = None) -> None: ...
+
+
+class CycleSink(Protocol):
+    """Where ``ControlLoop.run`` puts every cycle's record (the drive log gets each one anyway,
+    through the loop's logger): a list keeps them all, ``DropRecords`` none, a streaming consumer
+    (the soak's statistics) its figures. A true return ends the drive after that cycle."""
+
+    def append(self, record: dict) -> bool | None: ...
+
+
+class DropRecords:
+    """A sink that keeps nothing (the records still stream to the drive log)."""
+
+    def append(self, record: dict) -> None:
+        return None
 
 
 @dataclass(frozen=True)
@@ -221,9 +233,9 @@ class ControlLoop:
             max_steering_wheel_angle_rad=min(vehicle.max_steering_wheel_angle_rad, self.gate.max_angle_rad),
             max_steering_wheel_rate_radps=min(vehicle.max_steering_wheel_rate_radps, self.gate.rate_at(0.0)))
         self._t_prev: float | None = None
-        self.speed = SpeedController(1)
-        self._s_est: float | None = None
-        self._ahead = ahead_samples_for([setup.kind])
+        self.lateral = LateralStep(path, plan, vehicle, [SetupSlice(setup, controller, 1)], config.period_s,
+                                   limits=self._limits_p)
+        """Pose to commands (controllers.lateral_step): the lockstep simulation's pipeline, N = 1."""
         self._cmd_prev = 0.0
         self._tx_count = 0
         self._last_fix_rx = -math.inf
@@ -307,46 +319,28 @@ class ControlLoop:
             failures["pose"] = f"{pose.reason}: {pose.detail}" if pose.detail else pose.reason
         sw_meas = float(steer.signals["ANGLE_RAD"]) if steer is not None else self._cmd_prev
         rec: dict[str, Any] = {"t_s": t, "pose_valid": pose.valid, "sw_angle_meas_rad": sw_meas}
-        u_ff = u_fb = 0.0
-        a_req = 0.0
+        trk = self.lateral.observe(PoseInput(pose.x_m, pose.y_m, pose.psi_rad, pose.v_mps, pose.yaw_rate_radps,
+                                             pose.valid))
+        if trk.speed_faults:  # NaN passes min/max: it would reach the encoder (the request is 0 instead)
+            failures["speed_control"] = trk.speed_faults[0]
         if pose.valid:
-            p, dt = self.p, self.cfg.period_s
-            v, r = max(float(pose.v_mps), 0.0), float(pose.yaw_rate_radps)
-            # The guess is the last projection moved on by one period (the lockstep's rule).
-            guess = None if self._s_est is None else self._s_est + v * dt
-            obs, err = observe(self.path, p, float(pose.x_m), float(pose.y_m), float(pose.psi_rad), v, r,
-                               self.setup.preview_m(v), guess, dt, self._ahead)
-            s_m = float(err.s_m[0])
-            self._s_est = s_m
-            u_ff = float(obs.u_ff[0])
-            v_ref, a_ff = self.plan.reference(s_m, v)
-            a_req = self.speed.step(v_ref, a_ff, v, dt)
-            if not math.isfinite(a_req):  # NaN passes min/max: it would reach the encoder
-                failures["speed_control"] = f"a_req {a_req}"
-                self.speed.reset()
-                a_req = 0.0
-            a_req = min(max(a_req, -self.p.max_decel_mps2), self.p.max_accel_mps2)  # the powertrain's limits
-            e_y0, e_psi0 = float(err.e_y_cog_m[0]), float(err.e_psi_rad[0])
+            e_y0, e_psi0 = trk.e_y_cog_m, trk.e_psi_rad
             if not (abs(e_y0) <= MAX_ENGAGED_LATERAL_ERROR_M and abs(e_psi0) <= MAX_ENGAGED_HEADING_ERROR_RAD):
                 failures["tracking"] = f"off the path (e_y {e_y0:+.2f} m, e_psi {e_psi0:+.2f} rad)"
-            rec.update(s_m=s_m, e_y_cog_m=e_y0, e_y_preview_m=float(err.e_y_preview_m[0]), e_psi_rad=e_psi0,
-                       kappa_1pm=float(err.kappa_1pm[0]), v_mps=v)
         tr = self.engage.update(t, failures)
-        if tr is not None and tr.to_state == "engaged":
-            self.ctrl.reset()
-            self.speed.reset()
         self._log_engage(tr)
         engaged = self.engage.engaged
         dt_cmd = command_dt(t, self._t_prev, self.cfg.period_s)
-        if engaged:
-            u_fb, cmd, bad = self._control(obs, u_ff, rec, dt_cmd)
-            if bad is not None:
-                failures["controller_output"] = bad
-                self._log_engage(self.engage.fail(t, failures))
-                engaged, u_fb = False, 0.0  # the value is in the reason; a NaN column would void the metrics
-        if not engaged:
-            cmd = sw_meas  # follow the wheel: engaging causes no step
-            a_req = 0.0
+        # The engage edge resets the controller and the speed integrator; not engaged (or an output
+        # fault): the command follows the wheel, so engaging causes no step.
+        out = self.lateral.command(trk, CommandInput(engaged, tr is not None and tr.to_state == "engaged", sw_meas,
+                                                     self._cmd_prev, dt_cmd))
+        rec.update(out.row(0))
+        if out.output_faults:
+            failures["controller_output"] = out.output_faults[0]
+            self._log_engage(self.engage.fail(t, failures))
+            engaged = False  # the value is in the reason; u_fb is 0 (a NaN column would void the metrics)
+        cmd, a_req = out.sw_angle_cmd_rad, out.accel_req_mps2
         ctx = GateContext(t, engaged, sw_meas, rec.get("v_mps", 0.0))
         steer = self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": int(engaged)}, self._tx_count,
                                   clip=True)
@@ -376,7 +370,7 @@ class ControlLoop:
         self._cmd_prev = cmd
         self._t_prev = t
         self._tx_count += 1
-        rec.update(engaged=engaged, u_ff=u_ff, u_fb=u_fb, sw_angle_cmd_rad=cmd, accel_req_mps2=a_req,
+        rec.update(engaged=engaged, sw_angle_cmd_rad=cmd, accel_req_mps2=a_req,
                    compute_ms=(t_ready - t_start) * 1e3, compute_cpu_ms=(c_ready - c_start) * 1e3,
                    cycle_ms=(t_sent - t_start) * 1e3, jitter_ms=jitter_s * 1e3,
                    straight=self._straight(rec.get("s_m", math.nan)), failures="; ".join(
@@ -385,26 +379,6 @@ class ControlLoop:
             self.logger.log_cycle(rec)
         self.last_record = rec
         return rec
-
-    def _control(self, obs, u_ff: float, rec: dict, dt_s: float) -> tuple[float, float, str | None]:
-        """u_fb, the limited command and what is wrong with the output (None: nothing).
-
-        A controller that raises, or a non-finite or out-of-range u_fb, u_ff or delta_t, is a
-        fault of this cycle (the caller disengages), never an exception out of the loop."""
-        try:
-            u_fb = float(self.ctrl.step(obs)[0])
-            for k, val in self.ctrl.diagnostics.items():
-                rec[k] = float(np.asarray(val)[0])
-        except Exception as exc:  # noqa: BLE001 - any controller bug must disengage, not end the drive
-            return math.nan, self._cmd_prev, f"{self.ctrl.name} raised {type(exc).__name__}: {exc}"
-        for name, u in (("u_fb", u_fb), ("u_ff", u_ff)):
-            if not abs(u) <= MAX_NORMALIZED_ACTION + 1e-9:
-                return u_fb, self._cmd_prev, f"{name} {u:.6g}" + ("" if math.isnan(u) else " outside [-1, 1]")
-        delta_t = self.p.max_steering_wheel_angle_rad * (u_ff + u_fb)  # Eq. 24
-        cmd = float(limit_command(self._limits_p, delta_t, self._cmd_prev, rec.get("v_mps", 0.0), dt_s))
-        if not (math.isfinite(delta_t) and math.isfinite(cmd)):
-            return u_fb, self._cmd_prev, f"delta_t {delta_t:.6g}, command {cmd:.6g}"
-        return u_fb, cmd, None
 
     def _log_engage(self, tr: Transition | None) -> None:
         """The transition (if any) and the engage machine's new events into the drive log."""
@@ -444,11 +418,17 @@ class ControlLoop:
 
     # -- the drive ----------------------------------------------------------------------------------
 
-    def run(self) -> DriveResult:
+    def run(self, sink: CycleSink | None = None) -> DriveResult:
+        """Drive until the path's end, ``t_max_s``, ``stop_event`` or the sink says so. Every
+        cycle's record goes to ``sink`` (default: a new list); the DriveResult's series are the
+        records of a list sink, and empty with another one (its timing figures, transitions and
+        events are the drive's either way)."""
         cfg = self.cfg
         if cfg.realtime:
             self.granted = request_realtime(cfg.fifo_priority, cfg.cpu)
-        rows: list[dict] = []
+        sink = [] if sink is None else sink
+        rows: list[dict] = sink if isinstance(sink, list) else []
+        cycles = 0
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()  # everything alive now is never scanned again
@@ -462,11 +442,13 @@ class ControlLoop:
                 jitter = keeper.wait()
                 t = self.clock.now() - jitter  # the cycle's own (scheduled) time
                 rec = self.cycle(t, jitter)
-                rows.append(rec)
-                if len(rows) % cfg.gc_every_cycles == 0:
+                cycles += 1
+                if cycles % cfg.gc_every_cycles == 0:
                     gc.collect(0)
                 steal.after_cycle(keeper.misses)  # in the slack: was a miss the host's?
                 self.note_misses(t, keeper.misses)
+                if sink.append(rec):
+                    break
                 s = rec.get("s_m", math.nan)
                 if s >= self.plan.s_m[-1] - self.plan.end_tolerance_m and rec.get("v_mps", 1.0) < 0.2:
                     end_reached = True
