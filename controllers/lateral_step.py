@@ -48,8 +48,9 @@ from controllers.vehicle_params import VehicleParams
 MAX_NORMALIZED_ACTION = 1.0
 """u_fb (controllers.interface: clipped to [-1, 1]) and u_ff (Eq. 25: in [-1, 1]); beyond is a fault."""
 _ACTION_TOLERANCE = 1e-9
-ERROR_KEYS = ("s_m", "e_y_cog_m", "e_y_preview_m", "e_psi_rad", "kappa_1pm", "v_mps")
+_ERROR_KEYS = ("s_m", "e_y_cog_m", "e_y_preview_m", "e_psi_rad", "kappa_1pm", "v_mps")
 """Record keys that need a valid pose (``StepRecord.row`` leaves them out without one)."""
+_COMMAND_KEYS = ("u_ff", "u_fb", "sw_angle_cmd_rad", "accel_req_mps2")
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,9 @@ class SetupSlice:
     n: int
 
 
-@dataclass(frozen=True)
+# slots, not frozen: a frozen dataclass's __init__ costs ten times as much, and the 20 Hz loop builds
+# four of these a cycle
+@dataclass(slots=True)
 class PoseInput:
     """The estimated pose at the cycle time: (N,) arrays, or floats (or (1,) arrays) for N = 1."""
 
@@ -75,7 +78,7 @@ class PoseInput:
     """Pose usable for control: a bool for all, or (N,) bools."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class CommandInput:
     """What the command phase needs besides this cycle's Tracking."""
 
@@ -91,7 +94,7 @@ class CommandInput:
     """The limiter's step time: the time since the previous command [s]."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Tracking:
     """Phase 1's result: errors (Fig. 2) at the cycle time, NaN where the pose is not valid."""
 
@@ -113,7 +116,7 @@ class Tracking:
     """The controllers' input (None when no vehicle has a valid pose)."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StepRecord:
     """One cycle of the pipeline: its errors, commands and faults."""
 
@@ -129,20 +132,27 @@ class StepRecord:
     output_faults: dict[int, str] = field(default_factory=dict)
     """Vehicle -> what was wrong with its controller's output this cycle."""
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
-    """Controller internals of this step, (N,) float arrays (NaN for vehicles of other setups)."""
+    """Controller internals of this step, (N,) arrays (NaN for vehicles of other setups; with one
+    setup, the controller's own arrays: valid until its next step)."""
     step_time_s: tuple[float, ...] = ()
     """Each slice's controller step time (0 for a slice not stepped) [s]."""
 
     def row(self, i: int = 0) -> dict[str, Any]:
         """Vehicle i's record as plain Python values (the car's cycle-record keys)."""
         trk = self.tracking
-        out: dict[str, Any] = {"pose_valid": bool(_at(trk.valid, i))}
-        if out["pose_valid"]:
-            out.update((k, float(_at(getattr(trk, k), i))) for k in ERROR_KEYS)
-        out.update((k, float(v[i])) for k, v in self.diagnostics.items() if not math.isnan(v[i]))
-        out.update(engaged=bool(_at(self.engaged, i)), u_ff=float(_at(trk.u_ff, i)), u_fb=float(_at(self.u_fb, i)),
-                   sw_angle_cmd_rad=float(_at(self.sw_angle_cmd_rad, i)),
-                   accel_req_mps2=float(_at(self.accel_req_mps2, i)))
+        one = type(self.engaged) is bool  # N = 1: floats and bools already
+        valid = trk.valid if one else bool(trk.valid[i])
+        out: dict[str, Any] = {"pose_valid": valid}
+        if valid:
+            errs = (trk.s_m, trk.e_y_cog_m, trk.e_y_preview_m, trk.e_psi_rad, trk.kappa_1pm, trk.v_mps)
+            out.update(zip(_ERROR_KEYS, errs if one else (float(a[i]) for a in errs), strict=True))
+        for key, val in self.diagnostics.items():
+            d = float(val[i])
+            if d == d:  # NaN: a vehicle of another setup
+                out[key] = d
+        cmds = (trk.u_ff, self.u_fb, self.sw_angle_cmd_rad, self.accel_req_mps2)
+        out["engaged"] = self.engaged if one else bool(self.engaged[i])
+        out.update(zip(_COMMAND_KEYS, cmds if one else (float(a[i]) for a in cmds), strict=True))
         return out
 
 
@@ -286,26 +296,21 @@ class LateralStep:
             for j, (sl, rows) in enumerate(zip(self.slices, self._bounds, strict=True)):
                 if one or stepped[rows].any():
                     u_fb, step_time[j] = self._step(sl, rows, trk.obs, u_fb, raised, diag)
-        lim = MAX_NORMALIZED_ACTION + _ACTION_TOLERANCE
-        bad_fb = ops.where(abs(u_fb) <= lim, False, True)
-        bad_ff = ops.where(abs(trk.u_ff) <= lim, False, True)
         delta_t = self.p.max_steering_wheel_angle_rad * (trk.u_ff + u_fb)  # Eq. 24
         cmd = limit_command(self.limits, delta_t, sw_prev, trk.v_mps, cmd_in.dt_s)
-        bad_cmd = _not_finite(delta_t, ops) | _not_finite(cmd, ops)
-        fault = stepped & (bad_fb | bad_ff | bad_cmd)
-        if raised:  # the controller of these vehicles raised (u_fb NaN: bad_fb has them too)
-            fault = fault | (stepped & _mask(raised, self.n))
+        # One expression for floats and arrays: NaN fails every comparison, inf fails < inf; a
+        # controller that raised left u_fb NaN.
+        lim = MAX_NORMALIZED_ACTION + _ACTION_TOLERANCE
+        good = (abs(u_fb) <= lim) & (abs(trk.u_ff) <= lim) & (abs(delta_t) < math.inf) & (abs(cmd) < math.inf)
+        fault = ops.where(good, False, stepped)
         faults: dict[int, str] = {}
         if _any(fault):
             for i in _rows(fault):
                 faults[i] = raised.get(i) or _output_fault(_at(u_fb, i), _at(trk.u_ff, i), _at(delta_t, i),
                                                            _at(cmd, i))
-        ok = ops.where(fault, False, stepped)
-        return StepRecord(
-            tracking=trk, engaged=ok, u_fb=ops.where(ok, u_fb, 0.0),
-            sw_angle_cmd_rad=ops.where(ok, cmd, sw_meas),
-            accel_req_mps2=ops.where(ok, trk.accel_req_mps2, 0.0), output_faults=faults, diagnostics=diag,
-            step_time_s=tuple(step_time))
+        ok = stepped & good
+        return StepRecord(trk, ok, ops.where(ok, u_fb, 0.0), ops.where(ok, cmd, sw_meas),
+                          ops.where(ok, trk.accel_req_mps2, 0.0), faults, diag, tuple(step_time))
 
     def _step(self, sl: SetupSlice, rows: slice, obs: Observation, u_fb, raised: dict[int, str],
               diag: dict[str, np.ndarray]):
@@ -321,8 +326,8 @@ class LateralStep:
             else:
                 u_fb[rows] = out
             for key, val in ctrl.diagnostics.items():
-                if whole:
-                    diag[key] = np.array(val, dtype=float)
+                if whole:  # the controller's own array: read it before its next step
+                    diag[key] = val
                 else:
                     diag.setdefault(key, np.full(self.n, np.nan))[rows] = val
         except Exception as exc:  # noqa: BLE001 - any controller bug is a fault of its vehicles, not of the batch
@@ -380,13 +385,6 @@ def _at(a, i: int):
     return a[i] if isinstance(a, np.ndarray) else a
 
 
-def _mask(rows: dict[int, str], n: int):
-    """The rows as a mask: True for n = 1 (a fault of the only vehicle), else (n,) bools."""
-    if n == 1:
-        return True
-    m = np.zeros(n, dtype=bool)
-    m[list(rows)] = True
-    return m
 
 
 def _first(a):
