@@ -96,7 +96,8 @@ class SimResult:
         return getattr(self, name)[self.active[:, i], i]
 
     def metrics(self) -> list[dict]:
-        """Per-vehicle IAE, MLE (CoG lateral error), M_eps, M_zeta, duration and success."""
+        """Per-vehicle IAE, MLE (CoG lateral error), M_eps, M_zeta, duration, success (and the fault
+        that ended a run, if one did)."""
         from reference.metrics import evaluate
 
         out = []
@@ -105,6 +106,8 @@ class SimResult:
             row = {"trajectory": self.trajectory, "controller": self.setups[i]}
             row.update(evaluate(self.t_s[m], self.e_y_cog_m[m, i], self.u_fb[m, i], self.straight[m, i]))
             row.update(duration_s=float(self.duration_s[i]), success=bool(self.success[i]))
+            if i in self.faults:
+                row["fault"] = self.faults[i]
             out.append(row)
         return out
 

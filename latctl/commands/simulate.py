@@ -62,7 +62,8 @@ def run(args) -> int:
     print(f"{'var':>4} {'IAE m':>7} {'MLE m':>7} {'M_eps':>7} {'M_zeta':>7} {'dur s':>7}  success")
     for r in rows:
         print(f"{r['variant']:4d} {r['iae_m']:7.3f} {r['mle_m']:7.3f} {r['m_eps']:7.3f} {r['m_zeta']:7.3f} "
-              f"{r['duration_s']:7.2f}  {'yes' if r['success'] else 'NO'}")
+              f"{r['duration_s']:7.2f}  {'yes' if r['success'] else 'NO'}"
+              + (f" (fault at {r['fault']})" if "fault" in r else ""))
     if line := log_line(rows[0]):
         print(line.strip())
     sys.stdout.flush()
