@@ -195,6 +195,7 @@ def simulate_groups(
     engaged = np.ones(n, dtype=bool)  # from the start; a fault disengages a vehicle for good
     faults: dict[int, str] = {}
     sw_cmd_prev = np.zeros(n)
+    s_true = np.zeros(n)
     k = 0
     for k in range(n_steps):
         t = k * dt
@@ -224,8 +225,11 @@ def simulate_groups(
         if record:
             for key, val in out.diagnostics.items():
                 diag.setdefault(key, _nan((n_steps, n)))[k] = val
-        # Truth for the success criterion and the recorded e_y (the evaluation uses the real error).
-        true_err = path.project(st.x_m, st.y_m, trk.s_m, fast_window_m=GUESS_WINDOW_M)
+        # Truth for the success criterion and the recorded e_y (the evaluation uses the real error),
+        # searched around the estimate's projection (the last true one without a valid pose).
+        true_err = path.project(st.x_m, st.y_m, np.where(np.isnan(trk.s_m), s_true, trk.s_m),
+                                fast_window_m=GUESS_WINDOW_M)
+        s_true = true_err.s_m
         e_true = true_err.e_y_m
         sw_rate = (sw_cmd - sw_cmd_prev) / dt
         sw_cmd_prev = sw_cmd
