@@ -192,6 +192,8 @@ class LateralStep:
             start += sl.n
         self._bounds = bounds
         self._ahead = ahead_samples_for(sl.setup.kind for sl in self.slices)
+        self._d_p0: Any
+        self._t_p: Any
         if self._one:
             self._d_p0, self._t_p = self.slices[0].setup.preview_distance_m, self.slices[0].setup.preview_time_s
         else:
@@ -212,6 +214,12 @@ class LateralStep:
     def observe(self, pose: PoseInput) -> Tracking:
         """Errors, Observation and acceleration request of this cycle's estimated pose."""
         ops, one = self._ops, self._one
+        valid: Any
+        x: Any
+        y: Any
+        psi: Any
+        v: Any
+        r: Any
         if one:
             valid = bool(_first(pose.valid))
             if not valid:
@@ -224,8 +232,9 @@ class LateralStep:
         else:
             valid = np.broadcast_to(np.asarray(pose.valid, dtype=bool), (self.n,))
             if not valid.any():
-                nan = np.full(self.n, np.nan)
-                return Tracking(valid, nan, nan, nan, nan, nan, nan, np.zeros(self.n), np.zeros(self.n), {}, None)
+                nans = np.full(self.n, np.nan)
+                return Tracking(valid, nans, nans, nans, nans, nans, nans, np.zeros(self.n), np.zeros(self.n), {},
+                                None)
             x, y, psi, v, r = (np.asarray(a, dtype=float) for a in (pose.x_m, pose.y_m, pose.psi_rad, pose.v_mps,
                                                                      pose.yaw_rate_radps))
             v = np.maximum(v, 0.0)
@@ -238,6 +247,12 @@ class LateralStep:
         guess = None if unknown else s_prev + v * self.dt_s
         obs, err = observe(self.path, self.p, x, y, psi, v, r, self._d_p0 + v * self._t_p, guess, self.dt_s,
                            self._ahead, self.fast_window_m)
+        s: Any
+        e_y: Any
+        e_yp: Any
+        e_psi: Any
+        kappa: Any
+        u_ff: Any
         if one:
             s, e_y, e_yp, e_psi, kappa, u_ff = (float(a[0]) for a in (err.s_m, err.e_y_cog_m, err.e_y_preview_m,
                                                                      err.e_psi_rad, err.kappa_1pm, obs.u_ff))
@@ -246,7 +261,7 @@ class LateralStep:
                                                 err.kappa_1pm, obs.u_ff)
         self._s_prev = np.where(valid, s, self._s_prev if self._s_prev is not None else np.nan) if partial else s
         v_ref, a_ff = self.plan.reference(s, v)
-        integral_before = self.speed.integral.copy() if partial else None
+        integral_before = self.speed.integral.copy() if partial else self.speed.integral
         a_req = self.speed.step(v_ref, a_ff, v, self.dt_s)
         speed_faults: dict[int, str] = {}
         bad = _not_finite(a_req, ops)
@@ -258,8 +273,7 @@ class LateralStep:
         a_req = clip(a_req, -self.p.max_decel_mps2, self.p.max_accel_mps2, ops)  # the powertrain's limits
         if partial:
             self.speed.integral = np.where(valid, self.speed.integral, integral_before)
-            nan = np.nan
-            s, e_y, e_yp, e_psi, kappa, v = (np.where(valid, a, nan) for a in (s, e_y, e_yp, e_psi, kappa, v))
+            s, e_y, e_yp, e_psi, kappa, v = (np.where(valid, a, np.nan) for a in (s, e_y, e_yp, e_psi, kappa, v))
             u_ff, a_req = np.where(valid, u_ff, 0.0), np.where(valid, a_req, 0.0)
         return Tracking(valid, s, e_y, e_yp, e_psi, kappa, v, u_ff, a_req, speed_faults, obs)
 
@@ -278,6 +292,8 @@ class LateralStep:
     def command(self, trk: Tracking, cmd_in: CommandInput) -> StepRecord:
         """Controllers, Eq. 24, command limits and output checks of this cycle."""
         ops, one = self._ops, self._one
+        engaged: Any
+        reset: Any
         if one:
             engaged, reset = bool(_first(cmd_in.engaged)), bool(_first(cmd_in.reset))
             sw_meas, sw_prev = first_float(cmd_in.sw_angle_meas_rad), first_float(cmd_in.sw_angle_prev_rad)
@@ -295,6 +311,7 @@ class LateralStep:
         if _any(stepped):
             for j, (sl, rows) in enumerate(zip(self.slices, self._bounds, strict=True)):
                 if one or stepped[rows].any():
+                    assert trk.obs is not None  # a valid pose: observed
                     u_fb, step_time[j] = self._step(sl, rows, trk.obs, u_fb, raised, diag)
         delta_t = self.p.max_steering_wheel_angle_rad * (trk.u_ff + u_fb)  # Eq. 24
         cmd = limit_command(self.limits, delta_t, sw_prev, trk.v_mps, cmd_in.dt_s)

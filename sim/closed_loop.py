@@ -157,9 +157,11 @@ def simulate_groups(
     dt = CONTROL_PERIOD_S
     variants = VehicleVariants.concat([g.variants for g in groups])
     n = variants.n
+    slices = []  # each group's controller on its own slice of the batch, in order
     for g in groups:
         if g.controller is None:
             g.controller = make_controller(g.setup, p, g.variants.n, dt)
+        slices.append(SetupSlice(g.setup, g.controller, g.variants.n))
     names = [g.setup.name for g in groups for _ in range(g.variants.n)]
 
     path = trajectory.path
@@ -173,8 +175,7 @@ def simulate_groups(
     sens = SensorModel(sensors, n, seed)
     pose = BatchPoseFilter(n)
     plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)
-    lateral = LateralStep(path, plan, p, [SetupSlice(g.setup, g.controller, g.variants.n) for g in groups], dt,
-                          fast_window_m=GUESS_WINDOW_M, s_start_m=0.0)
+    lateral = LateralStep(path, plan, p, slices, dt, fast_window_m=GUESS_WINDOW_M, s_start_m=0.0)
     lateral.reset()
 
     length = path.length_m
