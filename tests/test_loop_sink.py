@@ -51,7 +51,7 @@ def test_a_list_keeps_every_record_and_is_the_results_series():
     res = loop.run(kept)
     assert len(kept) == loop.calls == len(res.t_s) > 1
     assert res.t_s.tolist() == [r["t_s"] for r in kept] and res.engaged.all()
-    assert kept[-1]["t_s"] - kept[0]["t_s"] > T_MAX_S  # ended by t_max
+    assert kept[-1]["t_s"] - kept[0]["t_s"] > T_MAX_S - 0.01  # ended by t_max (the first cycle starts a hair late)
 
 
 def test_the_default_sink_is_a_list():
