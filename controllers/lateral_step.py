@@ -38,7 +38,6 @@ from typing import Any
 import numpy as np
 
 from controllers.command_limits import limit_command
-from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, clip, first_float
 from controllers.geometry import FAST_WINDOW_M, Path
 from controllers.interface import Controller, Observation, Setup
 from controllers.observe import ahead_samples_for, observe
@@ -185,7 +184,7 @@ class LateralStep:
         self.slices = list(slices)
         self.n = sum(sl.n for sl in self.slices)
         self._one = self.n == 1
-        self._ops = FLOAT_OPS if self._one else ARRAY_OPS
+        self._ops = _FLOATS if self._one else _ARRAYS
         bounds, start = [], 0
         for sl in self.slices:
             bounds.append(slice(start, start + sl.n))
@@ -225,7 +224,7 @@ class LateralStep:
             if not valid:
                 nan = math.nan
                 return Tracking(False, nan, nan, nan, nan, nan, nan, 0.0, 0.0, {}, None)
-            x, y, psi, v, r = (first_float(a) for a in (pose.x_m, pose.y_m, pose.psi_rad, pose.v_mps,
+            x, y, psi, v, r = (_first_float(a) for a in (pose.x_m, pose.y_m, pose.psi_rad, pose.v_mps,
                                                          pose.yaw_rate_radps))
             v = max(v, 0.0)
             partial = False
@@ -270,7 +269,7 @@ class LateralStep:
             speed_faults = {i: f"a_req {float(_at(a_req, i))}" for i in rows}
             self._reset_speed(bad)
             a_req = ops.where(bad, 0.0, a_req)
-        a_req = clip(a_req, -self.p.max_decel_mps2, self.p.max_accel_mps2, ops)  # the powertrain's limits
+        a_req = ops.clip(a_req, -self.p.max_decel_mps2, self.p.max_accel_mps2)  # the powertrain's limits
         if partial:
             self.speed.integral = np.where(valid, self.speed.integral, integral_before)
             s, e_y, e_yp, e_psi, kappa, v = (np.where(valid, a, np.nan) for a in (s, e_y, e_yp, e_psi, kappa, v))
@@ -296,7 +295,7 @@ class LateralStep:
         reset: Any
         if one:
             engaged, reset = bool(_first(cmd_in.engaged)), bool(_first(cmd_in.reset))
-            sw_meas, sw_prev = first_float(cmd_in.sw_angle_meas_rad), first_float(cmd_in.sw_angle_prev_rad)
+            sw_meas, sw_prev = _first_float(cmd_in.sw_angle_meas_rad), _first_float(cmd_in.sw_angle_prev_rad)
         else:
             engaged = np.broadcast_to(np.asarray(cmd_in.engaged, dtype=bool), (self.n,))
             reset = np.broadcast_to(np.asarray(cmd_in.reset, dtype=bool), (self.n,))
@@ -381,6 +380,37 @@ def _output_fault(u_fb: float, u_ff: float, delta_t: float, cmd: float) -> str:
         if not abs(u) <= MAX_NORMALIZED_ACTION + _ACTION_TOLERANCE:
             return f"{name} {u:.6g}" + ("" if math.isnan(u) else " outside [-1, 1]")
     return f"delta_t {delta_t:.6g}, command {cmd:.6g}"
+
+
+class _Floats:
+    """N = 1: the cycle's values are Python floats and bools (a numpy call on a one-element array
+    costs ten to twenty times its arithmetic)."""
+
+    @staticmethod
+    def where(cond, a, b):
+        return a if cond else b
+
+    @staticmethod
+    def clip(x, lo, hi):
+        return min(max(x, lo), hi)
+
+
+class _Arrays:
+    """N > 1: (N,) arrays."""
+
+    where = staticmethod(np.where)
+
+    @staticmethod
+    def clip(x, lo, hi):
+        return np.minimum(np.maximum(x, lo), hi)  # np.clip is several times slower on small arrays
+
+
+_FLOATS, _ARRAYS = _Floats(), _Arrays()
+
+
+def _first_float(a) -> float:
+    """One vehicle's value as a float: a float itself, or the element of a (1,) array."""
+    return a if type(a) is float else float(np.ravel(a)[0])
 
 
 def _not_finite(a, ops):
