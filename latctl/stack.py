@@ -23,7 +23,7 @@ from vehicle_io.cpu_steal import steal_note
 from vehicle_io.engage import EngageMachine, TerminalInput
 from vehicle_io.gnss_serial import GnssSerialReader
 from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
-from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, LoopConfig
+from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, GnssSource, LoopConfig
 from vehicle_io.mcap_log import DriveLogger, LogClock, bus_channel, run_metadata
 from vehicle_io.monitors import FROZEN_SIGNALS
 from vehicle_io.safety_gate import TX_MESSAGES
@@ -67,6 +67,42 @@ def node_tx_ids(codec: CanCodec | None = None) -> list[int]:
     """Frame ids the simulator node transmits: every DBC message but the stack's commands."""
     codec = codec or CanCodec()
     return [codec.spec(n).frame_id for n in codec.message_names if n not in TX_MESSAGES]
+
+
+def make_loop(
+    *,
+    bus: can.BusABC,
+    codec: CanCodec,
+    store: CanStore,
+    gnss: GnssSource,
+    trajectory: Trajectory,
+    setup: Setup,
+    vehicle: VehicleParams,
+    clock: ScaledClock,
+    logger: DriveLogger | None = None,
+    gnss_latency_s: float = 0.05,
+    realtime: bool = False,
+    t_max_s: float | None = None,
+    frozen_check: bool = True,
+    engage: str = "button",
+    steer_key: bytes | None = None,
+) -> ControlLoop:
+    """The control loop of the stack on its inputs (``build_stack``'s, and a virtual-time run's:
+    latctl.virtual_time): the car's localization, controller, engage machine and monitors."""
+    loc = Localization(LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg),
+                       LocalizationConfig(gnss_latency_s=gnss_latency_s))
+    t_max = t_max_s if t_max_s is not None else 2.0 * trajectory.duration_s + 30.0
+    return ControlLoop(
+        bus=bus, codec=codec, store=store, gnss=gnss, localization=loc, path=trajectory.path,
+        plan=SpeedPlan(trajectory.path.s_m, trajectory.speed_mps, closed=trajectory.path.closed),
+        vehicle=vehicle, setup=setup,
+        controller=make_controller(setup, vehicle, 1, 0.05), clock=clock,
+        config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(auto_once=engage == "auto"),
+        logger=logger,
+        straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],
+        frozen_signals=FROZEN_SIGNALS if frozen_check else (),
+        steer_auth=SecOcSender(steer_key, SecuredLayout.from_codec(codec)) if steer_key is not None else None,
+    )
 
 
 def build_stack(
@@ -116,20 +152,10 @@ def build_stack(
         raise
     store = CanStore(codec, node="STACK", required=REQUIRED_MESSAGES, clock=clock.now)
     notifier = start_notifier(bus, store, listeners=[logger.as_listener()] if logger else ())
-    loc = Localization(LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg),
-                       LocalizationConfig(gnss_latency_s=gnss_latency_s))
-    t_max = t_max_s if t_max_s is not None else 2.0 * trajectory.duration_s + 30.0
-    loop = ControlLoop(
-        bus=bus, codec=codec, store=store, gnss=gnss, localization=loc, path=trajectory.path,
-        plan=SpeedPlan(trajectory.path.s_m, trajectory.speed_mps, closed=trajectory.path.closed),
-        vehicle=vehicle, setup=setup,
-        controller=make_controller(setup, vehicle, 1, 0.05), clock=clock,
-        config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(auto_once=engage == "auto"),
-        logger=logger,
-        straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],
-        frozen_signals=FROZEN_SIGNALS if frozen_check else (),
-        steer_auth=SecOcSender(steer_key, SecuredLayout.from_codec(codec)) if steer_key is not None else None,
-    )
+    loop = make_loop(bus=bus, codec=codec, store=store, gnss=gnss, trajectory=trajectory, setup=setup,
+                     vehicle=vehicle, clock=clock, logger=logger, gnss_latency_s=gnss_latency_s,
+                     realtime=realtime, t_max_s=t_max_s, frozen_check=frozen_check, engage=engage,
+                     steer_key=steer_key)
     if keys is not None:
         TerminalInput(loop.engage, keys, clock.now).start()
     return Stack(loop, store, notifier, gnss, logger)

@@ -113,9 +113,11 @@ class GnssSerialReader:
             if not data:
                 continue
             rx = self._clock()
-            self._handle(data, rx)
+            self.feed(data, rx)
 
-    def _handle(self, data: bytes, rx: float) -> None:
+    def feed(self, data: bytes, rx: float) -> None:
+        """Take the bytes of one serial read, received at ``rx`` (the reader thread's call; a
+        virtual-time run calls it directly, without a port or a thread)."""
         lines = self._parser.feed(data, rx)
         cb = self._on_sentence
         kept = []

@@ -459,8 +459,7 @@ class ControlLoop:
                 self.note_misses(t, keeper.misses)
                 if sink.append(rec):
                     break
-                s = rec.get("s_m", math.nan)
-                if s >= self.plan.s_m[-1] - self.plan.end_tolerance_m and rec.get("v_mps", 1.0) < 0.2:
+                if self.at_end(rec):
                     end_reached = True
                     break
                 if t - keeper.start_s > cfg.t_max_s:
@@ -471,6 +470,16 @@ class ControlLoop:
                 gc.enable()
         steal.sample()
         return self._result(rows, keeper.misses, end_reached, steal)
+
+    def at_end(self, rec: dict) -> bool:
+        """The cycle of ``rec`` found the car stopped at the path's end (within the plan's tolerance)."""
+        s = rec.get("s_m", math.nan)
+        return s >= self.plan.s_m[-1] - self.plan.end_tolerance_m and rec.get("v_mps", 1.0) < 0.2
+
+    def result(self, rows: list[dict], misses: int, end_reached: bool,
+               steal: StealMonitor | None = None) -> DriveResult:
+        """The DriveResult of the cycle records ``rows`` (``run``'s, or a caller's own schedule's)."""
+        return self._result(rows, misses, end_reached, steal)
 
     def _result(self, rows: list[dict], misses: int, end_reached: bool,
                 steal: StealMonitor | None = None) -> DriveResult:

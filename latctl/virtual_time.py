@@ -1,0 +1,113 @@
+"""The one-process CAN demo in virtual time: the stack's control loop and the simulator node over
+python-can's ``virtual`` bus and the NMEA stream, deterministic and as fast as the machine computes.
+
+The same objects as ``latctl demo`` (latctl.stack.make_loop, sim.sim_node.SimulatorNode): every CAN
+frame is encoded, sent, received, judged by the stack's CanStore and decoded; every GNSS epoch is
+written as NMEA and parsed by the stack's GnssSerialReader; the loop's cycle is ControlLoop.cycle.
+What virtual time replaces is the scheduling only: the node's clock jumps from tick to tick
+(sim.node.schedule calls ``sleep_until``), and before it moves on, the stack's cycles that are due
+run in the same thread: the frames of the tick just run go into the store stamped with its time,
+then the cycle runs at its exact time.
+So a command computed at cycle time t reaches the EPS at the node's next tick (t + 10 ms), as on a
+real bus with a fast stack, and there is no jitter, no deadline miss and no OS in the result. The
+bench's equivalence with the car's pipeline is tested against this (tests/latctl/test_runner_equivalence.py).
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from controllers.interface import Setup
+from controllers.vehicle_params import VehicleParams
+from latctl.stack import make_loop
+from reference.trajectories import Trajectory
+from sim.sensors import SensorConfig
+from sim.sim_node import SimulatorNode, TruthSeries
+from vehicle_io.can_bus import open_bus
+from vehicle_io.can_codec import CanCodec
+from vehicle_io.can_store import CanStore
+from vehicle_io.gnss_serial import GnssSerialReader
+from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult
+
+
+class VirtualClock:
+    """A clock that only moves when ``sleep_until`` is called; ``before_advance(now)`` runs first."""
+
+    rate = 1.0
+
+    def __init__(self, before_advance: Callable[[float], None]) -> None:
+        self.t_s = 0.0
+        self._before_advance = before_advance
+
+    def now(self) -> float:
+        return self.t_s
+
+    def sleep_until(self, t_s: float) -> None:
+        if t_s > self.t_s:
+            self._before_advance(self.t_s)
+            self.t_s = t_s
+
+
+class _NmeaToReader:
+    """The GNSS port of the node: each epoch goes to the stack's reader at the node's time."""
+
+    writes_dropped = 0
+
+    def __init__(self, reader: GnssSerialReader, clock: VirtualClock) -> None:
+        self.reader, self.clock = reader, clock
+
+    def write(self, data: bytes) -> bool:
+        self.reader.feed(data, self.clock.now())
+        return True
+
+
+@dataclass
+class VirtualRun:
+    drive: DriveResult
+    truth: TruthSeries
+
+
+def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParams, *, seed: int = 0,
+                     noise: bool = True, t_max_s: float | None = None) -> VirtualRun:
+    """One drive of the stack against the simulator node in virtual time (see the module docstring)."""
+    channel = f"latctl-vt-{uuid.uuid4().hex[:8]}"
+    node_bus, stack_bus = open_bus("virtual", channel), open_bus("virtual", channel)
+    codec = CanCodec()
+    rows: list[dict] = []
+    state = {"next_cycle": 0, "end": False}
+    stop = threading.Event()
+    loop: ControlLoop | None = None
+
+    def stack_cycles(now: float) -> None:
+        assert loop is not None
+        period = loop.cfg.period_s
+        while (msg := stack_bus.recv(0.0)) is not None:  # the frames of the tick just run, stamped with its time
+            store.feed(msg, now)
+        while not stop.is_set() and state["next_cycle"] * period <= now + 1e-9:
+            t = state["next_cycle"] * period
+            state["next_cycle"] += 1
+            rec = loop.cycle(t, 0.0)
+            rows.append(rec)
+            if loop.at_end(rec):
+                state["end"] = True
+                stop.set()
+            elif t > loop.cfg.t_max_s:
+                stop.set()
+
+    clock = VirtualClock(stack_cycles)
+    reader = GnssSerialReader("virtual", clock=clock.now)
+    store = CanStore(codec, node="STACK", required=REQUIRED_MESSAGES, clock=clock.now)
+    try:
+        node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
+                             clock=clock, gnss_port=_NmeaToReader(reader, clock), codec=codec)  # type: ignore[arg-type]
+        loop = make_loop(bus=stack_bus, codec=codec, store=store, gnss=reader, trajectory=trajectory, setup=setup,
+                         vehicle=vehicle, clock=clock, t_max_s=t_max_s, frozen_check=noise,  # type: ignore[arg-type]
+                         engage="auto")
+        node.run(stop, None if t_max_s is None else t_max_s + 1.0)
+        return VirtualRun(loop.result(rows, 0, state["end"]), node.truth())  # no deadline in virtual time
+    finally:
+        node_bus.shutdown()
+        stack_bus.shutdown()
