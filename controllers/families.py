@@ -1,81 +1,31 @@
-"""The five feedback-controller families of §4, by ``Setup.kind``, with their parameter checks.
+"""The controller families of §4 (and the baseline P), by ``Setup.kind``: kind -> constructor.
 
-kind   | class (module)                 | params (units)
-lqr    | LQRController (lqr)            | q1..q4 (Eq. 9, SI state units, R = 1 per rad^2), n_lqr (Eq. 10)
-mfc    | MFCController (mfc)            | kp [1/s^2], kd [1/s], alpha [m/s^2 per unit u_fb], c (Eq. 15, 1.5)
-samfc  | SAMFCController (mfc)          | kp, kd, alpha0, vx0_mps [m/s], k_alpha [(m/s^2)/(m/s)], c
-pid    | PIDController (pid)            | kp [1/m], ki [1/(m s)], kd [s/m], n_pid [1/s]
-nlmpc  | MPCController (mpc)            | hp, hc [samples], w_du (Eq. 23)
+kind   | class (module)                 | parameters (controllers.family_params, units there)
+p      | ProportionalController (proportional) | PParams: kp
+lqr    | LQRController (lqr)            | LQRParams: q1..q4 (Eq. 9), n_lqr (Eq. 10)
+mfc    | MFCController (mfc)            | MFCParams: kp, kd, alpha, c (Eqs. 12-16)
+samfc  | SAMFCController (mfc)          | SAMFCParams: kp, kd, alpha0, vx0_mps, k_alpha, c (Eq. 17)
+pid    | PIDController (pid)            | PIDParams: kp, ki, kd, n_pid (Eq. 19)
+nlmpc  | MPCController (mpc)            | NLMPCParams: hp, hc, w_du (Eqs. 20-23)
 
-Modules are imported when a family is first built: python-control (LQR) and OSQP (MPC) are slow
-to import and most commands need neither.
+The parameters are checked when the Setup is made, not here. Modules are imported when a family
+is first built: python-control (LQR) and OSQP (MPC) are slow to import and most commands need neither.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 from controllers.interface import Controller, Setup
-from controllers.observe import AHEAD_SAMPLES
 from controllers.vehicle_params import VehicleParams
 
-MAX_HP = AHEAD_SAMPLES - 1
-"""Longest NLMPC prediction horizon [samples]: 31, 1.55 s at T_s = 0.05 s. The prediction reads the
-curvature at steps 0..h_p, and an Observation carries AHEAD_SAMPLES = 32 of them: a longer horizon
-would predict on a curvature held constant. Table 3's horizons are 11-21, the tuning space 8-30
-(sim.tuning), and the paper's runtime grows with h_p (§6.2: 25.3 ms at h_p = 21 of the 50 ms period).
-Unbounded, h_p = 100000 asked numpy for 74.5 GiB."""
-
-# kind -> (required params, optional params)
-PARAMS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
-    "lqr": (frozenset({"q1", "q2", "q3", "q4", "n_lqr"}), frozenset()),
-    "mfc": (frozenset({"kp", "kd", "alpha"}), frozenset({"c"})),
-    "samfc": (frozenset({"kp", "kd", "alpha0", "vx0_mps", "k_alpha"}), frozenset({"c"})),
-    "pid": (frozenset({"kp", "kd", "n_pid"}), frozenset({"ki"})),
-    "nlmpc": (frozenset({"hp", "hc", "w_du"}), frozenset()),
-}
+Factory = Callable[[Setup, VehicleParams, int, float], Controller]
 
 
-def check_params(setup: Setup) -> None:
-    """Raise a one-line ValueError for missing, unknown or non-numeric parameters."""
-    required, optional = PARAMS[setup.kind]
-    given = set(setup.params)
-    missing, unknown = sorted(required - given), sorted(given - required - optional)
-    if missing or unknown:
-        parts = ([f"missing {missing}"] if missing else []) + ([f"unknown {unknown}"] if unknown else [])
-        raise ValueError(f"setup {setup.name!r} ({setup.kind}): params " + ", ".join(parts))
-    for key, val in setup.params.items():
-        if isinstance(val, bool) or not isinstance(val, int | float):
-            raise ValueError(f"setup {setup.name!r}: param {key} must be a number (got {val!r})")
-    if setup.kind == "nlmpc":
-        for key in ("hp", "hc"):
-            if float(setup.params[key]) != int(setup.params[key]):
-                raise ValueError(f"setup {setup.name!r}: {key} must be a whole number of samples")
-        check_horizons(setup.name, int(setup.params["hp"]), int(setup.params["hc"]))
-    if setup.kind == "lqr":
-        check_lqr_weights(setup.name, [setup.params[k] for k in ("q1", "q2", "q3", "q4")])
+def _p(setup: Setup, vehicle: VehicleParams, n: int, dt_s: float) -> Controller:
+    from controllers.proportional import ProportionalController
 
-
-def check_horizons(name: str, hp: int, hc: int) -> None:
-    """NLMPC horizons: 1 <= h_c <= h_p <= MAX_HP (one-line ValueError otherwise)."""
-    if not 1 <= hp <= MAX_HP:
-        raise ValueError(f"setup {name!r}: hp must be in 1..{MAX_HP} samples (got {hp}): the Observation carries "
-                         f"{AHEAD_SAMPLES} curvature samples ahead; Table 3 uses 11-21")
-    if not 1 <= hc <= hp:
-        raise ValueError(f"setup {name!r}: needs 1 <= hc <= hp (got hc={hc}, hp={hp})")
-
-
-def check_lqr_weights(name: str, q) -> None:
-    """Eq. 9's state weights: all finite, q1 > 0 and q2..q4 >= 0. Q = diag(q) must be positive
-    semi-definite for the DARE, and with q1 = 0 the cost does not see the lateral error: the
-    closed loop keeps a pole at z = 1 (any e_y offset stays) or the DARE has no solution at all."""
-    for i, v in enumerate(q, start=1):
-        low_ok = float(v) > 0.0 if i == 1 else float(v) >= 0.0
-        if not (math.isfinite(float(v)) and low_ok):
-            rule = "> 0 (the lateral error must be weighted)" if i == 1 else ">= 0"
-            raise ValueError(f"setup {name!r}: q{i} must be finite and {rule} (got {v!r}): Q = diag(q1..q4), "
-                             "Eq. 9")
+    return ProportionalController(setup, n, dt_s)
 
 
 def _lqr(setup: Setup, vehicle: VehicleParams, n: int, dt_s: float) -> Controller:
@@ -108,26 +58,5 @@ def _nlmpc(setup: Setup, vehicle: VehicleParams, n: int, dt_s: float) -> Control
     return MPCController(setup, vehicle, n, dt_s)
 
 
-_BUILDERS: dict[str, Callable[[Setup, VehicleParams, int, float], Controller]] = {
-    "lqr": _lqr,
-    "mfc": _mfc,
-    "samfc": _samfc,
-    "pid": _pid,
-    "nlmpc": _nlmpc,
-}
-
-
-def _checked(kind: str) -> Callable[[Setup, VehicleParams, int, float], Controller]:
-    build = _BUILDERS[kind]
-
-    def factory(setup: Setup, vehicle: VehicleParams, n: int, dt_s: float) -> Controller:
-        check_params(setup)
-        return build(setup, vehicle, n, dt_s)
-
-    return factory
-
-
-FAMILIES: dict[str, Callable[[Setup, VehicleParams, int, float], Controller]] = {
-    kind: _checked(kind) for kind in _BUILDERS
-}
-"""kind -> factory(setup, vehicle, n, dt_s), what controllers.registry registers."""
+FAMILIES: dict[str, Factory] = {"p": _p, "lqr": _lqr, "mfc": _mfc, "samfc": _samfc, "pid": _pid, "nlmpc": _nlmpc}
+"""kind -> factory(setup, vehicle, n, dt_s), what controllers.registry.make_controller calls."""

@@ -14,9 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.command_limits import limit_command, max_rate_radps
-from controllers.vehicle_params import VehicleParams
-
 
 class FilteredDerivative:
     """Filtered derivative of Eq. 15, D(z) = (1/T_s) (1 - z^-1) / (C + (1 - C) z^-1).
@@ -164,30 +161,35 @@ class DiscretePID:
         return u
 
 
-class AppliedCommand:
-    """Mirror of the shared command limits (controllers.command_limits) to know the applied action.
+class PreviousFeedback:
+    """u_fb[k-1] as applied: the observed previous total command (Observation.u_applied_prev, after
+    the loop's limits, the safety gate or the disengaged loop's following of the wheel) minus the
+    feedforward the controller saw at its previous step. The MFC's F-hat (Eq. 14) and the MPC's rate
+    term (Eq. 23) regress on it, so a command the loop changed does not wind up their state.
 
-    The loop applies delta_t = limit(delta_max (u_ff + u_fb)) (angle, then speed-scheduled rate),
-    starting from a centred wheel after reset. Controllers whose law uses the previous applied
-    input (the MFC's F-hat of Eq. 14, the MPC's first move) track it here, normalized by delta_max.
-    """
+    At the first step after ``reset()`` there is no previous feedforward of this controller: the
+    current one stands in for it, which makes the first total u_ff + u_fb continue from the
+    applied command (an engagement starts from the wheel where the driver held it)."""
 
-    def __init__(self, vehicle: VehicleParams, dt_s: float, shape: int | tuple[int, ...] = 1) -> None:
-        self.vehicle = vehicle
-        self.dt_s = float(dt_s)
-        self._scale = vehicle.max_steering_wheel_angle_rad
-        self.total = np.zeros(shape)
-        """Previous applied u_ff + u_fb (normalized)."""
+    def __init__(self, shape: int | tuple[int, ...] = 1) -> None:
+        self._u_ff_prev = np.zeros(shape)
+        self.value = np.zeros(shape)
+        """u_fb[k-1] (normalized), updated by ``step``."""
+        self._fresh = True
 
     def reset(self) -> None:
-        self.total.fill(0.0)
+        self._fresh = True
 
-    def max_step(self, v_x_mps: np.ndarray) -> np.ndarray:
-        """Largest change of the normalized total command in one sample at speed v_x."""
-        return max_rate_radps(self.vehicle, v_x_mps) * (self.dt_s / self._scale)
+    def _ff_prev(self, u_ff: np.ndarray) -> np.ndarray:
+        return u_ff if self._fresh else self._u_ff_prev
 
-    def apply(self, u_ff: np.ndarray, u_fb: np.ndarray, v_x_mps: np.ndarray) -> np.ndarray:
-        """Record one sample; returns the applied normalized total command."""
-        s = self._scale
-        self.total = limit_command(self.vehicle, s * (u_ff + u_fb), s * self.total, v_x_mps, self.dt_s) / s
-        return self.total
+    def peek(self, u_applied_prev: np.ndarray, u_ff: np.ndarray) -> np.ndarray:
+        """What ``step`` would return, without taking the step (a new array)."""
+        return u_applied_prev - self._ff_prev(u_ff)
+
+    def step(self, u_applied_prev: np.ndarray, u_ff: np.ndarray) -> np.ndarray:
+        """u_fb[k-1] from this step's observation (the returned array is this object's buffer)."""
+        np.subtract(u_applied_prev, self._ff_prev(u_ff), out=self.value)
+        np.copyto(self._u_ff_prev, u_ff)
+        self._fresh = False
+        return self.value

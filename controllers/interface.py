@@ -14,9 +14,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
+
+from controllers.family_params import FamilyParams, parse_params
+
+P = TypeVar("P")
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,10 @@ class Observation:
     """Curvature along the path ahead, shape (N, K): sample k at distance v_x*k*dt_s from the CoG [1/m]."""
     u_ff: np.ndarray
     """Feedforward of Eq. 25 applied at this step (normalized)."""
+    u_applied_prev: np.ndarray
+    """The total steering command applied at the previous cycle, delta_applied[k-1] / delta_max
+    (normalized as Eq. 24's u_ff + u_fb): after the command limits, the safety gate's substitution,
+    or the measured wheel the disengaged loop follows, i.e. what the actuator was sent."""
     dt_s: float
     """Controller sample time T_s [s] (0.05 at 20 Hz)."""
 
@@ -70,6 +78,14 @@ class Controller(Protocol):
     """
 
     name: str
+    dt_s: float
+    """The sample time it is discretised for [s]: a loop at another period refuses it
+    (controllers.sampling.check_period)."""
+    preview: Preview
+    """Its preview point (d_p of §5.1.1), where the caller measures Observation.e_y_preview_m."""
+    profile_samples: int
+    """How many samples of Observation.kappa_ahead_1pm its law reads (1: only the CoG's curvature;
+    a profile longer than this changes nothing)."""
     diagnostics: dict[str, np.ndarray]
 
     def reset(self) -> None: ...
@@ -78,8 +94,28 @@ class Controller(Protocol):
 
 
 @dataclass(frozen=True)
+class Preview:
+    """The preview point's distance ahead of the CoG, d_p = d_p0 + v_x t_p (§5.1.1, Fig. 2)."""
+
+    d_p0_m: float
+    """Minimum preview distance d_p0 [m]."""
+    t_p_s: float
+    """Preview time t_p [s]."""
+
+    def distance_m(self, v_x_mps):
+        """d_p [m] for an array of speeds [m/s] or one float."""
+        v = v_x_mps if type(v_x_mps) is float else np.asarray(v_x_mps)
+        return self.d_p0_m + v * self.t_p_s
+
+
+@dataclass(frozen=True)
 class Setup:
-    """A named controller setup (a Table 3 preset or a tuned one)."""
+    """A named controller setup (a Table 3 preset or a tuned one), checked when it is made.
+
+    ``params`` are the gains as given (a TOML table, a tuning vector: what is written back), typed
+    and checked into ``family_params`` (controllers.family_params), which the controllers read.
+    A bad value raises a one-line ValueError naming the setup and the field.
+    """
 
     name: str
     """Preset name, e.g. ``lqr-1``."""
@@ -91,19 +127,49 @@ class Setup:
     """d_p0 of §5.1.1: minimum preview distance [m]."""
     preview_time_s: float = 0.0
     """t_p of §5.1.1: preview time, d_p = d_p0 + v_x*t_p [s]."""
+    family_params: FamilyParams = field(init=False, repr=False, compare=False)
+    """The family's typed parameters (controllers.family_params), from ``params``."""
 
     def __post_init__(self) -> None:
         # NaN would pass every later comparison (NaN < 0 is False) and silently turn the run into NaN.
         for key in ("preview_distance_m", "preview_time_s"):
             v = getattr(self, key)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
+            if isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"setup {self.name!r}: {key} must be a finite number >= 0 (got {v!r}): "
                                  "the preview point lies ahead of the CoG (§5.1.1)")
-        for key, v in self.params.items():
-            if isinstance(v, int | float) and not isinstance(v, bool) and not math.isfinite(v):
-                raise ValueError(f"setup {self.name!r}: param {key} must be finite (got {v!r})")
+            object.__setattr__(self, key, float(v))
+        typed = parse_params(self.name, self.kind, self.params)
+        object.__setattr__(self, "family_params", typed)
+        object.__setattr__(self, "params", {k: getattr(typed, k) for k in self.params})
+
+    @property
+    def preview(self) -> Preview:
+        return Preview(self.preview_distance_m, self.preview_time_s)
 
     def preview_m(self, v_x_mps):
         """d_p = d_p0 + v_x t_p (§5.1.1) [m], for an array of speeds or one float."""
-        v = v_x_mps if type(v_x_mps) is float else np.asarray(v_x_mps)
-        return self.preview_distance_m + v * self.preview_time_s
+        return self.preview.distance_m(v_x_mps)
+
+    def params_of(self, cls: type[P]) -> P:
+        """``family_params`` as the family ``cls`` a controller expects (one line if it is another)."""
+        if not isinstance(self.family_params, cls):
+            raise ValueError(f"setup {self.name!r} is a {self.kind} setup, not one for {cls.__name__}")
+        return self.family_params
+
+
+class ControllerBase:
+    """What every controller states about itself besides its law (the Controller protocol's data):
+    its name, batch size, the sample time it is discretised for, its preview point and how much
+    curvature profile ahead it reads. Subclasses set ``profile_samples`` if they read more than
+    the curvature at the CoG's projection (Observation.kappa_ahead_1pm[:, 0])."""
+
+    profile_samples: int = 1
+
+    def __init__(self, setup: Setup, n: int, dt_s: float) -> None:
+        if isinstance(dt_s, bool) or not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"controller {setup.name!r}: sample time must be a finite number > 0 s (got {dt_s!r})")
+        self.name = setup.name
+        self.n = n
+        self.dt_s = float(dt_s)
+        self.preview = setup.preview
+        self.diagnostics: dict[str, np.ndarray] = {}

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from controllers.sampling import CONTROL_PERIOD_S
 from controllers.vehicle_params import VehicleParams
 
 N_STATES = 4
@@ -102,7 +103,7 @@ def continuous_matrices(
     return g[:, :4, :4].copy(), g[:, :4, 4].copy(), g[:, :4, 5].copy()
 
 
-def discretize(vehicle: VehicleParams, v_x_mps: np.ndarray | float, dt_s: float = 0.05) -> DiscreteModel:
+def discretize(vehicle: VehicleParams, v_x_mps: np.ndarray | float, dt_s: float = CONTROL_PERIOD_S) -> DiscreteModel:
     """Zero-order-hold discretization of Eq. 7 (and of its curvature column) at sample time dt_s.
 
     exp(dt * [[A, B, E], [0, 0, 0]]) = [[Ad, Bd, Ed], [0, I]]: the exact ZOH of both inputs.

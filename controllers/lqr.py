@@ -24,10 +24,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve, solve_discrete_are
 
-from controllers.families import check_lqr_weights
+from controllers.family_params import LQRParams
 from controllers.filters import lqr_derivative
-from controllers.interface import Observation, Setup
+from controllers.interface import ControllerBase, Observation, Setup
 from controllers.linear_model import discretize
+from controllers.sampling import CONTROL_PERIOD_S
 from controllers.vehicle_params import VehicleParams
 
 DEFAULT_SPEED_GRID_MPS = np.arange(1.0, 40.0 + 1e-9, 0.5)
@@ -48,22 +49,20 @@ def gain_table(
     return table
 
 
-class LQRController:
-    """Batched LQR (§4.1). Params: q1, q2, q3, q4 (Eq. 9, SI units of the state), n_lqr (Eq. 10)."""
+class LQRController(ControllerBase):
+    """Batched LQR (§4.1), parameters controllers.family_params.LQRParams."""
 
     def __init__(
         self,
         setup: Setup,
         vehicle: VehicleParams,
         n: int = 1,
-        dt_s: float = 0.05,
+        dt_s: float = CONTROL_PERIOD_S,
         speed_grid_mps: np.ndarray = DEFAULT_SPEED_GRID_MPS,
     ) -> None:
-        p = setup.params
-        self.name = setup.name
-        self.n = n
-        self.q = np.array([float(p["q1"]), float(p["q2"]), float(p["q3"]), float(p["q4"])])
-        check_lqr_weights(setup.name, self.q)
+        super().__init__(setup, n, dt_s)
+        p = setup.params_of(LQRParams)
+        self.q = np.array([p.q1, p.q2, p.q3, p.q4])
         grid = np.asarray(speed_grid_mps, dtype=float)
         steps = np.diff(grid)
         if grid.ndim != 1 or len(grid) < 2 or not np.allclose(steps, steps[0]) or steps[0] <= 0:
@@ -76,10 +75,9 @@ class LQRController:
         self._dtable = np.vstack([np.diff(self.table, axis=0), np.zeros((1, 4))])
         self._v0, self._inv_dv, self._imax = grid[0], 1.0 / steps[0], len(grid) - 1
         self._out_scale = -vehicle.steering_ratio / vehicle.max_steering_wheel_angle_rad
-        self._deriv = lqr_derivative(float(p["n_lqr"]), dt_s, shape=(2, n))
+        self._deriv = lqr_derivative(p.n_lqr, dt_s, shape=(2, n))
         self._x = np.zeros((4, n))  # rows: e_y, de_y/dt, e_psi, de_psi/dt
         self._errors = np.zeros((2, n))
-        self.diagnostics: dict[str, np.ndarray] = {}
 
     def reset(self) -> None:
         self._deriv.reset()

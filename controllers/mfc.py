@@ -7,8 +7,10 @@ Ultra-local model (Eq. 12, n = 2): y1'' = F + alpha u, with
   K_p in 1/s^2 and K_d in 1/s.
 Derivatives: Eq. 15 with C = 1.5, once for y1' and applied twice for y1'' (§4.2).
 F-hat (Eq. 14): F[k] = y1''[k] - alpha[k] u[k-1], u[k-1] being the feedback actually applied at the
-previous sample: the returned u_fb after the shared angle and rate limits (controllers.filters.
-AppliedCommand), so a saturated steering wheel does not wind up the estimate.
+previous sample: the observed previous command (Observation.u_applied_prev, after the loop's angle
+and rate limits and whatever the loop sent instead) minus the previous feedforward
+(controllers.filters.PreviousFeedback), so a saturated or substituted command does not wind up the
+estimate.
 Control (Eqs. 16, 18): u[k] = (-F[k] + K_p e[k] + K_d e'[k]) / alpha[k], clipped to [-1, 1].
 Substituting F gives u[k] = u[k-1] - (y1'' + K_d y1' + K_p y1)/alpha: an incremental law whose
 closed loop (with the ultra-local model exact) is y1'' + K_d y1' + K_p y1 = 0. With K_p = 0
@@ -24,68 +26,56 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.filters import AppliedCommand, RepeatedDerivative
-from controllers.interface import Observation, Setup
+from controllers.family_params import IPDParams, MFCParams, SAMFCParams
+from controllers.filters import PreviousFeedback, RepeatedDerivative
+from controllers.interface import ControllerBase, Observation, Setup
+from controllers.sampling import CONTROL_PERIOD_S
 from controllers.vehicle_params import VehicleParams
 
-MFC_FILTER_C = 1.5
-"""C of Eq. 15, fixed by design in §4.2."""
 
+class MFCController(ControllerBase):
+    """Batched second-order iPD (Eq. 16), parameters controllers.family_params.MFCParams."""
 
-class MFCController:
-    """Batched second-order iPD (Eq. 16). Params: kp [1/s^2], kd [1/s], alpha [m/s^2]."""
-
-    def __init__(self, setup: Setup, vehicle: VehicleParams, n: int = 1, dt_s: float = 0.05) -> None:
-        p = setup.params
-        self.name = setup.name
-        self.n = n
-        self.kp = float(p["kp"])
-        self.kd = float(p["kd"])
-        self._init_alpha(setup)
-        self._deriv = RepeatedDerivative(2, float(p.get("c", MFC_FILTER_C)), dt_s, shape=n)
-        self._applied = AppliedCommand(vehicle, dt_s, shape=n)
-        self._u_prev = np.zeros(n)
+    def __init__(self, setup: Setup, vehicle: VehicleParams, n: int = 1, dt_s: float = CONTROL_PERIOD_S) -> None:
+        super().__init__(setup, n, dt_s)
+        p = self._init_params(setup)
+        self.kp, self.kd = p.kp, p.kd
+        self._deriv = RepeatedDerivative(2, p.c, dt_s, shape=n)
+        self._u_prev = PreviousFeedback(n)
         self._alpha_arr = np.full(n, getattr(self, "alpha", np.nan))
-        self.diagnostics: dict[str, np.ndarray] = {}
 
-    def _init_alpha(self, setup: Setup) -> None:
-        self.alpha = float(setup.params["alpha"])
-        if not self.alpha > 0.0:
-            raise ValueError(f"setup {setup.name!r}: alpha must be > 0")
+    def _init_params(self, setup: Setup) -> IPDParams:
+        p = setup.params_of(MFCParams)
+        self.alpha = p.alpha
+        return p
 
     def alpha_at(self, v_x_mps: np.ndarray) -> np.ndarray | float:
         return self.alpha
 
     def reset(self) -> None:
         self._deriv.reset()
-        self._applied.reset()
-        self._u_prev.fill(0.0)
+        self._u_prev.reset()
         self.diagnostics = {}
 
     def step(self, obs: Observation) -> np.ndarray:
         y1 = obs.e_y_preview_m
         d1, d2 = self._deriv.step(y1)
         alpha = self.alpha_at(obs.v_x_mps)
-        f_hat = d2 - alpha * self._u_prev  # Eq. 14
+        f_hat = d2 - alpha * self._u_prev.step(obs.u_applied_prev, obs.u_ff)  # Eq. 14
         # Eq. 16 / 18 with y1r = 0: e = -y1, e' = -y1'
         u = (-f_hat - self.kp * y1 - self.kd * d1) / alpha
         np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u)  # (np.clip is several times slower)
-        u_ff = obs.u_ff
-        np.subtract(self._applied.apply(u_ff, u, obs.v_x_mps), u_ff, out=self._u_prev)
         self.diagnostics = {"mfc_f_hat": f_hat, "mfc_alpha": alpha if np.ndim(alpha) else self._alpha_arr}
         return u
 
 
 class SAMFCController(MFCController):
-    """SAMFC (Eqs. 17, 18). Params: kp, kd, alpha0 [m/s^2], vx0_mps [m/s], k_alpha [m/s^2 per m/s]."""
+    """SAMFC (Eqs. 17, 18), parameters controllers.family_params.SAMFCParams."""
 
-    def _init_alpha(self, setup: Setup) -> None:
-        p = setup.params
-        self.alpha0 = float(p["alpha0"])
-        self.vx0_mps = float(p["vx0_mps"])
-        self.k_alpha = float(p["k_alpha"])
-        if not self.alpha0 > 0.0 or self.k_alpha < 0.0:
-            raise ValueError(f"setup {setup.name!r}: needs alpha0 > 0 and k_alpha >= 0")
+    def _init_params(self, setup: Setup) -> IPDParams:
+        p = setup.params_of(SAMFCParams)
+        self.alpha0, self.vx0_mps, self.k_alpha = p.alpha0, p.vx0_mps, p.k_alpha
+        return p
 
     def alpha_at(self, v_x_mps: np.ndarray) -> np.ndarray:
         """Eq. 17."""

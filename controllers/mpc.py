@@ -16,18 +16,19 @@ Output y[i] = e_y + d_p e_psi (linearized lateral error at the preview point, Fi
 Decision variable (condensing): the h_c moves z = u_fb[0..h_c-1] (normalized), held constant after
 h_c (Eq. 20 with the usual control-horizon blocking). Cost (Eqs. 21-23), y_r = 0:
     J = sum_{i=1}^{h_p} y[i]^2 + w_du sum_{i=0}^{h_c-1} (u_fb[i] - u_fb[i-1])^2,
-u_fb[-1] being the previous step's u_fb (Eq. 23's i = h_c term is zero by the blocking). Table 3's
-weight labelled w_u-double-dot is this rate weight, as a MATLAB nlmpc weight: MATLAB's cost is
-sum (w du)^2, so the presets hold w_du = w^2 (controllers/data/presets.toml).
+u_fb[-1] being the previous step's applied u_fb: the observed previous command minus the previous
+feedforward (controllers.filters.PreviousFeedback; Eq. 23's i = h_c term is zero by the blocking).
+Table 3's weight labelled w_u-double-dot is this rate weight, as a MATLAB nlmpc weight: MATLAB's
+cost is sum (w du)^2, so the presets hold w_du = w^2 (controllers/data/presets.toml).
 Constraints on the h_c moves (i = 0..h_c-1):
     angle: |u_ff[i] + u_fb[i]| <= 1 and |u_fb[i]| <= 1;
     rate:  |(u_ff[i] + u_fb[i]) - (u_ff[i-1] + u_fb[i-1])| <= r(v_x) T_s / delta_max,
-the total at i = -1 being the command actually applied at the previous step (the shared angle and
-speed-scheduled rate limits of controllers.command_limits, mirrored by AppliedCommand) and r the
-same limiter's steering-wheel rate. Both bind the physical steering wheel, hence the total command.
-They are always jointly feasible except when the feedforward alone moves by more than the rate
-allows while the feedback is at its own +-1 bound; moves after h_c are not constrained (they are
-not decisions). The QP has h_c variables and 2 h_c constraints.
+the total at i = -1 being the command actually applied at the previous step
+(Observation.u_applied_prev: after the loop's limits of controllers.command_limits, or what the loop
+sent instead) and r the same limiter's speed-scheduled steering-wheel rate. Both bind the physical
+steering wheel, hence the total command. They are always jointly feasible except when the
+feedforward alone moves by more than the rate allows while the feedback is at its own +-1 bound;
+moves after h_c are not constrained (they are not decisions). The QP has h_c variables and 2 h_c constraints.
 
 Solver. Exact shortcut first: the unconstrained minimiser z* = -P^-1 q of every vehicle (one batched
 dense solve; P is positive definite) is checked against all 2 h_c constraints; where it is
@@ -50,11 +51,13 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
-from controllers.families import check_horizons
-from controllers.filters import AppliedCommand
+from controllers.command_limits import max_rate_radps
+from controllers.family_params import NLMPCParams
+from controllers.filters import PreviousFeedback
 from controllers.geometry import feedforward
-from controllers.interface import Observation, Setup
+from controllers.interface import ControllerBase, Observation, Setup
 from controllers.linear_model import generator_terms
+from controllers.sampling import AHEAD_SAMPLES, CONTROL_PERIOD_S
 from controllers.vehicle_params import VehicleParams
 
 OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
@@ -83,31 +86,29 @@ class QPData:
         self.p, self.q, self.lower, self.upper, self.y_free, self.gamma = p, q, lower, upper, y_free, gamma
 
 
-class MPCController:
-    """Batched LTV MPC (§4.5). Params: hp (h_p), hc (h_c), w_du (Eq. 23's rate weight)."""
+class MPCController(ControllerBase):
+    """Batched LTV MPC (§4.5), parameters controllers.family_params.NLMPCParams.
+
+    It reads the whole curvature profile: kappa at the CoG over steps 0..h_p, and at the preview
+    point, d_p / (v_x T_s) samples further (without bound as v_x -> 0; clamped to the last sample)."""
+
+    profile_samples = AHEAD_SAMPLES
 
     def __init__(
         self,
         setup: Setup,
         vehicle: VehicleParams,
         n: int = 1,
-        dt_s: float = 0.05,
+        dt_s: float = CONTROL_PERIOD_S,
         osqp_settings: dict | None = None,
         shortcut: bool = True,
     ) -> None:
         """``shortcut=False`` sends every vehicle to OSQP (for tests and comparisons)."""
-        p = setup.params
-        self.name = setup.name
-        self.setup = setup
+        super().__init__(setup, n, dt_s)
+        p = setup.params_of(NLMPCParams)  # horizons checked before anything of size hp^2 is allocated
         self.vehicle = vehicle
-        self.n = n
-        self.dt_s = float(dt_s)
-        self.hp = int(p["hp"])
-        self.hc = int(p["hc"])
-        self.w_du = float(p["w_du"])
-        check_horizons(setup.name, self.hp, self.hc)  # before anything of size hp^2 is allocated
-        if not (np.isfinite(self.w_du) and self.w_du >= 0.0):
-            raise ValueError(f"setup {setup.name!r}: w_du must be finite and >= 0 (got {self.w_du})")
+        self.hp, self.hc, self.w_du = p.hp, p.hc, p.w_du
+        self._rate_scale = self.dt_s / vehicle.max_steering_wheel_angle_rad
         self.settings = dict(DEFAULT_OSQP_SETTINGS, **(osqp_settings or {}))
         self.shortcut = shortcut
         hp, hc = self.hp, self.hc
@@ -151,12 +152,10 @@ class MPCController:
         self._solvers: list[osqp.OSQP | None] = [None] * n  # built when a vehicle first needs one
         self._steps_total = 0
         self._steps_shortcut = 0
-        self._applied = AppliedCommand(vehicle, dt_s, shape=n)
         self.plan = np.zeros((n, hc))
         """Last plan of moves u_fb[0..h_c-1] per vehicle (the solution, or the fallback)."""
-        self._u_prev = np.zeros(n)
+        self._u_prev = PreviousFeedback(n)
         self.last_qp: QPData | None = None
-        self.diagnostics: dict[str, np.ndarray] = {}
 
     def _new_solver(self) -> osqp.OSQP:
         hc = self.hc
@@ -169,9 +168,8 @@ class MPCController:
         return s
 
     def reset(self) -> None:
-        self._applied.reset()
         self.plan.fill(0.0)
-        self._u_prev.fill(0.0)
+        self._u_prev.reset()
         self.diagnostics = {}
         # fresh solvers: no warm start from a previous run
         self._solvers = [None] * self.n
@@ -206,13 +204,16 @@ class MPCController:
         w = (x - i)[:, None, None]
         return (1.0 - w) * self._phi_table[i] + w * self._phi_table[i + 1]
 
-    def build_qp(self, obs: Observation) -> QPData:
-        """The condensed QP of Eqs. 20-23 at this step (no solver call)."""
+    def build_qp(self, obs: Observation, u_fb_prev: np.ndarray | None = None) -> QPData:
+        """The condensed QP of Eqs. 20-23 at this step (no solver call, no change of state).
+        ``u_fb_prev``: u_fb[-1] of Eq. 23 (default: what ``step`` would use now)."""
+        if u_fb_prev is None:
+            u_fb_prev = self._u_prev.peek(obs.u_applied_prev, obs.u_ff)
         hp, hc, n = self.hp, self.hc, self.n
         v_obs = np.asarray(obs.v_x_mps, dtype=float)
         v = np.maximum(v_obs, MIN_MODEL_SPEED_MPS)
         phi = self.discrete_model(v)  # ZOH of Eq. 7: [[Ad, Bd, Ed], [0, I]]
-        d_p = self.setup.preview_m(v_obs)
+        d_p = self.preview.distance_m(v_obs)
         # rows S[m] = c A^m (c = [1, 0, d_p, 0]), m = 0..hp, by doubling: log2(hp) batched products
         s_rows = self._s_rows
         s_rows[:, 0, 2] = d_p
@@ -264,13 +265,14 @@ class MPCController:
         gt = np.ascontiguousarray(np.swapaxes(gamma, 1, 2))
         p_mat = 2.0 * (gt @ gamma) + self._ddt
         q = 2.0 * (gt @ y_free[:, :, None])[:, :, 0]
-        q[:, 0] -= 2.0 * self.w_du * self._u_prev
+        q[:, 0] -= 2.0 * self.w_du * u_fb_prev
 
-        r = self._applied.max_step(v_obs)[:, None]
+        # largest change of the normalized total command in one sample (the loop's rate limit)
+        r = (max_rate_radps(self.vehicle, v_obs) * self._rate_scale)[:, None]
         ff = u_ff[:, :hc]
         # change of u_ff per move; the first is relative to the applied total (its u_fb part is in z)
         d_ff = np.empty((n, hc))
-        d_ff[:, 0] = ff[:, 0] - self._applied.total
+        d_ff[:, 0] = ff[:, 0] - obs.u_applied_prev
         np.subtract(ff[:, 1:], ff[:, :-1], out=d_ff[:, 1:])
         lower = np.concatenate([np.maximum(-1.0 - ff, -1.0), -d_ff - r], axis=1)
         upper = np.concatenate([np.minimum(1.0 - ff, 1.0), -d_ff + r], axis=1)
@@ -289,7 +291,7 @@ class MPCController:
         return lo + pos * (flat[i0 + 1] - lo)
 
     def step(self, obs: Observation) -> np.ndarray:
-        qp = self.build_qp(obs)
+        qp = self.build_qp(obs, self._u_prev.step(obs.u_applied_prev, obs.u_ff))
         self.last_qp = qp
         n, hc = self.n, self.hc
         status = np.full(n, OSQP_SOLVED, dtype=np.int64)
@@ -311,8 +313,6 @@ class MPCController:
         u0 = np.minimum(np.maximum(self.plan[:, 0], lo), hi)
         u0 = np.minimum(np.maximum(u0, qp.lower[:, 0]), qp.upper[:, 0])
         self.plan[:, 0] = u0
-        self._u_prev = u0.copy()
-        self._applied.apply(obs.u_ff, u0, obs.v_x_mps)
         self.diagnostics = {"mpc_status": status, "mpc_iterations": iters, "mpc_fallback": fallback,
                             "mpc_shortcut": shortcut}
         return u0.copy()

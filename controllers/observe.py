@@ -3,27 +3,14 @@ real-time loop, so both feed the controllers exactly the same quantities)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-
 import numpy as np
 
 from controllers.elementwise import ARRAY_OPS, FLOAT_OPS, Ops, first_float
 from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors_point
 from controllers.interface import Observation
+from controllers.sampling import AHEAD_SAMPLES
 from controllers.state_estimate import lateral_speed_estimate
 from controllers.vehicle_params import VehicleParams
-
-AHEAD_SAMPLES = 32
-"""Curvature samples ahead in an Observation (>= the longest MPC horizon of Table 3, 21)."""
-PROFILE_FREE_KINDS = frozenset({"p", "pid", "lqr", "mfc", "samfc"})
-"""Families whose law does not read Observation.kappa_ahead_1pm (tests/test_closed_loop_speed.py
-pins it): they get a one-sample profile instead of AHEAD_SAMPLES (the (N, 32) curvature look-up is
-a tenth of a lockstep step's cost)."""
-
-
-def ahead_samples_for(kinds: Iterable[str]) -> int:
-    """Length of the curvature profile that controllers of these kinds need."""
-    return 1 if all(k in PROFILE_FREE_KINDS for k in kinds) else AHEAD_SAMPLES
 
 
 def observe(
@@ -39,6 +26,8 @@ def observe(
     dt_s: float,
     ahead_samples: int = AHEAD_SAMPLES,
     fast_window_m: float | None = FAST_WINDOW_M,
+    *,
+    u_applied_prev: np.ndarray | float,
 ) -> tuple[Observation, TrackingErrors]:
     """Errors at the CoG and the preview point (Fig. 2), the feedforward of Eq. 25 at the preview
     point's curvature, the measured error rates, and the curvature along the path ahead.
@@ -46,7 +35,8 @@ def observe(
     e_y_rate = v_y cos(e_psi) + v_x sin(e_psi), e_psi_rate = r - kappa * s_dot with
     s_dot = (v_x cos e_psi - v_y sin e_psi) / (1 - kappa e_y): the Frenet kinematics of the CoG,
     v_y from ``lateral_speed_estimate`` (the car measures no lateral speed). ``ahead_samples`` is
-    the length of the curvature profile (a caller whose controllers do not read it may ask for 1);
+    the length of the curvature profile (the controllers' Controller.profile_samples);
+    ``u_applied_prev`` the previous cycle's applied total command / delta_max (a float or (N,) array);
     ``fast_window_m`` the projections' narrow first search (controllers.geometry.tracking_errors).
     Poses are (N,) arrays; one pose may come as floats or (1,) arrays and is computed on floats
     (the same formulas, controllers.elementwise); the Observation holds arrays either way.
@@ -75,7 +65,8 @@ def observe(
         e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
         e_y_rate_mps=e_y_rate, e_psi_rate_radps=e_psi_rate, v_x_mps=v, v_y_mps=vy,
         yaw_rate_radps=r, kappa_1pm=err.kappa_1pm, kappa_preview_1pm=err.kappa_preview_1pm,
-        kappa_ahead_1pm=ahead, u_ff=u_ff, dt_s=dt_s)
+        kappa_ahead_1pm=ahead, u_ff=u_ff,
+        u_applied_prev=np.full(v.shape, u_applied_prev, dtype=float), dt_s=dt_s)
     return obs, err
 
 

@@ -12,22 +12,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from controllers.family_params import PIDParams
 from controllers.filters import DiscretePID
-from controllers.interface import Observation, Setup
+from controllers.interface import ControllerBase, Observation, Setup
+from controllers.sampling import CONTROL_PERIOD_S
 
 
-class PIDController:
-    """Batched PID (Eq. 19). Params: kp, ki, kd, n_pid."""
+class PIDController(ControllerBase):
+    """Batched PID (Eq. 19), parameters controllers.family_params.PIDParams."""
 
-    def __init__(self, setup: Setup, n: int = 1, dt_s: float = 0.05) -> None:
-        p = setup.params
-        self.name = setup.name
-        self.n = n
-        self._pid = DiscretePID(
-            float(p["kp"]), float(p.get("ki", 0.0)), float(p["kd"]), float(p["n_pid"]), dt_s, shape=n
-        )
+    def __init__(self, setup: Setup, n: int = 1, dt_s: float = CONTROL_PERIOD_S) -> None:
+        super().__init__(setup, n, dt_s)
+        p = setup.params_of(PIDParams)
+        self._pid = DiscretePID(p.kp, p.ki, p.kd, p.n_pid, dt_s, shape=n)
         self._e = np.zeros(n)
-        self.diagnostics: dict[str, np.ndarray] = {}
 
     def reset(self) -> None:
         self._pid.reset()

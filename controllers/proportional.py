@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.interface import Observation, Setup
+from controllers.family_params import PParams
+from controllers.interface import ControllerBase, Observation, Setup
+from controllers.sampling import CONTROL_PERIOD_S
 
 
-class ProportionalController:
-    """u_fb = -k_p * y1, y1 the lateral error at the preview point (Fig. 2)."""
+class ProportionalController(ControllerBase):
+    """u_fb = -k_p * y1, y1 the lateral error at the preview point (Fig. 2); parameters PParams.
 
-    def __init__(self, setup: Setup, n: int = 1) -> None:
-        self.name = setup.name
-        self.kp = float(setup.params.get("kp", 0.1))
-        self.n = n
-        self.diagnostics: dict[str, np.ndarray] = {}
+    Memoryless, so any sample time suits it; ``dt_s`` is the loop's, stated for the period check."""
+
+    def __init__(self, setup: Setup, n: int = 1, dt_s: float = CONTROL_PERIOD_S) -> None:
+        super().__init__(setup, n, dt_s)
+        self.kp = setup.params_of(PParams).kp
 
     def reset(self) -> None:
         self.diagnostics = {}

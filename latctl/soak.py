@@ -61,6 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers.registry import get_setup
+from controllers.sampling import CONTROL_PERIOD_S
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.trajectories import Trajectory, get_trajectory
 from sim.sensors import SensorConfig
@@ -482,7 +483,7 @@ def _sample(t: float, wall0: float, stack) -> MemorySample:
 
 
 def check_log(path, cycles: int, commands_passed: int, transitions: int, sent: dict[str, int] | None,
-              misses: int = 0, period_s: float = 0.05) -> dict:
+              misses: int = 0, period_s: float = CONTROL_PERIOD_S) -> dict:
     """Open the finished drive log: complete, nothing dropped, and its message counts equal what the
     loop and the node counted (cycles, command frames, engage transitions, and the sensor frames the
     node sent per message, ``sent``; None: not known, not checked), and the deadline misses its cycle

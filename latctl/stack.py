@@ -11,6 +11,7 @@ import numpy as np
 
 from controllers.interface import Setup
 from controllers.registry import make_controller
+from controllers.sampling import CONTROL_PERIOD_S
 from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams
 from reference.metrics import evaluate_drive
@@ -119,7 +120,7 @@ def build_stack(
         bus=bus, codec=codec, store=store, gnss=gnss, localization=loc, path=trajectory.path,
         plan=SpeedPlan(trajectory.path.s_m, trajectory.speed_mps, closed=trajectory.path.closed),
         vehicle=vehicle, setup=setup,
-        controller=make_controller(setup, vehicle, 1, 0.05), clock=clock,
+        controller=make_controller(setup, vehicle, 1, CONTROL_PERIOD_S), clock=clock,
         config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(auto_once=engage == "auto"),
         logger=logger,
         straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],

@@ -24,8 +24,9 @@ import numpy as np
 from controllers.command_limits import limit_command
 from controllers.geometry import wrap_angle
 from controllers.interface import Controller, Setup
-from controllers.observe import ahead_samples_for, observe
+from controllers.observe import observe
 from controllers.registry import make_controller
+from controllers.sampling import CONTROL_PERIOD_S, check_period
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.criteria import END_TOLERANCE_M, FAIL_LATERAL_ERROR_M, check_initial_offset
@@ -34,7 +35,6 @@ from sim.pose_filter import BatchPoseFilter
 from sim.sensors import SensorConfig, SensorModel
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants
 
-CONTROL_PERIOD_S = 0.05  # 20 Hz, §5.1.3 / §6.1
 GUESS_WINDOW_M = 1.0
 """Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
 guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
@@ -158,11 +158,12 @@ def simulate_groups(
         start += g.variants.n
         if g.controller is None:
             g.controller = make_controller(g.setup, p, g.variants.n, dt)
+        check_period(g.controller.name, g.controller.dt_s, dt)
         g.controller.reset()
-    ahead = ahead_samples_for(g.setup.kind for g in groups)
+    ahead = max(g.controller.profile_samples for g in groups)
     names = [g.setup.name for g in groups for _ in range(g.variants.n)]
-    d_p0 = np.concatenate([np.full(g.variants.n, g.setup.preview_distance_m) for g in groups])
-    t_p = np.concatenate([np.full(g.variants.n, g.setup.preview_time_s) for g in groups])
+    d_p0 = np.concatenate([np.full(g.variants.n, g.controller.preview.d_p0_m) for g in groups])
+    t_p = np.concatenate([np.full(g.variants.n, g.controller.preview.t_p_s) for g in groups])
 
     path = trajectory.path
     car = BatchVehicle(p, variants, substep_s)
@@ -211,7 +212,7 @@ def simulate_groups(
         x_hat, y_hat, psi_hat = pose.x, pose.y, pose.psi
         s_guess = s_est + v_hat * dt if k > 0 else s_est
         obs_all, err = observe(path, p, x_hat, y_hat, psi_hat, v_hat, r_hat, d_p0 + v_hat * t_p, s_guess, dt,
-                               ahead, GUESS_WINDOW_M)
+                               ahead, GUESS_WINDOW_M, u_applied_prev=sw_cmd_prev / p.max_steering_wheel_angle_rad)
         s_est = err.s_m
         u_ff = obs_all.u_ff
         # Truth for the success criterion and the recorded e_y (the evaluation uses the real error).

@@ -35,7 +35,8 @@ class TimedController:
 
     def __init__(self, inner) -> None:
         self.inner = inner
-        self.name = inner.name
+        self.name, self.dt_s, self.preview, self.profile_samples = inner.name, inner.dt_s, inner.preview, \
+            inner.profile_samples
         self.times_ns: list[int] = []
         self.cpu_ns: list[int] = []
         self.diag_log: dict[str, list[np.ndarray]] = {}

@@ -44,6 +44,7 @@ import numpy as np
 
 from controllers.interface import Setup
 from controllers.registry import make_controller
+from controllers.sampling import CONTROL_PERIOD_S
 from controllers.vehicle_params import default_vehicle
 from reference.criteria import WORK_ZONE
 from sim.campaign import Executor, ResultLog, derive_seed, progress, read_csv, write_csv
@@ -201,7 +202,7 @@ def evaluate_chunk(job: TuneJob) -> list[dict[str, Any]]:
         groups, slots = [], []
         for j, s in enumerate(setups):
             try:  # a parameter vector the controller refuses (e.g. a DARE failure) is a failed run
-                ctl = make_controller(s, vehicle, 1, 0.05)
+                ctl = make_controller(s, vehicle, 1, CONTROL_PERIOD_S)
             except (ValueError, np.linalg.LinAlgError, ArithmeticError):
                 per[j][tname] = dict(iae_m=math.nan, mle_m=math.nan, m_eps=math.nan, m_zeta=math.nan, success=False,
                                      progress=0.0)

@@ -110,11 +110,14 @@ CASES.update({
 })
 # Issue #17, "Also found": each was a traceback, a huge allocation or silently accepted before.
 CASES.update({
-    "lqr-q-nan": (["simulate", "--presets", "{lqr_nan}", "--controller", "lqr-nan"], "param q1 must be finite"),
+    "lqr-q-nan": (["simulate", "--presets", "{lqr_nan}", "--controller", "lqr-nan"],
+                  "setup 'lqr-nan': q1 must be a finite number > 0 (got nan)"),
     "lqr-q-negative": (["simulate", "--presets", "{lqr_neg}", "--controller", "lqr-neg"],
-                       "q1 must be finite and > 0"),
-    "nlmpc-hp-huge": (["simulate", "--presets", "{mpc_big}", "--controller", "mpc-big"], "hp must be in 1..31"),
-    "preset-gain-nan": (["simulate", "--presets", "{gain_nan}", "--controller", "pid-nan"], "param kp must be finite"),
+                       "setup 'lqr-neg': q1 must be a finite number > 0 (got -1.0)"),
+    "nlmpc-hp-huge": (["simulate", "--presets", "{mpc_big}", "--controller", "mpc-big"],
+                      "hp must be a whole number in 1..31 (got 100000)"),
+    "preset-gain-nan": (["simulate", "--presets", "{gain_nan}", "--controller", "pid-nan"],
+                        "setup 'pid-nan': kp must be a finite number >= 0 (got nan)"),
     "preset-preview-nan": (["simulate", "--presets", "{preview_nan}", "--controller", "pid-dp"],
                            "preview_distance_m must be a finite number >= 0"),
     "simulate-offset-nan": (["simulate", "--offset", "nan"], "--offset: 'nan' is not a finite number"),

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from controllers.interface import Observation
-from controllers.observe import PROFILE_FREE_KINDS
 from controllers.registry import get_setup, load_setups, make_controller
+from controllers.sampling import AHEAD_SAMPLES
 from controllers.vehicle_params import default_vehicle
 
 
@@ -19,34 +19,36 @@ def _obs(rng: np.random.Generator, n: int, k: int) -> Observation:
         e_y_cog_m=f(-1, 1), e_y_preview_m=f(-1, 1), e_psi_rad=f(-0.1, 0.1), e_y_rate_mps=f(-0.5, 0.5),
         e_psi_rate_radps=f(-0.1, 0.1), v_x_mps=f(2, 30), v_y_mps=f(-0.5, 0.5), yaw_rate_radps=f(-0.3, 0.3),
         kappa_1pm=f(-0.02, 0.02), kappa_preview_1pm=f(-0.02, 0.02), kappa_ahead_1pm=rng.uniform(-0.03, 0.03, (n, k)),
-        u_ff=f(-0.2, 0.2), dt_s=0.05,
+        u_ff=f(-0.2, 0.2), u_applied_prev=f(-0.3, 0.3), dt_s=0.05,
     )  # fmt: skip
 
 
-@pytest.mark.parametrize("kind", sorted(PROFILE_FREE_KINDS))
-def test_profile_free_families_ignore_the_curvature_ahead(kind: str) -> None:
-    """Every setup of a family the loop feeds a one-sample profile: the same commands, bit for bit,
-    as with the full 32-sample profile (of other values) over a sequence of steps."""
-    setups = [s for s in load_setups().values() if s.kind == kind]
-    assert setups
+@pytest.mark.parametrize("name", sorted(load_setups()))
+def test_a_controller_reads_no_more_profile_than_it_claims(name: str) -> None:
+    """Every preset's controller, given only its ``profile_samples`` of the curvature profile (what
+    the loops pass, controllers.observe), returns the same commands, bit for bit, as with the full
+    AHEAD_SAMPLES profile whose other samples hold other values, over a sequence of steps."""
     veh = default_vehicle()
-    for setup in setups:
-        full, short = make_controller(setup, veh, 5, 0.05), make_controller(setup, veh, 5, 0.05)
-        full.reset()
-        short.reset()
-        rng = np.random.default_rng(1)
-        for _ in range(20):
-            obs = _obs(rng, 5, 32)
-            one = dataclasses.replace(obs, kappa_ahead_1pm=rng.uniform(-0.03, 0.03, (5, 1)))
-            np.testing.assert_array_equal(full.step(obs), short.step(one))
+    full, short = make_controller(get_setup(name), veh, 5), make_controller(get_setup(name), veh, 5)
+    assert 1 <= full.profile_samples <= AHEAD_SAMPLES
+    full.reset()
+    short.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        obs = _obs(rng, 5, AHEAD_SAMPLES)
+        cut = obs.kappa_ahead_1pm[:, : short.profile_samples]
+        np.testing.assert_array_equal(full.step(obs), short.step(dataclasses.replace(obs, kappa_ahead_1pm=cut)))
 
 
-def test_the_mpc_is_not_profile_free() -> None:
-    """The MPC reads the profile: a different profile changes its command."""
-    assert "nlmpc" not in PROFILE_FREE_KINDS
+def test_the_mpc_claims_the_profile_it_reads() -> None:
+    """The MPC reads beyond the first sample: a different profile changes its command, so its claim
+    of the whole profile (AHEAD_SAMPLES) is needed; the others claim one sample."""
     veh = default_vehicle()
     setup = get_setup("nlmpc-3")
-    a, b = make_controller(setup, veh, 5, 0.05), make_controller(setup, veh, 5, 0.05)
-    obs = _obs(np.random.default_rng(2), 5, 32)
-    other = dataclasses.replace(obs, kappa_ahead_1pm=obs.kappa_ahead_1pm + 0.01)
-    assert np.any(a.step(obs) != b.step(other))
+    a, b = make_controller(setup, veh, 5), make_controller(setup, veh, 5)
+    assert a.profile_samples == AHEAD_SAMPLES
+    obs = _obs(np.random.default_rng(2), 5, AHEAD_SAMPLES)
+    other = obs.kappa_ahead_1pm.copy()
+    other[:, 1:] += 0.01
+    assert np.any(a.step(obs) != b.step(dataclasses.replace(obs, kappa_ahead_1pm=other)))
+    assert {make_controller(s, veh, 1).profile_samples for s in load_setups().values() if s.kind != "nlmpc"} == {1}

@@ -14,7 +14,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controllers.families import MAX_HP
+from controllers.family_params import MAX_HP
 from controllers.registry import load_setups
 from controllers.vehicle_params import VehicleParams
 from reference.trajectories import (

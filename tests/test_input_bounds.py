@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from test_faults import run_node
 
-from controllers.families import MAX_HP
+from controllers.family_params import MAX_HP
 from controllers.geometry import Path
 from controllers.interface import Setup
 from controllers.observe import AHEAD_SAMPLES
@@ -70,7 +70,7 @@ def test_the_longest_horizon_is_what_the_observation_carries_and_it_still_drives
     e = r.series("e_y_cog_m", 0)
     assert r.success[0] and np.all(np.isfinite(e)) and abs(e[-1]) < 0.1
     for hp in (MAX_HP + 1, 100_000, 0):
-        with pytest.raises(ValueError, match=f"hp must be in 1..{MAX_HP}") as exc:
+        with pytest.raises(ValueError, match=f"hp must be a whole number in 1..{MAX_HP}") as exc:
             make_controller(_nlmpc(hp, hc=1), VEH)
         one_line(exc)
 
@@ -80,7 +80,7 @@ def test_a_presets_file_is_checked_when_read(tmp_path):
     setup is asked for."""
     f = tmp_path / "p.toml"
     f.write_text('[m]\nkind = "nlmpc"\n[m.params]\nhp = 32\nhc = 3\nw_du = 1.0\n')
-    with pytest.raises(ValueError, match="hp must be in 1..31") as exc:
+    with pytest.raises(ValueError, match=r"p.toml: setup 'm': hp must be a whole number in 1\.\.31 \(got 32\)") as exc:
         load_setups(f)
     one_line(exc)
     f.write_text(f'[m]\nkind = "nlmpc"\n[m.params]\nhp = {MAX_HP}\nhc = {MAX_HP}\nw_du = 0.0\n')
@@ -90,9 +90,10 @@ def test_a_presets_file_is_checked_when_read(tmp_path):
 LQR_REST = {"q2": 0.0002, "q3": 0.001, "q4": 0.0002, "n_lqr": 6.158}
 
 
-@pytest.mark.parametrize("q,match", [({"q1": math.nan}, "q1 must be finite"), ({"q4": math.inf}, "q4 must be finite"),
-                                     ({"q2": -1e-9}, "q2 must be finite and >= 0"),
-                                     ({"q1": 0.0}, "q1 must be finite and > 0")])
+@pytest.mark.parametrize("q,match", [({"q1": math.nan}, "q1 must be a finite number > 0"),
+                                     ({"q4": math.inf}, "q4 must be a finite number >= 0"),
+                                     ({"q2": -1e-9}, "q2 must be a finite number >= 0"),
+                                     ({"q1": 0.0}, "q1 must be a finite number > 0")])
 def test_lqr_weights_must_be_finite_and_weigh_the_lateral_error(q, match):
     """Q = diag(q1..q4) must be finite and positive semi-definite for the DARE (Eq. 9), and q1 > 0:
     with q1 = 0 the closed loop keeps a pole at z = 1 (e_y is never corrected) or python-control
@@ -120,11 +121,11 @@ def test_preview_must_be_finite_and_ahead(key, value):
     with pytest.raises(ValueError, match=f"{key} must be a finite number >= 0") as exc:
         Setup("pid-x", "pid", {"kp": 0.1, "kd": 0.0, "n_pid": 8.0}, **{key: value})
     one_line(exc)
-    assert Setup("pid-x", "pid", {"kp": 0.1}, **{key: 0.0}).preview_m(10.0) == 0.0  # the bound
+    assert Setup("pid-x", "pid", {"kp": 0.1, "kd": 0.0, "n_pid": 8.0}, **{key: 0.0}).preview_m(10.0) == 0.0  # the bound
 
 
 def test_a_nan_gain_in_any_family_is_refused():
-    with pytest.raises(ValueError, match="param kd must be finite") as exc:
+    with pytest.raises(ValueError, match="kd must be a finite number >= 0") as exc:
         Setup("mfc-x", "mfc", {"kp": 0.0, "kd": math.nan, "alpha": 300.0})
     one_line(exc)
 

@@ -34,7 +34,7 @@ def _obs(n: int, e_y: float, e_psi: float, vx: float) -> Observation:
         e_y_cog_m=full(e_y), e_y_preview_m=full(e_y), e_psi_rad=full(e_psi), e_y_rate_mps=full(99.0),
         e_psi_rate_radps=full(99.0), v_x_mps=full(vx), v_y_mps=full(0.0), yaw_rate_radps=full(0.0),
         kappa_1pm=full(0.0), kappa_preview_1pm=full(0.0), kappa_ahead_1pm=np.zeros((n, 5)), u_ff=full(0.0),
-        dt_s=TS,
+        u_applied_prev=full(0.0), dt_s=TS,
     )  # fmt: skip
 
 

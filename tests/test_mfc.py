@@ -16,12 +16,13 @@ TS = 0.05
 C = 1.5
 
 
-def _obs(y1: float, vx: float, u_ff: float = 0.0) -> Observation:
+def _obs(y1: float, vx: float, u_ff: float = 0.0, u_applied_prev: float = 0.0) -> Observation:
     a = lambda x: np.array([float(x)])  # noqa: E731
     return Observation(
         e_y_cog_m=a(y1 + 7.0), e_y_preview_m=a(y1), e_psi_rad=a(0.3), e_y_rate_mps=a(5.0),
         e_psi_rate_radps=a(5.0), v_x_mps=a(vx), v_y_mps=a(0.0), yaw_rate_radps=a(0.0), kappa_1pm=a(0.0),
-        kappa_preview_1pm=a(0.0), kappa_ahead_1pm=np.zeros((1, 4)), u_ff=a(u_ff), dt_s=TS,
+        kappa_preview_1pm=a(0.0), kappa_ahead_1pm=np.zeros((1, 4)), u_ff=a(u_ff),
+        u_applied_prev=a(u_applied_prev), dt_s=TS,
     )  # fmt: skip
 
 
@@ -32,7 +33,8 @@ def _rate_step(vx: float) -> float:
 
 
 def _hand_ipd(ys, vxs, uffs, kp, kd, alpha_of):
-    """Eqs. 14-16 (or 18) by hand, with the applied-command bookkeeping of the controller."""
+    """Eqs. 14-16 (or 18) by hand, with a loop's limits on the total command: per step (u_fb, F-hat,
+    alpha, the previous applied total that the loop reports in the Observation)."""
     out = []
     y_prev = d1 = d1_prev = d2 = 0.0
     u_prev = total_prev = 0.0
@@ -48,12 +50,12 @@ def _hand_ipd(ys, vxs, uffs, kp, kd, alpha_of):
         e, e_dot = -y, -d1
         u = (-f_hat + 0.0 + kp * e + kd * e_dot) / alpha  # Eq. 16 / 18, y1r = 0
         u = min(max(u, -1.0), 1.0)
+        out.append((u, f_hat, alpha, total_prev))
         # the loop's limits: angle, then rate, on the total command
         cmd = min(max(uff + u, -1.0), 1.0)
         r = _rate_step(vx)
         total_prev = total_prev + min(max(cmd - total_prev, -r), r)
         u_prev = total_prev - uff
-        out.append((u, f_hat, alpha))
     return out
 
 
@@ -67,8 +69,8 @@ def test_mfc_reproduces_equations_14_to_16(kp: float, kd: float, alpha: float) -
     ctl = MFCController(setup, VEH, n=1, dt_s=TS)
     vxs = [8.0] * len(YS)
     ref = _hand_ipd(YS, vxs, UFFS, kp, kd, lambda v: alpha)
-    for (u_ref, f_ref, _), y, uff in zip(ref, YS, UFFS, strict=True):
-        u = ctl.step(_obs(y, 8.0, uff))
+    for (u_ref, f_ref, _, applied), y, uff in zip(ref, YS, UFFS, strict=True):
+        u = ctl.step(_obs(y, 8.0, uff, applied))
         assert u[0] == pytest.approx(u_ref, rel=1e-12, abs=1e-15)
         assert ctl.diagnostics["mfc_f_hat"][0] == pytest.approx(f_ref, rel=1e-12, abs=1e-12)
 
@@ -81,12 +83,12 @@ def test_mfc_first_steps_by_hand() -> None:
     # k = 1: y' = 0.1/0.075 = 4/3, y'' = (4/3)/0.075 = 160/9, F = 160/9 + 100*0.002,
     # u = (-F - 0.3 - 2*4/3)/100
     u1 = (-(160 / 9 + 0.2) - 0.3 - 8 / 3) / 100
-    assert ctl.step(_obs(0.3, 5.0))[0] == pytest.approx(u1, rel=1e-12)
+    assert ctl.step(_obs(0.3, 5.0, u_applied_prev=-0.002))[0] == pytest.approx(u1, rel=1e-12)
     # k = 2: y' = (1/3)(4/3) = 4/9, y'' = (4/9 - 4/3)/0.075 + (1/3)(160/9)
     d1, d2 = 4 / 9, (4 / 9 - 4 / 3) / 0.075 + 160 / 27
     u_applied = max(u1, -0.002 - _rate_step(5.0))  # u1 moves beyond one sample's rate limit
     u2 = (-(d2 - 100 * u_applied) - 0.3 - 2 * d1) / 100
-    assert ctl.step(_obs(0.3, 5.0))[0] == pytest.approx(u2, rel=1e-12)
+    assert ctl.step(_obs(0.3, 5.0, u_applied_prev=u_applied))[0] == pytest.approx(u2, rel=1e-12)
 
 
 def test_samfc_alpha_law_eq17() -> None:
@@ -106,8 +108,8 @@ def test_samfc_reproduces_equations_14_17_18() -> None:
         return a0 if v < v0 else ka * (v - v0) + a0  # Eq. 17
 
     ref = _hand_ipd(YS, vxs, UFFS, kp, kd, alpha_of)
-    for (u_ref, f_ref, a_ref), y, vx, uff in zip(ref, YS, vxs, UFFS, strict=True):
-        u = ctl.step(_obs(y, vx, uff))
+    for (u_ref, f_ref, a_ref, applied), y, vx, uff in zip(ref, YS, vxs, UFFS, strict=True):
+        u = ctl.step(_obs(y, vx, uff, applied))
         assert u[0] == pytest.approx(u_ref, rel=1e-12, abs=1e-15)
         assert ctl.diagnostics["mfc_f_hat"][0] == pytest.approx(f_ref, rel=1e-12, abs=1e-12)
         assert ctl.diagnostics["mfc_alpha"][0] == pytest.approx(a_ref, rel=1e-15)

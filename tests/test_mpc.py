@@ -23,7 +23,7 @@ def _ff(kappa):
     return np.clip(VEH.steering_ratio / VEH.max_steering_wheel_angle_rad * np.arctan(VEH.wheelbase_m * kappa), -1, 1)
 
 
-def _random_obs(rng: np.random.Generator, n: int = 1, scale: float = 1.0) -> Observation:
+def _random_obs(rng: np.random.Generator, n: int = 1, scale: float = 1.0, u_applied_prev=0.0) -> Observation:
     f = lambda lo, hi: rng.uniform(lo, hi, n)  # noqa: E731
     # a smooth curvature profile ahead: two clothoid pieces
     k0, k1, k2 = rng.uniform(-0.03, 0.03, (3, n))
@@ -33,7 +33,7 @@ def _random_obs(rng: np.random.Generator, n: int = 1, scale: float = 1.0) -> Obs
         e_y_cog_m=scale * f(-1, 1), e_y_preview_m=f(-9, 9), e_psi_rad=scale * f(-0.05, 0.05),
         e_y_rate_mps=scale * f(-0.5, 0.5), e_psi_rate_radps=scale * f(-0.05, 0.05), v_x_mps=f(3, 30),
         v_y_mps=f(-9, 9), yaw_rate_radps=f(-9, 9), kappa_1pm=ka[:, 0], kappa_preview_1pm=ka[:, 0],
-        kappa_ahead_1pm=ka, u_ff=_ff(ka[:, 0]), dt_s=TS,
+        kappa_ahead_1pm=ka, u_ff=_ff(ka[:, 0]), u_applied_prev=np.full(n, u_applied_prev), dt_s=TS,
     )  # fmt: skip
 
 
@@ -46,7 +46,7 @@ def _reference_plan(ctl: MPCController, obs: Observation, u_prev: float, total_p
     sysc = (a[0], np.column_stack([b[0], e[0]]), np.eye(4), np.zeros((4, 2)))
     ad, bde, *_ = scipy.signal.cont2discrete(sysc, TS, method="zoh")
     bd, ed = bde[:, 0] * VEH.max_steering_wheel_angle_rad / VEH.steering_ratio, bde[:, 1]
-    d_p = ctl.setup.preview_distance_m + v_obs * ctl.setup.preview_time_s
+    d_p = ctl.preview.d_p0_m + v_obs * ctl.preview.t_p_s
     ka = obs.kappa_ahead_1pm[0]
     idx = np.arange(K_AHEAD)
     u_ff = np.array([float(obs.u_ff[0])] + [_ff(np.interp(i + d_p / (v * TS), idx, ka)) for i in range(1, hp)])
@@ -91,9 +91,11 @@ def test_plan_matches_independent_solve(hp: int, hc: int, w: float, d_p0: float,
     rng = np.random.default_rng(seed)
     setup = Setup("nlmpc-t", "nlmpc", {"hp": hp, "hc": hc, "w_du": w}, d_p0, t_p)
     ctl = MPCController(setup, VEH, n=1, dt_s=TS, osqp_settings=TIGHT, shortcut=shortcut)
-    u_prev = total_prev = 0.0
+    total_prev, u_prev = 0.0, None
     for _ in range(2):  # the second step starts from a nonzero previous move and command
-        obs = _random_obs(rng, scale=0.3)
+        obs = _random_obs(rng, scale=0.3, u_applied_prev=total_prev)
+        if u_prev is None:  # u_fb[-1] after a reset: the applied total less the current feedforward
+            u_prev = total_prev - float(obs.u_ff[0])
         ref = _reference_plan(ctl, obs, u_prev, total_prev)
         u = ctl.step(obs)
         assert ctl.diagnostics["mpc_status"][0] == OSQP_SOLVED
@@ -139,6 +141,7 @@ def test_constraints_hold_in_closed_sequences_and_with_fallback(max_iter: int) -
     fallbacks = osqp_calls = 0
     for _ in range(60):
         obs = _random_obs(rng, n=4, scale=3.0)  # large errors: the bounds bind
+        obs = Observation(**{**obs.__dict__, "u_applied_prev": total_prev})
         u = ctl.step(obs)
         total_prev = _check_constraints(obs, u, total_prev)
         fallbacks += int(ctl.diagnostics["mpc_fallback"].sum())
@@ -161,7 +164,7 @@ def test_fallback_applies_the_shifted_previous_plan() -> None:
     for s in ctl._solvers:
         s.update_settings(max_iter=1)
     # same operating point, feedforward consistent with the previous move so the shifted move is feasible
-    obs2 = Observation(**{**obs.__dict__, "u_ff": obs.u_ff})
+    obs2 = Observation(**{**obs.__dict__, "u_applied_prev": obs.u_ff + plan[0]})
     u = ctl.step(obs2)
     assert ctl.diagnostics["mpc_fallback"][0]
     assert ctl.diagnostics["mpc_status"][0] != OSQP_SOLVED
@@ -177,13 +180,13 @@ def test_sign_left_of_path_steers_right() -> None:
     obs = Observation(
         e_y_cog_m=np.array([0.5]), e_y_preview_m=np.array([0.5]), e_psi_rad=z, e_y_rate_mps=z, e_psi_rate_radps=z,
         v_x_mps=np.array([10.0]), v_y_mps=z, yaw_rate_radps=z, kappa_1pm=z, kappa_preview_1pm=z,
-        kappa_ahead_1pm=np.zeros((1, K_AHEAD)), u_ff=z, dt_s=TS,
+        kappa_ahead_1pm=np.zeros((1, K_AHEAD)), u_ff=z, u_applied_prev=z, dt_s=TS,
     )  # fmt: skip
     assert ctl.step(obs)[0] < 0.0
 
 
 def test_bad_horizons_are_rejected() -> None:
-    with pytest.raises(ValueError, match="hc <= hp"):
+    with pytest.raises(ValueError, match=r"hc must be a whole number in 1..hp = 3 \(got 4\)"):
         MPCController(Setup("x", "nlmpc", {"hp": 3, "hc": 4, "w_du": 1.0}), VEH)
 
 

@@ -31,7 +31,7 @@ def _random_obs(rng: np.random.Generator, n: int, scale: float) -> Observation:
         e_y_cog_m=scale * f(-1, 1), e_y_preview_m=f(-1, 1), e_psi_rad=scale * f(-0.05, 0.05),
         e_y_rate_mps=scale * f(-0.5, 0.5), e_psi_rate_radps=scale * f(-0.05, 0.05), v_x_mps=f(2, 30),
         v_y_mps=f(-1, 1), yaw_rate_radps=f(-1, 1), kappa_1pm=ka[:, 0], kappa_preview_1pm=ka[:, 0],
-        kappa_ahead_1pm=ka, u_ff=u_ff, dt_s=TS,
+        kappa_ahead_1pm=ka, u_ff=u_ff, u_applied_prev=u_ff + f(-0.05, 0.05), dt_s=TS,
     )  # fmt: skip
 
 
@@ -116,6 +116,7 @@ class _Checked:
 
     def __init__(self, inner: MPCController) -> None:
         self.inner, self.name = inner, inner.name
+        self.dt_s, self.preview, self.profile_samples = inner.dt_s, inner.preview, inner.profile_samples
         self.short = self.total = 0
 
     @property

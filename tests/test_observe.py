@@ -26,10 +26,12 @@ def test_one_pose_equals_its_row_of_the_batch(name):
     psi = psi_path + rng.uniform(-0.3, 0.3, m)
     v, r, d_p = rng.uniform(0, 30, m), rng.uniform(-0.4, 0.4, m), rng.uniform(0, 8, m)
     guess = s + rng.uniform(-2, 2, m)
-    batch, berr = observe(path, p, x, y, psi, v, r, d_p, guess, 0.05)
+    u_prev = rng.uniform(-1, 1, m)
+    batch, berr = observe(path, p, x, y, psi, v, r, d_p, guess, 0.05, u_applied_prev=u_prev)
     for k in range(0, m, 7):
         sl = slice(k, k + 1)
-        one, err = observe(path, p, x[sl], y[sl], psi[sl], v[sl], r[sl], d_p[sl], guess[sl], 0.05)
+        one, err = observe(path, p, x[sl], y[sl], psi[sl], v[sl], r[sl], d_p[sl], guess[sl], 0.05,
+                           u_applied_prev=u_prev[sl])
         for f in fields(one):
             if f.name == "dt_s":
                 continue
@@ -61,7 +63,7 @@ def test_rates_match_finite_differences_on_an_arc():
     for t in (1.0 - h, 1.0, 1.0 + h):
         x, y, psi = pose(t)
         outs.append(observe(path, p, np.array([x]), np.array([y]), np.array([psi]), np.array([v]), np.array([r]),
-                            np.array([0.0]), np.array([r * t * radius]), 0.05)[0])
+                            np.array([0.0]), np.array([r * t * radius]), 0.05, u_applied_prev=0.0)[0])
     d_ey = (outs[2].e_y_cog_m[0] - outs[0].e_y_cog_m[0]) / (2 * h)
     d_epsi = (outs[2].e_psi_rad[0] - outs[0].e_psi_rad[0]) / (2 * h)
     np.testing.assert_allclose(outs[1].e_y_rate_mps[0], d_ey, rtol=1e-5, atol=1e-7)

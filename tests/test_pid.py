@@ -19,7 +19,7 @@ def _obs(y1: float, u_ff: float = 0.0) -> Observation:
     return Observation(
         e_y_cog_m=a(-3.0), e_y_preview_m=a(y1), e_psi_rad=a(0.0), e_y_rate_mps=a(0.0), e_psi_rate_radps=a(0.0),
         v_x_mps=a(10.0), v_y_mps=a(0.0), yaw_rate_radps=a(0.0), kappa_1pm=a(0.0), kappa_preview_1pm=a(0.0),
-        kappa_ahead_1pm=np.zeros((1, 4)), u_ff=a(u_ff), dt_s=TS,
+        kappa_ahead_1pm=np.zeros((1, 4)), u_ff=a(u_ff), u_applied_prev=a(0.0), dt_s=TS,
     )  # fmt: skip
 
 

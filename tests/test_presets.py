@@ -36,7 +36,7 @@ def _obs(n: int, e_y: float) -> Observation:
     return Observation(
         e_y_cog_m=f(e_y), e_y_preview_m=f(e_y), e_psi_rad=f(0.0), e_y_rate_mps=f(0.0), e_psi_rate_radps=f(0.0),
         v_x_mps=f(12.0), v_y_mps=f(0.0), yaw_rate_radps=f(0.0), kappa_1pm=f(0.0), kappa_preview_1pm=f(0.0),
-        kappa_ahead_1pm=np.zeros((n, 32)), u_ff=f(0.0), dt_s=0.05,
+        kappa_ahead_1pm=np.zeros((n, 32)), u_ff=f(0.0), u_applied_prev=f(0.0), dt_s=0.05,
     )  # fmt: skip
 
 
@@ -64,21 +64,6 @@ def test_preset_constructs_and_steps(name: str) -> None:
             assert np.shape(val) == (3,), key
     if name not in ("mfc-1", "mfc-2", "mfc-3", "samfc-1"):  # pure-derivative iPDs ignore a constant offset
         assert np.all(u < 0.0)  # left of the path -> steer right
-
-
-@pytest.mark.parametrize(
-    "kind,params,match",
-    [
-        ("pid", {"kp": 0.1, "kd": 0.0}, "missing \\['n_pid'\\]"),
-        ("mfc", {"kp": 0.1, "kd": 0.0, "alpha": 10.0, "gain": 1.0}, "unknown \\['gain'\\]"),
-        ("nlmpc", {"hp": 10.5, "hc": 3, "w_du": 1.0}, "whole number"),
-        ("lqr", {"q1": "x", "q2": 0, "q3": 0, "q4": 0, "n_lqr": 5}, "must be a number"),
-    ],
-)
-def test_bad_params_give_one_line_errors(kind: str, params: dict, match: str) -> None:
-    with pytest.raises(ValueError, match=match) as info:
-        make_controller(Setup("bad", kind, params), VEH)
-    assert "\n" not in str(info.value)
 
 
 def test_unknown_kind() -> None:

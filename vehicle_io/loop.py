@@ -40,7 +40,8 @@ import numpy as np
 from controllers.command_limits import limit_command
 from controllers.geometry import Path
 from controllers.interface import Controller, Setup
-from controllers.observe import ahead_samples_for, observe
+from controllers.observe import observe
+from controllers.sampling import CONTROL_PERIOD_S, check_period
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams
 from vehicle_io import monitors
@@ -87,8 +88,8 @@ class DriveLogger(Protocol):
 
 @dataclass(frozen=True)
 class LoopConfig:
-    period_s: float = 0.05
-    """T_s: 20 Hz (§5.1.3, §6.1)."""
+    period_s: float = CONTROL_PERIOD_S
+    """T_s: 20 Hz (§5.1.3, §6.1); the controller must be discretised for it."""
     t_max_s: float = 600.0
     """The drive ends after this long at the latest."""
     realtime: bool = False
@@ -223,7 +224,8 @@ class ControlLoop:
         self._t_prev: float | None = None
         self.speed = SpeedController(1)
         self._s_est: float | None = None
-        self._ahead = ahead_samples_for([setup.kind])
+        check_period(controller.name, controller.dt_s, config.period_s)
+        self._ahead = controller.profile_samples
         self._cmd_prev = 0.0
         self._tx_count = 0
         self._last_fix_rx = -math.inf
@@ -315,7 +317,8 @@ class ControlLoop:
             # The guess is the last projection moved on by one period (the lockstep's rule).
             guess = None if self._s_est is None else self._s_est + v * dt
             obs, err = observe(self.path, p, float(pose.x_m), float(pose.y_m), float(pose.psi_rad), v, r,
-                               self.setup.preview_m(v), guess, dt, self._ahead)
+                               self.ctrl.preview.distance_m(v), guess, dt, self._ahead,
+                               u_applied_prev=self._cmd_prev / p.max_steering_wheel_angle_rad)
             s_m = float(err.s_m[0])
             self._s_est = s_m
             u_ff = float(obs.u_ff[0])

@@ -13,6 +13,7 @@ import json
 import math
 import sys
 
+from controllers.sampling import CONTROL_PERIOD_S
 from latctl.commands.common import StopSignals, add_log_args, add_no_progress_arg, exit_status, log_path
 
 
@@ -85,7 +86,7 @@ def run(args) -> int:
     else:
         print(summary(res))
         if stop.name is not None:
-            print(f"stopped by {stop.name} after {res.cycles * 0.05:.0f} s of the {cfg.duration_s:.0f} s")
+            print(f"stopped by {stop.name} after {res.cycles * CONTROL_PERIOD_S:.0f} s of the {cfg.duration_s:.0f} s")
     sys.stdout.flush()
     log = res.log.get("path") if res.log else None
     return exit_status("soak", log, res.log_error, stop) or (0 if res.passed else 1)
@@ -95,7 +96,7 @@ def summary(res) -> str:
     from vehicle_io.cpu_steal import steal_note
 
     cfg = res.config
-    achieved = res.cycles * 0.05 / max(res.wall_s, 1e-9)
+    achieved = res.cycles * CONTROL_PERIOD_S / max(res.wall_s, 1e-9)
     engaged = 100 * res.engaged_fraction
     dis = "".join(f"\n  t={d['t_s']:.2f} s: {d['reason']}" for d in res.disengagements[:20])
     steal = steal_note(res.deadline_misses_in_steal, res.cpu_steal_s)
