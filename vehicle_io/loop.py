@@ -209,6 +209,7 @@ class ControlLoop:
     ) -> None:
         """``frozen_signals``: the noisy signals checked for frozen values (() for noise-free sensors);
         ``steer_auth``: authenticates every STEER_CMD sent (None: FRESHNESS and MAC stay 0)."""
+        check_period(controller.name, controller.dt_s, config.period_s)  # before anything is started
         self.bus, self.codec, self.store, self.gnss, self.loc = bus, codec, store, gnss, localization
         self.path, self.plan, self.p, self.setup, self.ctrl = path, plan, vehicle, setup, controller
         self.clock, self.cfg = clock, config
@@ -224,7 +225,6 @@ class ControlLoop:
         self._t_prev: float | None = None
         self.speed = SpeedController(1)
         self._s_est: float | None = None
-        check_period(controller.name, controller.dt_s, config.period_s)
         self._ahead = controller.profile_samples
         self._cmd_prev = 0.0
         self._tx_count = 0
