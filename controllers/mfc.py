@@ -42,15 +42,15 @@ class MFCController(ControllerBase):
         self.kp, self.kd = p.kp, p.kd
         self._deriv = RepeatedDerivative(2, p.c, dt_s, shape=n)
         self._u_prev = PreviousFeedback(n)
-        self._alpha_arr = np.full(n, getattr(self, "alpha", np.nan))
+        self._alpha_arr = np.full(n, getattr(self, "alpha", np.nan))  # MFC's constant alpha, per vehicle
 
     def _init_params(self, setup: Setup) -> IPDParams:
         p = setup.params_of(MFCParams)
         self.alpha = p.alpha
         return p
 
-    def alpha_at(self, v_x_mps: np.ndarray) -> np.ndarray | float:
-        return self.alpha
+    def alpha_at(self, v_x_mps: np.ndarray) -> np.ndarray:
+        return self._alpha_arr
 
     def reset(self) -> None:
         self._deriv.reset()
@@ -65,7 +65,7 @@ class MFCController(ControllerBase):
         # Eq. 16 / 18 with y1r = 0: e = -y1, e' = -y1'
         u = (-f_hat - self.kp * y1 - self.kd * d1) / alpha
         np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u)  # (np.clip is several times slower)
-        self.diagnostics = {"mfc_f_hat": f_hat, "mfc_alpha": alpha if np.ndim(alpha) else self._alpha_arr}
+        self.diagnostics = {"mfc_f_hat": f_hat, "mfc_alpha": alpha}
         return u
 
 

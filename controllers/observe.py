@@ -66,7 +66,7 @@ def observe(
         e_y_rate_mps=e_y_rate, e_psi_rate_radps=e_psi_rate, v_x_mps=v, v_y_mps=vy,
         yaw_rate_radps=r, kappa_1pm=err.kappa_1pm, kappa_preview_1pm=err.kappa_preview_1pm,
         kappa_ahead_1pm=ahead, u_ff=u_ff,
-        u_applied_prev=np.full(v.shape, u_applied_prev, dtype=float), dt_s=dt_s)
+        u_applied_prev=np.full(np.shape(v), u_applied_prev, dtype=float), dt_s=dt_s)
     return obs, err
 
 

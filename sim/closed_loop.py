@@ -152,7 +152,7 @@ def simulate_groups(
     dt = CONTROL_PERIOD_S
     variants = VehicleVariants.concat([g.variants for g in groups])
     n = variants.n
-    slices, start = [], 0
+    slices, start, ctrls = [], 0, []
     for g in groups:
         slices.append(slice(start, start + g.variants.n))
         start += g.variants.n
@@ -160,10 +160,11 @@ def simulate_groups(
             g.controller = make_controller(g.setup, p, g.variants.n, dt)
         check_period(g.controller.name, g.controller.dt_s, dt)
         g.controller.reset()
-    ahead = max(g.controller.profile_samples for g in groups)
+        ctrls.append(g.controller)
+    ahead = max(c.profile_samples for c in ctrls)
     names = [g.setup.name for g in groups for _ in range(g.variants.n)]
-    d_p0 = np.concatenate([np.full(g.variants.n, g.controller.preview.d_p0_m) for g in groups])
-    t_p = np.concatenate([np.full(g.variants.n, g.controller.preview.t_p_s) for g in groups])
+    d_p0 = np.concatenate([np.full(g.variants.n, c.preview.d_p0_m) for g, c in zip(groups, ctrls, strict=True)])
+    t_p = np.concatenate([np.full(g.variants.n, c.preview.t_p_s) for g, c in zip(groups, ctrls, strict=True)])
 
     path = trajectory.path
     car = BatchVehicle(p, variants, substep_s)

@@ -94,6 +94,7 @@ def test_the_lockstep_reports_its_previous_limited_command():
     assert np.abs(seen).max() > 0.01  # T4 turns within 20 s: the check saw real commands
 
 
+@pytest.mark.slow  # a 3 s real-time drive
 def test_the_car_loop_reports_what_it_sent_and_an_engagement_starts_from_the_wheel():
     """The CAN loop (one-process demo, noisy sensors): each step's u_applied_prev is the previous
     cycle's STEER_CMD angle / delta_max. At the engagement the previous cycle was disengaged and
