@@ -167,9 +167,11 @@ class PreviousFeedback:
     feedforward the controller saw at its previous step. The MFC's F-hat (Eq. 14) and the MPC's rate
     term (Eq. 23) regress on it, so a command the loop changed does not wind up their state.
 
-    At the first step after ``reset()`` there is no previous feedforward of this controller: the
-    current one stands in for it, which makes the first total u_ff + u_fb continue from the
-    applied command (an engagement starts from the wheel where the driver held it)."""
+    At the first step after ``reset()`` no feedback of this controller has been applied: 0. (Not the
+    wheel less the current u_ff: with that the MFC, an incremental law, would hold the wheel where
+    it stood and cancel the feedforward; starting in a curve with a centred wheel, MFC-1's IAE grew
+    from 0.27 to 0.44 m.) The applied command still reaches the MPC's first-move rate bound at once
+    and both laws from the second step on (the loop slews from the wheel, not from the centre)."""
 
     def __init__(self, shape: int | tuple[int, ...] = 1) -> None:
         self._u_ff_prev = np.zeros(shape)
@@ -180,16 +182,16 @@ class PreviousFeedback:
     def reset(self) -> None:
         self._fresh = True
 
-    def _ff_prev(self, u_ff: np.ndarray) -> np.ndarray:
-        return u_ff if self._fresh else self._u_ff_prev
-
     def peek(self, u_applied_prev: np.ndarray, u_ff: np.ndarray) -> np.ndarray:
         """What ``step`` would return, without taking the step (a new array)."""
-        return u_applied_prev - self._ff_prev(u_ff)
+        return np.zeros_like(self.value) if self._fresh else u_applied_prev - self._u_ff_prev
 
     def step(self, u_applied_prev: np.ndarray, u_ff: np.ndarray) -> np.ndarray:
         """u_fb[k-1] from this step's observation (the returned array is this object's buffer)."""
-        np.subtract(u_applied_prev, self._ff_prev(u_ff), out=self.value)
+        if self._fresh:
+            self.value.fill(0.0)
+        else:
+            np.subtract(u_applied_prev, self._u_ff_prev, out=self.value)
         np.copyto(self._u_ff_prev, u_ff)
         self._fresh = False
         return self.value

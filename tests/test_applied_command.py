@@ -95,12 +95,13 @@ def test_the_lockstep_reports_its_previous_limited_command():
 
 
 @pytest.mark.slow  # a 3 s real-time drive
-def test_the_car_loop_reports_what_it_sent_and_an_engagement_starts_from_the_wheel():
+def test_the_car_loop_reports_what_it_sent_from_the_engagement_on():
     """The CAN loop (one-process demo, noisy sensors): each step's u_applied_prev is the previous
     cycle's STEER_CMD angle / delta_max. At the engagement the previous cycle was disengaged and
-    sent the measured wheel (nonzero with sensor noise), and for MFC-1 (K_p = 0, filters primed:
-    y1' = y1'' = 0 at the first sample) Eq. 14/16 give u_fb = u_applied_prev - u_ff: the first
-    engaged command is exactly the wheel where it stood, before the command limits (bumpless)."""
+    sent the measured wheel (nonzero with sensor noise): the controller sees it. MFC-1 (K_p = 0,
+    filters primed: y1' = y1'' = 0 at the first sample, no feedback applied yet) asks for u_fb = 0
+    there (Eqs. 14, 16), and the next step is told what the loop sent instead of u_ff + u_fb: the
+    command slewed from the wheel (controllers.filters.PreviousFeedback)."""
     from latctl.stack import run_virtual_demo
     from reference.trajectories import get_trajectory
 
@@ -126,4 +127,5 @@ def test_the_car_loop_reports_what_it_sent_and_an_engagement_starts_from_the_whe
     first = eng[0]
     assert not res.engaged[first - 1]
     assert res.sw_angle_cmd_rad[first - 1] == res.sw_angle_meas_rad[first - 1] != 0.0  # it followed the wheel
-    assert res.u_ff[first] + res.u_fb[first] == pytest.approx(got[0], abs=1e-15)
+    assert got[0] == res.sw_angle_meas_rad[first - 1] / d_max and res.u_fb[first] == 0.0
+    assert got[1] == res.sw_angle_cmd_rad[first] / d_max

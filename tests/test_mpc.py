@@ -91,11 +91,9 @@ def test_plan_matches_independent_solve(hp: int, hc: int, w: float, d_p0: float,
     rng = np.random.default_rng(seed)
     setup = Setup("nlmpc-t", "nlmpc", {"hp": hp, "hc": hc, "w_du": w}, d_p0, t_p)
     ctl = MPCController(setup, VEH, n=1, dt_s=TS, osqp_settings=TIGHT, shortcut=shortcut)
-    total_prev, u_prev = 0.0, None
+    u_prev = total_prev = 0.0  # after a reset: no feedback applied yet, a centred wheel
     for _ in range(2):  # the second step starts from a nonzero previous move and command
         obs = _random_obs(rng, scale=0.3, u_applied_prev=total_prev)
-        if u_prev is None:  # u_fb[-1] after a reset: the applied total less the current feedforward
-            u_prev = total_prev - float(obs.u_ff[0])
         ref = _reference_plan(ctl, obs, u_prev, total_prev)
         u = ctl.step(obs)
         assert ctl.diagnostics["mpc_status"][0] == OSQP_SOLVED
