@@ -173,3 +173,24 @@ class ControllerBase:
         self.dt_s = float(dt_s)
         self.preview = setup.preview
         self.diagnostics: dict[str, np.ndarray] = {}
+
+
+class ControllerWrapper:
+    """A controller that wraps another one (timing, checks, fault injection in tests): it states
+    the inner controller's name, sample time, preview and profile need, and delegates ``reset``,
+    ``step`` and ``diagnostics``; subclasses override what they change."""
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.name, self.dt_s, self.preview = inner.name, inner.dt_s, inner.preview
+        self.profile_samples = inner.profile_samples
+
+    @property
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        return self.inner.diagnostics
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, obs: Observation) -> np.ndarray:
+        return self.inner.step(obs)

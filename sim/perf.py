@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from controllers.interface import Observation, Setup
+from controllers.interface import ControllerWrapper, Observation, Setup
 from controllers.registry import get_setup, make_controller
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.trajectories import get_trajectory
@@ -30,23 +30,14 @@ GOAL_P99_US = {"nlmpc": 1000.0}
 DEFAULT_GOAL_P99_US = 100.0
 
 
-class TimedController:
+class TimedController(ControllerWrapper):
     """Controller proxy that records the wall time of every ``step`` [ns]."""
 
     def __init__(self, inner) -> None:
-        self.inner = inner
-        self.name, self.dt_s, self.preview, self.profile_samples = inner.name, inner.dt_s, inner.preview, \
-            inner.profile_samples
+        super().__init__(inner)
         self.times_ns: list[int] = []
         self.cpu_ns: list[int] = []
         self.diag_log: dict[str, list[np.ndarray]] = {}
-
-    @property
-    def diagnostics(self) -> dict[str, np.ndarray]:
-        return self.inner.diagnostics
-
-    def reset(self) -> None:
-        self.inner.reset()
 
     def step(self, obs: Observation) -> np.ndarray:
         c0 = time.thread_time_ns()

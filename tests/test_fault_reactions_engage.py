@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 import latctl.stack as stack_mod
+from controllers.interface import ControllerWrapper
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import run_virtual_demo
@@ -45,19 +46,12 @@ CANCEL_AT = 10.0
 T_MAX = 11.0
 
 
-class _NanAfter:
+class _NanAfter(ControllerWrapper):
     """The real controller, but u_fb = NaN while the node clock is in ``NAN_WINDOW``."""
 
     def __init__(self, inner, clock_box: dict) -> None:
-        self.inner, self.clock_box = inner, clock_box
-        self.name, self.nan_steps = inner.name, 0
-
-    @property
-    def diagnostics(self):
-        return self.inner.diagnostics
-
-    def reset(self) -> None:
-        self.inner.reset()
+        super().__init__(inner)
+        self.clock_box, self.nan_steps = clock_box, 0
 
     def step(self, obs):
         u = self.inner.step(obs)

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 import latctl.stack as stack_mod
+from controllers.interface import ControllerWrapper
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.stack import run_virtual_demo
@@ -36,18 +37,16 @@ T_MAX = 8.0
 RAMP_STEPS = 22
 
 
-class _BangBang:
+class _BangBang(ControllerWrapper):
     """u_fb = +1 (RAMP_STEPS), -1 (RAMP_STEPS), then +1, -1, ... (one per step while engaged)."""
 
     def __init__(self, inner) -> None:
-        self.inner, self.name, self.steps = inner, inner.name, 0
+        super().__init__(inner)
+        self.steps = 0
 
     @property
     def diagnostics(self):
         return {}
-
-    def reset(self) -> None:
-        self.inner.reset()
 
     def step(self, obs):
         u = self.inner.step(obs)

@@ -12,7 +12,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
 
-from controllers.interface import Observation, Setup
+from controllers.interface import ControllerWrapper, Observation, Setup
 from controllers.mpc import OSQP_SOLVED, MPCController
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
@@ -111,20 +111,13 @@ def test_shortcut_plan_equals_slsqp_and_osqp_only_controller() -> None:
     assert not slow.diagnostics["mpc_shortcut"].any()
 
 
-class _Checked:
+class _Checked(ControllerWrapper):
     """A controller proxy that checks every step of the wrapped MPC against independent solves."""
 
     def __init__(self, inner: MPCController) -> None:
-        self.inner, self.name = inner, inner.name
-        self.dt_s, self.preview, self.profile_samples = inner.dt_s, inner.preview, inner.profile_samples
+        super().__init__(inner)
+        self.inner: MPCController = inner
         self.short = self.total = 0
-
-    @property
-    def diagnostics(self):
-        return self.inner.diagnostics
-
-    def reset(self) -> None:
-        self.inner.reset()
 
     def step(self, obs: Observation) -> np.ndarray:
         u = self.inner.step(obs)
