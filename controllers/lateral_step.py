@@ -40,7 +40,8 @@ import numpy as np
 from controllers.command_limits import limit_command
 from controllers.geometry import FAST_WINDOW_M, Path
 from controllers.interface import Controller, Observation, Setup
-from controllers.observe import ahead_samples_for, observe
+from controllers.observe import observe
+from controllers.sampling import check_period
 from controllers.speed_control import SpeedController, SpeedPlan
 from controllers.vehicle_params import VehicleParams
 
@@ -75,6 +76,10 @@ class PoseInput:
     yaw_rate_radps: Any
     valid: Any = True
     """Pose usable for control: a bool for all, or (N,) bools."""
+    sw_angle_prev_rad: Any = 0.0
+    """The steering-wheel command applied in the previous cycle [rad] (what was sent: the safety
+    gate's substitution, the disengaged loop's following of the wheel): the controllers see it as
+    Observation.u_applied_prev = it / delta_max."""
 
 
 @dataclass(slots=True)
@@ -190,14 +195,17 @@ class LateralStep:
             bounds.append(slice(start, start + sl.n))
             start += sl.n
         self._bounds = bounds
-        self._ahead = ahead_samples_for(sl.setup.kind for sl in self.slices)
+        for sl in self.slices:  # a controller discretised for another period would run wrong, silently
+            check_period(sl.controller.name, sl.controller.dt_s, dt_s)
+        self._ahead = max(sl.controller.profile_samples for sl in self.slices)  # what the controllers read
         self._d_p0: Any
         self._t_p: Any
         if self._one:
-            self._d_p0, self._t_p = self.slices[0].setup.preview_distance_m, self.slices[0].setup.preview_time_s
-        else:
-            self._d_p0 = np.concatenate([np.full(sl.n, sl.setup.preview_distance_m) for sl in self.slices])
-            self._t_p = np.concatenate([np.full(sl.n, sl.setup.preview_time_s) for sl in self.slices])
+            pv = self.slices[0].controller.preview
+            self._d_p0, self._t_p = pv.d_p0_m, pv.t_p_s
+        else:  # each controller's own preview point (§5.1.1)
+            self._d_p0 = np.concatenate([np.full(sl.n, sl.controller.preview.d_p0_m) for sl in self.slices])
+            self._t_p = np.concatenate([np.full(sl.n, sl.controller.preview.t_p_s) for sl in self.slices])
         self.speed = SpeedController(self.n)
         self._s_prev: Any = None if s_start_m is None else (
             float(s_start_m) if self._one else np.full(self.n, float(s_start_m)))
@@ -244,8 +252,10 @@ class LateralStep:
         unknown = s_prev is None or (not one and bool(np.isnan(s_prev).any()))
         # The guess is the last projection moved on by one period.
         guess = None if unknown else s_prev + v * self.dt_s
+        u_prev = (_first_float(pose.sw_angle_prev_rad) if one else pose.sw_angle_prev_rad) \
+            / self.p.max_steering_wheel_angle_rad
         obs, err = observe(self.path, self.p, x, y, psi, v, r, self._d_p0 + v * self._t_p, guess, self.dt_s,
-                           self._ahead, self.fast_window_m)
+                           self._ahead, self.fast_window_m, u_applied_prev=u_prev)
         s: Any
         e_y: Any
         e_yp: Any

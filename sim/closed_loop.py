@@ -27,6 +27,7 @@ from controllers.geometry import wrap_angle
 from controllers.interface import Controller, Setup
 from controllers.lateral_step import CommandInput, LateralStep, PoseInput, SetupSlice
 from controllers.registry import make_controller
+from controllers.sampling import CONTROL_PERIOD_S
 from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.criteria import END_TOLERANCE_M, FAIL_LATERAL_ERROR_M, check_initial_offset
@@ -35,7 +36,6 @@ from sim.sensors import SensorConfig, SensorModel
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants
 from vehicle_io.localization import BatchLocalization, LocalizationConfig
 
-CONTROL_PERIOD_S = 0.05  # 20 Hz, §5.1.3 / §6.1
 GUESS_WINDOW_M = 1.0
 """Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
 guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
@@ -215,7 +215,7 @@ def simulate_groups(
         if record:  # what the car's loop would disengage on (never on a clean run): kept per sample
             diag.setdefault("pose_valid", _nan((n_steps, n)))[k] = pose.valid
         # -- the car's pipeline (controllers.lateral_step)
-        trk = lateral.observe(PoseInput(x_hat, y_hat, psi_hat, v_hat, r_hat, pose.valid))
+        trk = lateral.observe(PoseInput(x_hat, y_hat, psi_hat, v_hat, r_hat, pose.valid, sw_cmd_prev))
         out = lateral.command(trk, CommandInput(engaged, False, meas.sw_angle_rad, sw_cmd_prev, dt))
         sw_cmd, a_req = out.sw_angle_cmd_rad, out.accel_req_mps2
         for i, why in {**trk.speed_faults, **out.output_faults}.items():

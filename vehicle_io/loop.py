@@ -42,6 +42,7 @@ from controllers.geometry import Path
 from controllers.interface import Controller, Setup
 from controllers.lateral_step import CommandInput, LateralStep, PoseInput, SetupSlice
 from controllers.observe import warm_up
+from controllers.sampling import CONTROL_PERIOD_S, check_period
 from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams
 from vehicle_io import monitors
@@ -106,8 +107,8 @@ class DropRecords:
 
 @dataclass(frozen=True)
 class LoopConfig:
-    period_s: float = 0.05
-    """T_s: 20 Hz (§5.1.3, §6.1)."""
+    period_s: float = CONTROL_PERIOD_S
+    """T_s: 20 Hz (§5.1.3, §6.1); the controller must be discretised for it."""
     t_max_s: float = 600.0
     """The drive ends after this long at the latest."""
     realtime: bool = False
@@ -227,6 +228,7 @@ class ControlLoop:
     ) -> None:
         """``frozen_signals``: the noisy signals checked for frozen values (() for noise-free sensors);
         ``steer_auth``: authenticates every STEER_CMD sent (None: FRESHNESS and MAC stay 0)."""
+        check_period(controller.name, controller.dt_s, config.period_s)  # before anything is started
         self.bus, self.codec, self.store, self.gnss, self.loc = bus, codec, store, gnss, localization
         self.path, self.plan, self.p, self.setup, self.ctrl = path, plan, vehicle, setup, controller
         self.clock, self.cfg = clock, config
@@ -328,7 +330,7 @@ class ControlLoop:
         sw_meas = float(status.signals["ANGLE_RAD"]) if status is not None else self._cmd_prev
         rec: dict[str, Any] = {"t_s": t, "pose_valid": pose.valid, "sw_angle_meas_rad": sw_meas}
         trk = self.lateral.observe(PoseInput(pose.x_m, pose.y_m, pose.psi_rad, pose.v_mps, pose.yaw_rate_radps,
-                                             pose.valid))
+                                             pose.valid, self._cmd_prev))
         if trk.speed_faults:  # NaN passes min/max: it would reach the encoder (the request is 0 instead)
             failures["speed_control"] = trk.speed_faults[0]
         if pose.valid:

@@ -12,7 +12,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
 
-from controllers.interface import Observation, Setup
+from controllers.interface import ControllerWrapper, Observation, Setup
 from controllers.mpc import OSQP_SOLVED, MPCController
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
@@ -32,7 +32,7 @@ def _random_obs(rng: np.random.Generator, n: int, scale: float) -> Observation:
         n, e_y_cog_m=scale * f(-1, 1), e_y_preview_m=f(-1, 1), e_psi_rad=scale * f(-0.05, 0.05),
         e_y_rate_mps=scale * f(-0.5, 0.5), e_psi_rate_radps=scale * f(-0.05, 0.05), v_x_mps=f(2, 30),
         v_y_mps=f(-1, 1), yaw_rate_radps=f(-1, 1), kappa_1pm=ka[:, 0], kappa_preview_1pm=ka[:, 0],
-        kappa_ahead_1pm=ka, u_ff=u_ff, dt_s=TS,
+        kappa_ahead_1pm=ka, u_ff=u_ff, u_applied_prev=u_ff + f(-0.05, 0.05), dt_s=TS,
     )  # fmt: skip
 
 
@@ -112,19 +112,13 @@ def test_shortcut_plan_equals_slsqp_and_osqp_only_controller() -> None:
     assert not slow.diagnostics["mpc_shortcut"].any()
 
 
-class _Checked:
+class _Checked(ControllerWrapper):
     """A controller proxy that checks every step of the wrapped MPC against independent solves."""
 
     def __init__(self, inner: MPCController) -> None:
-        self.inner, self.name = inner, inner.name
+        super().__init__(inner)
+        self.inner: MPCController = inner
         self.short = self.total = 0
-
-    @property
-    def diagnostics(self):
-        return self.inner.diagnostics
-
-    def reset(self) -> None:
-        self.inner.reset()
 
     def step(self, obs: Observation) -> np.ndarray:
         u = self.inner.step(obs)

@@ -31,12 +31,14 @@ def test_one_pose_equals_its_row_of_the_batch(name):
     psi = psi_path + rng.uniform(-0.3, 0.3, m)
     v, r, d_p = rng.uniform(-1, 30, m), rng.uniform(-0.4, 0.4, m), rng.uniform(0, 8, m)
     guess = s + np.where(far, rng.uniform(-9, 9, m), rng.uniform(-2, 2, m))
-    batch, berr = observe(path, p, x, y, psi, v, r, d_p, guess, 0.05)
+    u_prev = rng.uniform(-1, 1, m)
+    batch, berr = observe(path, p, x, y, psi, v, r, d_p, guess, 0.05, u_applied_prev=u_prev)
     for k in range(0, m, 7):
         sl = slice(k, k + 1)
         for args in ((x[sl], y[sl], psi[sl], v[sl], r[sl], d_p[sl], guess[sl]),
                      tuple(float(a[k]) for a in (x, y, psi, v, r, d_p, guess))):
-            one, err = observe(path, p, *args, 0.05)
+            u_one = u_prev[sl] if np.shape(args[0]) else float(u_prev[k])
+            one, err = observe(path, p, *args, 0.05, u_applied_prev=u_one)
             for f in fields(one):
                 if f.name == "dt_s":
                     continue
@@ -81,8 +83,8 @@ def test_warm_up_compiles_every_kernel_the_callers_need():
         plan = SpeedPlan(tr.path.s_m, tr.speed_mps, closed=tr.path.closed)
         for args in ((1, 2, 0, 5, 0, 3, 4), (np.float64(1.0), 2.0, 0.0, 5.0, 0.0, 3.0, None),
                      tuple(np.array([a]) for a in (1.0, 2.0, 0.0, 5.0, 0.0, 3.0, 4.0))):
-            observe(tr.path, p, *args, 0.05)
-            observe(tr.path, p, *args, 0.05, ahead_samples=1)
+            observe(tr.path, p, *args, 0.05, u_applied_prev=0.0)
+            observe(tr.path, p, *args, 0.05, ahead_samples=1, u_applied_prev=0.0)
         plan.reference(3, 2)
         plan.reference(3.0, np.float64(2.0))
     limit_command(p, 1, 0, 5, 0.05)
@@ -94,7 +96,7 @@ def test_warm_up_compiles_every_kernel_the_callers_need():
         for tr in trajectories:
             path = tr.path
             args = xs[0], xs[1], 0.0, 5.0, 0.1, np.arange(n), np.arange(n)
-            observe(path, p, *args, 0.05)
+            observe(path, p, *args, 0.05, u_applied_prev=0.0)
             tracking_errors(path, *args[:3], args[5], args[6])
             tracking_errors(path, *args[:3], args[5], None)
             path.project(args[0], args[1], args[6])
@@ -138,7 +140,7 @@ def test_rates_match_finite_differences_on_an_arc():
     for t in (1.0 - h, 1.0, 1.0 + h):
         x, y, psi = pose(t)
         outs.append(observe(path, p, np.array([x]), np.array([y]), np.array([psi]), np.array([v]), np.array([r]),
-                            np.array([0.0]), np.array([r * t * radius]), 0.05)[0])
+                            np.array([0.0]), np.array([r * t * radius]), 0.05, u_applied_prev=0.0)[0])
     d_ey = (outs[2].e_y_cog_m[0] - outs[0].e_y_cog_m[0]) / (2 * h)
     d_epsi = (outs[2].e_psi_rad[0] - outs[0].e_psi_rad[0]) / (2 * h)
     np.testing.assert_allclose(outs[1].e_y_rate_mps[0], d_ey, rtol=1e-5, atol=1e-7)

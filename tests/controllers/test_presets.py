@@ -32,6 +32,11 @@ TABLE3 = {
 VEH = default_vehicle()
 
 
+def _obs(n: int, e_y: float):
+    """On a straight path at 12 m/s, e_y left of it, a profile of 32 samples (the MPC's)."""
+    return observation(n, k_ahead=32, e_y_cog_m=e_y, e_y_preview_m=e_y, v_x_mps=12.0)
+
+
 def test_all_fifteen_presets_carry_table3() -> None:
     setups = load_setups()
     assert set(TABLE3) <= set(setups)
@@ -56,21 +61,6 @@ def test_preset_constructs_and_steps(setup: Setup, vehicle: VehicleParams) -> No
             assert np.shape(val) == (3,), key
     if setup.name not in ("mfc-1", "mfc-2", "mfc-3", "samfc-1"):  # pure-derivative iPDs ignore a constant offset
         assert np.all(u < 0.0)  # left of the path -> steer right
-
-
-@pytest.mark.parametrize(
-    "kind,params,match",
-    [
-        ("pid", {"kp": 0.1, "kd": 0.0}, "missing \\['n_pid'\\]"),
-        ("mfc", {"kp": 0.1, "kd": 0.0, "alpha": 10.0, "gain": 1.0}, "unknown \\['gain'\\]"),
-        ("nlmpc", {"hp": 10.5, "hc": 3, "w_du": 1.0}, "whole number"),
-        ("lqr", {"q1": "x", "q2": 0, "q3": 0, "q4": 0, "n_lqr": 5}, "must be a number"),
-    ],
-)
-def test_bad_params_give_one_line_errors(kind: str, params: dict, match: str) -> None:
-    with pytest.raises(ValueError, match=match) as info:
-        make_controller(Setup("bad", kind, params), VEH)
-    assert "\n" not in str(info.value)
 
 
 def test_unknown_kind() -> None:

@@ -28,6 +28,7 @@ DEFAULTS: dict[str, float] = {
     "kappa_preview_1pm": 0.0,
     "kappa_ahead_1pm": 0.0,
     "u_ff": 0.0,
+    "u_applied_prev": 0.0,
 }
 AHEAD_SAMPLES = 4
 """Default length of the curvature profile ahead (enough for the profile-free families)."""
