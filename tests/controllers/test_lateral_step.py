@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from controllers.geometry import Path
-from controllers.interface import Setup
+from controllers.interface import Preview, Setup
 from controllers.lateral_step import CommandInput, LateralStep, PoseInput, SetupSlice
 from controllers.registry import get_setup
 from controllers.speed_control import SpeedPlan
@@ -37,6 +37,10 @@ class Stub:
     """A controller with a set output (or an exception); counts its resets."""
 
     name = "stub"
+    dt_s = DT
+    profile_samples = 1
+    preview = Preview(2.0, 0.5)
+    """stub_setup's: the pipeline asks the controller for its preview point."""
 
     def __init__(self, out, n: int = 1) -> None:
         self.out, self.n, self.resets, self.diagnostics = out, n, 0, {}
@@ -52,7 +56,7 @@ class Stub:
 
 
 def stub_setup(name: str = "stub", d_p0: float = 2.0, t_p: float = 0.5) -> Setup:
-    return Setup(name, "p", {}, preview_distance_m=d_p0, preview_time_s=t_p)
+    return Setup(name, "p", {"kp": 0.1}, preview_distance_m=d_p0, preview_time_s=t_p)  # kp unused: a Stub steers
 
 
 def pipeline(ctrls, path: Path | None = None, **kw) -> LateralStep:
