@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
-from typing import TypeVar
+from typing import TypeVar, cast
 
 import numba
 import numpy as np
@@ -26,12 +26,13 @@ def kernel(fn: F) -> F:
     arrays). Where no cache directory is writable (a read-only install and home), numba refuses
     ``cache=True`` when the function is defined: then compile without the disk cache."""
     try:
-        return numba.njit(cache=True, error_model="numpy")(fn)
+        # a numba Dispatcher, called with fn's signature
+        return cast(F, numba.njit(cache=True, error_model="numpy")(fn))
     except RuntimeError:  # numba: "cannot cache function ...: no locator available for file ..."
         # One message for all kernels (the default filter shows a message once per location).
         warnings.warn("no writable numba cache directory (next to the package, the user's cache or "
                       "NUMBA_CACHE_DIR): the kernels compile in each process", stacklevel=1)
-        return numba.njit(error_model="numpy")(fn)
+        return cast(F, numba.njit(error_model="numpy")(fn))
 
 
 def column(a, n: int | None = None) -> np.ndarray:

@@ -13,7 +13,7 @@ which calls them per pose, for N poses and for the 20 Hz loop's one pose alike.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -269,6 +269,10 @@ class Path:
     kappa_1pm: np.ndarray
     closed: bool = False
     """A closed circuit: the last sample coincides with the first and s wraps at ``length_m``."""
+    # Derived in __post_init__ (not arguments, not compared, not shown):
+    _anchors: np.ndarray = field(init=False, repr=False, compare=False)  # the kernels' tables (_anchor_table)
+    _kappa_dk: np.ndarray = field(init=False, repr=False, compare=False)
+    _half_widths: dict[float | None, int] = field(init=False, repr=False, compare=False)  # _half_width's cache
 
     def __post_init__(self) -> None:
         for name in ("s_m", "x_m", "y_m", "psi_rad", "kappa_1pm"):  # the kernels' one array form
@@ -428,11 +432,11 @@ class TrackingErrors:
 
 def tracking_errors(
     path: Path,
-    x_m: np.ndarray,
-    y_m: np.ndarray,
-    psi_rad: np.ndarray,
-    preview_m: np.ndarray,
-    s_guess: np.ndarray | None = None,
+    x_m: np.ndarray | float,
+    y_m: np.ndarray | float,
+    psi_rad: np.ndarray | float,
+    preview_m: np.ndarray | float,
+    s_guess: np.ndarray | float | None = None,
     window_m: float = 10.0,
     fast_window_m: float | None = FAST_WINDOW_M,
 ) -> TrackingErrors:

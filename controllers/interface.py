@@ -86,7 +86,12 @@ class Controller(Protocol):
     profile_samples: int
     """How many samples of Observation.kappa_ahead_1pm its law reads (1: only the CoG's curvature;
     a profile longer than this changes nothing)."""
-    diagnostics: dict[str, np.ndarray]
+
+    @property
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        """Read-only to callers (an attribute or a property): proxies such as sim.perf.TimedController
+        forward the inner controller's."""
+        ...
 
     def reset(self) -> None: ...
 

@@ -408,7 +408,9 @@ class _Floats:
 class _Arrays:
     """N > 1: (N,) arrays."""
 
-    where = staticmethod(np.where)
+    @staticmethod
+    def where(cond, a, b):
+        return np.where(cond, a, b)
 
     @staticmethod
     def clip(x, lo, hi):

@@ -6,7 +6,7 @@ acceleration as feedforward is only there to make the vehicle follow the planned
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -108,6 +108,8 @@ class SpeedPlan:
     closed: bool = False
     """A circuit driven lap after lap: the (periodic) profile is read modulo the lap length, the car
     never stops, and ``end_tolerance_m`` becomes -inf so no end-of-path check fires."""
+    # Derived in __post_init__ (not arguments, not compared, not shown):
+    _accel: np.ndarray = field(init=False, repr=False, compare=False)  # the profile's d(v^2/2)/ds [m/s^2]
 
     def __post_init__(self) -> None:
         for name in ("s_m", "speed_mps"):  # the kernels' one array form
@@ -121,7 +123,8 @@ class SpeedPlan:
     def length_m(self) -> float:
         return float(self.s_m[-1] - self.s_m[0])
 
-    def reference(self, s_m: np.ndarray, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def reference(self, s_m: np.ndarray | float,
+                  v_mps: np.ndarray | float) -> tuple[np.ndarray | float, np.ndarray | float]:
         """(v_ref, a_ff) at arc lengths s for speeds v (arrays, or floats).
 
         The profile is read a little ahead (1 m + 0.5 s) so the car leaves standstill, with a 1 m/s

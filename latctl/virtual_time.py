@@ -107,7 +107,7 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
                          vehicle=vehicle, clock=clock, t_max_s=t_max_s, frozen_check=noise,  # type: ignore[arg-type]
                          engage="auto")
         node.run(stop, None if t_max_s is None else t_max_s + 1.0)
-        return VirtualRun(loop.result(rows, 0, state["end"]), node.truth())  # no deadline in virtual time
+        return VirtualRun(loop.result(rows, 0, bool(state["end"])), node.truth())  # no deadline in virtual time
     finally:
         node_bus.shutdown()
         stack_bus.shutdown()

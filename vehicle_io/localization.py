@@ -122,6 +122,10 @@ class LocalFrame:
     lat0_deg: float
     lon0_deg: float
     h0_m: float = 0.0
+    # Derived in __post_init__ (not arguments, not compared, not shown): the origin's ECEF [m], and
+    # sin/cos of its latitude and longitude.
+    _ecef0: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _trig0: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (abs(self.lat0_deg) < 90.0 and abs(self.lon0_deg) <= 180.0):
