@@ -3,7 +3,7 @@
 
 # Dataclass fields that leave through dataclasses.asdict (JSON output, CSV, tables), not attribute reads.
 s_preview_m  # controllers.geometry.TrackingErrors: filled positionally, part of the projection result
-stopped_early  # latctl.soak.SoakResult -> `latctl soak --json` (tests/test_cli_logs.py reads the key)
+stopped_early  # latctl.soak.SoakResult -> `latctl soak --json` (tests/latctl/test_cli_logs.py reads the key)
 _.stopped_early
 p50_us  # sim.perf.StepTiming -> `latctl perf` (latctl/commands/perf.py reads the dict keys)
 p99_us
@@ -26,6 +26,18 @@ rejected_stale
 _.rejected_heading
 _.rejected_stale
 
+# Fields of numba records (vehicle_io.localization_kernels.STATE_DTYPE) written by the kernels as
+# attributes and read back by name (st["latch_a"], "reinit_" + why in Localization.stats_of).
+_.stuck_utc_s
+_.stuck_held_s
+_.latch_a
+_.latch_b
+_.latch_c
+_.reinit_time_back
+_.reinit_inconsistent
+_.reinit_outage
+_.reinit_rejections
+
 # Enum members and documented vocabularies.
 PPS  # vehicle_io.nmea.FixQuality: a GGA fix-quality value a receiver may send (3)
 REASONS  # vehicle_io.can_codec / vehicle_io.secoc: the reasons' vocabulary the docstrings refer to
@@ -36,7 +48,7 @@ _.n_offsprings  # pymoo's NSGA2 attribute, read by the algorithm (sim.tuning's l
 _._recv_internal  # python-can BusABC hook (vehicle_io.can_bus)
 _.on_error  # python-can Listener hook (vehicle_io.mcap_log.CanLogListener)
 pytest_runtest_setup  # pytest hook (tests/conftest.py)
-pytestmark  # pytest module marker (tests/test_can_socketcan.py)
+pytestmark  # pytest module marker (tests/vehicle_io/test_can_socketcan.py)
 
 # Public API for programs that embed the package (documented in docs/mcap_log.md).
 install_signal_handlers  # vehicle_io.mcap_log

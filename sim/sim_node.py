@@ -33,7 +33,7 @@ but no frames or NMEA sent) until the node has caught up, so a backlog never bur
 the car never slows down in time; the stack sees what an overloaded ECU would give it: frames
 missing, counters still continuous.
 
-Faults (``add_fault``, ``inject_fault``, ``trigger_driver_override``) are scheduled on a
+Faults (the constructor's ``faults``, ``inject_fault``, ``trigger_driver_override``) are scheduled on a
 ``sim.faults.FaultInjector``. Every start and end is kept in ``fault_events`` and, once
 ``attach_logger`` has given the node a drive logger, written to its ``/events`` as kind
 ``sim_fault`` (earlier events are written when it is attached). A fault without a duration has no
@@ -227,10 +227,6 @@ class SimulatorNode:
             raise ValueError("inject_fault: at_s finite, duration_s > 0")
         dur = Trigger(float(duration_s), "s") if math.isfinite(duration_s) else None
         self.faults.add(FaultSpec("actuator_fault", {"ecu": ecu}, Trigger(float(at_s), "s"), dur))
-
-    def add_fault(self, spec: FaultSpec) -> None:
-        """Schedule a fault of sim.faults (ValueError, one line, if it cannot apply to this node)."""
-        self.faults.add(spec)
 
     @property
     def fault_events(self) -> list[FaultEvent]:

@@ -137,7 +137,7 @@ def test_the_scan_sees_imports_at_every_level():
     def has(src: str, dst: str, **kw) -> bool:
         return any(e.src == src and e.dst == dst and all(getattr(e, k) == v for k, v in kw.items()) for e in EDGES)
 
-    assert has("sim.closed_loop", "controllers.observe", function=None, typing_only=False)
+    assert has("sim.closed_loop", "controllers.lateral_step", function=None, typing_only=False)
     assert has("sim.bench", "sim.figures", function="write_outputs")
     assert has("latctl.stack", "sim.sim_node", function="run_virtual_demo", typing_only=False)
     assert has("latctl.stack", "sim.sim_node", function=None, typing_only=True)
