@@ -371,7 +371,7 @@ class Path:
         The search looks within +-fast_window_m first and widens to +-window_m for the points whose
         nearest sample there lies on the narrow window's edge: the narrow window holds the wide
         one's minimum whenever the squared distance to the samples is unimodal over the wide window
-        (a point within a few metres of a path whose radius is tens of metres, tests/test_geometry.py),
+        (a point within a few metres of a path whose radius is tens of metres, tests/controllers/test_geometry.py),
         which gives the wide search's index at a fraction of its cost.
         """
         x = column(x)
@@ -392,7 +392,7 @@ class Path:
 
         Newton starts at the nearest sample (sigma = 0, at most half a spacing from the foot point)
         and converges quadratically: two iterations leave < 1e-9 m in s and < 1e-12 m in e_y for
-        points within 3.5 m of the benchmark paths (radii >= 28 m; tests/test_geometry.py), a third
+        points within 3.5 m of the benchmark paths (radii >= 28 m; tests/controllers/test_geometry.py), a third
         changes IAE/MLE of a closed-loop run by ~1e-12 relative and costs a quarter of the call.
         """
         x = column(x)

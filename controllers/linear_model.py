@@ -11,7 +11,7 @@ Table 1's C_f, C_r are per tyre, so each axle contributes 2*C.
 Two entries of Eq. 7 as printed are dimensionally wrong and are corrected here (Rajamani eq. 2.45):
 row 2, column 3 multiplies e_psi [rad] and must give m/s^2, so it is (2C_f+2C_r)/m (N/rad/kg),
 not (2C_f+2C_r)/(m v_x); likewise row 4, column 3 is (2 l_f C_f - 2 l_r C_r)/I_z. The remaining
-v_x-divided entries multiply rates and are right. tests/test_linear_model.py checks this against a
+v_x-divided entries multiply rates and are right. tests/controllers/test_linear_model.py checks this against a
 numerical linearisation of the single-track model (Eqs. 1, 2, 4, 5) and against the steady-state
 cornering (understeer-gradient) formulas.
 

@@ -198,7 +198,7 @@ class MPCController(ControllerBase):
 
     def discrete_model(self, v_mps: np.ndarray) -> np.ndarray:
         """[[Ad, Bd, Ed], [0, I]] at speeds v (n,), linearly interpolated in the precomputed table
-        (grid 0.05 m/s: within 1e-6 of expm, tests/test_mpc.py); held at the table's ends."""
+        (grid 0.05 m/s: within 1e-6 of expm, tests/controllers/test_mpc.py); held at the table's ends."""
         x = (np.clip(v_mps, MIN_MODEL_SPEED_MPS, MAX_TABLE_SPEED_MPS) - MIN_MODEL_SPEED_MPS) / PHI_TABLE_STEP_MPS
         i = np.minimum(x.astype(int), len(self._phi_speeds) - 2)
         w = (x - i)[:, None, None]

@@ -34,7 +34,7 @@ from controllers.vehicle_params import GRAVITY_MPS2, VehicleParams
 # The fastest body eigenvalue kept by the dynamic model above the blend speed is
 # (2C_f+2C_r)/(m v_x) ~ 106/v_x 1/s, i.e. ~35 1/s at 3 m/s: Heun at 10 ms gives lambda*dt ~ 0.35,
 # well inside its stability region (2). Against a 1 ms reference, a 10-s slalom ends 1.6 mm apart
-# laterally and 1.7 mrad in heading (tests/test_vehicle.py), far below the GNSS noise, at half the
+# laterally and 1.7 mrad in heading (tests/sim/test_vehicle.py), far below the GNSS noise, at half the
 # cost of 5 ms.
 DEFAULT_SUBSTEP_S = 0.01
 

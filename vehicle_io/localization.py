@@ -64,7 +64,7 @@ Gates, in this order, on every GGA received (``update_gnss``):
    prediction is rejected. (Along the track there is no such cap: the simulator node on a loaded
    machine delivers fixes up to ~70 ms late, 2.3 m at 33 m/s, and an along-track error moves the
    pose along the path, not off it.) Clean drives of the simulator, pid-1: offline
-   (tests/gnss_replay.py: T1..T6 x 3 seeds, 36k fixes, stamps up to 30 ms late) no fix rejected,
+   (tests/support/gnss_replay.py: T1..T6 x 3 seeds, 36k fixes, stamps up to 30 ms late) no fix rejected,
    largest d^2 5.6; at real time (run_virtual_demo, T1..T6 once each on a loaded 2-core machine)
    no fix rejected on T1..T5 (largest d^2 2.8) and one on T6, 117 ms late during a stall of the
    machine that also timed out the CAN inputs.
@@ -147,7 +147,7 @@ class LocalFrame:
     def _to_enu_point(self, lat_deg: float, lon_deg: float, h_m: float) -> tuple[float, float, float]:
         """One fix on floats: pymap3d's geodetic2ecef and ecef2enuv formulas with math instead of
         numpy (which pymap3d uses whenever it is installed: ~20 ufunc calls on scalars a fix).
-        Equal to pymap3d.geodetic2enu to 1e-8 m (tests/test_localization.py)."""
+        Equal to pymap3d.geodetic2enu to 1e-8 m (tests/vehicle_io/test_localization.py)."""
         a, b = _WGS84.semimajor_axis, _WGS84.semiminor_axis
         lat, lon = math.radians(lat_deg), math.radians(lon_deg)
         c_lat, s_lat = math.cos(lat), math.sin(lat)
