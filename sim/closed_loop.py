@@ -151,7 +151,11 @@ def simulate_groups(
     t_max_s: float | None = None,
     record: bool = True,
 ) -> SimResult:
-    """Run several setups, each on its own slice of one batched vehicle."""
+    """Run several setups, each on its own slice of one batched vehicle.
+
+    Each vehicle meets the sensor noise of its own stream (``variants.noise_stream`` of ``seed``,
+    sim.sensors), so its run depends neither on its slot in the batch nor on the other vehicles; the
+    j-th vehicle of every group meets the same noise (common random numbers across setups)."""
     check_initial_offset(initial_offset_m)
     p = vehicle or default_vehicle()
     sensors = sensors if sensors is not None else SensorConfig()
@@ -173,7 +177,7 @@ def simulate_groups(
     st.y_m[:] = y0 + initial_offset_m * np.cos(psi0)
     st.psi_rad[:] = psi0
     car.reset(st)
-    sens = SensorModel(sensors, n, seed)
+    sens = SensorModel(sensors, n, seed, streams=variants.noise_stream)
     loc = BatchLocalization(n, LocalizationConfig(gnss_latency_s=sensors.gnss_latency_s))
     loc.set_engaged(True)  # steered from the first cycle: no re-initialisation under the controller
     plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)

@@ -5,13 +5,16 @@ The GNSS solution carries what the receiver's NMEA gives the car's localization 
 its output and measurement times, UTC time of day (GGA resolution), fix quality and GST std, beside
 the position and dual-antenna heading; ``Measurements.gnss_fixes`` hands it over in the filter's form.
 
-Reproducible from a seed (one numpy Generator per SensorModel) and switchable off (``enabled=False``
-returns the truth with no latency).
+Reproducible and switchable off (``enabled=False`` returns the truth with no latency). Each vehicle
+of a batch has its own random stream, keyed by (seed, its stream key): a vehicle's noise does not
+depend on its slot in the batch or on the other vehicles in it (the lockstep's keys are
+``VehicleVariants.noise_stream``: Monte Carlo vehicle j has key j in every setup's group).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,26 +97,68 @@ class Measurements:
                               self.gnss_x_m, self.gnss_y_m, self.gnss_std_m, self.gnss_psi_rad)
 
 
-def _gauss_markov(rng: np.random.Generator, e: np.ndarray, sigma: float, tau_s: float, dt_s: float) -> np.ndarray:
-    """Exact first-order Gauss-Markov step with stationary standard deviation sigma."""
+def _gauss_markov(e: np.ndarray, z: np.ndarray, sigma: float, tau_s: float, dt_s: float) -> np.ndarray:
+    """Exact first-order Gauss-Markov step with stationary standard deviation sigma (z: N(0, 1) draws)."""
     a = np.exp(-dt_s / tau_s)
-    return a * e + rng.normal(0.0, sigma * np.sqrt(1.0 - a * a), e.shape)
+    return a * e + sigma * np.sqrt(1.0 - a * a) * z
+
+
+_INIT_DRAWS = 4
+"""Per vehicle at the start: gyro bias, the GNSS Gauss-Markov errors x, y and heading."""
+_STEP_CHANNELS = ("gm_x", "gm_y", "gm_psi", "jitter_x", "jitter_y", "jitter_psi", "yaw_rate", "accel_x",
+                  "accel_y", "speed", "sw_angle")
+"""The N(0, 1) draws of one ``measure`` call per vehicle, always all of them (the GNSS ones unused
+between epochs), so a vehicle's stream is a function of the call count alone."""
+_BLOCK_CALLS = 64
+"""Calls' draws taken at once per vehicle (one generator call per vehicle and block, not per signal)."""
+
+
+class NoiseStreams:
+    """One numpy Generator per vehicle, ``SeedSequence(seed, spawn_key=(key,))``; draws in blocks."""
+
+    def __init__(self, seed: int | None, keys: Sequence[int]) -> None:
+        entropy = np.random.SeedSequence(seed).entropy  # seed None: fresh entropy, shared by the batch
+        self._gens = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(int(k),))) for k in keys]
+        self._block = np.zeros((0, len(self._gens), len(_STEP_CHANNELS)))
+        self._next = 0
+
+    def initial(self) -> np.ndarray:
+        """The start draws, shape (_INIT_DRAWS, N): call once, before ``step``."""
+        return np.stack([g.standard_normal(_INIT_DRAWS) for g in self._gens], axis=1)
+
+    def step(self) -> dict[str, np.ndarray]:
+        """One call's draws by channel, each shape (N,)."""
+        if self._next == len(self._block):
+            self._block = np.stack([g.standard_normal((_BLOCK_CALLS, len(_STEP_CHANNELS))) for g in self._gens],
+                                   axis=1)
+            self._next = 0
+        z = self._block[self._next]
+        self._next += 1
+        return {name: z[:, i] for i, name in enumerate(_STEP_CHANNELS)}
 
 
 class SensorModel:
-    """Samples the sensors from a history of true states kept by the caller."""
+    """Samples the sensors from a history of true states kept by the caller.
 
-    def __init__(self, config: SensorConfig, n: int, seed: int | None = 0) -> None:
+    ``streams``: each vehicle's noise stream key (default 0 .. n-1; module docstring)."""
+
+    def __init__(self, config: SensorConfig, n: int, seed: int | None = 0,
+                 streams: Sequence[int] | None = None) -> None:
         self.config = config
         self.n = n
-        self.rng = np.random.default_rng(seed)
         c = config
-        self.gyro_bias = self.rng.normal(0.0, c.imu_yaw_rate_bias_sigma_radps, n) if c.enabled else np.zeros(n)
+        keys = range(n) if streams is None else streams
+        if len(keys) != n:
+            raise ValueError(f"{len(keys)} noise stream keys for {n} vehicles")
+        self._streams = NoiseStreams(seed, keys) if c.enabled else None
+        self.gyro_bias = np.zeros(n)
         self._gm_xy = np.zeros((2, n))
         self._gm_psi = np.zeros(n)
-        if c.enabled:  # start the Gauss-Markov errors in their stationary distribution
-            self._gm_xy = self.rng.normal(0.0, c.gnss_position_sigma_m, (2, n))
-            self._gm_psi = self.rng.normal(0.0, c.gnss_heading_sigma_rad, n)
+        if self._streams is not None:  # start the Gauss-Markov errors in their stationary distribution
+            z0 = self._streams.initial()
+            self.gyro_bias = c.imu_yaw_rate_bias_sigma_radps * z0[0]
+            self._gm_xy = c.gnss_position_sigma_m * z0[1:3]
+            self._gm_psi = c.gnss_heading_sigma_rad * z0[3]
         self._history: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
         self._last_gnss_t = -np.inf
         self._gnss: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -121,12 +166,14 @@ class SensorModel:
         self._gnss_epoch: tuple[np.ndarray, ...] = ()
         """The latest solution's output time, measurement time, UTC, quality and std, each (N,)."""
 
-    def _noise(self, sigma: float) -> np.ndarray:
-        return self.rng.normal(0.0, sigma, self.n) if self.config.enabled and sigma > 0 else np.zeros(self.n)
-
     def measure(self, t_s: float, x_m, y_m, psi_rad, v_x_mps, yaw_rate_radps, accel_x_mps2, accel_y_mps2,
                 sw_angle_rad) -> Measurements:
         c = self.config
+        z = self._streams.step() if self._streams is not None else None
+
+        def noise(channel: str, sigma: float) -> np.ndarray:
+            return sigma * z[channel] if z is not None and sigma > 0 else np.zeros(self.n)
+
         self._history.append((t_s, np.array(x_m), np.array(y_m), np.array(psi_rad)))
         latency = c.gnss_latency_s if c.enabled else 0.0
         # Keep only what the latency needs.
@@ -137,14 +184,14 @@ class SensorModel:
             self._last_gnss_t = t_s
             # the newest sample at least the latency old (at the start of a run, the first: younger)
             th, hx, hy, hpsi = self._history[0]
-            if c.enabled:
+            if z is not None:
                 dt = 1.0 / c.gnss_rate_hz
-                self._gm_xy = _gauss_markov(self.rng, self._gm_xy, c.gnss_position_sigma_m,
+                self._gm_xy = _gauss_markov(self._gm_xy, np.stack([z["gm_x"], z["gm_y"]]), c.gnss_position_sigma_m,
                                             c.gnss_position_correlation_s, dt)
-                self._gm_psi = _gauss_markov(self.rng, self._gm_psi, c.gnss_heading_sigma_rad, 1.0, dt)
-            self._gnss = (hx + self._gm_xy[0] + self._noise(c.gnss_position_jitter_m),
-                          hy + self._gm_xy[1] + self._noise(c.gnss_position_jitter_m),
-                          hpsi + self._gm_psi + self._noise(c.gnss_heading_jitter_rad))
+                self._gm_psi = _gauss_markov(self._gm_psi, z["gm_psi"], c.gnss_heading_sigma_rad, 1.0, dt)
+            self._gnss = (hx + self._gm_xy[0] + noise("jitter_x", c.gnss_position_jitter_m),
+                          hy + self._gm_xy[1] + noise("jitter_y", c.gnss_position_jitter_m),
+                          hpsi + self._gm_psi + noise("jitter_psi", c.gnss_heading_jitter_rad))
             self._gnss_t = th
             utc = (np.round((c.utc_start_s + th) / _GGA_TIME_RESOLUTION_S) * _GGA_TIME_RESOLUTION_S) % 86400.0
             self._gnss_epoch = (np.full(self.n, float(t_s)), np.full(self.n, float(th)), np.full(self.n, utc),
@@ -154,10 +201,10 @@ class SensorModel:
         out_s, meas_s, utc_s, quality, std = self._gnss_epoch
         return Measurements(
             gnss_x_m=gx, gnss_y_m=gy, gnss_psi_rad=gpsi, gnss_age_s=t_s - self._gnss_t, gnss_new=new,
-            yaw_rate_radps=np.asarray(yaw_rate_radps) + self.gyro_bias + self._noise(c.imu_yaw_rate_sigma_radps),
-            accel_x_mps2=np.asarray(accel_x_mps2) + self._noise(c.imu_accel_sigma_mps2),
-            accel_y_mps2=np.asarray(accel_y_mps2) + self._noise(c.imu_accel_sigma_mps2),
-            speed_mps=np.maximum(np.asarray(v_x_mps) + self._noise(c.wheel_speed_sigma_mps), 0.0),
-            sw_angle_rad=np.asarray(sw_angle_rad) + self._noise(c.sw_angle_sigma_rad),
+            yaw_rate_radps=np.asarray(yaw_rate_radps) + self.gyro_bias + noise("yaw_rate", c.imu_yaw_rate_sigma_radps),
+            accel_x_mps2=np.asarray(accel_x_mps2) + noise("accel_x", c.imu_accel_sigma_mps2),
+            accel_y_mps2=np.asarray(accel_y_mps2) + noise("accel_y", c.imu_accel_sigma_mps2),
+            speed_mps=np.maximum(np.asarray(v_x_mps) + noise("speed", c.wheel_speed_sigma_mps), 0.0),
+            sw_angle_rad=np.asarray(sw_angle_rad) + noise("sw_angle", c.sw_angle_sigma_rad),
             gnss_output_s=out_s, gnss_t_meas_s=meas_s, gnss_utc_s=utc_s, gnss_quality=quality, gnss_std_m=std,
         )

@@ -74,6 +74,13 @@ class VehicleVariants:
     yaw_inertia_kgm2: np.ndarray
     friction: np.ndarray
     peak_cornering_stiffness_npr: np.ndarray
+    noise_stream: np.ndarray = None  # type: ignore[assignment]  # None: 0 .. n-1 (__post_init__)
+    """Each vehicle's sensor-noise stream key (sim.sensors): it travels with the vehicle through
+    ``take`` and ``concat``, so Monte Carlo vehicle j meets the same noise wherever it sits in a batch."""
+
+    def __post_init__(self) -> None:
+        if self.noise_stream is None:
+            object.__setattr__(self, "noise_stream", np.arange(len(self.mass_kg)))
 
     @classmethod
     def nominal(cls, params: VehicleParams, n: int) -> VehicleVariants:

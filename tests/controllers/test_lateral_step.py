@@ -204,14 +204,12 @@ def _per_vehicle(res, col: int) -> dict:
 
 def test_a_vehicles_run_depends_neither_on_its_slot_nor_on_the_other_setups():
     """Two setups x two Monte Carlo vehicles in one batch, then the groups and the vehicles within
-    them permuted, then one group alone: every vehicle's series are bit-identical in the three.
-    Sensor noise is off: SensorModel draws the whole batch's noise from one Generator, so a
-    permutation would hand each vehicle other noise (per-vehicle streams are sim.sensors' part)."""
+    them permuted, then one group alone: every vehicle's series are bit-identical in the three, with
+    the sensor noise on (each vehicle draws its own stream, keyed by its ``noise_stream``)."""
     traj = get_trajectory("T3")
     lqr, mpc = get_setup("lqr-1"), get_setup("nlmpc-1")
     var = sample_variants(4, seed=11)
-    quiet = SensorConfig(enabled=False)
-    kw = dict(sensors=quiet, t_max_s=15.0, initial_offset_m=0.3)
+    kw = dict(sensors=SensorConfig(), seed=5, t_max_s=15.0, initial_offset_m=0.3)
     base = simulate_groups(traj, [Group(lqr, var.take([0, 1])), Group(mpc, var.take([2, 3]))], **kw)
     perm = simulate_groups(traj, [Group(mpc, var.take([3, 2])), Group(lqr, var.take([1, 0]))], **kw)
     alone = simulate_groups(traj, [Group(mpc, var.take([2, 3]))], **kw)
