@@ -177,7 +177,7 @@ def simulate_groups(
     st.y_m[:] = y0 + initial_offset_m * np.cos(psi0)
     st.psi_rad[:] = psi0
     car.reset(st)
-    sens = SensorModel(sensors, n, seed, streams=variants.noise_stream)
+    sens = SensorModel(sensors, n, seed, streams=variants.noise_stream.tolist())
     loc = BatchLocalization(n, LocalizationConfig(gnss_latency_s=sensors.gnss_latency_s))
     loc.set_engaged(True)  # steered from the first cycle: no re-initialisation under the controller
     plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)
