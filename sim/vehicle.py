@@ -13,7 +13,8 @@ under which NLMPC-1/2 (Table 3) oscillate on every trajectory, although the pape
 after its own robustness test.
 
 One call advances N vehicles with their own mass, I_z, friction mu and Pacejka a3 (the Monte Carlo
-set of §5.3) as numpy arrays: there is no Python loop over vehicles.
+set of §5.3); the arithmetic is one compiled kernel per vehicle and substep (sim.vehicle_kernels),
+looped over the batch in compiled code, for the simulator node's one car and a batch of 800 alike.
 
 Integration: Heun (RK2) for the body states at ``substep_s`` (default 10 ms, see ``DEFAULT_SUBSTEP_S``)
 and an exact zero-order-hold solution for the linear steering system (Eq. 6 with the PD), whose
@@ -29,7 +30,9 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.linalg import expm
 
+from controllers.elementwise import column, columns
 from controllers.vehicle_params import GRAVITY_MPS2, VehicleParams
+from sim import vehicle_kernels as vk
 
 # The fastest body eigenvalue kept by the dynamic model above the blend speed is
 # (2C_f+2C_r)/(m v_x) ~ 106/v_x 1/s, i.e. ~35 1/s at 3 m/s: Heun at 10 ms gives lambda*dt ~ 0.35,
@@ -113,18 +116,15 @@ class TyreForces:
     fz_rear_n: np.ndarray
 
 
-def pacejka_lateral(slip_rad, fz_n, friction, a3_npr, a4_n, shape_c: float, curvature_e: float):
-    """Per-tyre lateral force, magic formula: D sin(C atan(B a - E (B a - atan(B a)))).
+def pacejka_lateral(slip_rad, fz_n, friction, a3_npr, a4_n, shape_c: float, curvature_e: float) -> np.ndarray:
+    """Per-tyre lateral force, magic formula: D sin(C atan(B a - E (B a - atan(B a)))), elementwise
+    over broadcast inputs (sim.vehicle_kernels.pacejka, the model's one tyre).
 
     D = mu*F_z (friction scales the peak), B*C*D = a3*sin(2*atan(F_z/a4)) (cornering stiffness and
     its load dependence; a3 is its maximum over load).
     """
-    fz = np.maximum(fz_n, 0.0)
-    d = friction * fz
-    bcd = a3_npr * np.sin(2.0 * np.arctan(fz / a4_n))
-    b = bcd / np.maximum(shape_c * d, 1e-6)
-    ba = b * slip_rad
-    return d * np.sin(shape_c * np.arctan(ba - curvature_e * (ba - np.arctan(ba))))
+    (slip, fz, mu, a3, a4), shape = columns(slip_rad, fz_n, friction, a3_npr, a4_n)
+    return vk.pacejka_batch(slip, fz, mu, a3, a4, float(shape_c), float(curvature_e)).reshape(shape)
 
 
 class BatchVehicle:
@@ -153,58 +153,32 @@ class BatchVehicle:
         em = expm(m * substep_s)
         self._steer_phi, self._steer_gamma = em[:2, :2], em[:2, 2:]
         self.last_forces: TyreForces | None = None
+        self._kernel_params = np.empty(0)
+        self._kernel_params_of: VehicleParams | None = None
 
     def reset(self, state: VehicleState) -> None:
         if state.x_m.shape != (self.n,):
             raise ValueError(f"state must have shape ({self.n},)")
         self.state = state.copy()
 
-    # -- model ----------------------------------------------------------------------------------
-
-    def _derivatives(self, st: VehicleState, road_angle: np.ndarray, want_forces: bool = False):
-        p, var = self.params, self.variants
-        m, iz = var.mass_kg, var.yaw_inertia_kgm2
-        lf, lr, wb = p.cog_to_front_m, p.cog_to_rear_m, p.wheelbase_m
-        vx, vy, r = st.v_x_mps, st.v_y_mps, st.yaw_rate_radps
-        ax = st.accel_applied_mps2
-        # Longitudinal load transfer from the applied acceleration (per axle).
-        fzf = m * (GRAVITY_MPS2 * lr - ax * p.cog_height_m) / wb
-        fzr = m * (GRAVITY_MPS2 * lf + ax * p.cog_height_m) / wb
-        vxs = np.maximum(vx, p.kinematic_blend_low_mps)
-        alpha_f = road_angle - np.arctan2(vy + lf * r, vxs)  # Eq. 4's slip
-        alpha_r = -np.arctan2(vy - lr * r, vxs)  # Eq. 5's slip (with the yaw RATE)
-        fyf = 2.0 * pacejka_lateral(alpha_f, 0.5 * fzf, var.friction, var.peak_cornering_stiffness_npr,
-                                    self._a4_front, p.shape_c, p.curvature_e)
-        fyr = 2.0 * pacejka_lateral(alpha_r, 0.5 * fzr, var.friction, var.peak_cornering_stiffness_npr,
-                                    self._a4_rear, p.shape_c, p.curvature_e)
-        f_total = m * ax
-        brake_front = p.front_brake_share
-        drive_front = p.front_drive_share
-        fxf = np.where(f_total >= 0.0, drive_front, brake_front) * f_total
-        fxr = f_total - fxf
-        resist = (0.5 * p.air_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2 * vx * vx
-                  + p.rolling_resistance * m * GRAVITY_MPS2 * np.tanh(vx / 0.2))
-        sd, cd = np.sin(road_angle), np.cos(road_angle)
-        dvy_dyn = (fxf * sd + fyf * cd + fyr) / m - vx * r  # Eq. 1
-        dr_dyn = (lf * fxf * sd + lf * fyf * cd - lr * fyr) / iz  # Eq. 2
-        dvx_dyn = (fxf * cd - fyf * sd + fxr - resist) / m + vy * r  # Eq. 3
-        # Kinematic single-track at low speed: v_y, r relax to their kinematic values.
-        tan_d = np.tan(road_angle)
-        r_kin = vx * tan_d / wb
-        vy_kin = vx * lr * tan_d / wb
-        tau = p.kinematic_relaxation_s
-        w = np.clip((vx - p.kinematic_blend_low_mps) / (p.kinematic_blend_high_mps - p.kinematic_blend_low_mps),
-                    0.0, 1.0)
-        dvy = w * dvy_dyn + (1.0 - w) * (vy_kin - vy) / tau
-        dr = w * dr_dyn + (1.0 - w) * (r_kin - r) / tau
-        dvx = w * dvx_dyn + (1.0 - w) * (f_total - resist) / m
-        # No reversing: brakes and resistances hold the car at standstill.
-        dvx = np.where((vx <= 0.0) & (dvx < 0.0), 0.0, dvx)
-        c, s = np.cos(st.psi_rad), np.sin(st.psi_rad)
-        deriv = (vx * c - vy * s, vx * s + vy * c, r, dvx, dvy, dr)
-        if want_forces:
-            return deriv, TyreForces(fyf, fyr, fzf, fzr)
-        return deriv
+    def _params_array(self) -> np.ndarray:
+        """The kernel's shared scalars (sim.vehicle_kernels' indices), rebuilt when ``params`` is
+        replaced (the simulator node's saturation fault does)."""
+        if self._kernel_params_of is not self.params:
+            p = self.params
+            k = np.empty(vk.N_PARAMS)
+            k[vk.LF], k[vk.LR], k[vk.WB], k[vk.H_COG] = p.cog_to_front_m, p.cog_to_rear_m, p.wheelbase_m, p.cog_height_m
+            k[vk.G], k[vk.KIN_LOW], k[vk.KIN_HIGH] = GRAVITY_MPS2, p.kinematic_blend_low_mps, p.kinematic_blend_high_mps
+            k[vk.KIN_TAU], k[vk.A4_FRONT], k[vk.A4_REAR] = p.kinematic_relaxation_s, self._a4_front, self._a4_rear
+            k[vk.SHAPE_C], k[vk.CURV_E] = p.shape_c, p.curvature_e
+            k[vk.BRAKE_FRONT], k[vk.DRIVE_FRONT] = p.front_brake_share, p.front_drive_share
+            k[vk.DRAG] = 0.5 * p.air_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2
+            k[vk.ROLLING], k[vk.STEER_RATIO], k[vk.TRAIL] = p.rolling_resistance, p.steering_ratio, p.trail_m
+            k[vk.RATE_MAX], k[vk.ANGLE_MAX] = p.max_steering_wheel_rate_radps, p.max_steering_wheel_angle_rad
+            k[vk.DECEL_MAX], k[vk.ACCEL_MAX] = p.max_decel_mps2, p.max_accel_mps2
+            k[vk.LAG] = 1.0 - np.exp(-self.substep_s / p.powertrain_time_constant_s)
+            self._kernel_params, self._kernel_params_of = k, p
+        return self._kernel_params
 
     def step(self, sw_angle_ref_rad: np.ndarray | float, accel_request_mps2: np.ndarray | float, duration_s: float,
              sw_rate_ref_radps: np.ndarray | float = 0.0) -> VehicleState:
@@ -215,40 +189,13 @@ class BatchVehicle:
         n_sub = max(1, round(duration_s / self.substep_s))
         if abs(n_sub * self.substep_s - duration_s) > 1e-9:
             raise ValueError(f"duration {duration_s} s is not a multiple of the substep {self.substep_s} s")
-        p = self.params
-        ref = np.clip(np.broadcast_to(np.asarray(sw_angle_ref_rad, dtype=float), (self.n,)),
-                      -p.max_steering_wheel_angle_rad, p.max_steering_wheel_angle_rad)
-        ref_rate = np.broadcast_to(np.asarray(sw_rate_ref_radps, dtype=float), (self.n,))
-        a_req = np.clip(np.broadcast_to(np.asarray(accel_request_mps2, dtype=float), (self.n,)),
-                        -p.max_decel_mps2, p.max_accel_mps2)
-        h = self.substep_s
-        st = self.state
-        lag = 1.0 - np.exp(-h / p.powertrain_time_constant_s)
-        phi, gam = self._steer_phi, self._steer_gamma
-        rate_max, ang_max = p.max_steering_wheel_rate_radps, p.max_steering_wheel_angle_rad
-        for _ in range(n_sub):
-            road = st.sw_angle_rad / p.steering_ratio
-            (k1, forces) = self._derivatives(st, road, want_forces=True)
-            x0 = (st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.v_y_mps, st.yaw_rate_radps)
-            # type: ignore: mypy cannot count a starred iterable (6 kinematic states + the 3 below).
-            pred = VehicleState(*(a + h * d for a, d in zip(x0, k1, strict=True)),  # type: ignore[call-arg]
-                                st.sw_angle_rad, st.sw_rate_radps, st.accel_applied_mps2)
-            k2 = self._derivatives(pred, road)
-            new = [a + 0.5 * h * (d1 + d2) for a, d1, d2 in zip(x0, k1, k2, strict=True)]
-            new[3] = np.maximum(new[3], 0.0)
-            # Steering: exact ZOH step of Eq. 6 + PD, self-aligning torque held over the substep.
-            t_sa = p.trail_m * forces.fy_front_n / p.steering_ratio
-            d0, w0 = st.sw_angle_rad, st.sw_rate_radps
-            d1 = phi[0, 0] * d0 + phi[0, 1] * w0 + gam[0, 0] * ref + gam[0, 1] * ref_rate + gam[0, 2] * t_sa
-            w1 = phi[1, 0] * d0 + phi[1, 1] * w0 + gam[1, 0] * ref + gam[1, 1] * ref_rate + gam[1, 2] * t_sa
-            # Actuator limits: rate first, then the end stops.
-            d1 = d0 + np.clip(d1 - d0, -rate_max * h, rate_max * h)
-            w1 = np.clip(w1, -rate_max, rate_max)
-            at_stop = np.abs(d1) >= ang_max
-            d1 = np.clip(d1, -ang_max, ang_max)
-            w1 = np.where(at_stop & (np.sign(w1) == np.sign(d1)), 0.0, w1)
-            acc = st.accel_applied_mps2 + lag * (a_req - st.accel_applied_mps2)
-            st = VehicleState(*new, d1, w1, acc)  # type: ignore[call-arg]  # 6 in new (see pred above)
-            self.last_forces = forces
+        var = self.variants
+        state, forces = vk.step_batch(self.state.as_array(), column(sw_angle_ref_rad, self.n),
+                                      column(sw_rate_ref_radps, self.n), column(accel_request_mps2, self.n),
+                                      column(var.mass_kg), column(var.yaw_inertia_kgm2), column(var.friction),
+                                      column(var.peak_cornering_stiffness_npr), self._params_array(),
+                                      self._steer_phi, self._steer_gamma, float(self.substep_s), int(n_sub))
+        st = VehicleState(*state)
+        self.last_forces = TyreForces(*forces)
         self.state = st
         return st

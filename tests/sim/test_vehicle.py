@@ -104,6 +104,8 @@ def test_steering_tracks_reference_and_respects_limits():
 
 
 def test_batched_equals_single_runs():
+    """One compiled kernel per vehicle (sim.vehicle_kernels): a vehicle in a batch of four equals it
+    alone bit for bit."""
     var = VehicleVariants(np.array([1200.0, 1372.0, 1550.0, 1400.0]), np.array([1800.0, 1990.0, 2200.0, 2100.0]),
                           np.array([0.5, 1.0, 1.17, 0.7]), np.array([60000.0, 80157.0, 95000.0, 70000.0]))
     rng = np.random.default_rng(1)
@@ -116,7 +118,7 @@ def test_batched_equals_single_runs():
         single = _car(variants=var.take([i]), v0=12.0)
         for k in range(120):
             single.step(refs[k, i:i + 1], acc[k, i:i + 1], 0.05)
-        np.testing.assert_allclose(single.state.as_array()[:, 0], batch.state.as_array()[:, i], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(single.state.as_array()[:, 0], batch.state.as_array()[:, i])
 
 
 @pytest.mark.slow
