@@ -38,6 +38,11 @@ _.reinit_inconsistent
 _.reinit_outage
 _.reinit_rejections
 
+# Dataclass fields read by position (VehicleState.as_array -> sim.vehicle_kernels.step_batch rows) or
+# offered to every controller (controllers.interface.Observation: the estimated lateral speed, which
+# no shipped controller uses yet).
+_.v_y_mps
+
 # Enum members and documented vocabularies.
 PPS  # vehicle_io.nmea.FixQuality: a GGA fix-quality value a receiver may send (3)
 REASONS  # vehicle_io.can_codec / vehicle_io.secoc: the reasons' vocabulary the docstrings refer to
