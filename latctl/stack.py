@@ -269,7 +269,8 @@ def run_virtual_demo(
     node_bus = open_bus("virtual", channel)
     stack_bus = open_bus("virtual", channel)
     port = PtyPort()
-    node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
+    sensors = SensorConfig(enabled=noise)
+    node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=sensors, seed=seed,
                          clock=clock, gnss_port=port, faults=faults, presses=presses, steer_key=steer_key)
     if prepare is not None:
         prepare(node, node_bus, port)
@@ -281,7 +282,8 @@ def run_virtual_demo(
         node.start(stop)
         stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=trajectory, setup=setup,
                             vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s,
-                            frozen_check=noise, engage=engage, steer_key=steer_key)
+                            frozen_check=noise, engage=engage, steer_key=steer_key,
+                            gnss_latency_s=sensors.gnss_output_latency_s)  # the car is told its receiver's
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         if stop_event is not None:

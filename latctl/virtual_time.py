@@ -71,8 +71,10 @@ class VirtualRun:
 
 
 def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParams, *, seed: int = 0,
-                     noise: bool = True, t_max_s: float | None = None) -> VirtualRun:
-    """One drive of the stack against the simulator node in virtual time (see the module docstring)."""
+                     noise: bool = True, t_max_s: float | None = None,
+                     on_loop: Callable[[ControlLoop], None] | None = None) -> VirtualRun:
+    """One drive of the stack against the simulator node in virtual time (see the module docstring);
+    ``on_loop`` is called with the stack's loop before the drive (a test's hook)."""
     channel = f"latctl-vt-{uuid.uuid4().hex[:8]}"
     node_bus, stack_bus = open_bus("virtual", channel), open_bus("virtual", channel)
     codec = CanCodec()
@@ -101,11 +103,14 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
     reader = GnssSerialReader("virtual", clock=clock.now)
     store = CanStore(codec, node="STACK", required=REQUIRED_MESSAGES, clock=clock.now)
     try:
-        node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
+        sensors = SensorConfig(enabled=noise)
+        node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=sensors, seed=seed,
                              clock=clock, gnss_port=_NmeaToReader(reader, clock), codec=codec)  # type: ignore[arg-type]
         loop = make_loop(bus=stack_bus, codec=codec, store=store, gnss=reader, trajectory=trajectory, setup=setup,
                          vehicle=vehicle, clock=clock, t_max_s=t_max_s, frozen_check=noise,  # type: ignore[arg-type]
-                         engage="auto")
+                         engage="auto", gnss_latency_s=sensors.gnss_output_latency_s)
+        if on_loop is not None:
+            on_loop(loop)
         node.run(stop, None if t_max_s is None else t_max_s + 1.0)
         return VirtualRun(loop.result(rows, 0, bool(state["end"])), node.truth())  # no deadline in virtual time
     finally:

@@ -32,11 +32,16 @@ from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.criteria import END_TOLERANCE_M, FAIL_LATERAL_ERROR_M, check_initial_offset
 from reference.trajectories import Trajectory
-from sim.sensors import SensorConfig, SensorModel
+from sim.sensors import Measurements, SensorConfig, SensorModel
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants
-from vehicle_io.localization import BatchLocalization, LocalizationConfig
+from vehicle_io.localization import BatchLocalization, LocalizationConfig, PoseBatch
 
 GUESS_WINDOW_M = 1.0
+PRE_ROLL_CYCLES = 11
+"""Cycles the car stands at the start with its sensors and localization running before it steers at
+t = 0: 0.55 s, when the CAN demo's stack (auto engage) finds its inputs valid and engages, so that a
+seed's sensor noise (indexed by the sensors' clock, sim.sensors) meets both runners' cars at the same
+place (tests/latctl/test_runner_equivalence.py checks the engagement time)."""
 """Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
 guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
 a miss only widens the search to the usual +-10 m."""
@@ -178,8 +183,26 @@ def simulate_groups(
     st.psi_rad[:] = psi0
     car.reset(st)
     sens = SensorModel(sensors, n, seed, streams=variants.noise_stream.tolist())
-    loc = BatchLocalization(n, LocalizationConfig(gnss_latency_s=sensors.gnss_latency_s))
-    loc.set_engaged(True)  # steered from the first cycle: no re-initialisation under the controller
+    loc = BatchLocalization(n, LocalizationConfig(gnss_latency_s=sensors.gnss_output_latency_s))
+
+    def sense(k: int) -> tuple[Measurements, PoseBatch]:
+        """Cycle k's sensors and the car's localization on them, as the loop calls it each cycle. The
+        sensors' and the localization's clock starts with the pre-roll (the simulator node's does)."""
+        t = (k + PRE_ROLL_CYCLES) * dt
+        st, forces = car.state, car.last_forces
+        ay = (forces.fy_front_n + forces.fy_rear_n) / variants.mass_kg if forces is not None else np.zeros(n)
+        meas = sens.measure(t, st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.yaw_rate_radps,
+                            st.accel_applied_mps2, ay, st.sw_angle_rad)
+        loc.update_odometry(t, meas.speed_mps, meas.yaw_rate_radps)
+        loc.update_gnss(meas.gnss_fixes(loc.cfg))
+        return meas, loc.pose(t)
+
+    # The car stands at the start with its sensors and localization running before it engages, as the
+    # CAN stack's inputs must be valid before it may engage (its fixes are stamped rx - latency, so
+    # the first ones, measured before the first odometry sample, cannot be fused yet).
+    for k in range(-PRE_ROLL_CYCLES, 0):
+        sense(k)
+    loc.set_engaged(True)  # steered from t = 0: no re-initialisation under the controller
     plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)
     lateral = LateralStep(path, plan, p, slices, dt, fast_window_m=GUESS_WINDOW_M, s_start_m=0.0)
     lateral.reset()
@@ -207,14 +230,7 @@ def simulate_groups(
     for k in range(n_steps):
         t = k * dt
         st = car.state
-        forces = car.last_forces
-        ay = (forces.fy_front_n + forces.fy_rear_n) / variants.mass_kg if forces is not None else np.zeros(n)
-        meas = sens.measure(t, st.x_m, st.y_m, st.psi_rad, st.v_x_mps, st.yaw_rate_radps,
-                            st.accel_applied_mps2, ay, st.sw_angle_rad)
-        # -- pose estimate: the car's localization on the sensors, as the loop calls it each cycle
-        loc.update_odometry(t, meas.speed_mps, meas.yaw_rate_radps)
-        loc.update_gnss(meas.gnss_fixes())
-        pose = loc.pose(t)
+        meas, pose = sense(k)
         x_hat, y_hat, psi_hat, v_hat, r_hat = pose.x_m, pose.y_m, pose.psi_rad, pose.v_mps, pose.yaw_rate_radps
         if record:  # what the car's loop would disengage on (never on a clean run): kept per sample
             diag.setdefault("pose_valid", _nan((n_steps, n)))[k] = pose.valid

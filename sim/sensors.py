@@ -8,7 +8,10 @@ the position and dual-antenna heading; ``Measurements.gnss_fixes`` hands it over
 Reproducible and switchable off (``enabled=False`` returns the truth with no latency). Each vehicle
 of a batch has its own random stream, keyed by (seed, its stream key): a vehicle's noise does not
 depend on its slot in the batch or on the other vehicles in it (the lockstep's keys are
-``VehicleVariants.noise_stream``: Monte Carlo vehicle j has key j in every setup's group).
+``VehicleVariants.noise_stream``: Monte Carlo vehicle j has key j in every setup's group). The draws
+are indexed by the sample's time on a 10 ms grid (``NOISE_TICK_S``), not by the call count: the
+simulator node, sampling every 10 ms tick, and the lockstep, every 50 ms cycle, give a vehicle of the
+same seed and key the same noise at the same time, so the CAN demo and the bench see one sensor stream.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle_io.localization import fixes_from_enu
+from vehicle_io.localization import LocalizationConfig, fixes_from_enu
 from vehicle_io.nmea import FixQuality
 
 GST_FLOOR_M = 0.005
@@ -55,6 +58,12 @@ class SensorConfig:
     """UTC time of day at t = 0 [s] (GGA times are this + the measurement time, modulo a day)."""
 
     @property
+    def gnss_output_latency_s(self) -> float:
+        """The receiver's real latency: ``gnss_latency_s``, 0 with the noise off [s]. The car's
+        localization is configured with it (its fixes' measurement time = rx time - latency)."""
+        return self.gnss_latency_s if self.enabled else 0.0
+
+    @property
     def gst_sigma_m(self) -> float:
         """The position std the receiver reports in GST: its RTK accuracy, floored at GST_FLOOR_M [m]."""
         sigma = math.hypot(self.gnss_position_sigma_m, self.gnss_position_jitter_m) if self.enabled else 0.0
@@ -83,7 +92,8 @@ class Measurements:
     gnss_output_s: np.ndarray
     """When the receiver output the solution (the car's rx time) [s]."""
     gnss_t_meas_s: np.ndarray
-    """When it was measured (output - latency; the first samples of a run: the start) [s]."""
+    """When it was measured (output - latency; the first samples of a run: the start) [s]: truth,
+    which the car does not receive (its localization takes rx time - its configured latency)."""
     gnss_utc_s: np.ndarray
     """Its UTC time of day (GGA, 10 ms resolution) [s]."""
     gnss_quality: np.ndarray
@@ -91,9 +101,11 @@ class Measurements:
     gnss_std_m: np.ndarray
     """Its GST std of latitude and longitude [m]."""
 
-    def gnss_fixes(self) -> np.ndarray:
-        """The solution as vehicle_io.localization's GNSS input rows (GGA + HDT + GST)."""
-        return fixes_from_enu(self.gnss_output_s, self.gnss_t_meas_s, self.gnss_utc_s, self.gnss_quality,
+    def gnss_fixes(self, localization: LocalizationConfig) -> np.ndarray:
+        """The solution as vehicle_io.localization's GNSS input rows (GGA + HDT + GST), stamped as
+        the car stamps them: measured at rx time - the localization's configured latency."""
+        return fixes_from_enu(self.gnss_output_s, localization.measured_at(self.gnss_output_s), self.gnss_utc_s,
+                              self.gnss_quality,
                               self.gnss_x_m, self.gnss_y_m, self.gnss_std_m, self.gnss_psi_rad)
 
 
@@ -107,34 +119,44 @@ _INIT_DRAWS = 4
 """Per vehicle at the start: gyro bias, the GNSS Gauss-Markov errors x, y and heading."""
 _STEP_CHANNELS = ("gm_x", "gm_y", "gm_psi", "jitter_x", "jitter_y", "jitter_psi", "yaw_rate", "accel_x",
                   "accel_y", "speed", "sw_angle")
-"""The N(0, 1) draws of one ``measure`` call per vehicle, always all of them (the GNSS ones unused
-between epochs), so a vehicle's stream is a function of the call count alone."""
-_BLOCK_CALLS = 64
-"""Calls' draws taken at once per vehicle (one generator call per vehicle and block, not per signal)."""
+"""The N(0, 1) draws of one grid point per vehicle, always all of them (the GNSS ones unused between
+epochs, every one unused at grid points nobody samples), so a draw is a function of its time alone."""
+NOISE_TICK_S = 0.01
+"""The time grid the draws are indexed by (the simulator node's tick) [s]."""
+_BLOCK_TICKS = 64
+"""Grid points' draws taken at once per vehicle (one generator call per vehicle and block)."""
 
 
 class NoiseStreams:
-    """One numpy Generator per vehicle, ``SeedSequence(seed, spawn_key=(key,))``; draws in blocks."""
+    """One numpy Generator per vehicle, ``SeedSequence(seed, spawn_key=(key,))``; the draws of grid
+    point i (time i * NOISE_TICK_S) come from its generator in blocks of _BLOCK_TICKS points."""
 
     def __init__(self, seed: int | None, keys: Sequence[int]) -> None:
         entropy = np.random.SeedSequence(seed).entropy  # seed None: fresh entropy, shared by the batch
         self._gens = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(int(k),))) for k in keys]
         self._block = np.zeros((0, len(self._gens), len(_STEP_CHANNELS)))
-        self._next = 0
+        self._block_start: int | None = None
+        """Grid index of the block's first row (the first sample's block: runs may start before 0)."""
 
     def initial(self) -> np.ndarray:
         """The start draws, shape (_INIT_DRAWS, N): call once, before ``step``."""
         return np.stack([g.standard_normal(_INIT_DRAWS) for g in self._gens], axis=1)
 
-    def step(self) -> dict[str, np.ndarray]:
-        """One call's draws by channel, each shape (N,)."""
-        if self._next == len(self._block):
-            self._block = np.stack([g.standard_normal((_BLOCK_CALLS, len(_STEP_CHANNELS))) for g in self._gens],
+    def at(self, t_s: float) -> dict[str, np.ndarray]:
+        """The draws of the grid point at ``t_s`` by channel, each shape (N,); times never go back."""
+        i = round(t_s / NOISE_TICK_S)
+        if abs(i * NOISE_TICK_S - t_s) > 1e-6:
+            raise ValueError(f"sensor sample at t = {t_s} s is not on the {NOISE_TICK_S * 1e3:g} ms noise grid")
+        if self._block_start is None:
+            self._block_start = i - i % _BLOCK_TICKS
+        if i < self._block_start:
+            raise ValueError(f"sensor sample at t = {t_s} s is older than the last one")
+        while i >= self._block_start + len(self._block):  # every block drawn in turn: the stream stays one
+            self._block_start += len(self._block)
+            self._block = np.stack([g.standard_normal((_BLOCK_TICKS, len(_STEP_CHANNELS))) for g in self._gens],
                                    axis=1)
-            self._next = 0
-        z = self._block[self._next]
-        self._next += 1
-        return {name: z[:, i] for i, name in enumerate(_STEP_CHANNELS)}
+        z = self._block[i - self._block_start]
+        return {name: z[:, j] for j, name in enumerate(_STEP_CHANNELS)}
 
 
 class SensorModel:
@@ -169,15 +191,16 @@ class SensorModel:
     def measure(self, t_s: float, x_m, y_m, psi_rad, v_x_mps, yaw_rate_radps, accel_x_mps2, accel_y_mps2,
                 sw_angle_rad) -> Measurements:
         c = self.config
-        z = self._streams.step() if self._streams is not None else None
+        z = self._streams.at(t_s) if self._streams is not None else None
 
         def noise(channel: str, sigma: float) -> np.ndarray:
             return sigma * z[channel] if z is not None and sigma > 0 else np.zeros(self.n)
 
         self._history.append((t_s, np.array(x_m), np.array(y_m), np.array(psi_rad)))
-        latency = c.gnss_latency_s if c.enabled else 0.0
-        # Keep only what the latency needs.
-        while len(self._history) > 2 and self._history[1][0] <= t_s - latency + 1e-9:
+        latency = c.gnss_output_latency_s
+        # Keep only what the latency needs: the newest sample at least the latency old first (with no
+        # latency, this sample itself).
+        while len(self._history) > 1 and self._history[1][0] <= t_s - latency + 1e-9:
             self._history.pop(0)
         new = t_s - self._last_gnss_t >= 1.0 / c.gnss_rate_hz - 1e-9 or not c.enabled
         if new:

@@ -286,6 +286,10 @@ class LocalizationConfig:
             raise ValueError("accepted_fix_qualities must be GGA qualities (0..62), "
                              f"got {sorted(self.accepted_fix_qualities)}")
 
+    def measured_at(self, rx_s):
+        """A GNSS record's measurement time from its rx time: rx - gnss_latency_s (float or array) [s]."""
+        return rx_s - self.gnss_latency_s
+
     @property
     def gate_chi2(self) -> float:
         """Gate on d^2 = nu^T S^-1 nu: the chi-square (2 dof) quantile at 1 - gate_false_alarm."""
@@ -524,10 +528,10 @@ class Localization:
                 std_e, std_n = accuracy.std_lon_m, accuracy.std_lat_m
             u = fix.utc_time
             key = (fix.lat_deg, fix.lon_deg, fix.alt_msl_m, fix.quality, fix.num_sats)
-            fix_row = (True, fix.rx_time_s, fix.rx_time_s - cfg.gnss_latency_s, u is not None,
+            fix_row = (True, fix.rx_time_s, cfg.measured_at(fix.rx_time_s), u is not None,
                        _seconds_of_day(u) if u is not None else nan, key, int(fix.quality), fix.has_position,
                        float(x), float(y), std_e, std_n)
-        heading_row = ((True, heading.rx_time_s, heading.rx_time_s - cfg.gnss_latency_s, heading.psi_rad)
+        heading_row = ((True, heading.rx_time_s, cfg.measured_at(heading.rx_time_s), heading.psi_rad)
                        if heading is not None else (False, nan, nan, nan))
         course_row: tuple = (False, nan, nan, nan)
         if velocity is not None and velocity.valid and math.isfinite(velocity.course_deg):

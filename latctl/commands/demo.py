@@ -118,6 +118,7 @@ def run(args) -> int:
 def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
     """``latctl sim`` as a child process on the same channel, this process drives."""
     from latctl.stack import build_stack, drive_summary, print_summary
+    from sim.sensors import SensorConfig
 
     channel = str(getattr(args, "channel", None) or "vcan0")
     verbosity = getattr(args, "verbose", 0) - getattr(args, "quiet", 0)  # the child logs its faults likewise
@@ -149,7 +150,8 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
                 stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                     clock=ScaledClock(1.0), log_path=path, argv=sys.argv,
                                     realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise,
-                                    engage=args.engage, steer_key=key)
+                                    engage=args.engage, steer_key=key,
+                                    gnss_latency_s=SensorConfig(enabled=not args.no_noise).gnss_output_latency_s)
                 stack.loop.stop_event = stop.event
                 try:
                     with StatusLine(stack.loop, enabled=status_wanted(args)):

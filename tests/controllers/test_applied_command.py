@@ -96,13 +96,14 @@ def test_the_lockstep_reports_its_previous_limited_command():
 
 @pytest.mark.slow  # a 3 s real-time drive
 def test_the_car_loop_reports_what_it_sent_from_the_engagement_on():
-    """The CAN loop (one-process demo, noisy sensors): each step's u_applied_prev is the previous
+    """The CAN loop (one-process demo in virtual time, noisy sensors, so the engagement cycle and the
+    wheel's noise there are deterministic): each step's u_applied_prev is the previous
     cycle's STEER_CMD angle / delta_max. At the engagement the previous cycle was disengaged and
     sent the measured wheel (nonzero with sensor noise): the controller sees it. MFC-1 (K_p = 0,
     filters primed: y1' = y1'' = 0 at the first sample, no feedback applied yet) asks for u_fb = 0
     there (Eqs. 14, 16), and the next step is told what the loop sent instead of u_ff + u_fb: the
     command slewed from the wheel (controllers.filters.PreviousFeedback)."""
-    from latctl.stack import run_virtual_demo
+    from latctl.virtual_time import run_virtual_time
     from reference.trajectories import get_trajectory
 
     seen: list[tuple[float, float]] = []
@@ -116,9 +117,8 @@ def test_the_car_loop_reports_what_it_sent_from_the_engagement_on():
 
         loop.ctrl.step = spy
 
-    demo = run_virtual_demo(get_trajectory("T1"), get_setup("mfc-1"), VEH, speedup=1.0, seed=2, t_max_s=3.0,
-                            on_stack=on_stack)
-    res = demo.result
+    res = run_virtual_time(get_trajectory("T1"), get_setup("mfc-1"), VEH, seed=2, t_max_s=3.0,
+                           on_loop=on_stack).drive
     eng = np.flatnonzero(res.engaged)
     assert len(eng) > 10 and len(seen) == len(eng)
     d_max = VEH.max_steering_wheel_angle_rad

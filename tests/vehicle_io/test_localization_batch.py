@@ -38,7 +38,7 @@ def _drive(seed: int = 4) -> tuple[list[tuple[float, np.ndarray, np.ndarray, np.
         psi = r * t
         x, y = v / r * np.sin(psi), v / r * (1.0 - np.cos(psi))
         m = sens.measure(t, x, y, psi, v, r, np.zeros(N), v * r, np.zeros(N))
-        g = m.gnss_fixes()
+        g = m.gnss_fixes(LocalizationConfig())
         if K_FAULT <= k < K_FAULT + 8:  # RTK float: not fused, the pose invalid (fix_quality)
             g["quality"][FLOAT] = int(FixQuality.RTK_FLOAT)
         if K_FAULT <= k < K_FAULT + 15:  # the receiver re-sends its last epoch verbatim (new rx time)
@@ -150,9 +150,11 @@ def test_the_lockstep_estimate_is_as_good_as_the_sensors_allow():
             mock.patch.object(closed_loop, "BatchLocalization", Recorded):
         r = closed_loop.simulate(get_trajectory("T1"), get_setup("pid-1"), n=n, seed=2, sensors=sensors)
     steps = len(r.t_s)
-    x, y, psi, v, yaw_rate = np.array(truth[:steps]).transpose(1, 0, 2)
-    est = np.array([_fields(p)[:3] for p in poses[:steps]]).transpose(1, 0, 2)
-    valid = np.array([p.valid for p in poses[:steps]])
+    # The first samples and poses are the pre-roll's (the car standing before it steers).
+    x, y, psi, v, yaw_rate = np.array(truth[closed_loop.PRE_ROLL_CYCLES:][:steps]).transpose(1, 0, 2)
+    poses = poses[closed_loop.PRE_ROLL_CYCLES:][:steps]
+    est = np.array([_fields(p)[:3] for p in poses]).transpose(1, 0, 2)
+    valid = np.array([p.valid for p in poses])
     c, s = np.cos(psi), np.sin(psi)
     across = -s * (est[0] - x) + c * (est[1] - y)
     e_psi = (est[2] - psi + math.pi) % (2 * math.pi) - math.pi
