@@ -11,3 +11,8 @@ def contract_path() -> Path:
     """Path of latctl.dbc: the checkout's ``dbc/latctl.dbc``, or the copy a wheel installed."""
     # A wheel installs unpacked, so the resource is a real file; Path() makes it one cantools can open.
     return Path(str(resources.files(__name__).joinpath("latctl.dbc")))
+
+
+def port_path(name: str) -> Path:
+    """Path of the shipped port file ``name`` (dbc/ports/NAME.toml; vehicle_io.port reads it)."""
+    return Path(str(resources.files(__name__).joinpath("ports", f"{name}.toml")))

@@ -27,6 +27,8 @@ from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
 from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, GnssSource, LoopConfig
 from vehicle_io.mcap_log import DriveLogger, LogClock, bus_channel, run_metadata
 from vehicle_io.monitors import FROZEN_SIGNALS
+from vehicle_io.port import Port, with_car_resolution
+from vehicle_io.port_bus import PortBus, on_port, port_codec
 from vehicle_io.safety_gate import TX_MESSAGES
 from vehicle_io.secoc import SecOcSender, SecuredLayout
 
@@ -50,10 +52,14 @@ class Stack:
     notifier: can.Notifier
     gnss: GnssSerialReader
     logger: DriveLogger | None
+    port_bus: PortBus | None = None
+    """The car's bus through a port (shut down with the stack; it shuts the bus it wraps)."""
 
     def close(self) -> None:
         self.gnss.stop()
         self.notifier.stop()
+        if self.port_bus is not None:
+            self.port_bus.shutdown()
         if self.logger is not None:
             self.logger.close()
 
@@ -87,9 +93,11 @@ def make_loop(
     frozen_check: bool = True,
     engage: str = "button",
     steer_key: bytes | None = None,
+    port: Port | None = None,
 ) -> ControlLoop:
     """The control loop of the stack on its inputs (``build_stack``'s, and a virtual-time run's:
-    latctl.virtual_time): the car's localization, controller, engage machine and monitors."""
+    latctl.virtual_time): the car's localization, controller, engage machine and monitors.
+    ``port``: the car port the inputs come through (its signals' steps for the frozen-signal check)."""
     loc = Localization(LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg),
                        LocalizationConfig(gnss_latency_s=gnss_latency_s))
     t_max = t_max_s if t_max_s is not None else 2.0 * trajectory.duration_s + 30.0
@@ -101,7 +109,7 @@ def make_loop(
         config=LoopConfig(t_max_s=t_max, realtime=realtime), engage=EngageMachine(auto_once=engage == "auto"),
         logger=logger,
         straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],
-        frozen_signals=FROZEN_SIGNALS if frozen_check else (),
+        frozen_signals=with_car_resolution(port, FROZEN_SIGNALS) if frozen_check else (),
         steer_auth=SecOcSender(steer_key, SecuredLayout.from_codec(codec)) if steer_key is not None else None,
     )
 
@@ -124,16 +132,19 @@ def build_stack(
     keys=None,
     steer_key: bytes | None = None,
     gnss_baud: int = 115200,
+    port: Port | None = None,
 ) -> Stack:
     """The stack on ``bus`` and ``gnss_port``. ``frozen_check=False`` turns off the frozen-signal
     monitor (vehicle_io.monitors), which noise-free simulated sensors would trip. ``engage``: one of
     ``ENGAGE_MODES`` (the DRIVER_INPUT buttons are read in both); ``keys``: a text stream whose lines
     ``e`` / ``c`` request and cancel (vehicle_io.engage.TerminalInput), or None; ``steer_key``: the
     16-byte key that authenticates every STEER_CMD (vehicle_io.secoc), or None (not authenticated).
-    ``gnss_baud``: the receiver's serial rate [bit/s]."""
+    ``gnss_baud``: the receiver's serial rate [bit/s]. ``port``: the car's bus through a port file
+    (vehicle_io.port; None or the latctl port: our contract, ``bus`` as it is)."""
     if engage not in ENGAGE_MODES:
         raise ValueError(f"--engage must be one of {', '.join(ENGAGE_MODES)}, not {engage!r}")
-    codec = CanCodec()
+    codec = port_codec(port)
+    bus = on_port(bus, port, codec, "stack")
     logger = None
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -152,14 +163,19 @@ def build_stack(
             logger.close()
         raise
     store = CanStore(codec, node="STACK", required=REQUIRED_MESSAGES, clock=clock.now)
-    notifier = start_notifier(bus, store, listeners=[logger.as_listener()] if logger else ())
+    listeners = [logger.as_listener()] if logger else []
+    if isinstance(bus, PortBus):  # the log keeps the car's frames as they were on its bus
+        for listener in listeners:
+            bus.add_raw_listener(listener)
+        listeners = []
+    notifier = start_notifier(bus, store, listeners=listeners)
     loop = make_loop(bus=bus, codec=codec, store=store, gnss=gnss, trajectory=trajectory, setup=setup,
                      vehicle=vehicle, clock=clock, logger=logger, gnss_latency_s=gnss_latency_s,
                      realtime=realtime, t_max_s=t_max_s, frozen_check=frozen_check, engage=engage,
-                     steer_key=steer_key)
+                     steer_key=steer_key, port=port)
     if keys is not None:
         TerminalInput(loop.engage, keys, clock.now).start()
-    return Stack(loop, store, notifier, gnss, logger)
+    return Stack(loop, store, notifier, gnss, logger, bus if isinstance(bus, PortBus) else None)
 
 
 def drive_summary(res: DriveResult, trajectory: Trajectory, setup: Setup) -> dict:
@@ -244,6 +260,7 @@ def run_virtual_demo(
     presses=(),
     steer_key: bytes | None = None,
     on_stack=None,
+    port: Port | None = None,
 ) -> VirtualDemo:
     """The stack and the simulator node in one process over python-can's ``virtual`` interface.
 
@@ -256,6 +273,7 @@ def run_virtual_demo(
     (sim.driver_input.ButtonPress): the simulated driver's DRIVER_INPUT button presses.
     ``steer_key``: the STEER_CMD key of both ends (the stack authenticates, the node's EPS verifies).
     ``on_stack(loop)`` is called with the stack's loop before it runs (latctl.live.StatusLine.attach).
+    ``port``: both ends speak that car's bus (vehicle_io.port_bus).
     """
     import uuid
 
@@ -266,22 +284,23 @@ def run_virtual_demo(
 
     channel = channel or f"latctl-demo-{uuid.uuid4().hex[:8]}"
     clock = ScaledClock(speedup)
-    node_bus = open_bus("virtual", channel)
+    codec = port_codec(port)
+    node_bus = on_port(open_bus("virtual", channel), port, codec, "car")
     stack_bus = open_bus("virtual", channel)
-    port = PtyPort()
+    pty = PtyPort()
     node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
-                         clock=clock, gnss_port=port, faults=faults, presses=presses, steer_key=steer_key)
+                         clock=clock, gnss_port=pty, faults=faults, presses=presses, steer_key=steer_key, codec=codec)
     if prepare is not None:
-        prepare(node, node_bus, port)
+        prepare(node, node_bus, pty)
     import threading
 
     stop = threading.Event()
     stack = None
     try:
         node.start(stop)
-        stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=trajectory, setup=setup,
+        stack = build_stack(bus=stack_bus, gnss_port=pty.slave_path, trajectory=trajectory, setup=setup,
                             vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s,
-                            frozen_check=noise, engage=engage, steer_key=steer_key)
+                            frozen_check=noise, engage=engage, steer_key=steer_key, port=port)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         if stop_event is not None:
@@ -296,7 +315,7 @@ def run_virtual_demo(
         try:
             node.join(5.0)
         finally:
-            port.close()
+            pty.close()
             node_bus.shutdown()
             stack_bus.shutdown()
     return VirtualDemo(res, node, stack)

@@ -20,6 +20,8 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import can
+
 from controllers.interface import Setup
 from controllers.vehicle_params import VehicleParams
 from latctl.stack import make_loop
@@ -27,10 +29,11 @@ from reference.trajectories import Trajectory
 from sim.sensors import SensorConfig
 from sim.sim_node import SimulatorNode, TruthSeries
 from vehicle_io.can_bus import open_bus
-from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore
 from vehicle_io.gnss_serial import GnssSerialReader
 from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult
+from vehicle_io.port import Port
+from vehicle_io.port_bus import PortBus, on_port, port_codec
 
 
 class VirtualClock:
@@ -71,11 +74,17 @@ class VirtualRun:
 
 
 def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParams, *, seed: int = 0,
-                     noise: bool = True, t_max_s: float | None = None) -> VirtualRun:
-    """One drive of the stack against the simulator node in virtual time (see the module docstring)."""
+                     noise: bool = True, t_max_s: float | None = None, port: Port | None = None,
+                     raw_listener: can.Listener | None = None) -> VirtualRun:
+    """One drive of the stack against the simulator node in virtual time (see the module docstring).
+    ``port``: both ends speak that car's bus (vehicle_io.port_bus); ``raw_listener`` then gets the
+    car's frames as the stack received them."""
     channel = f"latctl-vt-{uuid.uuid4().hex[:8]}"
-    node_bus, stack_bus = open_bus("virtual", channel), open_bus("virtual", channel)
-    codec = CanCodec()
+    codec = port_codec(port)
+    node_bus = on_port(open_bus("virtual", channel), port, codec, "car")
+    stack_bus = on_port(open_bus("virtual", channel), port, codec, "stack")
+    if raw_listener is not None and isinstance(stack_bus, PortBus):
+        stack_bus.add_raw_listener(raw_listener)
     rows: list[dict] = []
     state = {"next_cycle": 0, "end": False}
     stop = threading.Event()
@@ -105,7 +114,7 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
                              clock=clock, gnss_port=_NmeaToReader(reader, clock), codec=codec)  # type: ignore[arg-type]
         loop = make_loop(bus=stack_bus, codec=codec, store=store, gnss=reader, trajectory=trajectory, setup=setup,
                          vehicle=vehicle, clock=clock, t_max_s=t_max_s, frozen_check=noise,  # type: ignore[arg-type]
-                         engage="auto")
+                         engage="auto", port=port)
         node.run(stop, None if t_max_s is None else t_max_s + 1.0)
         return VirtualRun(loop.result(rows, 0, bool(state["end"])), node.truth())  # no deadline in virtual time
     finally:

@@ -84,7 +84,9 @@ def _check_signal_bits(msg: Message, name: str, length: int) -> cantools.databas
 class CanCodec:
     """The DBC loaded once; ``encode`` builds frames, ``decode`` checks and unpacks them."""
 
-    def __init__(self, dbc_path: str | Path | None = None) -> None:
+    def __init__(self, dbc_path: str | Path | None = None, cycle_times_s: Mapping[str, float] | None = None) -> None:
+        """``cycle_times_s``: periods that replace the DBC's GenMsgCycleTime of some messages (a port's:
+        vehicle_io.port), for the store's timeouts, the arrival monitor and the simulator's schedule."""
         path = Path(dbc_path) if dbc_path is not None else DEFAULT_DBC_PATH
         if not path.is_file():
             raise ValueError(f"DBC file not found: {path}")
@@ -114,7 +116,7 @@ class CanCodec:
                 name=msg.name,
                 frame_id=msg.frame_id,
                 length_bytes=msg.length,
-                cycle_time_s=msg.cycle_time / 1000.0,
+                cycle_time_s=(cycle_times_s or {}).get(msg.name, msg.cycle_time / 1000.0),
                 senders=tuple(msg.senders),
                 receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})),
                 checksum_byte=csum.start // 8,

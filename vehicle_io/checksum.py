@@ -1,4 +1,4 @@
-"""Frame checksum of the latctl CAN contract (dbc/latctl.dbc, dbc/README.md).
+"""Frame checksum of the latctl CAN contract (dbc/latctl.dbc, dbc/README.md), and the CRC-8s it is built on.
 
 CRC-8 SAE J1850: polynomial 0x1D, initial value 0xFF, final XOR 0xFF, no reflection
 (check value 0x4B for ASCII "123456789"), as in the AUTOSAR CRC library (Crc_CalculateCRC8).
@@ -7,34 +7,49 @@ followed by every payload byte except the checksum byte, in payload order. Mixin
 AUTOSAR E2E profile 1 does, makes a payload that turns up under another id fail its check.
 The per-byte values are crccheck's (a dependency of cantools); the byte loop is the usual
 table-driven form, ~8x faster than crccheck's bit loop (every frame received or sent pays it).
+The AUTOSAR CRC-8H2F (polynomial 0x2F, init 0xFF, xor-out 0xFF; check value 0xDF) is built the same
+way for the production cars' schemes (vehicle_io.integrity).
 """
 
 from __future__ import annotations
 
 from crccheck.crc import Crc8Base
 
-_POLY, _INIT, _XOR_OUT = 0x1D, 0xFF, 0xFF
+_INIT, _XOR_OUT = 0xFF, 0xFF  # both CRC-8s below
 
 
-class _Crc8J1850Raw(Crc8Base):
-    """The J1850 polynomial with zero init and no final XOR: its CRC of one byte b is table[b]."""
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    """CRC of each single byte b with zero init, no final XOR, not reflected: the byte loop's table."""
 
-    _poly = _POLY
-    _initvalue = 0x00
-    _xor_output = 0x00
-    _reflect_input = False
-    _reflect_output = False
+    class Raw(Crc8Base):
+        _poly = poly
+        _initvalue = 0x00
+        _xor_output = 0x00
+        _reflect_input = False
+        _reflect_output = False
+
+    return tuple(int(Raw.calc(bytes((b,)))) for b in range(256))
 
 
-_TABLE = tuple(int(_Crc8J1850Raw.calc(bytes((b,)))) for b in range(256))
+_TABLE = _crc8_table(0x1D)  # SAE J1850
+_TABLE_H2F = _crc8_table(0x2F)  # AUTOSAR 8H2F
+
+
+def _crc8(table: tuple[int, ...], data: bytes | bytearray | memoryview) -> int:
+    crc = _INIT
+    for byte in bytes(data):
+        crc = table[crc ^ byte]
+    return crc ^ _XOR_OUT
 
 
 def crc8_sae_j1850(data: bytes | bytearray | memoryview) -> int:
     """CRC-8 SAE J1850 of ``data`` (0..255)."""
-    crc, table = _INIT, _TABLE
-    for byte in bytes(data):
-        crc = table[crc ^ byte]
-    return crc ^ _XOR_OUT
+    return _crc8(_TABLE, data)
+
+
+def crc8_autosar_h2f(data: bytes | bytearray | memoryview) -> int:
+    """AUTOSAR CRC-8H2F (Crc_CalculateCRC8H2F) of ``data`` (0..255)."""
+    return _crc8(_TABLE_H2F, data)
 
 
 def frame_checksum(frame_id: int, payload: bytes | bytearray | memoryview, checksum_byte: int) -> int:

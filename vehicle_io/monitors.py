@@ -112,6 +112,9 @@ class FrozenSignal:
     signal: str
     noise_sigma: float
     """White noise of the sensor, 1 sigma, in the signal's unit (the sensor's specification)."""
+    resolution: float = 0.0
+    """The step of the signal where it is coarser than the DBC's: a car's signal behind a port
+    (vehicle_io.port.with_car_resolution); 0: the DBC's scale."""
 
 
 FROZEN_SIGNALS: tuple[FrozenSignal, ...] = (
@@ -154,6 +157,7 @@ class FrozenSignalMonitor:
         self.limits: dict[tuple[str, str], int] = {}
         for s in signals:
             q = abs(float(codec.db.get_message_by_name(codec.spec(s.message).name).get_signal_by_name(s.signal).scale))
+            q = max(q, s.resolution)
             self.limits[(s.message, s.signal)] = frozen_samples(q, s.noise_sigma, thresholds.false_alarm_p)
         self._last: dict[tuple[str, str], tuple[float, float, int]] = {}
         """(message, signal) -> (rx time of the last sample seen, its value, fresh samples equal to it since
