@@ -203,12 +203,6 @@ def _strict_problem(msg: Message) -> str | None:
     return None
 
 
-def _keys(where: str, table: Mapping[str, Any], allowed: set[str], problems: list[str]) -> None:
-    for k in table:
-        if k not in allowed:
-            problems.append(f"{where}: unknown key {k!r} (allowed: {', '.join(sorted(allowed))})")
-
-
 def load_port(ref: str | Path) -> Port:
     """The port file at ``ref`` (or a shipped one by name), checked; PortError lists every problem."""
     path = resolve_port_path(ref)
@@ -228,6 +222,8 @@ class _Checker:
         self.path, self.raw = path, raw
         self.problems: list[str] = []
         self.notes: list[str] = []
+        self.failed: set[str] = set()
+        """Car messages whose problem is reported."""
         from vehicle_io.can_codec import CanCodec  # the canonical contract, loaded once
 
         self.canon = CanCodec()
@@ -235,11 +231,16 @@ class _Checker:
     def fail(self, line: str) -> None:
         self.problems.append(f"{self.path.name}: {line}")
 
+    def keys(self, where: str, table: Mapping[str, Any], allowed: set[str]) -> None:
+        for k in table:
+            if k not in allowed:
+                self.fail(f"{where}: unknown key {k!r} (allowed: {', '.join(sorted(allowed))})")
+
     def port(self) -> Port:
         raw = self.raw
-        _keys("top level", raw, {"port", "messages", "inputs", "outputs"}, self.problems)
+        self.keys("top level", raw, {"port", "messages", "inputs", "outputs"})
         head = raw.get("port", {})
-        _keys("[port]", head, {"name", "description", "dbc", "strict"}, self.problems)
+        self.keys("[port]", head, {"name", "description", "dbc", "strict"})
         name = str(head.get("name", self.path.stem))
         dbc_ref = str(head.get("dbc", LATCTL))
         db: Database | None = None
@@ -291,7 +292,7 @@ class _Checker:
         if not isinstance(out, dict):
             self.fail(f"[outputs]: a table, not {out!r}")
             return
-        _keys("[outputs]", out, {"steering"}, self.problems)
+        self.keys("[outputs]", out, {"steering"})
         steer = out.get("steering", LATCTL)
         if steer == LATCTL:
             return
@@ -318,8 +319,8 @@ class _Checker:
                 car = db.get_message_by_frame_id(fid)
             except KeyError:
                 continue
-            if car.name == name and db is not None and self.raw.get("port", {}).get("dbc", LATCTL) == LATCTL:
-                continue  # the latctl port: the car DBC is our own
+            if car.name == name and car.length == self.canon.spec(name).length_bytes:
+                continue  # the car's DBC includes our contract: the same message, not a collision
             self.fail(f"{name} (id 0x{fid:X}, on our contract) collides with the car's {car.name} "
                       f"(sent by {', '.join(car.senders) or 'an ECU'})")
 
@@ -327,8 +328,19 @@ class _Checker:
 
     def _car_message(self, name: str, db: Database, tables: Mapping[str, Any],
                      done: dict[str, CarMessage]) -> CarMessage | None:
+        """The checked car message (None after its problem was reported: once, however many signals use it)."""
         if name in done:
             return done[name]
+        if name in self.failed:
+            return None
+        self.failed.add(name)  # until it passes every check below
+        car = self._check_message(name, db, tables)
+        if car is not None:
+            self.failed.discard(name)
+            done[name] = car
+        return car
+
+    def _check_message(self, name: str, db: Database, tables: Mapping[str, Any]) -> CarMessage | None:
         try:
             msg = db.get_message_by_name(name)
         except KeyError:
@@ -345,7 +357,7 @@ class _Checker:
             self.fail(f"{name}: no [messages.{name}] table (period_ms, timeout_ms, integrity)")
             return None
         where = f"[messages.{name}]"
-        _keys(where, t, {"period_ms", "timeout_ms", "integrity", "data_ids", "counter", "checksum"}, self.problems)
+        self.keys(where, t, {"period_ms", "timeout_ms", "integrity", "data_ids", "counter", "checksum"})
         period, timeout = t.get("period_ms"), t.get("timeout_ms")
         if not isinstance(period, int | float) or not period > 0:
             self.fail(f"{where}: period_ms must be a number > 0")
@@ -381,10 +393,8 @@ class _Checker:
         elif integ.scheme in COUNTER_SCHEMES:
             self.fail(f"{where}: integrity {integ.scheme} needs a counter signal")
             return None
-        car = CarMessage(name, msg.frame_id, msg.length, period / 1e3, timeout / 1e3, integ, csum_name, csum_byte,
-                         None if ctr_name is None else str(ctr_name), modulus)
-        done[name] = car
-        return car
+        return CarMessage(name, msg.frame_id, msg.length, period / 1e3, timeout / 1e3, integ, csum_name, csum_byte,
+                          None if ctr_name is None else str(ctr_name), modulus)
 
     def _input(self, canon: str, entry: dict[str, Any], db: Database, tables: Mapping[str, Any],
                messages: dict[str, CarMessage]) -> InputBinding | None:
@@ -402,8 +412,7 @@ class _Checker:
             if not isinstance(spec, dict):
                 self.fail(f"{where}: a table {{ message, signal, unit, ... }}")
                 continue
-            _keys(where, spec, {"message", "signal", "unit", "unit_as", "sign", "sign_signal", "values", "default"},
-                  self.problems)
+            self.keys(where, spec, {"message", "signal", "unit", "unit_as", "sign", "sign_signal", "values", "default"})
             car = self._car_message(str(spec.get("message")), db, tables, messages)
             if car is None:
                 continue
@@ -526,4 +535,9 @@ def add_port_arg(parser) -> None:
 def port_from_args(args) -> Port | None:
     """The ``--port`` of a command, loaded and checked (None without one)."""
     ref = getattr(args, "port", None)
-    return None if ref is None else load_port(ref)
+    if ref is None:
+        return None
+    try:
+        return load_port(ref)
+    except PortError as exc:  # a command's error is one line: `latctl port check` lists them one by one
+        raise ValueError(f"--port {ref}: " + "; ".join(exc.problems)) from None

@@ -17,7 +17,8 @@ messages of dbc/latctl.dbc, at the port's periods (CanCodec's ``cycle_times_s``)
 - ``role="car"`` (the simulator): the node's canonical sensor frames become the car's frames (each
   car message paced by the first canonical message it feeds, at its own period), with the car's
   counter and checksum; a canonical frame with a bad checksum (a fault) gives car frames with a bad
-  one. Everything else passes unchanged.
+  one; a state the car's table lacks (e.g. our driver_override on a car without one) is sent as the
+  first state the table lists. Everything else passes unchanged.
 
 Raw listeners (``add_raw_listener``: the drive log) see the frames as they were on the car's bus.
 """
@@ -58,14 +59,22 @@ def _car_value(b: SignalBinding, values: dict[str, Any]) -> float:
 
 
 def _canonical_to_car(b: SignalBinding, value: float, out: dict[str, float]) -> None:
-    if b.values is not None:
-        out[b.signal] = next((car for car, ours in b.values.items() if ours == int(value)), 0)
+    if b.values is not None:  # a state the car does not have: the first one the port's table lists
+        out[b.signal] = next((car for car, ours in b.values.items() if ours == int(value)), next(iter(b.values)))
         return
     raw = value / b.factor
     if b.sign_signal is not None:
         out[b.sign_signal] = int(raw < 0)
         raw = abs(raw)
     out[b.signal] = raw
+
+
+def _field_range(sig) -> tuple[float, float]:
+    """The physical values a signal's bits can carry."""
+    n = int(sig.length)
+    raw = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if sig.is_signed else (0, (1 << n) - 1)
+    ends = [r * float(sig.scale) + float(sig.offset) for r in raw]
+    return min(ends), max(ends)
 
 
 class PortBus(can.BusABC):
@@ -251,9 +260,9 @@ class PortBus(can.BusABC):
             for s in b.signals:
                 if s.message == car.name and latest is not None and s.target in latest:
                     _canonical_to_car(s, latest[s.target], values)
-        for s in msg.signals:  # a sensor saturates at its DBC range
-            if s.minimum is not None and s.maximum is not None and s.name in values:
-                values[s.name] = min(max(values[s.name], float(s.minimum)), float(s.maximum))
+        for s in msg.signals:  # a sensor saturates where its field ends (opendbc's ranges are often not the field's)
+            lo, hi = _field_range(s)
+            values[s.name] = min(max(values[s.name], lo), hi)
         self._tx_count[car.name] += 1
         counter = None
         if car.counter_signal is not None:

@@ -39,6 +39,7 @@ from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
+from vehicle_io.port import add_port_arg, port_from_args
 from vehicle_io.secoc import add_steer_key_arg, steer_key_from_args
 
 ENGAGE_MODES = ("auto", "button")  # latctl.stack.ENGAGE_MODES, without importing the stack for --help
@@ -60,6 +61,7 @@ def add_parser(sub) -> None:
                    help="auto: engage once at the start (default); button: only on a --press engage@T")
     add_press_args(p)
     add_steer_key_arg(p)
+    add_port_arg(p)
     p.set_defaults(func=run)
 
 
@@ -74,10 +76,11 @@ def run(args) -> int:
     faults = faults_from_args(args, CanCodec().message_names)
     presses = presses_from_args(args)
     key = steer_key_from_args(args)
+    port = port_from_args(args)
     interface = getattr(args, "interface", None)
     two_process = interface not in (None, "virtual")
     if two_process:
-        return _two_process(args, setup, vehicle, traj, faults, presses, key)
+        return _two_process(args, setup, vehicle, traj, faults, presses, key, port)
     from latctl.stack import drive_summary, print_summary, run_virtual_demo
 
     path = log_path(args, "demo")
@@ -86,7 +89,7 @@ def run(args) -> int:
                                 log_path=path, argv=sys.argv, channel=getattr(args, "channel", None),
                                 faults=faults, t_max_s=max_time(args), stop_event=stop.event,
                                 engage=args.engage, presses=presses, steer_key=key,
-                                on_stack=status.attach)
+                                on_stack=status.attach, port=port)
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     truth = node.truth()
@@ -115,7 +118,7 @@ def run(args) -> int:
     return report(args, "demo", row, stack.logger.status() if stack.logger is not None else None, stop, text)
 
 
-def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
+def _two_process(args, setup, vehicle, traj, faults, presses, key, port) -> int:
     """``latctl sim`` as a child process on the same channel, this process drives."""
     from latctl.stack import build_stack, drive_summary, print_summary
 
@@ -132,6 +135,8 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
         cmd += ["--press", press.text]
     if key is not None:
         cmd += ["--steer-key", str(args.steer_key)]
+    if port is not None:
+        cmd += ["--port", str(port.path)]
     from latctl.stack import stack_tx_ids
 
     # first: a bad interface or channel is one error line, not the child's too
@@ -149,7 +154,7 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
                 stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                     clock=ScaledClock(1.0), log_path=path, argv=sys.argv,
                                     realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise,
-                                    engage=args.engage, steer_key=key)
+                                    engage=args.engage, steer_key=key, port=port)
                 stack.loop.stop_event = stop.event
                 try:
                     with StatusLine(stack.loop, enabled=status_wanted(args)):

@@ -29,6 +29,7 @@ from reference.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
 from vehicle_io.gnss_serial import GnssPortError
+from vehicle_io.port import add_port_arg, port_from_args
 from vehicle_io.secoc import add_steer_key_arg, steer_key_from_args
 
 
@@ -51,6 +52,7 @@ def add_parser(sub) -> None:
                    help="engage keys on stdin: a line 'e' requests engagement, 'c' cancels (default: on when "
                         "stdin is a terminal); the DRIVER_INPUT buttons on CAN work either way")
     add_steer_key_arg(p)
+    add_port_arg(p)
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.set_defaults(func=run)
 
@@ -62,6 +64,7 @@ def run(args) -> int:
     traj = get_trajectory(args.trajectory)
     t_max = max_time(args)
     key = steer_key_from_args(args)
+    port = port_from_args(args)
     if not 0 < args.gnss_baud <= 4_000_000:  # the fastest UARTs of USB-serial adapters
         raise ValueError(f"--gnss-baud must be in 1..4000000 bit/s, not {args.gnss_baud}")
     from latctl.stack import stack_tx_ids
@@ -78,7 +81,7 @@ def run(args) -> int:
                                     gnss_latency_s=args.gnss_latency, gnss_baud=args.gnss_baud,
                                     realtime=not args.no_realtime, t_max_s=t_max,
                                     frozen_check=not args.no_frozen_check, engage="button",
-                                    keys=sys.stdin if keys else None, steer_key=key)
+                                    keys=sys.stdin if keys else None, steer_key=key, port=port)
             except GnssPortError as exc:
                 raise ValueError(str(exc)) from None
             stack.loop.stop_event = stop.event

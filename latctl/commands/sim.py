@@ -32,8 +32,9 @@ from sim.sensors import SensorConfig
 from sim.sim_node import SimulatorNode, TickStats, TruthSeries
 from sim.steering_ecu import SteerMode
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
-from vehicle_io.can_codec import CanCodec
 from vehicle_io.clock import ScaledClock
+from vehicle_io.port import add_port_arg, port_from_args
+from vehicle_io.port_bus import on_port, port_codec
 from vehicle_io.secoc import add_steer_key_arg, steer_key_from_args
 
 
@@ -54,6 +55,7 @@ def add_parser(sub) -> None:
                         "(at the start, after a release) and every S seconds until the stack steers "
                         "(unattended runs)")
     add_steer_key_arg(p)
+    add_port_arg(p)
     p.set_defaults(func=run)
 
 
@@ -135,13 +137,14 @@ def run(args) -> int:
     if args.max_time is not None and not args.max_time > 0:
         raise ValueError("--max-time must be > 0")
     traj = get_trajectory(args.trajectory)
-    codec = CanCodec()
+    port = port_from_args(args)  # the simulated car speaks that car's bus (vehicle_io.port_bus)
+    codec = port_codec(port)
     faults = faults_from_args(args, codec.message_names)
     presses = presses_from_args(args)
     key = steer_key_from_args(args)
     from latctl.stack import node_tx_ids
 
-    bus = open_bus_from_args(args, own_ids=node_tx_ids(codec))
+    bus = on_port(open_bus_from_args(args, own_ids=node_tx_ids(codec)), port, codec, "car")
     stop = threading.Event()
     got: list[int] = []
 

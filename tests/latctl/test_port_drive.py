@@ -1,0 +1,120 @@
+"""T1 through each shipped car port: the simulated car speaks the car's bus, the stack reads it
+through the port, and the drive is the latctl port's within the quantisation of the car's signals.
+
+Bound on |IAE_port - IAE_latctl| and |MLE_port - MLE_latctl| (same seed, same noise: the two drives
+differ only by how the car's bus rounds the sensor values). The measured steering angle enters the
+command only while disengaged (controllers.lateral_step.CommandInput), so while engaged the steps
+enter through the dead reckoning between GNSS fixes, and of those the yaw rate's moves the pose
+sideways: a rounding bias of at most half the car's step plus half ours, held for the ~1 s the
+filter takes to pull the heading back to GNSS, moves it by v_max * (q_car + q_ours) / 2 * (1 s)^2
+(VW: 10 m/s * 1.9e-4 rad/s = 1.9 mm; Toyota, 0.244 deg/s steps: 2.2 cm); plus 1 mm for the
+wheel-speed and angle steps. Measured (nlmpc-3, seed 0): VW |dIAE| 1.0e-4 m, |dMLE| 1.3e-4 m; Toyota
+|dIAE| 5e-5 m, |dMLE| 2.0e-3 m.
+
+The frames on the simulated car's bus decode with the car's DBC from opendbc, and their checksums
+are right by opendbc's own implementations (not ours); the drive log of a short `latctl demo
+--port` holds the car's frames, not ours.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from functools import cache
+from pathlib import Path
+
+import can
+import pytest
+
+from controllers.registry import get_setup
+from controllers.vehicle_params import default_vehicle
+from latctl.stack import drive_summary
+from latctl.virtual_time import run_virtual_time
+from reference.trajectories import get_trajectory
+from vehicle_io.can_codec import CanCodec
+from vehicle_io.port import Port, load_port
+
+opendbc = pytest.importorskip("opendbc", reason="the car ports need opendbc: pip install 'latctl[cars]'")
+
+from opendbc.car.toyota.toyotacan import toyota_checksum  # noqa: E402
+from opendbc.car.volkswagen.mqbcan import volkswagen_mqb_meb_checksum  # noqa: E402
+
+pytestmark = pytest.mark.slow
+SETUP = "nlmpc-3"
+REFERENCE_CHECKSUM = {"autosar-crc8h2f": lambda fid, data: volkswagen_mqb_meb_checksum(fid, None, bytearray(data)),
+                      "toyota-sum": lambda fid, data: toyota_checksum(fid, None, bytearray(data))}
+"""opendbc's implementation of each scheme the shipped ports use (checksum at byte 0 / the last byte)."""
+
+
+class _Frames(can.Listener):
+    def __init__(self) -> None:
+        self.frames: list[can.Message] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames.append(msg)
+
+
+def _summary(port: Port | None, listener: can.Listener | None = None) -> dict:
+    traj = get_trajectory("T1")
+    run = run_virtual_time(traj, get_setup(SETUP), default_vehicle(), seed=0, noise=True, port=port,
+                           raw_listener=listener)
+    return drive_summary(run.drive, traj, get_setup(SETUP))
+
+
+@cache
+def _reference() -> dict:
+    return _summary(None)
+
+
+def _bound_m(port: Port) -> float:
+    v_max = float(get_trajectory("T1").speed_mps.max())
+    q_car = next(s.resolution for s in port.inputs["IMU"].signals if s.target == "YAW_RATE_RADPS")
+    q_ours = CanCodec().db.get_message_by_name("IMU").get_signal_by_name("YAW_RATE_RADPS").scale
+    return 1e-3 + v_max * (q_car + q_ours) / 2.0 * 1.0**2
+
+
+def _check_car_frames(port: Port, frames: list[can.Message]) -> None:
+    """Every bound car message is on the bus, decodes with the car's DBC, and has opendbc's checksum."""
+    assert port.car_db is not None
+    by_id = {m.frame_id: m for m in port.messages.values()}
+    seen = set()
+    for f in frames:
+        car = by_id.get(f.arbitration_id)
+        if car is None:
+            continue
+        seen.add(car.name)
+        port.car_db.decode_message(f.arbitration_id, f.data)  # raises if it does not decode
+        if car.integrity.has_checksum:
+            assert f.data[car.checksum_byte] == REFERENCE_CHECKSUM[car.integrity.scheme](f.arbitration_id, f.data)
+    assert seen == set(port.messages)
+
+
+@pytest.mark.parametrize("name", ["vw-mqb", "toyota"])
+def test_t1_through_the_car_port_drives_as_the_latctl_port(name: str) -> None:
+    port = load_port(name)
+    frames = _Frames()
+    row, ref = _summary(port, frames), _reference()
+    assert row["success"] and ref["success"]
+    assert row["disengagements"] == []
+    bound = _bound_m(port)
+    assert abs(row["iae_m"] - ref["iae_m"]) <= bound
+    assert abs(row["mle_m"] - ref["mle_m"]) <= bound
+    _check_car_frames(port, frames.frames)
+
+
+@pytest.mark.parametrize("name", ["vw-mqb", "toyota"])
+def test_demo_log_holds_the_cars_frames(tmp_path: Path, name: str) -> None:
+    """A short real-time `latctl demo --port`: the log's received frames are the car's."""
+    from vehicle_io.mcap_read import DriveLog
+
+    log = tmp_path / "demo.mcap"
+    res = subprocess.run([sys.executable, "-m", "latctl", "-qq", "demo", "--port", name, "--max-time", "4",
+                          "--speedup", "2", "--log", str(log), "--json"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    port = load_port(name)
+    rows = DriveLog(log).messages("/can/raw")[2]
+    frames = [can.Message(arbitration_id=r["id"], data=bytes.fromhex(r["data"])) for r in rows
+              if r["direction"] == "rx"]
+    _check_car_frames(port, frames)
+    ours = {CanCodec().spec(n).frame_id for n in port.inputs}
+    assert not any(f.arbitration_id in ours for f in frames)  # the canonical frames never reached the bus
