@@ -42,6 +42,7 @@ whl=$(ls "$work/dist"/latctl-*.whl)
 import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
 need = ["latctl/commands/drive.py", "latctl/commands/log.py", "latctl/logtools/mcap_info.py", "dbc/latctl.dbc",
+        "dbc/ports/latctl.toml", "dbc/ports/vw-mqb.toml", "dbc/ports/toyota.toml",
         "controllers/data/presets.toml", "controllers/data/vehicle.toml", "vehicle_io/loop.py", "sim/sim_node.py",
         "reference/trajectories.py"]
 missing = [n for n in need if n not in names]
@@ -89,6 +90,21 @@ fi
 echo "$err"
 install plot
 "$V/latctl" log plot drive.mcap -o plots
+
+step "car ports: without the cars extra one line naming it, with it (Python < 3.13) a short demo"
+"$V/latctl" port check latctl
+set +e
+err=$("$V/latctl" port check vw-mqb 2>&1 >/dev/null); rc=$?
+set -e
+if [ "$rc" -ne 2 ] || [ "$(echo "$err" | wc -l)" -ne 1 ] || ! echo "$err" | grep -q "latctl\[cars\]"; then
+  echo "port check vw-mqb without opendbc: exit $rc, expected one line naming latctl[cars]: $err"; exit 1
+fi
+echo "$err"
+if "$V/python" -c 'import sys; sys.exit(sys.version_info >= (3, 13))'; then
+  install cars
+  "$V/latctl" port check vw-mqb
+  "$V/latctl" demo --port toyota --max-time 3 --no-log > demo_toyota.txt
+fi
 for f in cycle.csv drive.log steer.csv recovered.mcap plots/drive_map.png plots/drive_signals.png; do
   [ -s "$f" ] || { echo "$f missing or empty"; exit 1; }
 done

@@ -126,7 +126,7 @@ class Port:
 
     def rows(self) -> list[tuple[str, ...]]:
         """The binding as table rows (``latctl port show``)."""
-        out = [(m, "(latctl)", "", "", "", "") for m in self.passthrough]
+        out: list[tuple[str, ...]] = [(m, "(latctl)", "", "", "", "") for m in self.passthrough]
         for b in self.inputs.values():
             for s in b.signals:
                 car = self.messages[s.message]
@@ -278,6 +278,9 @@ class _Checker:
                 if b is not None:
                     inputs[canon] = b
             self._collisions(db, passthrough + list(self.canon.sent_by("STACK")))
+            for name in raw.get("messages", {}):  # a typo in a binding's message name shows here too
+                if name not in messages and name not in self.failed:
+                    self.fail(f"[messages.{name}]: no input reads it")
         if self.problems:
             raise PortError(self.problems)
         return Port(name=name, path=self.path, description=str(head.get("description", "")), dbc=dbc_ref,
@@ -480,16 +483,17 @@ class _Checker:
 
     def _range_ok(self, canon: str, target: str, sig: Signal, factor: float, signed_by_bit: bool,
                   where: str) -> bool:
-        """The car signal's DBC range, in our unit, must overlap ours: a disjoint one is a wrong
-        unit, scale or sign (values outside our range are rejected frame by frame, vehicle_io.port_bus)."""
+        """The car signal's DBC range, in our unit, must overlap ours: a disjoint one (or one that
+        only touches it) is a wrong unit, scale or sign (values outside our range are rejected frame
+        by frame, vehicle_io.port_bus)."""
         if sig.minimum is None or sig.maximum is None:
             return True
         ends = [factor * float(sig.minimum), factor * float(sig.maximum)]
         if signed_by_bit:
             ends += [-e for e in ends]
         lo, hi = self.canon.signal_range(canon, target)
-        if max(ends) < lo or min(ends) > hi:
-            self.fail(f"{where}: range [{min(ends):g}, {max(ends):g}] (from {sig.name}'s DBC range) is outside "
+        if min(hi, max(ends)) - max(lo, min(ends)) <= 0:  # no overlap, or a single point (a flipped sign)
+            self.fail(f"{where}: range [{min(ends):g}, {max(ends):g}] (from {sig.name}'s DBC range) does not overlap "
                       f"{canon}.{target}'s [{lo:g}, {hi:g}]")
             return False
         return True

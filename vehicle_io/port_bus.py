@@ -191,11 +191,12 @@ class PortBus(can.BusABC):
             self.dropped["length"] += 1
             return False, None, None
         try:
-            values = self._db.get_message_by_name(car.name).decode(data, decode_choices=False, scaling=True)
+            decoded = self._db.get_message_by_name(car.name).decode(data, decode_choices=False, scaling=True)
         except Exception:  # noqa: BLE001 - a receiver must survive any payload
             self.dropped["undecodable"] += 1
             return False, None, None
-        assert isinstance(values, dict)  # not a container message (vehicle_io.port refuses those)
+        assert isinstance(decoded, dict)  # not a container message (vehicle_io.port refuses those)
+        values = {k: v for k, v in decoded.items() if isinstance(v, int | float)}  # no choices: all numbers
         counter = int(values[car.counter_signal]) if car.counter_signal else None
         if car.integrity.has_checksum:
             want = car.integrity.checksum(car.frame_id, data, car.checksum_byte, counter)
@@ -260,9 +261,9 @@ class PortBus(can.BusABC):
             for s in b.signals:
                 if s.message == car.name and latest is not None and s.target in latest:
                     _canonical_to_car(s, latest[s.target], values)
-        for s in msg.signals:  # a sensor saturates where its field ends (opendbc's ranges are often not the field's)
-            lo, hi = _field_range(s)
-            values[s.name] = min(max(values[s.name], lo), hi)
+        for sig in msg.signals:  # a sensor saturates where its field ends (opendbc's ranges often are not it)
+            lo, hi = _field_range(sig)
+            values[sig.name] = min(max(values[sig.name], lo), hi)
         self._tx_count[car.name] += 1
         counter = None
         if car.counter_signal is not None:

@@ -7,6 +7,8 @@ so the one line the check prints must name that problem and nothing else.
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -14,7 +16,8 @@ import pytest
 from dbc import contract_path, port_path
 from latctl.cli import main
 
-pytest.importorskip("opendbc", reason="the car ports need opendbc: pip install 'latctl[cars]'")
+needs_opendbc = pytest.mark.skipif(importlib.util.find_spec("opendbc") is None,
+                                   reason="the car ports need opendbc: pip install 'latctl[cars]'")
 
 VW = port_path("vw-mqb").read_text()
 
@@ -25,6 +28,7 @@ def _check(capsys, path: Path | str) -> tuple[int, list[str], str]:
     return code, [line for line in out.err.splitlines() if line.strip()], out.out
 
 
+@needs_opendbc
 @pytest.mark.parametrize("name", ["latctl", "vw-mqb", "toyota"])
 def test_shipped_ports_pass(capsys, name: str) -> None:
     code, err, out = _check(capsys, name)
@@ -81,11 +85,17 @@ BROKEN = {
     "wrong data ids": (("data_ids = [0xAA]", "data_ids = [0xAA, 0xBB]"), "1 or 16 bytes"),
     "second sender": (('[outputs]\nsteering = "latctl"', '[outputs]\nsteering = { message = "HCA_01" }'),
                       "sent by Frontsensorik in the DBC"),
+    "wrong sign": (('signal = "ESP_VR_Radgeschw_02", unit = "Unit_KiloMeterPerHour"',
+                    'signal = "ESP_VR_Radgeschw_02", unit = "Unit_KiloMeterPerHour", sign = -1'),
+                   "does not overlap WHEEL_SPEEDS.FR_MPS's [0, 80]"),
+    "unused message": (("[messages.ESP_19]", "[messages.ESP_20]\nperiod_ms = 10\n[messages.ESP_19]"),
+                       "[messages.ESP_20]: no input reads it"),
     "typo": (("timeout_ms = 100\nintegrity = \"none\"", "timeout_ms = 100\nintegrity = \"none\"\nperiod = 3"),
              "unknown key 'period'"),
 }
 
 
+@needs_opendbc
 @pytest.mark.parametrize("case", sorted(BROKEN))
 def test_broken_port_is_one_line_exit_2(capsys, tmp_path: Path, case: str) -> None:
     (old, new), expected = BROKEN[case]
@@ -123,8 +133,18 @@ def test_invalid_toml_and_missing_file_are_one_line(capsys, tmp_path: Path) -> N
         assert code == 2 and len(err) == 1, err
 
 
+@needs_opendbc
 def test_show_prints_every_binding(capsys) -> None:
     assert main(["port", "show", "vw-mqb"]) == 0
     out = capsys.readouterr().out
     for row in ("IMU.YAW_RATE_RADPS", "ESP_02.ESP_Gierrate", "autosar-crc8h2f", "POWERTRAIN_STATUS", "(latctl)"):
         assert row in out
+
+
+def test_without_opendbc_a_car_port_is_one_line_naming_the_extra(capsys, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "opendbc", None)  # import opendbc raises ImportError
+    code, err, _ = _check(capsys, "vw-mqb")
+    assert code == 2 and len(err) == 1 and "pip install 'latctl[cars]'" in err[0], err
+    assert main(["sim", "--port", "toyota", "--max-time", "1"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "latctl[cars]" in err[0], err
