@@ -27,9 +27,9 @@ from vehicle_io.localization import LocalFrame, Localization, LocalizationConfig
 from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult, GnssSource, LoopConfig
 from vehicle_io.mcap_log import DriveLogger, LogClock, bus_channel, run_metadata
 from vehicle_io.monitors import FROZEN_SIGNALS
-from vehicle_io.port import Port, with_car_resolution
+from vehicle_io.port import Port, check_steer_key, with_car_resolution
 from vehicle_io.port_bus import PortBus, on_port, port_codec
-from vehicle_io.safety_gate import TX_MESSAGES
+from vehicle_io.safety_gate import TX_MESSAGES, GateLimits, SafetyGate
 from vehicle_io.secoc import SecOcSender, SecuredLayout
 
 if TYPE_CHECKING:  # the simulator is imported by the demo alone: `latctl drive` loads no sim module
@@ -101,6 +101,10 @@ def make_loop(
     loc = Localization(LocalFrame(trajectory.origin_lat_deg, trajectory.origin_lon_deg),
                        LocalizationConfig(gnss_latency_s=gnss_latency_s))
     t_max = t_max_s if t_max_s is not None else 2.0 * trajectory.duration_s + 30.0
+    gate = None
+    check_steer_key(port, steer_key)
+    if port is not None and port.output is not None:  # STEER_CMD goes out as the car's own message
+        gate = SafetyGate(codec, GateLimits.for_vehicle(vehicle), output_angle_bound_rad=port.output.angle_bound_rad)
     return ControlLoop(
         bus=bus, codec=codec, store=store, gnss=gnss, localization=loc, path=trajectory.path,
         plan=SpeedPlan(trajectory.path.s_m, trajectory.speed_mps, closed=trajectory.path.closed),
@@ -111,6 +115,7 @@ def make_loop(
         straight_sections=[(s.s_start_m, s.s_end_m) for s in trajectory.straight_sections()],
         frozen_signals=with_car_resolution(port, FROZEN_SIGNALS) if frozen_check else (),
         steer_auth=SecOcSender(steer_key, SecuredLayout.from_codec(codec)) if steer_key is not None else None,
+        gate=gate,
     )
 
 
@@ -143,6 +148,7 @@ def build_stack(
     (vehicle_io.port; None or the latctl port: our contract, ``bus`` as it is)."""
     if engage not in ENGAGE_MODES:
         raise ValueError(f"--engage must be one of {', '.join(ENGAGE_MODES)}, not {engage!r}")
+    check_steer_key(port, steer_key)  # before anything is started
     codec = port_codec(port)
     bus = on_port(bus, port, codec, "stack")
     logger = None
@@ -167,6 +173,8 @@ def build_stack(
     if isinstance(bus, PortBus):  # the log keeps the car's frames as they were on its bus
         for listener in listeners:
             bus.add_raw_listener(listener)
+        if logger is not None:
+            bus.add_tx_hook(logger.log_can_tx)
         listeners = []
     notifier = start_notifier(bus, store, listeners=listeners)
     loop = make_loop(bus=bus, codec=codec, store=store, gnss=gnss, trajectory=trajectory, setup=setup,

@@ -5,9 +5,11 @@ WHEEL_SPEEDS, POWERTRAIN_STATUS, DRIVER_INPUT) and sends STEER_CMD and ACCEL_CMD
 says, per canonical input message, either ``"latctl"`` (an ECU on our contract sends it, unchanged)
 or, per signal, the car DBC's message and signal it comes from, with the unit (checked against the
 DBC's, the factor from vehicle_io.units), a sign, an optional sign bit, a value table for states; and
-per car message its period, timeout and integrity scheme (vehicle_io.integrity). Outputs stay our
-STEER_CMD / ACCEL_CMD to our own ECUs (the paper's setup): the safety gate, its hard bounds from
-latctl.dbc's ranges, the monitors and the engage machine work unchanged on the mapped signals.
+per car message its period, timeout and integrity scheme (vehicle_io.integrity). STEER_CMD goes to
+our steering ECU (the paper's setup) or, after the safety gate, as the car's own steering message
+(``[outputs.steering]``); ACCEL_CMD stays ours. The safety gate, its hard bounds (which a car
+output's DBC range can only narrow), the monitors and the engage machine work unchanged on the
+mapped signals.
 
 ``load_port`` checks the file against its DBCs and raises ``PortError`` with one line per problem.
 vehicle_io.port_bus translates frames between the car's bus and the canonical messages.
@@ -101,6 +103,22 @@ class InputBinding:
 
 
 @dataclass(frozen=True)
+class SteerOutput:
+    """STEER_CMD sent as the car's own steering-command message (with its counter and checksum)."""
+
+    message: str
+    angle: SignalBinding
+    """ANGLE_REQ_RAD to the car's angle signal (factor: car unit -> rad)."""
+    enable: tuple[str, ...]
+    """One-bit signals that carry ENABLE."""
+    constants: Mapping[str, float]
+    """Other signals, fixed (e.g. Toyota's SETME_X1 = 1)."""
+    angle_bound_rad: float
+    """The largest |angle| the car's signal carries (its DBC range within its field): one more hard
+    bound of the safety gate, which takes the smallest (vehicle_io.safety_gate)."""
+
+
+@dataclass(frozen=True)
 class Port:
     name: str
     path: Path
@@ -114,11 +132,13 @@ class Port:
     """Canonical messages left on our contract."""
     notes: tuple[str, ...] = ()
     """What ``port check`` wants the reader to know (e.g. units the DBC leaves out)."""
+    output: SteerOutput | None = None
+    """None: STEER_CMD to our steering ECU (the paper's setup)."""
 
     @property
     def is_identity(self) -> bool:
-        """Every input on our contract: the stack runs exactly as without a port."""
-        return not self.inputs
+        """Everything on our contract: the stack runs exactly as without a port."""
+        return not self.inputs and self.output is None
 
     def cycle_times_s(self) -> dict[str, float]:
         """Period of each car-bound canonical message: that of the car message pacing it."""
@@ -134,10 +154,27 @@ class Port:
                                                                                     if s.sign_signal else "")
                 out.append((f"{b.target}.{s.target}", f"{s.message}.{s.signal}", s.unit or "-", conv,
                             f"{car.period_s * 1e3:g}/{car.timeout_s * 1e3:g} ms", car.integrity.scheme))
+        if self.output is None:
+            out.append(("STEER_CMD", "(latctl)", "", "", "", ""))
+        else:
+            o, car = self.output, self.messages[self.output.message]
+            timing, scheme = f"{car.period_s * 1e3:g}/{car.timeout_s * 1e3:g} ms", car.integrity.scheme
+            out.append(("STEER_CMD.ANGLE_REQ_RAD", f"{o.message}.{o.angle.signal}", o.angle.unit or "-",
+                        f"/ {o.angle.factor:.6g}, |angle| <= {o.angle_bound_rad:.4g} rad", timing, scheme))
+            out.append(("STEER_CMD.ENABLE", f"{o.message}.{'+'.join(o.enable)}", "-", "copy", timing, scheme))
+        out.append(("ACCEL_CMD", "(latctl)", "", "", "", ""))
         return out
 
 
 # --- loading ---------------------------------------------------------------------------------------
+
+
+def field_range(sig: Signal) -> tuple[float, float]:
+    """The physical values a signal's bits can carry (opendbc's DBC ranges often are not these)."""
+    n = int(sig.length)
+    raw = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if sig.is_signed else (0, (1 << n) - 1)
+    ends = [r * float(sig.scale) + float(sig.offset) for r in raw]
+    return min(ends), max(ends)
 
 
 def resolve_port_path(ref: str | Path) -> Path:
@@ -252,7 +289,6 @@ class _Checker:
                                   "the strict checks on their own")
         except ValueError as exc:
             self.fail(str(exc))
-        self._outputs(raw.get("outputs", {LATCTL: True}), db)
         inputs_raw = raw.get("inputs", {})
         passthrough, bound = [], {}
         for canon in self.canon.received_by("STACK"):
@@ -272,47 +308,100 @@ class _Checker:
                 self.fail(f"[inputs]: {k!r} is not a stack input (inputs: {known})")
         messages: dict[str, CarMessage] = {}
         inputs: dict[str, InputBinding] = {}
+        output = None
         if db is not None:
             for canon, entry in bound.items():
                 b = self._input(canon, entry, db, raw.get("messages", {}), messages)
                 if b is not None:
                     inputs[canon] = b
             self._collisions(db, passthrough + list(self.canon.sent_by("STACK")))
-            for name in raw.get("messages", {}):  # a typo in a binding's message name shows here too
-                if name not in messages and name not in self.failed:
-                    self.fail(f"[messages.{name}]: no input reads it")
+            output = self._outputs(raw.get("outputs", {"steering": LATCTL}), db, raw.get("messages", {}), messages)
+            for table in raw.get("messages", {}):  # a typo in a binding's message name shows here too
+                if table not in messages and table not in self.failed and (output is None or table != output.message):
+                    self.fail(f"[messages.{table}]: no input reads it")
         if self.problems:
             raise PortError(self.problems)
         return Port(name=name, path=self.path, description=str(head.get("description", "")), dbc=dbc_ref,
                     car_db=db, messages=messages, inputs=inputs, passthrough=tuple(passthrough),
-                    notes=tuple(self.notes))
+                    notes=tuple(self.notes), output=output)
 
     # --- outputs ---------------------------------------------------------------------------------
 
-    def _outputs(self, out: Any, db: Database | None) -> None:
-        if out == {LATCTL: True} or out == {"steering": LATCTL}:
-            return
+    def _outputs(self, out: Any, db: Database | None, tables: Mapping[str, Any],
+                 messages: dict[str, CarMessage]) -> SteerOutput | None:
+        if out == {"steering": LATCTL}:
+            return None
         if not isinstance(out, dict):
             self.fail(f"[outputs]: a table, not {out!r}")
-            return
+            return None
         self.keys("[outputs]", out, {"steering"})
         steer = out.get("steering", LATCTL)
         if steer == LATCTL:
-            return
-        msg_name = steer.get("message") if isinstance(steer, dict) else None
-        if db is not None and msg_name is not None:
-            try:
-                msg = db.get_message_by_name(str(msg_name))
-            except KeyError:
-                self.fail(f"[outputs] steering: the DBC has no message {msg_name!r}")
-                return
-            others = [s for s in msg.senders if s not in _NO_SENDER]
-            if others:
-                self.fail(f"[outputs] steering: {msg_name} is sent by {', '.join(others)} in the DBC: the stack "
-                          "would be a second sender of it (refused)")
-                return
-        self.fail("[outputs] steering: only \"latctl\" (STEER_CMD to our steering ECU) is implemented; "
-                  "a car steering-command message is not")
+            return None
+        where = "[outputs.steering]"
+        if not isinstance(steer, dict):
+            self.fail(f"{where}: \"latctl\" or a table {{ message, angle, enable, ... }}")
+            return None
+        self.keys(where, steer, {"message", "angle", "enable", "constants"})
+        if db is None:
+            return None
+        msg_name = str(steer.get("message"))
+        try:
+            msg = db.get_message_by_name(msg_name)
+        except KeyError:
+            self.fail(f"{where}: the DBC has no message {msg_name!r}")
+            return None
+        others = [s for s in msg.senders if s not in _NO_SENDER]
+        if others:
+            self.fail(f"{where}: {msg_name} is sent by {', '.join(others)} in the DBC: the stack "
+                      "would be a second sender of it (refused)")
+            return None
+        car = self._car_message(msg_name, db, tables, messages)
+        if car is None:
+            return None
+        ours_s = self.canon.spec("STEER_CMD").cycle_time_s
+        if abs(car.period_s - ours_s) > 1e-9:
+            self.fail(f"{where}: {msg_name} goes out with every STEER_CMD: period_ms must be {ours_s * 1e3:g}")
+            return None
+        angle = steer.get("angle")
+        if not isinstance(angle, dict) or "signal" not in angle:
+            self.fail(f"{where}: angle = {{ signal, unit, ... }} (the steering-wheel angle request)")
+            return None
+        try:
+            sig = msg.get_signal_by_name(str(angle["signal"]))
+        except KeyError:
+            self.fail(f"{where}: unknown signal {msg_name}.{angle['signal']}")
+            return None
+        binding = self._binding("STEER_CMD", "ANGLE_REQ_RAD", msg_name, sig, msg, {**angle, "message": msg_name},
+                                f"{where} angle")
+        if binding is None:
+            return None
+        enable = steer.get("enable", [])
+        enable = [enable] if isinstance(enable, str) else list(enable)
+        consts = steer.get("constants", {})
+        sigs = {x.name: x for x in msg.signals}
+        if not enable:
+            self.fail(f"{where}: enable = [signals set to STEER_CMD.ENABLE]")
+            return None
+        for e in enable:
+            if e not in sigs or sigs[e].length != 1:
+                self.fail(f"{where}: enable signal {msg_name}.{e} must be one bit of the message")
+                return None
+        for k, v in consts.items() if isinstance(consts, dict) else ():
+            if k not in sigs:
+                self.fail(f"{where}: constants: unknown signal {msg_name}.{k}")
+                return None
+            lo, hi = field_range(sigs[k])
+            if not isinstance(v, int | float) or not lo <= v <= hi:
+                self.fail(f"{where}: constants: {k} = {v!r} does not fit its field [{lo:g}, {hi:g}]")
+                return None
+        # The car's own bound on the request: its DBC range and its field, in rad; the gate takes the smaller.
+        f_lo, f_hi = field_range(sig)
+        d_lo = float(sig.minimum) if sig.minimum is not None else f_lo
+        d_hi = float(sig.maximum) if sig.maximum is not None else f_hi
+        bound = abs(binding.factor) * min(abs(max(f_lo, d_lo)), abs(min(f_hi, d_hi)))
+        return SteerOutput(car.name, binding, tuple(enable), {str(k): float(v) for k, v in dict(consts).items()},
+                           bound)
 
     def _collisions(self, db: Database, ours: list[str]) -> None:
         """Our messages on the car's bus must not share an id with one of the car's."""
@@ -545,3 +634,10 @@ def port_from_args(args) -> Port | None:
         return load_port(ref)
     except PortError as exc:  # a command's error is one line: `latctl port check` lists them one by one
         raise ValueError(f"--port {ref}: " + "; ".join(exc.problems)) from None
+
+
+def check_steer_key(port: Port | None, steer_key: bytes | None) -> None:
+    """A steering key needs our STEER_CMD's SecOC fields: refused with a car's own steering message."""
+    if port is not None and port.output is not None and steer_key is not None:
+        raise ValueError(f"--steer-key: port {port.name} sends the car's {port.output.message}, which has no "
+                         "SecOC fields")

@@ -20,6 +20,10 @@ messages of dbc/latctl.dbc, at the port's periods (CanCodec's ``cycle_times_s``)
   one; a state the car's table lacks (e.g. our driver_override on a car without one) is sent as the
   first state the table lists. Everything else passes unchanged.
 
+With a car steering output (vehicle_io.port.SteerOutput) STEER_CMD leaves as the car's message
+(its counter and checksum), and on either side a frame of that message arrives as STEER_CMD: the
+simulated EPS's command, or on the stack's side a second sender for the one-sender monitor.
+
 Raw listeners (``add_raw_listener``: the drive log) see the frames as they were on the car's bus.
 """
 
@@ -28,15 +32,17 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import can
 
 from vehicle_io.can_codec import CanCodec
-from vehicle_io.port import CarMessage, InputBinding, Port, SignalBinding
+from vehicle_io.port import CarMessage, InputBinding, Port, SignalBinding, field_range
 
 ROLES = ("stack", "car")
+STEER_CMD = "STEER_CMD"
 
 
 @dataclass
@@ -69,14 +75,6 @@ def _canonical_to_car(b: SignalBinding, value: float, out: dict[str, float]) -> 
     out[b.signal] = raw
 
 
-def _field_range(sig) -> tuple[float, float]:
-    """The physical values a signal's bits can carry."""
-    n = int(sig.length)
-    raw = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if sig.is_signed else (0, (1 << n) - 1)
-    ends = [r * float(sig.scale) + float(sig.offset) for r in raw]
-    return min(ends), max(ends)
-
-
 class PortBus(can.BusABC):
     """``inner`` seen through ``port`` (module docstring); ``canon``: the canonical codec at the
     port's periods (``CanCodec(cycle_times_s=port.cycle_times_s())``)."""
@@ -93,9 +91,13 @@ class PortBus(can.BusABC):
         for b in port.inputs.values():
             self._paced.setdefault(b.sources[0], []).append(b)
         self._src = {n: _Source() for n in port.messages}
+        self._judged = {m for b in port.inputs.values() for m in b.sources[1:]}
+        """Car messages whose counters are judged here: the sources that pace nothing (the pacing
+        ones and the steering command hand their counter on to a store that judges it)."""
         self._pending: deque[can.Message] = deque()
         self._lock = threading.Lock()
         self._raw: list[can.Listener] = []
+        self._tx_hooks: list[Callable[[can.Message], object]] = []
         self._canon_count: Counter[str] = Counter()
         # car side: which canonical message paces each car message, and every how many of its frames
         self._owner: dict[str, tuple[str, int]] = {}
@@ -111,6 +113,9 @@ class PortBus(can.BusABC):
         self._tx_count: Counter[str] = Counter()
         self._ours = {canon.spec(n).frame_id for n in canon.message_names if n not in port.inputs}
         """Ids of the messages on our contract (passing unchanged)."""
+        self._steer_id = canon.spec(STEER_CMD).frame_id
+        self._out_car = port.messages[port.output.message] if port.output is not None else None
+        """The car's steering-command message STEER_CMD goes out as (None: STEER_CMD itself)."""
         self.dropped: Counter[str] = Counter()
         """Car frames not used, by reason (unbound id, length, checksum, counter, stale source, range)."""
         self.channel_info = f"{inner.channel_info} (port {port.name})"
@@ -120,9 +125,20 @@ class PortBus(can.BusABC):
         """``listener.on_message_received`` gets every frame received, as it was on the car's bus."""
         self._raw.append(listener)
 
+    def add_tx_hook(self, hook: Callable[[can.Message], object]) -> None:
+        """``hook(frame)`` gets every car frame this bus made of a command and sent (the drive log's
+        ``log_can_tx``: the command itself is logged by the loop as our STEER_CMD)."""
+        self._tx_hooks.append(hook)
+
     # --- python-can ------------------------------------------------------------------------------
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._out_car is not None and msg.arbitration_id == self._steer_id and not msg.is_extended_id:
+            car = self._command_to_car(msg)  # the stack's command (or, on the car's side, a hijacker's)
+            self._inner.send(car, timeout)
+            for hook in self._tx_hooks:
+                hook(car)
+            return
         if self.role == "stack":
             self._inner.send(msg, timeout)
             return
@@ -144,6 +160,11 @@ class PortBus(can.BusABC):
             msg = self._inner.recv(left)
             if msg is None:
                 return None, False
+            if self._out_car is not None and msg.arbitration_id == self._out_car.frame_id and not msg.is_extended_id:
+                if self.role == "stack":
+                    for listener in self._raw:
+                        listener.on_message_received(msg)
+                return self._command_from_car(msg), False  # the EPS's command, or on the stack's side a second sender
             if self.role == "car":
                 return msg, False
             for listener in self._raw:
@@ -204,7 +225,7 @@ class PortBus(can.BusABC):
                 self.dropped["checksum"] += 1
                 return False, None, counter
         src = self._src[car.name]
-        if counter is not None and src.ref_counter is not None and car.name not in self._paced:
+        if counter is not None and src.ref_counter is not None and car.name in self._judged:
             # a pacing message's counter goes on to the canonical frame (the store judges it there)
             step = (counter - src.ref_counter) % car.counter_modulus
             timed_out = self.clock() - src.rx_time_s > car.timeout_s
@@ -234,11 +255,47 @@ class PortBus(can.BusABC):
             frame = self.canon.encode(b.target, values, n, clip=True)
             self.dropped["range"] += 1
             good = False
-        if not good:  # a rejection the store must count: the frame's checksum is made wrong
-            data = bytearray(frame.data)
-            data[self.canon.spec(b.target).checksum_byte] ^= 0xFF
-            frame = can.Message(arbitration_id=frame.arbitration_id, is_extended_id=False, data=bytes(data))
-        return frame
+        return frame if good else self._spoiled(b.target, frame)
+
+    def _spoiled(self, name: str, frame: can.Message) -> can.Message:
+        """``frame`` with a wrong checksum: a rejection the store must count."""
+        data = bytearray(frame.data)
+        data[self.canon.spec(name).checksum_byte] ^= 0xFF
+        return can.Message(arbitration_id=frame.arbitration_id, is_extended_id=False, data=bytes(data))
+
+    # --- the steering command as the car's own message ---------------------------------------------
+
+    def _command_to_car(self, msg: can.Message) -> can.Message:
+        """STEER_CMD (judged by the safety gate before it got here) as the car's message."""
+        out, car = self.port.output, self._out_car
+        assert out is not None and car is not None
+        frame = self.canon.decode(msg)
+        values: dict[str, float] = {s.name: 0 for s in self._db.get_message_by_name(car.name).signals}
+        values.update(out.constants)
+        values[out.angle.signal] = float(frame.signals.get("ANGLE_REQ_RAD", 0.0)) / out.angle.factor
+        for e in out.enable:
+            values[e] = int(frame.signals.get("ENABLE", 0))
+        return self._encode_values(car, values, None, frame.valid)
+
+    def _command_from_car(self, msg: can.Message) -> can.Message | None:
+        """The car's steering-command frame as STEER_CMD (a bad car frame: one with a bad checksum)."""
+        out, car = self.port.output, self._out_car
+        assert out is not None and car is not None
+        ok, values, counter = self._judge(car, msg)
+        if values is None:
+            if counter is None:
+                return None  # not even a counter: nothing to pass on
+            values = dict.fromkeys((s.name for s in self._db.get_message_by_name(car.name).signals), 0)
+        cmd = {"ANGLE_REQ_RAD": out.angle.factor * float(values[out.angle.signal]),
+               "ENABLE": int(all(int(values[e]) for e in out.enable))}
+        self._canon_count[STEER_CMD] += 1
+        n = counter if counter is not None else self._canon_count[STEER_CMD]
+        try:
+            frame = self.canon.encode(STEER_CMD, cmd, n)
+        except ValueError:
+            frame, ok = self.canon.encode(STEER_CMD, cmd, n, clip=True), False
+            self.dropped["range"] += 1
+        return frame if ok else self._spoiled(STEER_CMD, frame)
 
     # --- car side: canonical frames to car ones ----------------------------------------------------
 
@@ -261,8 +318,15 @@ class PortBus(can.BusABC):
             for s in b.signals:
                 if s.message == car.name and latest is not None and s.target in latest:
                     _canonical_to_car(s, latest[s.target], values)
+        return self._encode_values(car, values, canon_counter, good)
+
+    def _encode_values(self, car: CarMessage, values: dict[str, float], canon_counter: int | None,
+                       good: bool) -> can.Message:
+        """A car frame: ``values`` saturated at their fields, the counter (ours, or the canonical one
+        where the car's also counts mod 16) and the checksum (wrong unless ``good``)."""
+        msg = self._db.get_message_by_name(car.name)
         for sig in msg.signals:  # a sensor saturates where its field ends (opendbc's ranges often are not it)
-            lo, hi = _field_range(sig)
+            lo, hi = field_range(sig)
             values[sig.name] = min(max(values[sig.name], lo), hi)
         self._tx_count[car.name] += 1
         counter = None

@@ -121,6 +121,9 @@ class SafetyGate:
     codec: CanCodec
     limits: GateLimits
     latch_s: float = 1.0
+    output_angle_bound_rad: float = math.inf
+    """The car's own steering message's bound on the angle (a port's output, vehicle_io.port): one
+    more hard bound, so a port can narrow the angle bound, never widen it."""
     violations: Counter = field(default_factory=Counter)
     passed: int = 0
     last_violation: str | None = None
@@ -134,8 +137,10 @@ class SafetyGate:
         self._cycle = {self.codec.spec(n).frame_id: self.codec.spec(n).cycle_time_s for n in TX_MESSAGES}
         lo, hi = self.codec.signal_range("STEER_CMD", "ANGLE_REQ_RAD")
         lim = self.limits
-        self.max_angle_rad = _cap(lim.max_angle_rad, min(HARD_MAX_SW_ANGLE_RAD, -lo, hi))
-        """The angle bound the gate applies: the vehicle's, the hard one and the DBC's, the smallest."""
+        car = self.output_angle_bound_rad if self.output_angle_bound_rad >= 0.0 else 0.0  # NaN, negative: blocks
+        self.max_angle_rad = _cap(lim.max_angle_rad, min(HARD_MAX_SW_ANGLE_RAD, -lo, hi, car))
+        """The angle bound the gate applies: the vehicle's, the hard one and the DBC's (and a car
+        output's), the smallest."""
         self.angle_margin_rad = _cap(lim.angle_margin_rad, HARD_ANGLE_MARGIN_RAD)
         a_lo, a_hi = self.codec.signal_range("ACCEL_CMD", "ACCEL_REQ_MPS2")
         self.max_accel_mps2, self.max_decel_mps2 = _cap(lim.max_accel_mps2, a_hi), _cap(lim.max_decel_mps2, -a_lo)

@@ -36,7 +36,7 @@ def run(args) -> int:
         return 0
     rows = [("stack signal", "car signal", "unit", "to the stack's unit", "period/timeout", "integrity"), *port.rows()]
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    print(f"port {port.name}: {port.description} (DBC {port.dbc}; outputs STEER_CMD, ACCEL_CMD on latctl)")
+    print(f"port {port.name}: {port.description} (DBC {port.dbc})")
     for r in rows:
         print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
     return 0

@@ -105,6 +105,46 @@ def test_broken_port_is_one_line_exit_2(capsys, tmp_path: Path, case: str) -> No
     assert expected in err[0] and err[0].startswith("latctl port check: error: broken.toml: ")
 
 
+TOYOTA_BROKEN = {
+    "output period": (("[messages.STEERING_LTA]\nperiod_ms = 50", "[messages.STEERING_LTA]\nperiod_ms = 20"),
+                      "period_ms must be 50"),
+    "output enable not a bit": (('enable = ["STEER_REQUEST", "STEER_REQUEST_2"]', 'enable = ["PERCENTAGE"]'),
+                                "enable signal STEERING_LTA.PERCENTAGE must be one bit"),
+    "output constant too large": (("PERCENTAGE = 100", "PERCENTAGE = 300"), "PERCENTAGE = 300 does not fit"),
+    "output unknown signal": (('signal = "STEER_ANGLE_CMD"', 'signal = "STEER_ANGLE_CMD2"'),
+                              "unknown signal STEERING_LTA.STEER_ANGLE_CMD2"),
+    "our id is the car's": (("[inputs]\nDRIVER_INPUT = \"latctl\"", "[inputs]\nDRIVER_INPUT = \"latctl\"\n"
+                             "POWERTRAIN_STATUS = \"latctl\""), "collides with the car's BRAKE_2"),
+}
+
+
+@needs_opendbc
+@pytest.mark.parametrize("case", sorted(TOYOTA_BROKEN))
+def test_broken_toyota_port_is_one_line_exit_2(capsys, tmp_path: Path, case: str) -> None:
+    (old, new), expected = TOYOTA_BROKEN[case]
+    text = port_path("toyota").read_text()
+    if case == "our id is the car's":  # POWERTRAIN_STATUS left on our contract instead of bound
+        for table in ("[inputs.POWERTRAIN_STATUS]", "[messages.SPEED]", "[messages.GEAR_PACKET]"):
+            start = text.index(table)
+            text = text[:start] + text[text.index("\n\n", start) + 2:]
+    code, err, _ = _check(capsys, _variant(tmp_path, old, new, text))
+    assert code == 2
+    assert len(err) == 1, err
+    assert expected in err[0], err
+
+
+@needs_opendbc
+def test_a_steer_key_with_a_car_output_is_one_line(capsys, tmp_path: Path) -> None:
+    """SecOC fields exist in our STEER_CMD only: the car's STEERING_LTA cannot carry a MAC."""
+    from vehicle_io.secoc import write_key
+
+    key = tmp_path / "steer.key"
+    write_key(key)
+    assert main(["demo", "--port", "toyota", "--steer-key", str(key), "--max-time", "1", "--no-log"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert len(err) == 1 and "no SecOC fields" in err[0], err
+
+
 def test_period_mismatch_with_the_dbc_is_one_line(capsys, tmp_path: Path) -> None:
     p = tmp_path / "own.toml"
     p.write_text(LATCTL_IMU_PORT.replace("PERIOD", "20"))

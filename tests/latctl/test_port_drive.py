@@ -13,7 +13,8 @@ wheel-speed and angle steps. Measured (nlmpc-3, seed 0): VW |dIAE| 1.0e-4 m, |dM
 
 The frames on the simulated car's bus decode with the car's DBC from opendbc, and their checksums
 are right by opendbc's own implementations (not ours); the drive log of a short `latctl demo
---port` holds the car's frames, not ours.
+--port` holds the car's frames, not ours (and, with a car steering output, the car's steering
+frames the stack sent).
 """
 
 from __future__ import annotations
@@ -73,8 +74,9 @@ def _bound_m(port: Port) -> float:
     return 1e-3 + v_max * (q_car + q_ours) / 2.0 * 1.0**2
 
 
-def _check_car_frames(port: Port, frames: list[can.Message]) -> None:
-    """Every bound car message is on the bus, decodes with the car's DBC, and has opendbc's checksum."""
+def _check_car_frames(port: Port, frames: list[can.Message], expect: set[str]) -> None:
+    """Every ``expect``ed car message is among ``frames``, and each frame of a port message decodes
+    with the car's DBC and has opendbc's checksum."""
     assert port.car_db is not None
     by_id = {m.frame_id: m for m in port.messages.values()}
     seen = set()
@@ -86,7 +88,7 @@ def _check_car_frames(port: Port, frames: list[can.Message]) -> None:
         port.car_db.decode_message(f.arbitration_id, f.data)  # raises if it does not decode
         if car.integrity.has_checksum:
             assert f.data[car.checksum_byte] == REFERENCE_CHECKSUM[car.integrity.scheme](f.arbitration_id, f.data)
-    assert seen == set(port.messages)
+    assert seen == expect
 
 
 @pytest.mark.parametrize("name", ["vw-mqb", "toyota"])
@@ -99,7 +101,7 @@ def test_t1_through_the_car_port_drives_as_the_latctl_port(name: str) -> None:
     bound = _bound_m(port)
     assert abs(row["iae_m"] - ref["iae_m"]) <= bound
     assert abs(row["mle_m"] - ref["mle_m"]) <= bound
-    _check_car_frames(port, frames.frames)
+    _check_car_frames(port, frames.frames, {m for b in port.inputs.values() for m in b.sources})
 
 
 @pytest.mark.parametrize("name", ["vw-mqb", "toyota"])
@@ -113,8 +115,10 @@ def test_demo_log_holds_the_cars_frames(tmp_path: Path, name: str) -> None:
     assert res.returncode == 0, res.stderr
     port = load_port(name)
     rows = DriveLog(log).messages("/can/raw")[2]
-    frames = [can.Message(arbitration_id=r["id"], data=bytes.fromhex(r["data"])) for r in rows
-              if r["direction"] == "rx"]
-    _check_car_frames(port, frames)
+    frames = {d: [can.Message(arbitration_id=r["id"], data=bytes.fromhex(r["data"])) for r in rows
+                  if r["direction"] == d] for d in ("rx", "tx")}
+    _check_car_frames(port, frames["rx"], {m for b in port.inputs.values() for m in b.sources})
     ours = {CanCodec().spec(n).frame_id for n in port.inputs}
-    assert not any(f.arbitration_id in ours for f in frames)  # the canonical frames never reached the bus
+    assert not any(f.arbitration_id in ours for f in frames["rx"])  # the canonical frames never reached the bus
+    if port.output is not None:  # the car's steering message the stack sent, beside our STEER_CMD
+        _check_car_frames(port, frames["tx"], {port.output.message})

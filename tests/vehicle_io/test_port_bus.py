@@ -150,3 +150,82 @@ def test_the_latctl_port_leaves_the_bus_alone() -> None:
     port = load_port("latctl")
     assert on_port(wire, port, port_codec(port), "stack") is wire
     wire.shutdown()
+
+
+# --- the steering command as the car's own message (the Toyota port's STEERING_LTA) ----------------
+
+
+@pytest.fixture
+def toyota():
+    port = load_port("toyota")
+    codec = port_codec(port)
+    stack_wire, car_wire = _Wire(), _Wire()
+    stack, car = PortBus(stack_wire, port, codec, "stack"), PortBus(car_wire, port, codec, "car")
+    yield port, codec, stack, stack_wire, car, car_wire
+    stack.shutdown()
+    car.shutdown()
+
+
+def test_steer_cmd_goes_out_as_the_cars_message_with_its_counter_and_checksum(toyota) -> None:
+    """Checksums by opendbc's own toyota_checksum; the angle within half the car's step; both
+    request bits carry ENABLE; the 6-bit counter counts on past 16."""
+    from opendbc.car.toyota.toyotacan import toyota_checksum
+
+    port, codec, stack, stack_wire, _, _ = toyota
+    lta = port.car_db.get_message_by_name("STEERING_LTA")
+    counters = []
+    for k in range(20):
+        stack.send(codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": -0.5 + 0.01 * k, "ENABLE": k % 2}, k))
+        frame = stack_wire.sent[-1]
+        assert frame.arbitration_id == lta.frame_id
+        assert frame.data[7] == toyota_checksum(frame.arbitration_id, None, bytearray(frame.data))
+        v = lta.decode(frame.data, decode_choices=False)
+        assert abs(math.radians(v["STEER_ANGLE_CMD"]) - (-0.5 + 0.01 * k)) <= math.radians(0.0573) / 2 + 1e-9
+        assert v["STEER_REQUEST"] == v["STEER_REQUEST_2"] == k % 2
+        assert (v["SETME_X1"], v["PERCENTAGE"]) == (1, 100)
+        counters.append(int(v["COUNTER"]))
+    assert counters == [(counters[0] + i) % 64 for i in range(20)] and max(counters) >= 16
+
+
+def test_the_car_side_hands_the_eps_a_steer_cmd_and_spoils_a_bad_one(toyota) -> None:
+    port, codec, stack, stack_wire, car, car_wire = toyota
+    store = CanStore(codec, node="EPS", required=("STEER_CMD",), clock=lambda: 0.0)
+    verdicts = []
+    for k in range(3):
+        stack.send(codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": 0.3, "ENABLE": 1}, k))
+        frame = stack_wire.sent[-1]
+        if k == 1:
+            frame = can.Message(arbitration_id=frame.arbitration_id, is_extended_id=False,
+                                data=bytes(frame.data[:2]) + bytes((frame.data[2] ^ 0x10,)) + bytes(frame.data[3:]))
+        car_wire.rx.append(frame)
+        verdicts.append(store.feed(car.recv(0), 0.05 * k))
+    assert verdicts == [None, "checksum", "counter_skip"]
+    latest = store.get("STEER_CMD")
+    assert latest is not None and latest.signals["ENABLE"] == 1
+    assert abs(latest.signals["ANGLE_REQ_RAD"] - 0.3) <= 0.0011
+
+
+def test_a_second_sender_of_the_cars_message_reaches_the_stack_as_steer_cmd(toyota) -> None:
+    """So the one-sender monitor (vehicle_io.monitors.ForeignSenderMonitor) sees the camera's frames."""
+    _, codec, stack, stack_wire, car, car_wire = toyota
+    car.send(codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": 0.1, "ENABLE": 1}, 0))  # another node's command
+    stack_wire.rx.append(car_wire.sent[-1])
+    got = stack.recv(0)
+    assert got is not None and codec.decode(got).name == "STEER_CMD" and codec.decode(got).valid
+
+
+def test_a_car_output_narrows_the_gate_never_widens_it(toyota) -> None:
+    """The Toyota port's bound is STEER_ANGLE_CMD's DBC range (540 deg, read here from the DBC),
+    wider than the gate's 480 deg: the gate keeps 480; a narrower bound narrows it."""
+    from controllers.vehicle_params import default_vehicle
+    from vehicle_io.safety_gate import GateLimits, SafetyGate
+
+    port, codec, *_ = toyota
+    sig = port.car_db.get_message_by_name("STEERING_LTA").get_signal_by_name("STEER_ANGLE_CMD")
+    assert port.output is not None
+    assert port.output.angle_bound_rad == pytest.approx(math.radians(min(-sig.minimum, sig.maximum)))
+    limits = GateLimits.for_vehicle(default_vehicle())
+    plain = SafetyGate(codec, limits).max_angle_rad
+    assert SafetyGate(codec, limits, output_angle_bound_rad=port.output.angle_bound_rad).max_angle_rad == plain
+    assert SafetyGate(codec, limits, output_angle_bound_rad=1.0).max_angle_rad == 1.0
+    assert SafetyGate(codec, limits, output_angle_bound_rad=math.nan).max_angle_rad == 0.0
