@@ -122,3 +122,22 @@ def test_demo_log_holds_the_cars_frames(tmp_path: Path, name: str) -> None:
     assert not any(f.arbitration_id in ours for f in frames["rx"])  # the canonical frames never reached the bus
     if port.output is not None:  # the car's steering message the stack sent, beside our STEER_CMD
         _check_car_frames(port, frames["tx"], {port.output.message})
+
+
+@pytest.mark.parametrize(("name", "fault", "reason"), [
+    ("toyota", "steer_hijack@2s", "foreign_sender"),  # a second STEERING_LTA sender, seen as STEER_CMD
+    ("vw-mqb", "can_corrupt:msg=STEER_STATUS@2s", "can"),  # bad CRC-8H2F on LWI_01 and LH_EPS_03
+])
+def test_a_fault_on_the_cars_bus_disengages(name: str, fault: str, reason: str) -> None:
+    """The one-sender and CAN checks work on the car's messages: the hijacker's frames arrive as
+    the car's STEERING_LTA, the corrupted STEER_STATUS as LWI_01/LH_EPS_03 with bad checksums; each
+    disengages within 0.3 s of its start (a second sender at its first frame; corruption once the
+    store has rejected more than 2 of its last 10 frames, 30 ms of a 10 ms message, plus a cycle and
+    the real-time demo's slack on a loaded machine)."""
+    import json
+
+    res = subprocess.run([sys.executable, "-m", "latctl", "-qq", "demo", "--port", name, "--max-time", "4",
+                          "--fault", fault, "--no-log", "--json"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    dis = json.loads(res.stdout)["disengagements"]
+    assert dis and dis[0]["reason"].startswith(reason) and 2.0 <= dis[0]["t_s"] <= 2.3, dis
