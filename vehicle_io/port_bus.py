@@ -160,21 +160,19 @@ class PortBus(can.BusABC):
             msg = self._inner.recv(left)
             if msg is None:
                 return None, False
+            if self.role == "stack":
+                for listener in self._raw:
+                    listener.on_message_received(msg)
             if self._out_car is not None and msg.arbitration_id == self._out_car.frame_id and not msg.is_extended_id:
-                if self.role == "stack":
-                    for listener in self._raw:
-                        listener.on_message_received(msg)
-                return self._command_from_car(msg), False  # the EPS's command, or on the stack's side a second sender
-            if self.role == "car":
-                return msg, False
-            for listener in self._raw:
-                listener.on_message_received(msg)
-            out = self._from_car(msg)
+                out = self._command_from_car(msg)  # the EPS's command, or on the stack's side a second sender
+            elif self.role == "car":
+                out = msg
+            else:
+                out = self._from_car(msg)
             if out is not None:
                 return out, False
-            if deadline is not None and time.monotonic() >= deadline:
-                with self._lock:
-                    return (self._pending.popleft() if self._pending else None), False
+            # nothing to hand on: read on (past the deadline without waiting) until a frame or an empty queue,
+            # so that a drain with timeout 0 gets every frame that is there
 
     def shutdown(self) -> None:
         super().shutdown()

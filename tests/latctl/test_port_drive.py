@@ -8,8 +8,8 @@ enter through the dead reckoning between GNSS fixes, and of those the yaw rate's
 sideways: a rounding bias of at most half the car's step plus half ours, held for the ~1 s the
 filter takes to pull the heading back to GNSS, moves it by v_max * (q_car + q_ours) / 2 * (1 s)^2
 (VW: 10 m/s * 1.9e-4 rad/s = 1.9 mm; Toyota, 0.244 deg/s steps: 2.2 cm); plus 1 mm for the
-wheel-speed and angle steps. Measured (nlmpc-3, seed 0): VW |dIAE| 1.0e-4 m, |dMLE| 1.3e-4 m; Toyota
-|dIAE| 5e-5 m, |dMLE| 2.0e-3 m.
+wheel-speed and angle steps. Measured (nlmpc-3, seed 0): VW |dIAE| 2.4e-4 m, |dMLE| 3.2e-4 m; Toyota
+|dIAE| 2e-5 m, |dMLE| 3.2e-4 m (IAE 0.031 m, MLE 0.104 m).
 
 The frames on the simulated car's bus decode with the car's DBC from opendbc, and their checksums
 are right by opendbc's own implementations (not ours); the drive log of a short `latctl demo
