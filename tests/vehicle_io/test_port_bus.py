@@ -229,3 +229,14 @@ def test_a_car_output_narrows_the_gate_never_widens_it(toyota) -> None:
     assert SafetyGate(codec, limits, output_angle_bound_rad=port.output.angle_bound_rad).max_angle_rad == plain
     assert SafetyGate(codec, limits, output_angle_bound_rad=1.0).max_angle_rad == 1.0
     assert SafetyGate(codec, limits, output_angle_bound_rad=math.nan).max_angle_rad == 0.0
+
+
+def test_a_drain_with_timeout_0_reads_past_frames_that_give_nothing(rig: _Rig) -> None:
+    """The car's other traffic and a non-pacing source make no canonical frame; recv(0) reads on to
+    the pacing one (the virtual-time stack and the simulator drain each tick this way)."""
+    f = rig.car_frames(0.0)
+    rig.stack_wire.rx.extend([can.Message(arbitration_id=0x40, is_extended_id=False, data=bytes(8)),
+                              f["LH_EPS_03"], f["LWI_01"]])
+    got = rig.stack.recv(0)
+    assert got is not None and rig.codec.decode(got).name == "STEER_STATUS"
+    assert rig.stack.recv(0) is None
