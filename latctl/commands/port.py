@@ -30,7 +30,8 @@ def run(args) -> int:
             print(f"latctl port {args.verb}: error: {line}", file=sys.stderr)
         return 2
     if args.verb == "check":
-        print(f"{port.path}: ok ({len(port.inputs)} inputs from {port.dbc}, {len(port.passthrough)} on latctl)")
+        out = f"STEER_CMD as {port.output.message}" if port.output is not None else "STEER_CMD on latctl"
+        print(f"{port.path}: ok ({len(port.inputs)} inputs from {port.dbc}, {len(port.passthrough)} on latctl; {out})")
         for note in port.notes:
             print(f"  note: {note}")
         return 0
