@@ -91,9 +91,6 @@ class Measurements:
     sw_angle_rad: np.ndarray
     gnss_output_s: np.ndarray
     """When the receiver output the solution (the car's rx time) [s]."""
-    gnss_t_meas_s: np.ndarray
-    """When it was measured (output - latency; the first samples of a run: the start) [s]: truth,
-    which the car does not receive (its localization takes rx time - its configured latency)."""
     gnss_utc_s: np.ndarray
     """Its UTC time of day (GGA, 10 ms resolution) [s]."""
     gnss_quality: np.ndarray
@@ -186,7 +183,7 @@ class SensorModel:
         self._gnss: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._gnss_t = 0.0
         self._gnss_epoch: tuple[np.ndarray, ...] = ()
-        """The latest solution's output time, measurement time, UTC, quality and std, each (N,)."""
+        """The latest solution's output time, UTC, quality and std, each (N,)."""
 
     def measure(self, t_s: float, x_m, y_m, psi_rad, v_x_mps, yaw_rate_radps, accel_x_mps2, accel_y_mps2,
                 sw_angle_rad) -> Measurements:
@@ -217,11 +214,11 @@ class SensorModel:
                           hpsi + self._gm_psi + noise("jitter_psi", c.gnss_heading_jitter_rad))
             self._gnss_t = th
             utc = (np.round((c.utc_start_s + th) / _GGA_TIME_RESOLUTION_S) * _GGA_TIME_RESOLUTION_S) % 86400.0
-            self._gnss_epoch = (np.full(self.n, float(t_s)), np.full(self.n, float(th)), np.full(self.n, utc),
+            self._gnss_epoch = (np.full(self.n, float(t_s)), np.full(self.n, utc),
                                 np.full(self.n, int(FixQuality.RTK_FIXED)), np.full(self.n, c.gst_sigma_m))
         assert self._gnss is not None  # the first call always samples a fix (_last_gnss_t = -inf)
         gx, gy, gpsi = self._gnss
-        out_s, meas_s, utc_s, quality, std = self._gnss_epoch
+        out_s, utc_s, quality, std = self._gnss_epoch
         return Measurements(
             gnss_x_m=gx, gnss_y_m=gy, gnss_psi_rad=gpsi, gnss_age_s=t_s - self._gnss_t, gnss_new=new,
             yaw_rate_radps=np.asarray(yaw_rate_radps) + self.gyro_bias + noise("yaw_rate", c.imu_yaw_rate_sigma_radps),
@@ -229,5 +226,5 @@ class SensorModel:
             accel_y_mps2=np.asarray(accel_y_mps2) + noise("accel_y", c.imu_accel_sigma_mps2),
             speed_mps=np.maximum(np.asarray(v_x_mps) + noise("speed", c.wheel_speed_sigma_mps), 0.0),
             sw_angle_rad=np.asarray(sw_angle_rad) + noise("sw_angle", c.sw_angle_sigma_rad),
-            gnss_output_s=out_s, gnss_t_meas_s=meas_s, gnss_utc_s=utc_s, gnss_quality=quality, gnss_std_m=std,
+            gnss_output_s=out_s, gnss_utc_s=utc_s, gnss_quality=quality, gnss_std_m=std,
         )
