@@ -8,7 +8,8 @@ with one line naming the extra, not a traceback.
 from __future__ import annotations
 
 # top-level module -> extra that installs it (matplotlib is in both plot and bench: plot is the smaller)
-EXTRA_OF_MODULE = {"pymoo": "bench", "dask": "bench", "distributed": "bench", "tqdm": "bench", "matplotlib": "plot"}
+EXTRA_OF_MODULE = {"pymoo": "bench", "dask": "bench", "distributed": "bench", "tqdm": "bench", "matplotlib": "plot",
+                   "foxglove": "live"}
 
 
 def missing_extra(exc: ImportError) -> str | None:

@@ -32,6 +32,7 @@ from vehicle_io.secoc import SecOcSender, SecuredLayout
 
 if TYPE_CHECKING:  # the simulator is imported by the demo alone: `latctl drive` loads no sim module
     from sim.sim_node import SimulatorNode
+    from vehicle_io.foxglove_live import FoxgloveLive
 
 ENGAGE_MODES = ("button", "auto")
 """button: engage only on a driver request (DRIVER_INPUT button, terminal key); auto: additionally one
@@ -124,22 +125,29 @@ def build_stack(
     keys=None,
     steer_key: bytes | None = None,
     gnss_baud: int = 115200,
+    live: FoxgloveLive | None = None,
+    sim_truth: bool = False,
 ) -> Stack:
     """The stack on ``bus`` and ``gnss_port``. ``frozen_check=False`` turns off the frozen-signal
     monitor (vehicle_io.monitors), which noise-free simulated sensors would trip. ``engage``: one of
     ``ENGAGE_MODES`` (the DRIVER_INPUT buttons are read in both); ``keys``: a text stream whose lines
     ``e`` / ``c`` request and cancel (vehicle_io.engage.TerminalInput), or None; ``steer_key``: the
     16-byte key that authenticates every STEER_CMD (vehicle_io.secoc), or None (not authenticated).
-    ``gnss_baud``: the receiver's serial rate [bit/s]."""
+    ``gnss_baud``: the receiver's serial rate [bit/s]. ``live``: a live view fed by the drive logger
+    (the same channels as the log; a logger without a file when ``log_path`` is None), whose
+    engage requests, if it takes them, go to the loop's engage machine; ``sim_truth``: the logger
+    has the ``/sim/truth`` channel (a simulator in the same process writes it)."""
     if engage not in ENGAGE_MODES:
         raise ValueError(f"--engage must be one of {', '.join(ENGAGE_MODES)}, not {engage!r}")
     codec = CanCodec()
     logger = None
-    if log_path is not None:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
+    if log_path is not None or live is not None:
+        if log_path is not None:
+            log_path.parent.mkdir(parents=True, exist_ok=True)
         logger = DriveLogger(log_path, dbc_path=codec.dbc_path, metadata=run_metadata(
             setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv),
-            bus_name=bus_channel(bus), clock=LogClock.of(clock))  # log time on the drive's clock
+            bus_name=bus_channel(bus), clock=LogClock.of(clock),  # log time on the drive's clock
+            live=(live,) if live is not None else (), sim_truth=sim_truth)
         lat, lon = trajectory.geodetic()
         logger.log_reference_path(lat, lon)
     gnss = GnssSerialReader(gnss_port, gnss_baud, clock=clock.now,
@@ -159,6 +167,8 @@ def build_stack(
                      steer_key=steer_key)
     if keys is not None:
         TerminalInput(loop.engage, keys, clock.now).start()
+    if live is not None:
+        live.attach_engage(loop.engage, clock.now)
     return Stack(loop, store, notifier, gnss, logger)
 
 
@@ -210,6 +220,11 @@ def print_summary(row: dict) -> None:
           f"deadline misses {row['deadline_misses']}{f' ({steal})' if steal else ''}")
     dis = row["disengagements"]
     print(f"  disengagements: {len(dis)}" + "".join(f"\n    t={d['t_s']:.2f} s: {d['reason']}" for d in dis))
+    if "foxglove" in row:
+        f = row["foxglove"]
+        print(f"  foxglove live view (port {f['port']}): {f['clients']} clients, {f['published']} messages published, "
+              f"{f['dropped']} dropped by the live queue, {f['slow_client_episodes']} slow-client episodes "
+              f"(the SDK dropped that client's oldest), {f['requests_accepted']} engage/cancel requests")
     refused = [e for e in row.get("engage_events", ()) if e["kind"] == "engage_refused"]
     if refused:
         print(f"  engage requests refused: {len(refused)}"
@@ -244,6 +259,7 @@ def run_virtual_demo(
     presses=(),
     steer_key: bytes | None = None,
     on_stack=None,
+    live: FoxgloveLive | None = None,
 ) -> VirtualDemo:
     """The stack and the simulator node in one process over python-can's ``virtual`` interface.
 
@@ -256,6 +272,7 @@ def run_virtual_demo(
     (sim.driver_input.ButtonPress): the simulated driver's DRIVER_INPUT button presses.
     ``steer_key``: the STEER_CMD key of both ends (the stack authenticates, the node's EPS verifies).
     ``on_stack(loop)`` is called with the stack's loop before it runs (latctl.live.StatusLine.attach).
+    ``live``: a live view (build_stack); the node writes its truth to it and to the log (``/sim/truth``).
     """
     import uuid
 
@@ -281,7 +298,7 @@ def run_virtual_demo(
         node.start(stop)
         stack = build_stack(bus=stack_bus, gnss_port=port.slave_path, trajectory=trajectory, setup=setup,
                             vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s,
-                            frozen_check=noise, engage=engage, steer_key=steer_key)
+                            frozen_check=noise, engage=engage, steer_key=steer_key, live=live, sim_truth=True)
         if stack.logger is not None:
             node.attach_logger(stack.logger)
         if stop_event is not None:

@@ -77,6 +77,9 @@ __all__ = ["DEFAULT_UTC_START", "END_HOLD_S", "GST_FLOOR_M", "MAX_BACKLOG_S", "T
 log = logging.getLogger(__name__)
 
 TICK_S = DEFAULT_SUBSTEP_S
+TRUTH_LOG_EVERY = 5
+"""An attached logger gets the truth every 5th tick (20 Hz, the stack's cycle rate): enough to plot
+beside the estimate, a fifth of the messages of every tick."""
 """Node period: the sensors' fastest cycle (10 ms) and one vehicle substep."""
 DEFAULT_UTC_START = datetime(2024, 6, 3, 10, 0, 0, tzinfo=UTC)
 END_HOLD_S = 1.0
@@ -234,7 +237,8 @@ class SimulatorNode:
         return list(self.faults.events)
 
     def attach_logger(self, logger) -> None:
-        """Write fault events to ``logger.log_event`` from now on, and the ones before now at once."""
+        """Write fault events to ``logger.log_event`` from now on, and the ones before now at once;
+        the truth goes to ``logger.log_truth`` every ``TRUTH_LOG_EVERY`` ticks (``/sim/truth``)."""
         with self._log_lock:
             self.logger = logger
         self._log_fault_events()
@@ -289,6 +293,10 @@ class SimulatorNode:
         if self.record_truth:
             self.truth_recorder.record(t, float(st.x_m[0]), float(st.y_m[0]), float(st.psi_rad[0]), v, sw,
                                        out.sw_ref_rad, out.accel_req_mps2, int(out.steer_mode), int(out.pt_mode))
+        logger = self.logger
+        if logger is not None and k % TRUTH_LOG_EVERY == 0:
+            logger.log_truth(t, float(st.x_m[0]), float(st.y_m[0]), float(st.psi_rad[0]), v, sw, float(out.sw_ref_rad),
+                             int(out.steer_mode))
         self.plant.step(out.sw_ref_rad, out.accel_req_mps2, out.sw_ref_rate_radps)
 
     # --- running --------------------------------------------------------------------------------

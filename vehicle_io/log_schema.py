@@ -22,6 +22,11 @@ TOPIC_ENGAGE = "/control/engage"
 TOPIC_EVENTS = "/events"
 TOPIC_LOG = "/log"
 TOPIC_TF = "/tf"
+TOPIC_SIM_TRUTH = "/sim/truth"
+"""The simulator's true state (``latctl sim``, the one-process demo): only in runs with a simulator."""
+TOPIC_ENGAGE_REQUEST = "/control/engage_request"
+"""The channel a live-view client may advertise to send engage/cancel requests (``--foxglove-control``);
+never written to the drive log: the requests show up as the engage machine's events and transitions."""
 
 TF_PARENT_FRAME = "map"
 """Parent frame of ``/tf``: the local ENU tangent plane of ``/pose`` (x east, y north)."""
@@ -265,6 +270,31 @@ FRAME_TRANSFORM = {
     "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
 }
 
+SIM_TRUTH = {
+    "title": "latctl.SimTruth",
+    "description": "The simulated car's true state at one simulator tick (not what the stack estimates).",
+    "type": "object",
+    "properties": {
+        "t_s": _num("Simulator time [s]"),
+        "x_m": _num("True CoG east in the local ENU frame [m]"),
+        "y_m": _num("True CoG north in the local ENU frame [m]"),
+        "psi_rad": _num("True heading from east, counter-clockwise [rad]"),
+        "v_mps": _num("True longitudinal speed [m/s]"),
+        "sw_angle_rad": _num("True steering-wheel angle [rad]"),
+        "sw_ref_rad": _num("Steering-wheel reference the EPS follows [rad]"),
+        "steer_mode": {**_INT, "description": "EPS mode (sim.steering_ecu.SteerMode)"},
+    },
+    "required": ["t_s", "x_m", "y_m", "psi_rad", "v_mps", "sw_angle_rad", "sw_ref_rad", "steer_mode"],
+}
+
+ENGAGE_REQUEST = {
+    "title": "latctl.EngageRequest",
+    "description": "An engage or cancel request from a live-view client (handled by the engage machine)",
+    "type": "object",
+    "properties": {"request": {"type": "string", "enum": ["engage", "cancel"]}},
+    "required": ["request"],
+}
+
 FIXED_TOPICS: dict[str, dict[str, Any]] = {
     TOPIC_CAN_RAW: CAN_FRAME,
     TOPIC_NMEA: NMEA_SENTENCE,
@@ -278,6 +308,24 @@ FIXED_TOPICS: dict[str, dict[str, Any]] = {
     TOPIC_TF: FRAME_TRANSFORM,
 }
 """Topic -> JSON Schema (its ``title`` is the MCAP schema name)."""
+
+LATCHED_TOPICS = frozenset({TOPIC_REFERENCE_PATH})
+"""Written once at the start: a live client that subscribes later is sent the last message again."""
+
+
+def channel_table(db: Any = None, sim_truth: bool = False) -> list[tuple[str, dict[str, Any]]]:
+    """Every channel of a run, in channel order: the one list of topics and schemas, registered by
+    the MCAP writer and by the live server alike (vehicle_io.mcap_log.DriveLogger feeds both).
+
+    The fixed topics, ``/sim/truth`` when a simulator runs (``sim_truth``), then one
+    ``/can/decoded/<NAME>`` per message of ``db`` (a cantools database, or None: no decoded topics).
+    """
+    table = list(FIXED_TOPICS.items())
+    if sim_truth:
+        table.append((TOPIC_SIM_TRUTH, SIM_TRUTH))
+    if db is not None:
+        table += [(decoded_topic(m.name), can_message_schema(m)) for m in db.messages]
+    return table
 
 
 def decoded_topic(message_name: str) -> str:

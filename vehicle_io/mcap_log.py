@@ -26,6 +26,12 @@ second writer of the same path fails with :class:`LogPathError` instead of inter
 records; :func:`remove_log` removes an old log unless a writer holds its lock (the CLI's --force).
 
 The file layout (topics, schemas, metadata) is documented in docs/mcap_log.md.
+
+The publisher of a run: the logger is also what feeds a live view. Its channel table
+(``log_schema.channel_table``) is the one list of topics and schemas; every message its writer
+thread encodes goes to the file and, unchanged, to each live sink (``LiveSink``, e.g.
+vehicle_io.foxglove_live.FoxgloveLive), so the live view and the log carry the same channels,
+schemas and bytes. ``output=None`` writes no file (a live view without a log).
 """
 
 from __future__ import annotations
@@ -51,7 +57,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import can
 import numpy as np
@@ -137,6 +143,39 @@ class LogClock:
 
     def from_wall_ns(self, wall_ns: int) -> int:
         return self.zero_ns + round((wall_ns - self.zero_ns) * self.rate)
+
+
+class LiveSink(Protocol):
+    """A second consumer of the logger's encoded messages (a live view). Both methods are called
+    from the logger's writer thread, never from the control loop's, and must not block."""
+
+    def open(self, channels: Sequence[tuple[str, dict[str, Any]]]) -> None:
+        """The run's channel table (index -> topic, schema), once, before the first message."""
+
+    def publish(self, index: int, log_time_ns: int, data: bytes) -> None:
+        """One encoded message of channel ``index`` (JSON bytes, as written to the file)."""
+
+
+class _NullWriter:
+    """The MCAP writer's interface, writing nothing (``DriveLogger(None)``: a live view only)."""
+
+    def __init__(self) -> None:
+        self._ids = itertools.count(1)
+
+    def register_schema(self, *_: Any) -> int:
+        return next(self._ids)
+
+    def register_channel(self, *_: Any) -> int:
+        return next(self._ids)
+
+    def add_message(self, *_: Any) -> None: ...
+    def add_metadata(self, *_: Any) -> None: ...
+    def add_attachment(self, *_: Any) -> None: ...
+    def flush(self) -> None: ...
+    def finish(self) -> None: ...
+
+
+_OutWriter = Writer | _NullWriter
 
 
 class LogPathError(ValueError):
@@ -386,8 +425,10 @@ class DriveLogger:
     """Writes one drive to one MCAP file (see the module docstring and docs/mcap_log.md).
 
     ``output`` is a path or a binary file object with ``write``/``tell``/``flush`` (file objects
-    are not closed). ``dbc_path`` enables ``/can/decoded/<MESSAGE>`` channels and is attached to the
-    file. ``metadata`` (see :func:`run_metadata`) becomes the ``latctl.run`` Metadata record.
+    are not closed), or None: no file, the messages go to the ``live`` sinks only (module
+    docstring). ``sim_truth`` adds the ``/sim/truth`` channel (runs with a simulator). ``dbc_path``
+    enables ``/can/decoded/<MESSAGE>`` channels and is attached to the file. ``metadata`` (see
+    :func:`run_metadata`) becomes the ``latctl.run`` Metadata record.
     ``clock_ns`` stamps calls made without ``t_ns`` (default: Unix time); ``clock`` (a
     :class:`LogClock`, e.g. ``LogClock.of(scaled_clock)``) instead puts every log time on the
     drive's own clock, python-can's wall-clock frame stamps included. ``bus_name`` labels every raw
@@ -402,7 +443,7 @@ class DriveLogger:
 
     def __init__(
         self,
-        output: str | os.PathLike[str] | IO[bytes],
+        output: str | os.PathLike[str] | IO[bytes] | None,
         *,
         dbc_path: str | os.PathLike[str] | None = None,
         metadata: Mapping[str, str] | None = None,
@@ -415,6 +456,8 @@ class DriveLogger:
         lossless: bool = False,
         overwrite: bool = False,
         clock: LogClock | None = None,
+        live: Sequence[LiveSink] = (),
+        sim_truth: bool = False,
     ) -> None:
         if flush_interval_s <= 0:
             raise ValueError("flush_interval_s must be > 0")
@@ -446,24 +489,29 @@ class DriveLogger:
                 raise ValueError(f"{dbc_path}: not a CAN database")
             self._db = db
 
-        # Channel table: index -> (topic, schema). Fixed topics first, then one per DBC message.
-        self._topics: list[str] = list(ls.FIXED_TOPICS)
-        self._schemas: list[dict[str, Any]] = list(ls.FIXED_TOPICS.values())
+        # Channel table: index -> (topic, schema), the one list the file and the live sinks share
+        self._table = ls.channel_table(self._db, sim_truth)
+        self._topics: list[str] = [t for t, _ in self._table]
+        self._schemas: list[dict[str, Any]] = [sc for _, sc in self._table]
         self._idx = {t: i for i, t in enumerate(self._topics)}
         self._i_cycle = self._idx[ls.TOPIC_CYCLE]
         self._dbc_index: dict[tuple[int, bool], tuple[int, Any]] = {}
         if self._db is not None:
             for m in self._db.messages:
-                self._dbc_index[(m.frame_id, bool(m.is_extended_frame))] = (len(self._topics), m)
-                self._topics.append(ls.decoded_topic(m.name))
-                self._schemas.append(ls.can_message_schema(m))
+                self._dbc_index[(m.frame_id, bool(m.is_extended_frame))] = (self._idx[ls.decoded_topic(m.name)], m)
+        self._live = tuple(live)
         # itertools.count is advanced atomically under the GIL: safe from several producer threads
         self._seq = [itertools.count() for _ in self._topics]
 
-        self._owns_stream = not hasattr(output, "write")
-        if self._owns_stream:
-            self.path: str | None = os.fspath(output)  # type: ignore[arg-type]
-            self._stream: IO[bytes] = _open_log_file(self.path, overwrite)
+        self._owns_stream = output is not None and not hasattr(output, "write")
+        self._stream: IO[bytes] | None
+        self.path: str | None
+        if output is None:
+            self.path = None
+            self._stream = None
+        elif self._owns_stream:
+            self.path = os.fspath(output)  # type: ignore[arg-type]
+            self._stream = _open_log_file(self.path, overwrite)
         else:
             name = getattr(output, "name", None)
             self.path = name if isinstance(name, str) else None
@@ -676,6 +724,21 @@ class DriveLogger:
         level = ls.LOG_LEVELS.get(str(severity), ls.LOG_LEVELS["unknown"])
         self._offer(self._idx[ls.TOPIC_LOG], t_ns, (level, ls.LOG_NAME_EVENTS, f"{kind}: {message}"), _build_log)
 
+    def log_truth(self, t_s: float, x_m: float, y_m: float, psi_rad: float, v_mps: float, sw_angle_rad: float,
+                  sw_ref_rad: float, steer_mode: int, t_ns: int | None = None) -> None:
+        """The simulator's true state on ``/sim/truth`` (a logger made with ``sim_truth=True``;
+        without that channel nothing is logged)."""
+        idx = self._idx.get(ls.TOPIC_SIM_TRUTH)
+        if idx is not None:
+            self._offer(idx, self._t_ns_of(t_ns, t_s), {
+                "t_s": t_s, "x_m": x_m, "y_m": y_m, "psi_rad": psi_rad, "v_mps": v_mps,
+                "sw_angle_rad": sw_angle_rad, "sw_ref_rad": sw_ref_rad, "steer_mode": int(steer_mode)}, None)
+
+    @property
+    def channels(self) -> list[tuple[str, dict[str, Any]]]:
+        """The channel table (index -> topic, JSON Schema) of the file and the live sinks."""
+        return list(self._table)
+
     # ------------------------------------------------------------------ status and shutdown
 
     def status(self) -> LoggerStatus:
@@ -753,22 +816,28 @@ class DriveLogger:
             writer.add_metadata(ls.METADATA_LOG_STATS, self._log_stats())
             writer.finish()
             self._flush_stream()
-            if self._owns_stream:
+            if self._owns_stream and self._stream is not None:
                 self._stream.close()
             self._closed_ok = True
         except Exception as exc:  # noqa: BLE001
             self._fail(exc)
 
-    def _start_file(self) -> Writer:
-        writer = Writer(
-            self._stream,
-            chunk_size=self._chunk_size,
-            compression=CompressionType.ZSTD,
-            # message indexes cost 16 uncompressed bytes per message (~45 % of a drive log) but let a
-            # reader fetch one topic without walking all ~700 messages/s (mcap_to_csv of an hour)
-            index_types=IndexType.ALL,
-        )
-        writer.start(profile=ls.PROFILE, library=f"latctl {git_version()}")
+    def _start_file(self) -> Writer | _NullWriter:
+        for sink in self._live:
+            sink.open(self._table)
+        writer: _OutWriter
+        if self._stream is None:
+            writer = _NullWriter()
+        else:
+            writer = Writer(
+                self._stream,
+                chunk_size=self._chunk_size,
+                compression=CompressionType.ZSTD,
+                # message indexes cost 16 uncompressed bytes per message (~45 % of a drive log) but let a
+                # reader fetch one topic without walking all ~700 messages/s (mcap_to_csv of an hour)
+                index_types=IndexType.ALL,
+            )
+            writer.start(profile=ls.PROFILE, library=f"latctl {git_version()}")
         self._chan: list[int] = []
         schema_ids: dict[str, int] = {}
         for topic, schema in zip(self._topics, self._schemas, strict=True):
@@ -782,6 +851,10 @@ class DriveLogger:
             writer.add_attachment(now, now, self._dbc_name, ls.DBC_MEDIA_TYPE, self._dbc_bytes)
         self._flush(writer)
         return writer
+
+    def _to_live(self, idx: int, log_t: int, data: bytes) -> None:
+        for sink in self._live:
+            sink.publish(idx, log_t, data)
 
     def _log_stats(self) -> dict[str, str]:
         """Closing record: what was offered and dropped per topic (drops at the very end leave no
@@ -807,7 +880,7 @@ class DriveLogger:
                 self._encode_error = f"{type(exc).__name__}: {exc}"
             return None
 
-    def _write_item(self, writer: Writer, item: tuple) -> None:
+    def _write_item(self, writer: _OutWriter, item: tuple) -> None:
         builder, idx, seq, t_ns, payload, pub_ns = item
         if builder is _CAN:  # held back and written in time order by _release_can
             heapq.heappush(self._can_heap, (t_ns, next(self._can_tie), seq, (pub_ns, payload)))
@@ -816,8 +889,9 @@ class DriveLogger:
         if data is not None:
             writer.add_message(self._chan[idx], t_ns, data, pub_ns, seq)
             self._written += 1
+            self._to_live(idx, t_ns, data)
 
-    def _release_can(self, writer: Writer, final: bool) -> None:
+    def _release_can(self, writer: _OutWriter, final: bool) -> None:
         """Write the held /can/raw frames older than the hold window (all of them when ``final``) in
         log-time order. A frame that comes later than the window behind frames already written gets
         the last written log time (its own stays in ``timestamp_ns``) and is counted
@@ -835,7 +909,7 @@ class DriveLogger:
             self._can_last_t = log_t
             self._write_can(writer, seq, t_ns, log_t, pub_ns, frame)
 
-    def _write_can(self, writer: Writer, seq: int, t_ns: int, log_t: int, pub_ns: int, f: tuple) -> None:
+    def _write_can(self, writer: _OutWriter, seq: int, t_ns: int, log_t: int, pub_ns: int, f: tuple) -> None:
         can_id, ext, dlc, data, bus, direction, remote, error, dec, dec_seq = f
         raw = {"timestamp_ns": t_ns, "bus": bus, "id": can_id, "is_extended": ext,
                "direction": direction, "dlc": dlc, "data": data.hex()}
@@ -843,8 +917,10 @@ class DriveLogger:
             raw["is_remote_frame"] = True
         if error:
             raw["is_error_frame"] = True
-        writer.add_message(self._chan[0], log_t, encode_json(raw), pub_ns, seq)
+        raw_json = encode_json(raw)
+        writer.add_message(self._chan[0], log_t, raw_json, pub_ns, seq)
         self._written += 1
+        self._to_live(0, log_t, raw_json)
         if dec is None or remote or error:
             return
         idx, message = dec
@@ -857,12 +933,15 @@ class DriveLogger:
         if out is not None:
             writer.add_message(self._chan[idx], log_t, out, pub_ns, dec_seq)
             self._written += 1
+            self._to_live(idx, log_t, out)
 
-    def _flush(self, writer: Writer) -> None:
+    def _flush(self, writer: _OutWriter) -> None:
         writer.flush()  # closes the open chunk: everything before now survives a SIGKILL
         self._flush_stream()
 
     def _flush_stream(self) -> None:
+        if self._stream is None:
+            return
         self._stream.flush()
         if self._fsync and self._owns_stream:
             os.fsync(self._stream.fileno())
@@ -888,7 +967,7 @@ class DriveLogger:
         self._failed = True
         self._accepting = False
         self._count_leftovers()
-        if self._owns_stream:
+        if self._owns_stream and self._stream is not None:
             try:
                 self._stream.close()
             except Exception:  # noqa: BLE001

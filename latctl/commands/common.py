@@ -84,6 +84,38 @@ def log_path(args, kind: str | None) -> Path | None:
     return path
 
 
+def add_foxglove_args(p, control: bool = True) -> None:
+    """--foxglove [HOST:]PORT, and with ``control`` --foxglove-control (vehicle_io.foxglove_live)."""
+    p.add_argument("--foxglove", metavar="[HOST:]PORT",
+                   help="serve the run live to Foxglove (WebSocket, the drive log's channels; loopback unless "
+                        "HOST is given; layout: docs/foxglove/latctl.json)")
+    if control:
+        p.add_argument("--foxglove-control", action="store_true",
+                       help="let a Foxglove client send engage/cancel requests on /control/engage_request, "
+                            "handled by the engage machine like the driver's buttons (default: refused)")
+
+
+def start_foxglove(args):
+    """The live server --foxglove asks for (vehicle_io.foxglove_live.FoxgloveLive), or None. Bad
+    options and a server that cannot start are one ValueError line."""
+    text = getattr(args, "foxglove", None)
+    control = bool(getattr(args, "foxglove_control", False))
+    if text is None:
+        if control:
+            raise ValueError("--foxglove-control needs --foxglove [HOST:]PORT")
+        return None
+    from vehicle_io.foxglove_live import FoxgloveLive, LiveAddress  # without foxglove-sdk: latctl.extras' line
+
+    address = LiveAddress.parse(text)
+    try:
+        live = FoxgloveLive(address, control=control)
+    except Exception as exc:  # noqa: BLE001 - the SDK raises its own types (port in use, bad host)
+        raise ValueError(f"--foxglove {text}: the server did not start: {exc}") from None
+    print(f"foxglove: ws://{address.host}:{live.port} (Foxglove: open connection, Foxglove WebSocket; "
+          f"layout docs/foxglove/latctl.json){'; engage control ON' if control else ''}", file=sys.stderr, flush=True)
+    return live
+
+
 class StopSignals:
     """SIGTERM and SIGINT ask a real-time run to stop cleanly: ``event`` is set, the loop ends at its
     next cycle, the summary prints and the log is closed with its footer. A second signal while
@@ -145,7 +177,7 @@ def exit_status(command: str, log: str | None, log_error: str | None, stop: Stop
 def report(args, command: str, row: dict, log_status, stop: StopSignals | None, print_text) -> int:
     """Print a real-time run's result (``--json``: ``row`` with the log keys and ``stopped_by``; else
     ``print_text(row)`` and the log line) and return the exit status."""
-    if log_status is not None:
+    if log_status is not None and log_status.path is not None:  # no path: a live view without a file
         row.update(log_keys(log_status.path, log_status.dropped_total, log_status.error))
     if stop is not None and stop.name is not None:
         row["stopped_by"] = stop.name

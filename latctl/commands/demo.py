@@ -26,12 +26,14 @@ import numpy as np
 from latctl.commands.common import (
     StopSignals,
     add_controller_args,
+    add_foxglove_args,
     add_log_args,
     add_max_time_arg,
     log_path,
     max_time,
     report,
     setup_and_vehicle,
+    start_foxglove,
 )
 from latctl.live import StatusLine, status_wanted
 from reference.trajectories import get_trajectory
@@ -60,6 +62,7 @@ def add_parser(sub) -> None:
                    help="auto: engage once at the start (default); button: only on a --press engage@T")
     add_press_args(p)
     add_steer_key_arg(p)
+    add_foxglove_args(p)
     p.set_defaults(func=run)
 
 
@@ -81,14 +84,20 @@ def run(args) -> int:
     from latctl.stack import drive_summary, print_summary, run_virtual_demo
 
     path = log_path(args, "demo")
-    with StopSignals() as stop, StatusLine(enabled=status_wanted(args)) as status:
-        demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed, noise=not args.no_noise,
-                                log_path=path, argv=sys.argv, channel=getattr(args, "channel", None),
-                                faults=faults, t_max_s=max_time(args), stop_event=stop.event,
-                                engage=args.engage, presses=presses, steer_key=key,
-                                on_stack=status.attach)
+    live = start_foxglove(args)
+    try:
+        with StopSignals() as stop, StatusLine(enabled=status_wanted(args)) as status:
+            demo = run_virtual_demo(traj, setup, vehicle, speedup=args.speedup, seed=args.seed,
+                                    noise=not args.no_noise, log_path=path, argv=sys.argv,
+                                    channel=getattr(args, "channel", None), faults=faults, t_max_s=max_time(args),
+                                    stop_event=stop.event, engage=args.engage, presses=presses, steer_key=key,
+                                    on_stack=status.attach, live=live)
+    finally:
+        live_stats = live.stop() if live is not None else None
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
+    if live_stats is not None:
+        row["foxglove"] = live_stats.as_dict()
     truth = node.truth()
     e = truth.e_y_m[np.isfinite(truth.e_y_m)]
     row["iae_truth_m"] = float(np.mean(np.abs(e))) if len(e) else float("nan")
@@ -137,6 +146,7 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
     # first: a bad interface or channel is one error line, not the child's too
     path = log_path(args, "demo")
     bus = open_bus_from_args(args, own_ids=stack_tx_ids())
+    live = None
     with StopSignals() as stop:
         try:
             child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
@@ -146,10 +156,11 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
                 if not first.startswith("GNSS pty:"):
                     raise ValueError(f"latctl sim did not start: {first or 'no output'}")
                 gnss = first.split(":", 1)[1].strip()
+                live = start_foxglove(args)
                 stack = build_stack(bus=bus, gnss_port=gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                     clock=ScaledClock(1.0), log_path=path, argv=sys.argv,
                                     realtime=True, t_max_s=max_time(args), frozen_check=not args.no_noise,
-                                    engage=args.engage, steer_key=key)
+                                    engage=args.engage, steer_key=key, live=live)
                 stack.loop.stop_event = stop.event
                 try:
                     with StatusLine(stack.loop, enabled=status_wanted(args)):
@@ -157,6 +168,7 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
                 finally:
                     stack.close()
             finally:
+                live_stats = live.stop() if live is not None else None
                 if child.poll() is None:
                     child.send_signal(signal.SIGTERM)  # a normal stop: no "interrupted" line
                     try:
@@ -165,5 +177,7 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
                         child.kill()
         finally:
             bus.shutdown()
-    return report(args, "demo", drive_summary(res, traj, setup),
-                  stack.logger.status() if stack.logger is not None else None, stop, print_summary)
+    row = drive_summary(res, traj, setup)
+    if live_stats is not None:
+        row["foxglove"] = live_stats.as_dict()
+    return report(args, "demo", row, stack.logger.status() if stack.logger is not None else None, stop, print_summary)

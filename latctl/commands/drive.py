@@ -17,12 +17,14 @@ import sys
 from latctl.commands.common import (
     StopSignals,
     add_controller_args,
+    add_foxglove_args,
     add_log_args,
     add_max_time_arg,
     log_path,
     max_time,
     report,
     setup_and_vehicle,
+    start_foxglove,
 )
 from latctl.live import StatusLine, status_wanted
 from reference.trajectories import get_trajectory
@@ -52,6 +54,7 @@ def add_parser(sub) -> None:
                         "stdin is a terminal); the DRIVER_INPUT buttons on CAN work either way")
     add_steer_key_arg(p)
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    add_foxglove_args(p)
     p.set_defaults(func=run)
 
 
@@ -70,15 +73,17 @@ def run(args) -> int:
     keys = args.keys if args.keys is not None else sys.stdin.isatty()
     bus = open_bus_from_args(args, own_ids=stack_tx_ids())
     stack = None
+    live = None
     with StopSignals() as stop:
         try:
+            live = start_foxglove(args)
             try:
                 stack = build_stack(bus=bus, gnss_port=args.gnss, trajectory=traj, setup=setup, vehicle=vehicle,
                                     clock=ScaledClock(args.rate), log_path=path, argv=sys.argv,
                                     gnss_latency_s=args.gnss_latency, gnss_baud=args.gnss_baud,
                                     realtime=not args.no_realtime, t_max_s=t_max,
                                     frozen_check=not args.no_frozen_check, engage="button",
-                                    keys=sys.stdin if keys else None, steer_key=key)
+                                    keys=sys.stdin if keys else None, steer_key=key, live=live)
             except GnssPortError as exc:
                 raise ValueError(str(exc)) from None
             stack.loop.stop_event = stop.event
@@ -90,6 +95,9 @@ def run(args) -> int:
         finally:
             if stack is not None:
                 stack.close()
+            live_stats = live.stop() if live is not None else None
             bus.shutdown()
-    return report(args, "drive", drive_summary(res, traj, setup),
-                  stack.logger.status() if stack.logger is not None else None, stop, print_summary)
+    row = drive_summary(res, traj, setup)
+    if live_stats is not None:
+        row["foxglove"] = live_stats.as_dict()
+    return report(args, "drive", row, stack.logger.status() if stack.logger is not None else None, stop, print_summary)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from latctl.commands.common import add_foxglove_args, start_foxglove
 from reference.trajectories import get_trajectory
 from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
@@ -54,6 +55,7 @@ def add_parser(sub) -> None:
                         "(at the start, after a release) and every S seconds until the stack steers "
                         "(unattended runs)")
     add_steer_key_arg(p)
+    add_foxglove_args(p, control=False)
     p.set_defaults(func=run)
 
 
@@ -129,6 +131,20 @@ def auth_summary(node: SimulatorNode) -> str:
     return f"STEER_CMD authentication: {v.accepted} accepted, rejected {rej} (last freshness value {v.last_fv})"
 
 
+def _live_view(args, traj, clock: ScaledClock):
+    """With --foxglove: the live server and the logger (no file) that feeds it the truth, the fault
+    events and the reference path; else (None, None)."""
+    live = start_foxglove(args)
+    if live is None:
+        return None, None
+    from vehicle_io.mcap_log import DriveLogger, LogClock
+
+    logger = DriveLogger(None, clock=LogClock.of(clock), live=(live,), sim_truth=True)
+    lat, lon = traj.geodetic()
+    logger.log_reference_path(lat, lon)
+    return live, logger
+
+
 def run(args) -> int:
     if not (math.isfinite(args.rate) and args.rate > 0):
         raise ValueError("--rate must be a positive number")
@@ -142,6 +158,12 @@ def run(args) -> int:
     from latctl.stack import node_tx_ids
 
     bus = open_bus_from_args(args, own_ids=node_tx_ids(codec))
+    clock = ScaledClock(args.rate)
+    try:
+        live, logger = _live_view(args, traj, clock)
+    except BaseException:
+        bus.shutdown()
+        raise
     stop = threading.Event()
     got: list[int] = []
 
@@ -157,8 +179,10 @@ def run(args) -> int:
             try:
                 print(f"GNSS pty: {pty.slave_path}", flush=True)
                 node = SimulatorNode(bus, traj, sensors=SensorConfig(enabled=not args.no_noise), seed=args.seed,
-                                     clock=ScaledClock(args.rate), gnss_port=pty, codec=codec, faults=faults,
+                                     clock=clock, gnss_port=pty, codec=codec, faults=faults,
                                      presses=presses, reengage_after_s=args.reengage_after, steer_key=key)
+                if logger is not None:
+                    node.attach_logger(logger)
                 try:
                     stats = node.run(stop, args.max_time)
                 except Exception as exc:  # noqa: BLE001 - logged with its traceback by the node
@@ -169,12 +193,22 @@ def run(args) -> int:
                     print(fault_summary(node), flush=True)
                 if node.eps.verifier is not None:
                     print(auth_summary(node), flush=True)
+                if live is not None and logger is not None:
+                    logger.close()
+                    f = live.stop()
+                    print(f"foxglove live view (port {f.port}): {f.clients} clients, {f.published} messages "
+                          f"published, {f.dropped} dropped by the live queue, {f.slow_client_episodes} slow-client "
+                          "episodes", flush=True)
             finally:
                 if args.gnss_link is not None:
                     _remove_link(args.gnss_link, pty.slave_path)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if logger is not None:
+            logger.close()
+        if live is not None:
+            live.stop()
         bus.shutdown()
     if signal.SIGINT in got:
         print("latctl sim: interrupted", file=sys.stderr)
