@@ -44,8 +44,9 @@ class FoxgloveClient:
         sock = socket.create_connection((host, port), timeout=5.0)
         if recv_buffer_bytes is not None:  # a stalled client: the kernel buffers little for it
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
+        # entered as a context manager (websockets 17 warns otherwise); closed by close()
         self.ws = connect(f"ws://{host}:{port}", sock=sock, subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
-                          max_size=None, open_timeout=5.0)
+                          max_size=None, open_timeout=5.0).__enter__()
         self.got = Received()
         self.subscribe = subscribe
         self._client_channel = 0

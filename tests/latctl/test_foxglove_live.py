@@ -1,0 +1,256 @@
+"""The live view (issue #16): a Foxglove WebSocket client (tests/support/foxglove_client.py, on the
+``websockets`` library, per the published protocol) against ``FoxgloveLive`` fed by the drive logger.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from controllers.registry import get_setup
+from controllers.vehicle_params import default_vehicle
+from latctl.stack import run_virtual_demo
+from reference.trajectories import get_trajectory
+from tests.support.foxglove_client import FoxgloveClient, Received
+from vehicle_io import log_schema as ls
+from vehicle_io.engage import EngageMachine
+from vehicle_io.foxglove_live import FoxgloveLive, LiveAddress
+from vehicle_io.mcap_log import DriveLogger
+
+ANY_PORT = LiveAddress("127.0.0.1", 0)
+
+
+def _by_topic(got: Received) -> dict[str, list[tuple[int, bytes]]]:
+    return {c["topic"]: got.messages.get(cid, []) for cid, c in got.channels.items()}
+
+
+def _validator(schema_text: str):
+    schema = json.loads(schema_text)
+    cls = jsonschema.validators.validator_for(schema, default=jsonschema.Draft7Validator)
+    cls.check_schema(schema)
+    return cls(schema)
+
+
+def _wait(cond, timeout_s: float = 5.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+@pytest.fixture
+def live_pair():
+    """A live server and a logger without a file feeding it (the channels of a drive with a DBC)."""
+    from vehicle_io.can_codec import CanCodec
+
+    live = FoxgloveLive(ANY_PORT)
+    logger = DriveLogger(None, dbc_path=CanCodec().dbc_path, live=(live,))
+    yield live, logger
+    logger.close()
+    live.stop()
+
+
+@pytest.mark.slow
+def test_a_protocol_client_gets_every_channel_of_the_log_valid_and_engages_through_the_machine(tmp_path):
+    """A demo (T1, pid-1, --engage button, 2x speed, 10 s) with a log and a live server with control
+    on; the client connects before the drive, subscribes to every channel as it is advertised,
+    sends engage once cycles arrive and cancel once it has seen the engagement on /control/engage.
+
+    - the advertised channels are the log's: the same topics, schema names and schema texts
+      (one channel table for both), /sim/truth included;
+    - every channel delivers at least one message (the 20 Hz and CAN channels hundreds, the
+      reference path once: sent again on subscription), each valid under its advertised schema;
+    - a live /control/cycle message is byte-identical to the log's at the same log time (one
+      publisher, one encoding);
+    - the request went through the engage machine: its transitions name the foxglove request and
+      the cancel, and the client received them on /control/engage and /log."""
+    log = tmp_path / "live.mcap"
+    live = FoxgloveLive(ANY_PORT, control=True)
+    result: dict = {}
+
+    def client() -> None:
+        try:
+            c = FoxgloveClient(live.port)
+
+            def topic_msgs(got, topic):
+                return next((got.messages.get(i, []) for i, ch in got.channels.items() if ch["topic"] == topic), [])
+
+            c.pump(30.0, until=lambda g: len(topic_msgs(g, ls.TOPIC_CYCLE)) >= 10)
+            req = c.advertise(ls.TOPIC_ENGAGE_REQUEST, ls.ENGAGE_REQUEST["title"])
+            c.publish(req, {"request": "engage"})
+            c.pump(10.0, until=lambda g: any(b'"to":"engaged"' in m for _, m in topic_msgs(g, ls.TOPIC_ENGAGE)))
+            c.publish(req, {"request": "cancel"})
+            c.pump(10.0, until=lambda g: any(b'"to":"disengaged"' in m for _, m in topic_msgs(g, ls.TOPIC_ENGAGE)))
+            c.pump(1.0)
+            result["got"] = c.got
+            c.close()
+        except Exception as exc:  # noqa: BLE001 - re-raised in the test's thread
+            result["error"] = exc
+
+    th = threading.Thread(target=client)
+    th.start()
+    try:
+        demo = run_virtual_demo(get_trajectory("T1"), get_setup("pid-1"), default_vehicle(), speedup=2.0,
+                                t_max_s=10.0, engage="button", log_path=log, live=live)
+    finally:
+        th.join(30.0)
+        stats = live.stop()
+    assert "error" not in result, result.get("error")
+    got: Received = result["got"]
+
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        logged = {ch.topic: (summary.schemas[ch.schema_id].name, summary.schemas[ch.schema_id].data.decode())
+                  for ch in summary.channels.values()}
+        f.seek(0)
+        cycles_in_log = {m.log_time: m.data for _, ch, m in make_reader(f).iter_messages(topics=[ls.TOPIC_CYCLE])}
+    advertised = {c["topic"]: (c["schemaName"], c["schema"]) for c in got.channels.values()}
+    assert advertised == logged
+    assert ls.TOPIC_SIM_TRUTH in advertised and all(c["encoding"] == "json" for c in got.channels.values())
+
+    by_topic = _by_topic(got)
+    for cid, ch in got.channels.items():
+        msgs = got.messages.get(cid, [])
+        assert msgs, f"nothing received on {ch['topic']}"
+        v = _validator(ch["schema"])
+        for _, payload in msgs:
+            v.validate(json.loads(payload))
+    live_cycles = by_topic[ls.TOPIC_CYCLE]
+    assert len(live_cycles) >= 50
+    assert all(cycles_in_log[t] == payload for t, payload in live_cycles)
+
+    reasons = [tr.reason for tr in demo.stack.loop.engage.transitions]
+    assert reasons[0].startswith("foxglove request") and reasons[1] == "cancelled by the driver (foxglove)"
+    engage_live = [json.loads(p) for _, p in by_topic[ls.TOPIC_ENGAGE]]
+    assert [(e["to"], e["reason"]) for e in engage_live] == [("engaged", reasons[0]), ("disengaged", reasons[1])]
+    log_lines = [json.loads(p)["message"] for _, p in by_topic[ls.TOPIC_LOG]]
+    assert "engaged -> disengaged: cancelled by the driver (foxglove)" in log_lines
+    assert stats.requests_accepted == 2 and stats.dropped == 0 and stats.clients == 1
+
+
+@pytest.mark.parametrize("control", [False, True])
+def test_engage_requests_are_refused_without_control_and_reach_the_machine_with_it(control):
+    """Without control the SDK refuses the client's channel (a status message of level error to
+    the client) and the engage machine gets nothing: a cycle with every check passing stays
+    disengaged with no event. With control, engage then cancel reach the machine with source
+    ``foxglove``: it engages and disengages on its own rules (settle time 0 here), and a message
+    that is not a request is counted and ignored."""
+    live = FoxgloveLive(ANY_PORT, control=control)
+    live.open(ls.channel_table())
+    machine = EngageMachine(settle_s=0.0)
+    live.attach_engage(machine, lambda: 1.0)
+    c = FoxgloveClient(live.port)
+    try:
+        c.pump(5.0, until=lambda g: len(g.channels) == len(ls.FIXED_TOPICS))
+        req = c.advertise(ls.TOPIC_ENGAGE_REQUEST, ls.ENGAGE_REQUEST["title"])
+        c.publish(req, {"request": "engage"})
+        if not control:
+            c.pump(5.0, until=lambda g: g.status)
+            assert c.got.status and c.got.status[0]["level"] == 2  # ERROR (protocol spec: 0 info, 1 warning, 2 error)
+            time.sleep(0.2)
+            assert machine.update(1.0, {}) is None and not machine.engaged and machine.take_events() == []
+            assert live.stats().requests_accepted == 0
+            return
+        assert _wait(lambda: live.stats().requests_accepted == 1)
+        tr = machine.update(1.0, {})
+        assert tr is not None and tr.to_state == "engaged" and tr.reason.startswith("foxglove request")
+        assert [e.message for e in machine.take_events()] == ["foxglove request at 1.000 s"]
+        c.publish(req, {"request": "steer left"})
+        c.publish(req, {"request": "cancel"})
+        assert _wait(lambda: live.stats().requests_accepted == 2)
+        assert live.stats().requests_rejected == 1
+        tr = machine.update(1.05, {})
+        assert tr is not None and tr.to_state == "disengaged" and tr.reason == "cancelled by the driver (foxglove)"
+    finally:
+        c.close()
+        live.stop()
+
+
+def test_reconnecting_clients_get_the_channel_list_and_the_reference_path_again(live_pair):
+    """Clients come and go: each connection (two at once, then one again after both left) is
+    advertised every channel of the logger's table, and the reference path, logged once before any
+    client connected, reaches each one that subscribes."""
+    live, logger = live_pair
+    logger.log_reference_path([40.0, 40.001], [-3.0, -3.001])
+    topics = {t for t, _ in logger.channels}
+
+    def session(clients: list[FoxgloveClient]) -> None:
+        for c in clients:
+            got = c.pump(5.0, until=lambda g: len(g.channels) == len(topics) and _by_topic(g)[ls.TOPIC_REFERENCE_PATH])
+            assert {ch["topic"] for ch in got.channels.values()} == topics
+            (path,) = _by_topic(got)[ls.TOPIC_REFERENCE_PATH]
+            assert json.loads(json.loads(path[1])["geojson"])["features"][0]["geometry"]["type"] == "LineString"
+        for c in clients:
+            c.close()
+
+    session([FoxgloveClient(live.port), FoxgloveClient(live.port)])
+    session([FoxgloveClient(live.port)])
+    assert _wait(lambda: live.stats().clients == 3)
+
+
+def test_bad_addresses_are_one_line_errors():
+    assert LiveAddress.parse("8765") == LiveAddress("127.0.0.1", 8765)
+    assert LiveAddress.parse("0.0.0.0:9000") == LiveAddress("0.0.0.0", 9000)
+    for bad in ("abc", "host:", "70000", ":80"):
+        with pytest.raises(ValueError, match="--foxglove"):
+            LiveAddress.parse(bad)
+
+
+def _demo_with_live(live: FoxgloveLive, seconds: float):
+    return run_virtual_demo(get_trajectory("T1"), get_setup("pid-1"), default_vehicle(), t_max_s=seconds, live=live)
+
+
+@pytest.mark.slow
+def test_a_client_that_never_reads_costs_the_loop_nothing_and_its_drops_are_counted():
+    """Two 5 s real-time demos in this test, each with a live server: the first with no client,
+    the second with a client that subscribes to every channel and then never reads (a 4 KiB
+    socket receive buffer, a per-client backlog of 64 messages: the SDK must start dropping that
+    client's oldest within the first second of ~700 messages/s).
+
+    - the deadline misses the host's CPU steal does not explain are no more with the stalled client
+      than without it, plus one (a miss is a whole cycle late: two runs of 100 cycles on a shared
+      machine may differ by one for reasons of their own, not by a stalled socket);
+    - the live queue dropped nothing and published as many messages as without the client, within
+      5 % (the server thread never waited for the client: the SDK dropped for it);
+    - the SDK's slow-client episode was counted, and a client connecting after the stalled one
+      still gets the channel list."""
+    from vehicle_io.can_codec import CanCodec
+
+    n_channels = len(ls.channel_table(CanCodec().db, sim_truth=True))  # a demo's channels
+    runs = []
+    for stalled in (False, True):
+        live = FoxgloveLive(ANY_PORT, backlog_per_client=64)
+        stuck = None
+        try:
+            if stalled:
+                stuck = FoxgloveClient(live.port, recv_buffer_bytes=4096)
+                th = threading.Thread(target=stuck.pump, args=(20.0,),
+                                      kwargs={"until": lambda g: len(g.channels) == n_channels})
+                th.start()  # subscribes as the channels come, then stops reading for good
+            demo = _demo_with_live(live, 5.0)
+            if stalled:
+                th.join(5.0)
+                late = FoxgloveClient(live.port)
+                assert len(stuck.got.channels) == n_channels
+                assert len(late.pump(5.0, until=lambda g: len(g.channels) == n_channels).channels) == n_channels
+                late.close()
+        finally:
+            stats = live.stop()
+            if stuck is not None:
+                stuck.close()
+        t = demo.result.timing()
+        runs.append((t["deadline_misses"] - t["deadline_misses_in_steal"], stats))
+    (miss_alone, alone), (miss_stalled, with_stalled) = runs
+    assert miss_stalled <= miss_alone + 1
+    assert alone.dropped == with_stalled.dropped == 0
+    assert abs(with_stalled.published - alone.published) <= 0.05 * alone.published
+    assert alone.slow_client_episodes == 0 and with_stalled.slow_client_episodes >= 1
