@@ -254,3 +254,41 @@ def test_a_client_that_never_reads_costs_the_loop_nothing_and_its_drops_are_coun
     assert alone.dropped == with_stalled.dropped == 0
     assert abs(with_stalled.published - alone.published) <= 0.05 * alone.published
     assert alone.slow_client_episodes == 0 and with_stalled.slow_client_episodes >= 1
+
+
+def test_the_shipped_layout_shows_channels_and_fields_the_live_view_has():
+    """docs/foxglove/latctl.json (Foxglove's exported layout format: configById + the panel tree):
+    every panel of the tree is configured and every configured panel is placed; the map follows
+    the GNSS fix and draws the reference path; each plotted ``topic.field`` is a field of that
+    channel's schema in a demo's channel table (a renamed cycle field fails here); the Log panel
+    shows /log; and the plots cover what issue #16 lists."""
+    from pathlib import Path
+
+    from vehicle_io.can_codec import CanCodec
+
+    doc = json.loads((Path(__file__).resolve().parents[2] / "docs" / "foxglove" / "latctl.json").read_text())
+    cfg = doc["configById"]
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(doc["layout"])) == sorted(cfg)
+    schemas = dict(ls.channel_table(CanCodec().db, sim_truth=True))
+    kinds = {pid.split("!")[0] for pid in cfg}
+    assert kinds == {"map", "Plot", "RosOut"}
+    (map_cfg,) = [c for pid, c in cfg.items() if pid.startswith("map!")]
+    assert schemas[map_cfg["followTopic"]]["title"] == "foxglove.LocationFix"
+    assert schemas[ls.TOPIC_REFERENCE_PATH]["title"] == "foxglove.GeoJSON"
+    assert ls.TOPIC_REFERENCE_PATH not in map_cfg["disabledTopics"]
+    plotted = []
+    for pid, c in cfg.items():
+        if pid.startswith("Plot!"):
+            for p in c["paths"]:
+                topic, field = p["value"].rsplit(".", 1)
+                assert field in schemas[topic]["properties"], p["value"]
+                plotted.append(p["value"])
+        elif pid.startswith("RosOut!"):
+            assert schemas[c["topicToRender"]]["title"] == "foxglove.Log"
+    cycle = {v.split(".", 1)[1] for v in plotted if v.startswith(ls.TOPIC_CYCLE + ".")}
+    assert {"e_y_cog_m", "e_psi_rad", "sw_angle_cmd_rad", "sw_angle_meas_rad", "u_ff", "u_fb", "v_mps",
+            "compute_ms"} <= cycle
