@@ -31,6 +31,7 @@ import collections
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -142,6 +143,7 @@ class FoxgloveLive:
             capabilities=[Capability.ClientPublish] if self.control else [],
             message_backlog_size=int(backlog_per_client))
         self.port = int(self.server.port)
+        self._subscribed = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="foxglove-live", daemon=True)
         self._thread.start()
@@ -212,6 +214,14 @@ class FoxgloveLive:
         if last is not None and len(self._q) < self._q_max:
             self._q.append((index, *last))
 
+    def wait_for_subscriber(self, stop: threading.Event | None = None, timeout_s: float | None = None) -> bool:
+        """Wait until a client has subscribed to a channel (or ``stop`` is set, or the timeout)."""
+        end = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self._subscribed.wait(0.1):
+            if (stop is not None and stop.is_set()) or (end is not None and time.monotonic() > end):
+                return False
+        return True
+
     def stats(self) -> LiveStats:
         return LiveStats(self.port, self._clients, self._published, self._dropped, self._slow.count,
                          self._accepted, self._rejected)
@@ -237,6 +247,7 @@ class _Listener(ServerListener):
         if client.id not in self._seen:  # the SDK has no connect callback: a client's first subscription
             self._seen.add(client.id)
             self.live._clients += 1
+        self.live._subscribed.set()
         self.live._resend_latched(channel.id)
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:

@@ -8,7 +8,16 @@ from pathlib import Path
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import VehicleParams, default_vehicle
-from latctl.commands.common import add_log_args, exit_status, log_keys, log_line, log_path
+from latctl.commands.common import (
+    StopSignals,
+    add_foxglove_args,
+    add_log_args,
+    exit_status,
+    log_keys,
+    log_line,
+    log_path,
+    start_foxglove,
+)
 from reference.criteria import FAIL_LATERAL_ERROR_M, check_initial_offset
 from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
@@ -32,6 +41,9 @@ def add_parser(sub) -> None:
     p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
     p.add_argument("--json", action="store_true", help="one JSON object per variant")
     add_log_args(p, default_log=False)  # variant 0 of the run as an MCAP drive log
+    add_foxglove_args(p, control=False)
+    p.add_argument("--playback-rate", type=finite_float, default=1.0, metavar="R",
+                   help="with --foxglove: stream variant 0 at R simulated seconds per second (default 1)")
     p.set_defaults(func=run)
 
 
@@ -43,8 +55,23 @@ def run(args) -> int:
     setup = get_setup(args.controller, tuple(args.presets))
     traj = get_trajectory(args.trajectory)
     path = log_path(args, None)  # before the run: an existing file is refused at once
-    res = simulate(traj, setup, vehicle=vehicle, variants=variants_for(vehicle, args.variants, args.seed),
-                   seed=args.seed, sensors=SensorConfig(enabled=not args.no_noise), initial_offset_m=args.offset)
+    if not args.playback_rate > 0:
+        raise ValueError("--playback-rate must be > 0")
+    live = start_foxglove(args)
+    try:
+        res = simulate(traj, setup, vehicle=vehicle, variants=variants_for(vehicle, args.variants, args.seed),
+                       seed=args.seed, sensors=SensorConfig(enabled=not args.no_noise), initial_offset_m=args.offset)
+        if live is not None:
+            from sim.sim_log import stream_sim_run
+
+            print(f"waiting for a Foxglove client, then streaming variant 0 at {args.playback_rate:g}x; "
+                  "Ctrl-C ends it", file=sys.stderr, flush=True)
+            with StopSignals() as stop:
+                stream_sim_run((live,), res, traj, setup, vehicle, args.playback_rate, stop=stop.event,
+                               argv=sys.argv, ready=lambda: live.wait_for_subscriber(stop.event))
+    finally:
+        if live is not None:
+            live.stop()
     rows = res.metrics()
     for i, row in enumerate(rows):
         row["variant"] = i

@@ -292,3 +292,46 @@ def test_the_shipped_layout_shows_channels_and_fields_the_live_view_has():
     cycle = {v.split(".", 1)[1] for v in plotted if v.startswith(ls.TOPIC_CYCLE + ".")}
     assert {"e_y_cog_m", "e_psi_rad", "sw_angle_cmd_rad", "sw_angle_meas_rad", "u_ff", "u_fb", "v_mps",
             "compute_ms"} <= cycle
+
+
+def test_simulate_streams_a_lockstep_run_at_the_playback_rate():
+    """``stream_sim_run`` (``latctl simulate --foxglove``) on a 12 s lockstep run of T1 at 24x,
+    started once the client has subscribed: the client receives every /control/cycle record of the
+    run (the values of the result's at its 20 Hz steps) and /pose, valid under their schemas; the
+    stream takes at least the run's duration over the rate (pacing never runs ahead) and at most
+    1.5 s more (a loaded machine); the lockstep run itself is not timed."""
+    import numpy as np
+
+    from sim.closed_loop import simulate
+    from sim.sim_log import stream_sim_run
+
+    traj, setup, vehicle = get_trajectory("T1"), get_setup("pid-1"), default_vehicle()
+    res = simulate(traj, setup, vehicle=vehicle, t_max_s=12.0)
+    steps = np.flatnonzero(res.active[:, 0])
+    live = FoxgloveLive(ANY_PORT)
+    c = FoxgloveClient(live.port)
+    th = threading.Thread(target=c.pump, args=(15.0,), kwargs={"until": lambda g: len(
+        _by_topic(g).get(ls.TOPIC_CYCLE, [])) >= len(steps)})
+    th.start()
+    started = []
+    try:
+        stream_sim_run((live,), res, traj, setup, vehicle, rate=24.0,
+                       ready=lambda: started.append((live.wait_for_subscriber(timeout_s=10.0), time.monotonic())))
+        elapsed = time.monotonic() - started[0][1]
+        th.join(10.0)
+    finally:
+        c.close()
+        live.stop()
+    duration = float(res.t_s[steps[-1]] - res.t_s[steps[0]])
+    assert duration / 24.0 <= elapsed <= duration / 24.0 + 1.5
+    by_topic = _by_topic(c.got)
+    schemas = {ch["topic"]: _validator(ch["schema"]) for ch in c.got.channels.values()}
+    cycles = [json.loads(p) for _, p in by_topic[ls.TOPIC_CYCLE]]
+    assert started[0][0] and len(cycles) == len(steps)
+    for m in cycles:
+        schemas[ls.TOPIC_CYCLE].validate(m)
+    k = {round(float(t) * 20): j for j, t in zip(steps, res.t_s[steps], strict=True)}
+    for m in cycles:
+        j = k[round(m["t_s"] * 20)]
+        assert m["e_y_cog_m"] == float(res.e_y_cog_m[j, 0]) and m["u_fb"] == float(res.u_fb[j, 0])
+    assert by_topic[ls.TOPIC_POSE]
