@@ -52,3 +52,11 @@ pytestmark  # pytest module marker (tests/vehicle_io/test_can_socketcan.py)
 
 # Public API for programs that embed the package (documented in docs/mcap_log.md).
 install_signal_handlers  # vehicle_io.mcap_log
+
+# Callbacks of foxglove-sdk's ServerListener protocol (vehicle_io.foxglove_live._Listener): the SDK's
+# server calls them by name from its own threads.
+_.on_subscribe
+_.on_unsubscribe
+_.on_client_advertise
+_.on_client_unadvertise
+_.on_message_data

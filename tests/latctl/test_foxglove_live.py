@@ -151,6 +151,8 @@ def test_engage_requests_are_refused_without_control_and_reach_the_machine_with_
     c = FoxgloveClient(live.port)
     try:
         c.pump(5.0, until=lambda g: len(g.channels) == len(ls.FIXED_TOPICS))
+        assert c.got.server_info is not None
+        assert ("clientPublish" in c.got.server_info["capabilities"]) == control  # the spec's capability name
         req = c.advertise(ls.TOPIC_ENGAGE_REQUEST, ls.ENGAGE_REQUEST["title"])
         c.publish(req, {"request": "engage"})
         if not control:
