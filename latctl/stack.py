@@ -223,8 +223,8 @@ def print_summary(row: dict) -> None:
     if "foxglove" in row:
         f = row["foxglove"]
         print(f"  foxglove live view (port {f['port']}): {f['clients']} clients, {f['published']} messages published, "
-              f"{f['dropped']} dropped by the live queue, {f['slow_client_episodes']} slow-client episodes "
-              f"(the SDK dropped that client's oldest), {f['requests_accepted']} engage/cancel requests")
+              f"{f['publisher_dropped']} dropped by the publisher's queue, {f['slow_client_episodes']} slow-client "
+              f"episodes (the SDK dropped that client's oldest), {f['requests_accepted']} engage/cancel requests")
     refused = [e for e in row.get("engage_events", ()) if e["kind"] == "engage_refused"]
     if refused:
         print(f"  engage requests refused: {len(refused)}"

@@ -5,13 +5,15 @@ hands it every message it encodes for the file, with the channel table of the fi
 topics and schemas, vehicle_io.log_schema.channel_table), so a Foxglove client sees the same
 channels, schemas and JSON as the drive log. The 20 Hz loop never calls into it.
 
-Off the hot path twice over: the loop only appends to the logger's bounded queue; the logger's writer
-appends to this sink's own bounded queue (``queue_size``; a full queue drops the message and counts
-it: ``LiveStats.dropped``), and a thread of its own hands the messages to the SDK, whose server
-keeps a bounded backlog per client (``BACKLOG_PER_CLIENT``) and drops that client's oldest messages
-when it does not read (the SDK reports each such episode on its log, ``outbox for client ... full``,
-counted here as ``slow_client_episodes``; it does not say how many messages went). So a stalled
-client costs neither the loop nor the file nor the other clients anything.
+Off the hot path: the loop only appends to the logger's bounded queue (full: the message is dropped
+and counted, ``LoggerStatus.dropped_total``, for the file and the live view alike); the logger's
+writer thread encodes it and hands it to the SDK (``Channel.log``: a few microseconds, never
+waiting for a client), whose server keeps a bounded backlog per client (``BACKLOG_PER_CLIENT``)
+and drops that client's oldest messages when it does not read (the SDK reports each such episode on
+its log, ``outbox for client ... full``, counted here as ``slow_client_episodes``; it does not say
+how many messages went). So a stalled client costs neither the loop nor the file nor the other
+clients anything. (A queue and thread of this sink's own, between the writer and the SDK, were
+measured first: one more thread waking every 10 ms for a call that does not block.)
 
 Clients may come and go: the SDK advertises every channel to each new client; ``/path/reference``
 (written once at the start, ``log_schema.LATCHED_TOPICS``) is sent again when a client subscribes.
@@ -27,7 +29,6 @@ the machine.
 
 from __future__ import annotations
 
-import collections
 import json
 import logging
 import threading
@@ -46,9 +47,6 @@ log = logging.getLogger(__name__)
 BACKLOG_PER_CLIENT = 1024
 """Messages the SDK buffers per client before dropping its oldest: ~1.4 s of a drive's ~700
 messages/s, enough for a client on a busy link, small enough that a stalled one holds ~0.5 MB."""
-QUEUE_SIZE = 4096
-"""This sink's queue between the logger's writer and the server thread: ~6 s of a drive."""
-_POLL_S = 0.01
 _SDK_SLOW_CLIENT_LOGGER = "foxglove.websocket.connected_client.send_lossy"
 _REQUESTS = {"engage", "cancel"}
 
@@ -85,8 +83,6 @@ class LiveStats:
     """Clients that connected (each reconnection counts)."""
     published: int
     """Messages handed to the SDK (each goes to every client subscribed to its channel)."""
-    dropped: int
-    """Messages this sink's queue dropped because the server thread fell behind."""
     slow_client_episodes: int
     """Times the SDK found a client's backlog full and began dropping its oldest messages."""
     requests_accepted: int
@@ -114,17 +110,14 @@ class FoxgloveLive:
     """A Foxglove WebSocket server on ``address`` publishing a DriveLogger's channels (module
     docstring). ``stop()`` ends it; ``stats()`` reports. Needs the ``foxglove-sdk`` package."""
 
-    def __init__(self, address: LiveAddress, *, control: bool = False, queue_size: int = QUEUE_SIZE,
-                 backlog_per_client: int = BACKLOG_PER_CLIENT, name: str = "latctl") -> None:
+    def __init__(self, address: LiveAddress, *, control: bool = False, backlog_per_client: int = BACKLOG_PER_CLIENT,
+                 name: str = "latctl") -> None:
         self.control = bool(control)
         self._context = foxglove.Context()
         self._channels: list[Any] = []
         self._latched: dict[int, tuple[int, bytes]] = {}  # channel index -> its last message
         self._latched_ids: set[int] = set()
         self._index_of_id: dict[int, int] = {}
-        self._q: collections.deque = collections.deque()
-        self._q_max = int(queue_size)
-        self._dropped = 0
         self._published = 0
         self._clients = 0
         self._accepted = 0
@@ -144,9 +137,7 @@ class FoxgloveLive:
             message_backlog_size=int(backlog_per_client))
         self.port = int(self.server.port)
         self._subscribed = threading.Event()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="foxglove-live", daemon=True)
-        self._thread.start()
+        self._stopped = False
 
     # -- LiveSink (the logger's writer thread) ----------------------------------------------------
 
@@ -166,10 +157,8 @@ class FoxgloveLive:
     def publish(self, index: int, log_time_ns: int, data: bytes) -> None:
         if index in self._latched_ids:
             self._latched[index] = (log_time_ns, data)
-        if len(self._q) < self._q_max:
-            self._q.append((index, log_time_ns, data))
-        else:
-            self._dropped += 1
+        self._channels[index].log(data, log_time=log_time_ns)
+        self._published += 1
 
     # -- control ----------------------------------------------------------------------------------
 
@@ -194,25 +183,13 @@ class FoxgloveLive:
         log.info("foxglove client %d: %s request", client_id, request)
         (machine.request if request == "engage" else machine.cancel)(clock(), "foxglove")
 
-    # -- the server thread ------------------------------------------------------------------------
-
-    def _run(self) -> None:
-        q = self._q
-        while True:
-            stopping = self._stop.is_set()
-            while q:
-                index, t_ns, data = q.popleft()
-                self._channels[index].log(data, log_time=t_ns)
-                self._published += 1
-            if stopping:
-                return
-            self._stop.wait(_POLL_S)
+    # -- the SDK's threads ------------------------------------------------------------------------
 
     def _resend_latched(self, channel_id: int) -> None:
         index = self._index_of_id.get(channel_id)
         last = self._latched.get(index) if index is not None else None
-        if last is not None and len(self._q) < self._q_max:
-            self._q.append((index, *last))
+        if index is not None and last is not None:
+            self._channels[index].log(last[1], log_time=last[0])
 
     def wait_for_subscriber(self, stop: threading.Event | None = None, timeout_s: float | None = None) -> bool:
         """Wait until a client has subscribed to a channel (or ``stop`` is set, or the timeout)."""
@@ -223,14 +200,12 @@ class FoxgloveLive:
         return True
 
     def stats(self) -> LiveStats:
-        return LiveStats(self.port, self._clients, self._published, self._dropped, self._slow.count,
-                         self._accepted, self._rejected)
+        return LiveStats(self.port, self._clients, self._published, self._slow.count, self._accepted, self._rejected)
 
     def stop(self) -> LiveStats:
-        """Send what is queued, then stop the server (idempotent)."""
-        if not self._stop.is_set():
-            self._stop.set()
-            self._thread.join(5.0)
+        """Stop the server (idempotent); close the logger first, so that all it has is sent."""
+        if not self._stopped:
+            self._stopped = True
             self.server.stop()
             logging.getLogger(_SDK_SLOW_CLIENT_LOGGER).removeHandler(self._slow)
         return self.stats()

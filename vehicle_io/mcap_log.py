@@ -73,6 +73,14 @@ def _CAN(t_ns: int, payload: Any) -> Any:
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 
+
+def _yield_gil() -> None:
+    """Between two messages, let a thread waiting for the GIL (the 20 Hz loop, woken at its deadline)
+    take it: the writer drains ~10 ms of messages at a time, and without a release in between the
+    loop waited for the whole batch's encoding (start jitter p99 +0.4 ms measured with a live view,
+    issue #16). ``time.sleep(0)`` releases the GIL; it costs ~1 us a message."""
+    time.sleep(0)
+
 CAN_REORDER_HOLD_S = 0.25
 """/can/raw frames wait this long (wall clock) in the writer before they are written in time order:
 frames sent (control thread, stamped when logged) and received (the Notifier's thread, stamped by
@@ -798,6 +806,7 @@ class DriveLogger:
             try:
                 while q:
                     self._write_item(writer, q.popleft())
+                    _yield_gil()
                     n += 1
                     if n % 256 == 0 and time.monotonic() >= next_flush:
                         break  # a long backlog must not postpone the timed flush
@@ -908,6 +917,7 @@ class DriveLogger:
                 log_t = self._can_last_t
             self._can_last_t = log_t
             self._write_can(writer, seq, t_ns, log_t, pub_ns, frame)
+            _yield_gil()
 
     def _write_can(self, writer: _OutWriter, seq: int, t_ns: int, log_t: int, pub_ns: int, f: tuple) -> None:
         can_id, ext, dlc, data, bus, direction, remote, error, dec, dec_seq = f

@@ -116,6 +116,12 @@ def start_foxglove(args):
     return live
 
 
+def foxglove_row(stats, logger) -> dict:
+    """The summary's ``foxglove`` keys: the live server's LiveStats and the messages the publisher (the
+    drive logger, which feeds the file and the live view) dropped from its bounded queue."""
+    return {**stats.as_dict(), "publisher_dropped": logger.status().dropped_total if logger is not None else 0}
+
+
 class StopSignals:
     """SIGTERM and SIGINT ask a real-time run to stop cleanly: ``event`` is set, the loop ends at its
     next cycle, the summary prints and the log is closed with its footer. A second signal while

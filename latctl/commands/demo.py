@@ -29,6 +29,7 @@ from latctl.commands.common import (
     add_foxglove_args,
     add_log_args,
     add_max_time_arg,
+    foxglove_row,
     log_path,
     max_time,
     report,
@@ -97,7 +98,7 @@ def run(args) -> int:
     res, node, stack = demo.result, demo.node, demo.stack
     row = drive_summary(res, traj, setup)
     if live_stats is not None:
-        row["foxglove"] = live_stats.as_dict()
+        row["foxglove"] = foxglove_row(live_stats, stack.logger)
     truth = node.truth()
     e = truth.e_y_m[np.isfinite(truth.e_y_m)]
     row["iae_truth_m"] = float(np.mean(np.abs(e))) if len(e) else float("nan")
@@ -179,5 +180,5 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key) -> int:
             bus.shutdown()
     row = drive_summary(res, traj, setup)
     if live_stats is not None:
-        row["foxglove"] = live_stats.as_dict()
+        row["foxglove"] = foxglove_row(live_stats, stack.logger)
     return report(args, "demo", row, stack.logger.status() if stack.logger is not None else None, stop, print_summary)

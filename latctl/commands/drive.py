@@ -20,6 +20,7 @@ from latctl.commands.common import (
     add_foxglove_args,
     add_log_args,
     add_max_time_arg,
+    foxglove_row,
     log_path,
     max_time,
     report,
@@ -99,5 +100,5 @@ def run(args) -> int:
             bus.shutdown()
     row = drive_summary(res, traj, setup)
     if live_stats is not None:
-        row["foxglove"] = live_stats.as_dict()
+        row["foxglove"] = foxglove_row(live_stats, stack.logger)
     return report(args, "drive", row, stack.logger.status() if stack.logger is not None else None, stop, print_summary)

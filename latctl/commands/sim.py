@@ -197,8 +197,8 @@ def run(args) -> int:
                     logger.close()
                     f = live.stop()
                     print(f"foxglove live view (port {f.port}): {f.clients} clients, {f.published} messages "
-                          f"published, {f.dropped} dropped by the live queue, {f.slow_client_episodes} slow-client "
-                          "episodes", flush=True)
+                          f"published, {logger.status().dropped_total} dropped by the publisher's queue, "
+                          f"{f.slow_client_episodes} slow-client episodes", flush=True)
             finally:
                 if args.gnss_link is not None:
                     _remove_link(args.gnss_link, pty.slave_path)

@@ -134,7 +134,7 @@ def test_a_protocol_client_gets_every_channel_of_the_log_valid_and_engages_throu
     assert [(e["to"], e["reason"]) for e in engage_live] == [("engaged", reasons[0]), ("disengaged", reasons[1])]
     log_lines = [json.loads(p)["message"] for _, p in by_topic[ls.TOPIC_LOG]]
     assert "engaged -> disengaged: cancelled by the driver (foxglove)" in log_lines
-    assert stats.requests_accepted == 2 and stats.dropped == 0 and stats.clients == 1
+    assert stats.requests_accepted == 2 and stats.clients == 1 and demo.stack.logger.status().dropped_total == 0
 
 
 @pytest.mark.parametrize("control", [False, True])
@@ -212,19 +212,19 @@ def _demo_with_live(live: FoxgloveLive, seconds: float):
 
 
 @pytest.mark.slow
-def test_a_client_that_never_reads_costs_the_loop_nothing_and_its_drops_are_counted():
+def test_a_client_that_never_reads_costs_the_loop_nothing():
     """Two 5 s real-time demos in this test, each with a live server: the first with no client,
     the second with a client that subscribes to every channel and then never reads (a 4 KiB
-    socket receive buffer, a per-client backlog of 64 messages: the SDK must start dropping that
-    client's oldest within the first second of ~700 messages/s).
+    socket receive buffer, a per-client backlog of 64 messages; whether the ~1 MB of the run fills
+    the kernel's buffers on loopback, and so the SDK's backlog, depends on TCP autotuning: the drops
+    are the next test's).
 
     - the deadline misses the host's CPU steal does not explain are no more with the stalled client
       than without it, plus one (a miss is a whole cycle late: two runs of 100 cycles on a shared
       machine may differ by one for reasons of their own, not by a stalled socket);
-    - the live queue dropped nothing and published as many messages as without the client, within
-      5 % (the server thread never waited for the client: the SDK dropped for it);
-    - the SDK's slow-client episode was counted, and a client connecting after the stalled one
-      still gets the channel list."""
+    - the publisher (the drive logger) dropped nothing and published as many messages as without the
+      client, within 5 % (its writer never waited for the client: the SDK dropped for it);
+    - a client connecting after the stalled one still gets the channel list."""
     from vehicle_io.can_codec import CanCodec
 
     n_channels = len(ls.channel_table(CanCodec().db, sim_truth=True))  # a demo's channels
@@ -250,12 +250,48 @@ def test_a_client_that_never_reads_costs_the_loop_nothing_and_its_drops_are_coun
             if stuck is not None:
                 stuck.close()
         t = demo.result.timing()
-        runs.append((t["deadline_misses"] - t["deadline_misses_in_steal"], stats))
-    (miss_alone, alone), (miss_stalled, with_stalled) = runs
+        runs.append((t["deadline_misses"] - t["deadline_misses_in_steal"], stats,
+                     demo.stack.logger.status().dropped_total))
+    (miss_alone, alone, dropped_alone), (miss_stalled, with_stalled, dropped_stalled) = runs
     assert miss_stalled <= miss_alone + 1
-    assert alone.dropped == with_stalled.dropped == 0
+    assert dropped_alone == dropped_stalled == 0
     assert abs(with_stalled.published - alone.published) <= 0.05 * alone.published
-    assert alone.slow_client_episodes == 0 and with_stalled.slow_client_episodes >= 1
+    assert alone.slow_client_episodes == 0
+
+
+def test_a_stalled_clients_drops_are_counted_and_the_others_keep_receiving():
+    """A client subscribed to every channel that never reads (4 KiB receive buffer) and one that
+    reads, while the logger publishes 1 000 cycle records of ~10 KB at once (10 MB: more than the
+    kernel's loopback buffers, ~4 MB at most, plus the stalled client's backlog, set to 64 messages
+    here): the SDK's slow-client episode is counted, the publisher dropped nothing and handed every
+    record to the SDK at once (it never waits for a client), and the reading client still receives
+    a record published after the burst."""
+    from vehicle_io.can_codec import CanCodec
+
+    live = FoxgloveLive(ANY_PORT, backlog_per_client=64)
+    logger = DriveLogger(None, dbc_path=CanCodec().dbc_path, live=(live,))
+    stuck = FoxgloveClient(live.port, recv_buffer_bytes=4096)
+    reader = FoxgloveClient(live.port)
+    n = 1_000
+    try:
+        for c in (stuck, reader):
+            c.pump(5.0, until=lambda g: len(g.channels) == len(logger.channels))
+        assert _wait(lambda: live.stats().clients == 2)
+        time.sleep(0.2)  # the subscriptions reach the server
+        pad = "x" * 10_000
+        for k in range(n):
+            logger.log_cycle({"t_s": k * 0.05, "pad": pad})
+        assert _wait(lambda: live.stats().published >= n, 10.0)
+        logger.log_cycle({"t_s": -1.0})
+        reader.pump(30.0, until=lambda g: any(json.loads(p)["t_s"] == -1.0 for _, p in _by_topic(g)[ls.TOPIC_CYCLE][-1:]))
+        assert json.loads(_by_topic(reader.got)[ls.TOPIC_CYCLE][-1][1])["t_s"] == -1.0
+        assert live.stats().slow_client_episodes >= 1
+        assert logger.status().dropped_total == 0
+    finally:
+        stuck.close()
+        reader.close()
+        logger.close()
+        live.stop()
 
 
 def test_the_shipped_layout_shows_channels_and_fields_the_live_view_has():

@@ -46,7 +46,7 @@ class FoxgloveClient:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
         # entered as a context manager (websockets 17 warns otherwise); closed by close()
         self.ws = connect(f"ws://{host}:{port}", sock=sock, subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
-                          max_size=None, open_timeout=5.0).__enter__()
+                          max_size=None, open_timeout=5.0, close_timeout=0.5).__enter__()
         self.got = Received()
         self.subscribe = subscribe
         self._client_channel = 0
