@@ -283,7 +283,8 @@ def test_a_stalled_clients_drops_are_counted_and_the_others_keep_receiving():
             logger.log_cycle({"t_s": k * 0.05, "pad": pad})
         assert _wait(lambda: live.stats().published >= n, 10.0)
         logger.log_cycle({"t_s": -1.0})
-        reader.pump(30.0, until=lambda g: any(json.loads(p)["t_s"] == -1.0 for _, p in _by_topic(g)[ls.TOPIC_CYCLE][-1:]))
+        reader.pump(30.0, until=lambda g: any(json.loads(p)["t_s"] == -1.0
+                                              for _, p in _by_topic(g)[ls.TOPIC_CYCLE][-1:]))
         assert json.loads(_by_topic(reader.got)[ls.TOPIC_CYCLE][-1][1])["t_s"] == -1.0
         assert live.stats().slow_client_episodes >= 1
         assert logger.status().dropped_total == 0
