@@ -73,13 +73,11 @@ def _CAN(t_ns: int, payload: Any) -> Any:
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 
-
-def _yield_gil() -> None:
-    """Between two messages, let a thread waiting for the GIL (the 20 Hz loop, woken at its deadline)
-    take it: the writer drains ~10 ms of messages at a time, and without a release in between the
-    loop waited for the whole batch's encoding (start jitter p99 +0.4 ms measured with a live view,
-    issue #16). ``time.sleep(0)`` releases the GIL; it costs ~1 us a message."""
-    time.sleep(0)
+CYCLE_DRAIN_WAIT_S = 0.2
+"""While cycle records come (the 20 Hz loop), the writer drains the queue right after each one
+(``log_cycle`` wakes it) and otherwise waits up to this long, instead of polling every 10 ms: its
+encoding then runs while the loop sleeps, not when the loop wakes for its next cycle and would wait
+for the GIL (issue #16: the start jitter p99 of a logged or live-viewed drive)."""
 
 CAN_REORDER_HOLD_S = 0.25
 """/can/raw frames wait this long (wall clock) in the writer before they are written in time order:
@@ -528,6 +526,8 @@ class DriveLogger:
         self._q: collections.deque = collections.deque()
         self._q_max = int(queue_size)
         self._poll_s = 0.01
+        self._kick = threading.Event()  # set by log_cycle: a cycle ended, drain now
+        self._last_kick = -math.inf  # monotonic time the writer last saw a kick
         self._stop = threading.Event()
         self._drop_lock = threading.Lock()
         self._dropped: Counter[str] = Counter()
@@ -579,6 +579,7 @@ class DriveLogger:
         """
         snap = {k: (v.copy() if type(v) is np.ndarray else v) for k, v in fields.items()}
         self._offer(self._i_cycle, self._t_ns_of(t_ns, fields.get("t_s")), snap, None)
+        self._kick.set()
 
     def _t_ns_of(self, t_ns: int | None, t_s: Any) -> int | None:
         """With a LogClock, a call without ``t_ns`` whose ``t_s`` is a time of that clock (the loop's
@@ -772,6 +773,7 @@ class DriveLogger:
         with self._close_lock:
             self._accepting = False
             self._stop.set()
+            self._kick.set()
             self._thread.join(timeout_s)
             if self._thread.is_alive():
                 self._set_error(f"close: writer stalled for {timeout_s} s, file left unfinished")
@@ -806,7 +808,6 @@ class DriveLogger:
             try:
                 while q:
                     self._write_item(writer, q.popleft())
-                    _yield_gil()
                     n += 1
                     if n % 256 == 0 and time.monotonic() >= next_flush:
                         break  # a long backlog must not postpone the timed flush
@@ -820,7 +821,11 @@ class DriveLogger:
             if stopping and not q:
                 break
             if not q:
-                self._stop.wait(min(self._poll_s, max(0.0, next_flush - time.monotonic())))
+                now = time.monotonic()
+                poll = CYCLE_DRAIN_WAIT_S if now - self._last_kick < 1.0 else self._poll_s  # cycles come: they wake it
+                if self._kick.wait(min(poll, max(0.0, next_flush - now))):
+                    self._last_kick = time.monotonic()
+                self._kick.clear()
         try:
             writer.add_metadata(ls.METADATA_LOG_STATS, self._log_stats())
             writer.finish()
@@ -917,7 +922,6 @@ class DriveLogger:
                 log_t = self._can_last_t
             self._can_last_t = log_t
             self._write_can(writer, seq, t_ns, log_t, pub_ns, frame)
-            _yield_gil()
 
     def _write_can(self, writer: _OutWriter, seq: int, t_ns: int, log_t: int, pub_ns: int, f: tuple) -> None:
         can_id, ext, dlc, data, bus, direction, remote, error, dec, dec_seq = f
