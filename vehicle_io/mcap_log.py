@@ -3,8 +3,10 @@
 Every public ``log_*`` call only snapshots its arguments and appends them to a bounded queue: when
 the queue is full the message is dropped and counted, the caller never blocks. The queue is a
 ``collections.deque`` (C-level, thread-safe appends) with a length check, drained by a writer thread
-that polls every 10 ms: measured on the target VM, a ``queue.Queue.put_nowait`` costs ~35 us more per
-call (Python-level locking, and it wakes the blocked consumer: a context switch per message). The
+right after each cycle record (only ``log_cycle`` wakes it, so its work runs while the loop sleeps:
+``CYCLE_DRAIN_WAIT_S``) and every 10 ms when no cycles come. Measured on the target VM, a
+``queue.Queue.put_nowait`` costs ~35 us more per call (Python-level locking, and it wakes the
+blocked consumer: a context switch per message). The
 writer serializes (JSON), decodes raw CAN frames with the DBC, and writes zstd chunks. Each channel
 numbers its messages (MCAP ``sequence``) when they are *offered*, so a dropped message leaves a gap
 that ``tools/mcap_info.py`` reports.
