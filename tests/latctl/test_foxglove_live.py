@@ -261,11 +261,12 @@ def test_a_client_that_never_reads_costs_the_loop_nothing():
 
 def test_a_stalled_clients_drops_are_counted_and_the_others_keep_receiving():
     """A client subscribed to every channel that never reads (4 KiB receive buffer) and one that
-    reads, while the logger publishes 1 000 cycle records of ~10 KB at once (10 MB: more than the
-    kernel's loopback buffers, ~4 MB at most, plus the stalled client's backlog, set to 64 messages
-    here): the SDK's slow-client episode is counted, the publisher dropped nothing and handed every
-    record to the SDK at once (it never waits for a client), and the reading client still receives
-    a record published after the burst."""
+    reads, while the logger publishes bursts of 1 000 cycle records of ~10 KB (10 MB each: more than
+    the kernel's loopback buffers, ~4 MB at most, plus the stalled client's backlog, set to 64
+    messages here), until the SDK reports that client's backlog full, at most 5 bursts (a loaded
+    machine lets the SDK's sender drain longer): the slow-client episode is counted, the publisher
+    dropped nothing and handed every record to the SDK at once (it never waits for a client), and
+    the reading client still receives a record published after the bursts."""
     from vehicle_io.can_codec import CanCodec
 
     live = FoxgloveLive(ANY_PORT, backlog_per_client=64)
@@ -279,9 +280,12 @@ def test_a_stalled_clients_drops_are_counted_and_the_others_keep_receiving():
         assert _wait(lambda: live.stats().clients == 2)
         time.sleep(0.2)  # the subscriptions reach the server
         pad = "x" * 10_000
-        for k in range(n):
-            logger.log_cycle({"t_s": k * 0.05, "pad": pad})
-        assert _wait(lambda: live.stats().published >= n, 10.0)
+        for burst in range(1, 6):
+            for k in range(n):
+                logger.log_cycle({"t_s": k * 0.05, "pad": pad})
+            assert _wait(lambda b=burst: live.stats().published >= b * n, 10.0)
+            if _wait(lambda: live.stats().slow_client_episodes >= 1, 1.0):
+                break
         logger.log_cycle({"t_s": -1.0})
         reader.pump(30.0, until=lambda g: any(json.loads(p)["t_s"] == -1.0
                                               for _, p in _by_topic(g)[ls.TOPIC_CYCLE][-1:]))
