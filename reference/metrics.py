@@ -255,7 +255,8 @@ def evaluate_drive(
 
     The span from the first to the last engaged cycle counts, without dropping cycles inside it (the
     spectra need the real time series); IAE and MLE skip cycles whose lateral error is unknown (pose
-    invalid: NaN), with IAE time-weighted over the cycles that remain. No engaged cycle: all NaN.
+    invalid: NaN), with IAE time-weighted over the cycles that remain. No engaged cycle: all NaN; a
+    span whose median step is not the period (within 5 %): M_eps and M_zeta NaN.
     """
     on = np.flatnonzero(np.asarray(engaged, dtype=bool))
     nan = {"iae_m": math.nan, "mle_m": math.nan, "m_eps": math.nan, "m_zeta": math.nan}
@@ -269,11 +270,10 @@ def evaluate_drive(
     known = np.isfinite(e)
     if known.sum() < 2:
         return nan
-    if t.size >= 2 and abs(np.median(np.diff(t)) * fs_hz - 1.0) > 0.05:
-        raise ValueError(f"t_s: median step {np.median(np.diff(t)):.4g} s does not match fs_hz = {fs_hz} Hz")
-    return {
-        "iae_m": float(iae_m(e[known], t[known])),
-        "mle_m": float(mle_m(e[known])),
-        "m_eps": float(m_eps(u, straight, fs_hz)),
-        "m_zeta": float(m_zeta(u, straight, fs_hz)),
-    }
+    out = {"iae_m": float(iae_m(e[known], t[known])), "mle_m": float(mle_m(e[known]))}
+    # A drive whose engaged span is not sampled at fs_hz (a short span with a deadline miss in it, a
+    # log at another rate) has no spectra at fs_hz: NaN, not an error that would lose the summary.
+    regular = t.size < 2 or abs(np.median(np.diff(t)) * fs_hz - 1.0) <= 0.05
+    out["m_eps"] = float(m_eps(u, straight, fs_hz)) if regular else math.nan
+    out["m_zeta"] = float(m_zeta(u, straight, fs_hz)) if regular else math.nan
+    return out

@@ -5,6 +5,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -21,6 +24,9 @@ from vehicle_io import log_schema as ls
 from vehicle_io.engage import EngageMachine
 from vehicle_io.foxglove_live import FoxgloveLive, LiveAddress
 from vehicle_io.mcap_log import DriveLogger
+
+_ISOLATED = "LATCTL_TEST_ISOLATED"
+"""Set to this module's name in the child interpreter that runs an isolated scenario."""
 
 ANY_PORT = LiveAddress("127.0.0.1", 0)
 
@@ -260,6 +266,19 @@ def test_a_client_that_never_reads_costs_the_loop_nothing():
 
 
 def test_a_stalled_clients_drops_are_counted_and_the_others_keep_receiving():
+    """In a fresh interpreter (the scenario below): the count comes from the SDK's log records,
+    which pass through Python logging, whose state earlier tests of a whole-suite run change (passed
+    alone, failed twice in full runs)."""
+    if os.environ.get(_ISOLATED) == __name__:
+        _stalled_client_scenario()
+        return
+    test = f"{__file__}::test_a_stalled_clients_drops_are_counted_and_the_others_keep_receiving"
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test],
+                         env={**os.environ, _ISOLATED: __name__}, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
+
+
+def _stalled_client_scenario() -> None:
     """A client subscribed to every channel that never reads (4 KiB receive buffer) and one that
     reads, while the logger publishes bursts of 1 000 cycle records of ~10 KB (10 MB each: more than
     the kernel's loopback buffers, ~4 MB at most, plus the stalled client's backlog, set to 64

@@ -10,6 +10,7 @@ from reference.metrics import (
     M_EPS,
     M_ZETA,
     evaluate,
+    evaluate_drive,
     highpass_sos,
     iae_m,
     m_eps,
@@ -182,3 +183,17 @@ def test_batched_matches_single_runs_and_isolates_nan():
 def test_bad_input_raises_value_error(call):
     with pytest.raises(ValueError):
         call()
+
+
+def test_a_drive_not_sampled_at_the_period_keeps_iae_and_mle_and_has_no_spectra():
+    """A short engaged span with deadline misses (steps 50, 100, 100 ms: median 100 ms) gives the
+    time-weighted IAE and the MLE, and NaN spectra instead of an error (the summary must print)."""
+    t = np.array([0.0, 0.05, 0.15, 0.25])
+    e = np.array([0.1, -0.2, 0.3, 0.1])
+    row = evaluate_drive(t, e, np.zeros(4), np.ones(4, dtype=bool), np.ones(4, dtype=bool))
+    assert row["iae_m"] == pytest.approx(np.trapezoid(np.abs(e), t) / 0.25)
+    assert row["mle_m"] == pytest.approx(0.3)
+    assert np.isnan(row["m_eps"]) and np.isnan(row["m_zeta"])
+    regular = evaluate_drive(np.arange(40) * 0.05, np.zeros(40), np.zeros(40), np.ones(40, dtype=bool),
+                             np.ones(40, dtype=bool))
+    assert np.isfinite(regular["m_eps"]) and np.isfinite(regular["m_zeta"])
