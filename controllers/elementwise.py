@@ -11,6 +11,7 @@ kernels of its own module, never another module's, so an edit can never leave a 
 
 from __future__ import annotations
 
+import pickle
 import warnings
 from collections.abc import Callable
 from typing import TypeVar, cast
@@ -19,6 +20,37 @@ import numba
 import numpy as np
 
 F = TypeVar("F", bound=Callable)
+
+
+def tolerate_corrupt_cache_files() -> None:
+    """Treat a truncated or corrupt numba cache file as a cache miss (recompile and overwrite it).
+
+    numba 0.68 raises ``EOFError: Ran out of input`` instead (numba#10434, fix pending in PR #10656):
+    seen here when one process read a kernel's cache while another (a campaign's worker, a test run
+    beside a demo) was writing it. Idempotent; leaves a numba without these methods untouched."""
+    from numba.core import caching
+
+    cls = getattr(caching, "IndexDataCacheFile", None)
+    if cls is None or getattr(cls, "_latctl_tolerant", False) or not hasattr(cls, "_load_index"):
+        return
+    load_index, load = cls._load_index, cls.load
+
+    def _load_index(self):
+        try:
+            return load_index(self)
+        except (EOFError, pickle.UnpicklingError, ValueError, TypeError):
+            return {}
+
+    def _load(self, key):
+        try:
+            return load(self, key)
+        except (EOFError, pickle.UnpicklingError, ValueError, TypeError):
+            return None
+
+    cls._load_index, cls.load, cls._latctl_tolerant = _load_index, _load, True
+
+
+tolerate_corrupt_cache_files()
 
 
 def kernel(fn: F) -> F:

@@ -14,6 +14,8 @@ import math
 import numba
 import numpy as np
 
+from controllers.elementwise import tolerate_corrupt_cache_files
+
 R_OK, R_NOT_INITIALISED, R_ODOMETRY_TIMEOUT, R_FIX_QUALITY, R_GNSS_TIMEOUT, R_GNSS_STUCK, R_GNSS_TIME_BACK, \
     R_GNSS_INCONSISTENT = range(8)
 """Pose reasons as codes (localization.Reason, in this order); also the latch's value (0: none)."""
@@ -94,6 +96,7 @@ def initial_state(n: int) -> np.ndarray:
     return s
 
 
+tolerate_corrupt_cache_files()  # numba#10434 (controllers.elementwise)
 _jit = numba.njit(cache=True)
 _UTC_RESOLUTION_S = 0.01
 """GGA time resolution (hhmmss.ss): UTCs closer than half of it are one epoch."""
