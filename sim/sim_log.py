@@ -82,9 +82,14 @@ def _log_run(log: DriveLogger, result: SimResult, trajectory: Trajectory, i: int
              pace: Callable[[float], bool] | None) -> None:
     """Vehicle ``i`` of ``result`` to ``log`` (log times ``t0_ns`` + simulated time); ``pace(t_s)``
     waits until step ``t_s`` is due and says whether to go on."""
+    import pymap3d
+
     lat, lon = trajectory.geodetic()
     log.log_reference_path(lat, lon, enu_origin=(trajectory.origin_lat_deg, trajectory.origin_lon_deg, 0.0),
                            t_ns=t0_ns)
+    # The car on the map (Foxglove's map panel follows a LocationFix): the simulated CoG, frame "cog".
+    car_lat, car_lon, _ = pymap3d.enu2geodetic(result.x_m[:, i], result.y_m[:, i], np.zeros(len(result.t_s)),
+                                               trajectory.origin_lat_deg, trajectory.origin_lon_deg, 0.0)
     for k in np.flatnonzero(result.active[:, i]):
         if pace is not None and not pace(float(result.t_s[k])):
             return
@@ -96,3 +101,4 @@ def _log_run(log: DriveLogger, result: SimResult, trajectory: Trajectory, i: int
             rec[key] = _CAST.get(_TYPES.get(key, "number"), float)(arr[k, i])
         log.log_cycle(rec, t_ns=t_ns)
         log.log_pose(result.x_m[k, i], result.y_m[k, i], result.psi_rad[k, i], t_ns=t_ns)
+        log.log_fix(car_lat[k], car_lon[k], t_ns=t_ns, frame_id="cog")

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -47,6 +48,8 @@ log = logging.getLogger(__name__)
 BACKLOG_PER_CLIENT = 1024
 """Messages the SDK buffers per client before dropping its oldest: ~1.4 s of a drive's ~700
 messages/s, enough for a client on a busy link, small enough that a stalled one holds ~0.5 MB."""
+SUBSCRIBE_SETTLE_S = 0.2
+"""``wait_for_subscriber``: quiet time after a client's last subscription before a stream starts [s]."""
 _SDK_SLOW_CLIENT_LOGGER = "foxglove.websocket.connected_client.send_lossy"
 _REQUESTS = {"engage", "cancel"}
 
@@ -137,6 +140,7 @@ class FoxgloveLive:
             message_backlog_size=int(backlog_per_client))
         self.port = int(self.server.port)
         self._subscribed = threading.Event()
+        self._last_subscribe_s = -math.inf
         self._stopped = False
 
     # -- LiveSink (the logger's writer thread) ----------------------------------------------------
@@ -191,12 +195,19 @@ class FoxgloveLive:
         if index is not None and last is not None:
             self._channels[index].log(last[1], log_time=last[0])
 
-    def wait_for_subscriber(self, stop: threading.Event | None = None, timeout_s: float | None = None) -> bool:
-        """Wait until a client has subscribed to a channel (or ``stop`` is set, or the timeout)."""
+    def wait_for_subscriber(self, stop: threading.Event | None = None, timeout_s: float | None = None,
+                            settle_s: float = SUBSCRIBE_SETTLE_S) -> bool:
+        """Wait until a client has subscribed (or ``stop`` is set, or the timeout), then until its
+        subscriptions have stopped coming for ``settle_s`` (a client subscribes channel by channel:
+        what is sent before a channel's subscription lands never reaches it)."""
         end = None if timeout_s is None else time.monotonic() + timeout_s
         while not self._subscribed.wait(0.1):
             if (stop is not None and stop.is_set()) or (end is not None and time.monotonic() > end):
                 return False
+        while (quiet := time.monotonic() - self._last_subscribe_s) < settle_s:
+            if stop is not None and stop.wait(settle_s - quiet):
+                return False
+            time.sleep(0 if stop is not None else settle_s - quiet)
         return True
 
     def stats(self) -> LiveStats:
@@ -222,6 +233,7 @@ class _Listener(ServerListener):
         if client.id not in self._seen:  # the SDK has no connect callback: a client's first subscription
             self._seen.add(client.id)
             self.live._clients += 1
+        self.live._last_subscribe_s = time.monotonic()
         self.live._subscribed.set()
         self.live._resend_latched(channel.id)
 
