@@ -50,6 +50,11 @@ T_MAX = 16.0
 # monitors are clear again (frozen: fresh samples; powertrain: the next status; arrival: the late gaps
 # out of the 30-frame window), early enough for the 0.3 s settle time to end before the next 0.4 s window.
 PRESSES = [ButtonPress("engage", t) for t in (5.75, 7.75, 10.3)]
+ENGAGED_BEFORE_S = 0.25
+"""The car must be engaged this long before each fault starts. The last press (10.3 s, once the IMU's
+late gaps are out of the arrival window) engages after the 0.3 s settle time, one cycle and the
+thread latency: by 10.69 s, 0.31 s before the saturation fault (a 0.4 s window had no margin left:
+it failed once in a full run on the cycle at 10.62 s)."""
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +104,7 @@ def test_the_drive_ran_to_its_end_without_an_error(drive):
 @pytest.mark.parametrize("fault, start, key, detect_s", MONITORED, ids=[m[0].split("@")[0] for m in MONITORED])
 def test_each_fault_disengages_within_its_detection_time_plus_one_cycle(drive, fault, start, key, detect_s):
     res = drive[0].result
-    assert res.engaged[(res.t_s > start - 0.4) & (res.t_s < start)].all(), "engaged when the fault starts"
+    assert res.engaged[(res.t_s > start - ENGAGED_BEFORE_S) & (res.t_s < start)].all(), "engaged when the fault starts"
     dis = _dis(res, start, start + 1.5)
     assert dis, res.transitions
     assert key in dis[0].reason, dis[0].reason
