@@ -37,14 +37,14 @@ from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVa
 from vehicle_io.localization import BatchLocalization, LocalizationConfig, PoseBatch
 
 GUESS_WINDOW_M = 1.0
+"""Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
+guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
+a miss only widens the search to the usual +-10 m."""
 PRE_ROLL_CYCLES = 11
 """Cycles the car stands at the start with its sensors and localization running before it steers at
 t = 0: 0.55 s, when the CAN demo's stack (auto engage) finds its inputs valid and engages, so that a
 seed's sensor noise (indexed by the sensors' clock, sim.sensors) meets both runners' cars at the same
 place (tests/latctl/test_runner_equivalence.py checks the engagement time)."""
-"""Narrow first search of the projections (controllers.geometry.Path.nearest_sample): the loop's
-guesses are predicted (previous s + v dt; the estimate's s for the truth), good to centimetres, and
-a miss only widens the search to the usual +-10 m."""
 
 
 @dataclass

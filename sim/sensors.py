@@ -2,7 +2,7 @@
 a latency, IMU yaw rate and accelerations with noise and bias, wheel speeds, steering-wheel angle.
 
 The GNSS solution carries what the receiver's NMEA gives the car's localization (vehicle_io.localization):
-its output and measurement times, UTC time of day (GGA resolution), fix quality and GST std, beside
+its output (rx) time, UTC time of day (GGA resolution), fix quality and GST std, beside
 the position and dual-antenna heading; ``Measurements.gnss_fixes`` hands it over in the filter's form.
 
 Reproducible and switchable off (``enabled=False`` returns the truth with no latency). Each vehicle
@@ -136,7 +136,7 @@ class NoiseStreams:
         """Grid index of the block's first row (the first sample's block: runs may start before 0)."""
 
     def initial(self) -> np.ndarray:
-        """The start draws, shape (_INIT_DRAWS, N): call once, before ``step``."""
+        """The start draws, shape (_INIT_DRAWS, N): call once, before ``at``."""
         return np.stack([g.standard_normal(_INIT_DRAWS) for g in self._gens], axis=1)
 
     def at(self, t_s: float) -> dict[str, np.ndarray]:

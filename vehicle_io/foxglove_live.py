@@ -205,9 +205,10 @@ class FoxgloveLive:
             if (stop is not None and stop.is_set()) or (end is not None and time.monotonic() > end):
                 return False
         while (quiet := time.monotonic() - self._last_subscribe_s) < settle_s:
-            if stop is not None and stop.wait(settle_s - quiet):
+            if stop is None:
+                time.sleep(settle_s - quiet)
+            elif stop.wait(settle_s - quiet):
                 return False
-            time.sleep(0 if stop is not None else settle_s - quiet)
         return True
 
     def stats(self) -> LiveStats:
