@@ -105,7 +105,9 @@ def test_the_drive_ran_to_its_end_without_an_error(drive):
 def test_each_fault_disengages_within_its_detection_time_plus_one_cycle(drive, fault, start, key, detect_s):
     res = drive[0].result
     assert res.engaged[(res.t_s > start - ENGAGED_BEFORE_S) & (res.t_s < start)].all(), "engaged when the fault starts"
-    dis = _dis(res, start, start + 1.5)
+    # The saturation lasts to the end: where the car is on the path when it starts (after the re-engage's
+    # recovery, which varies with the thread timing) decides when the command first needs the wheel.
+    dis = _dis(res, start, start + 1.5 if "+" in fault else T_MAX + 1)
     assert dis, res.transitions
     assert key in dis[0].reason, dis[0].reason
     detect_s = _detect_s(res, start, detect_s)
