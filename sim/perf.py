@@ -22,10 +22,10 @@ from controllers.interface import ControllerWrapper, Observation, Setup
 from controllers.registry import get_setup, make_controller
 from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.trajectories import get_trajectory
+from sim.bench import TABLE3_SETUPS
 from sim.closed_loop import CONTROL_PERIOD_S, Group, simulate_groups
 from sim.vehicle import VehicleVariants
 
-TABLE3_SETUPS = tuple(f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i in (1, 2, 3))
 GOAL_P99_US = {"nlmpc": 1000.0}
 DEFAULT_GOAL_P99_US = 100.0
 
