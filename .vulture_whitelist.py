@@ -65,3 +65,4 @@ _.on_unsubscribe
 _.on_client_advertise
 _.on_client_unadvertise
 _.on_message_data
+_.exc_text  # logging.LogRecord: read by the parent's Formatter (sim/node_process.py)

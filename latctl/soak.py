@@ -8,9 +8,10 @@ the 20 Hz loop, the MCAP logger) on python-can's virtual bus and a pseudo-termin
 rate K the 100 ms timeout is 100/K ms of wall time, so the machine must sustain the rate). In one
 interpreter the node's ticks (~1 ms of CPU per 10 ms tick) and the loop share the GIL, which caps
 the rate the pair sustains. With an ``interface`` (any python-can interface but ``virtual``, e.g.
-``udp_multicast`` on a kernel without CAN), the node is a ``latctl sim`` child process on its own
-clock of the same rate, as on a real car: then the memory measured is the stack's alone, and the
-node's frame counts come from its summary (the per-message log check is left out).
+``udp_multicast`` on a kernel without CAN), the node runs in a process of its own (sim.node_process,
+as ``latctl demo`` does) on the same clock, as on a real car: then the memory measured is the
+stack's alone, and the node's per-message frame counts stay in the child (the per-message log check
+is left out).
 
 Why the soak gives ``ControlLoop.run`` its own record sink (vehicle_io.loop.CycleSink): by default
 ``run`` keeps every cycle's record for its DriveResult (~0.9 kB a cycle by tracemalloc, ~60 MB an
@@ -46,8 +47,8 @@ the soak.
 
 from __future__ import annotations
 
+import logging
 import math
-import re
 import sys
 import threading
 import time
@@ -349,52 +350,42 @@ def _one_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res:
     return stack, node
 
 
-_TICKS_LINE = re.compile(r"late (\d+), unpublished (\d+)")
-
-
 def _two_process(cfg: SoakConfig, traj: Trajectory, vehicle: VehicleParams, res: SoakResult, wall0: float,
                  progress, stop_event: threading.Event):
-    """The node as a ``latctl sim`` child on ``cfg.interface``/``cfg.channel``; returns (stack, None)."""
-    import os
-    import signal
-    import subprocess
-
+    """The node in a process of its own (sim.node_process) on ``cfg.interface``/``cfg.channel``;
+    returns (stack, None)."""
     import latctl.stack  # noqa: F401 - imported before the clock starts (it takes a second)
+    from sim.node_process import NodeProcess, NodeSpec
     from vehicle_io.can_bus import open_bus
 
+    options = {"interface": cfg.interface, "channel": cfg.channel}
     bus = open_bus(cfg.interface, cfg.channel, own_ids=latctl.stack.stack_tx_ids())  # first: a bad interface
     # is one error line, no child
-    cmd = [sys.executable, "-m", "latctl.cli", "sim", "-i", str(cfg.interface),
-           *(["-c", str(cfg.channel)] if cfg.channel is not None else []), "-t", cfg.trajectory,
-           "--rate", repr(cfg.rate), "--seed", str(cfg.seed), "--max-time", repr(cfg.duration_s + 60.0),
-           "--reengage-after", repr(REENGAGE_AFTER_S)]
-    if not cfg.noise:
-        cmd.append("--no-noise")
+    node = NodeProcess(NodeSpec(bus=options, own_ids=tuple(latctl.stack.node_tx_ids()), trajectory=cfg.trajectory,
+                                vehicle=vehicle, rate=cfg.rate, noise=cfg.noise, seed=cfg.seed,
+                                max_duration_s=cfg.duration_s + 60.0, record_truth=False,
+                                reengage_after_s=REENGAGE_AFTER_S, log=cfg.log_path is not None,
+                                log_level=logging.getLogger().getEffectiveLevel()))
     stack = None
-    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
-    assert child.stdout is not None  # stdout=PIPE
     try:
-        first = child.stdout.readline().strip()
-        if not first.startswith("GNSS pty:"):
-            raise ValueError(f"soak: latctl sim did not start: {first or 'no output'}")
-        clock = ScaledClock(cfg.rate)
-        stack = _build(cfg, traj, vehicle, bus, first.split(":", 1)[1].strip(), clock, stop_event)
-        _drive(stack, cfg, res, wall0, progress,
-               lambda: None if child.poll() is None else RuntimeError(f"exited with {child.returncode}"))
-    finally:
-        if child.poll() is None:
-            child.send_signal(signal.SIGTERM)  # a supervisor's stop: the child prints its summary
+        gnss = node.start()
         try:
-            out, _ = child.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            out, _ = child.communicate()
-        if stack is not None:
-            stack.close()
+            clock = ScaledClock(cfg.rate)
+            node.go(clock)
+            stack = _build(cfg, traj, vehicle, bus, gnss, clock, stop_event)
+            if stack.logger is not None:
+                node.attach_logger(stack.logger)
+            _drive(stack, cfg, res, wall0, progress,
+                   lambda: None if node.running else RuntimeError("the simulator process ended"))
+        finally:
+            out = node.stop(30.0)
+            if stack is not None:
+                stack.close()
+    finally:
         bus.shutdown()
-    m = _TICKS_LINE.search(out or "")
-    if m:
-        res.node_late_ticks, res.node_unpublished_ticks = int(m.group(1)), int(m.group(2))
+    if out.stats is not None:
+        res.node_late_ticks, res.node_unpublished_ticks = out.stats.late_ticks, out.stats.unpublished_ticks
+    res.laps, res.distance_m = out.laps, out.distance_m
     return stack, None
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -16,7 +17,7 @@ from controllers.sampling import CONTROL_PERIOD_S
 from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams
 from reference.metrics import evaluate_drive
-from reference.trajectories import Trajectory
+from reference.trajectories import Trajectory, get_trajectory
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore, start_notifier
 from vehicle_io.clock import ScaledClock
@@ -33,6 +34,7 @@ from vehicle_io.safety_gate import TX_MESSAGES, GateLimits, SafetyGate
 from vehicle_io.secoc import SecOcSender, SecuredLayout
 
 if TYPE_CHECKING:  # the simulator is imported by the demo alone: `latctl drive` loads no sim module
+    from sim.node_process import NodeOutcome
     from sim.sim_node import SimulatorNode
     from vehicle_io.foxglove_live import FoxgloveLive
 
@@ -257,11 +259,34 @@ def print_summary(row: dict) -> None:
 
 @dataclass
 class VirtualDemo:
-    """Outcome of ``run_virtual_demo``: the drive, the simulator node (truth, stats) and the stack."""
+    """Outcome of ``run_virtual_demo`` / ``run_process_demo``: the drive, the stack and the simulator
+    node's outcome (and, in one process, the node itself: its truth, stats and parts for tests)."""
 
     result: DriveResult
-    node: SimulatorNode
+    outcome: NodeOutcome
     stack: Stack
+    node: SimulatorNode | None = None
+
+
+def _drive_against(node, *, bus: can.BusABC, gnss_port: str, trajectory: Trajectory, setup: Setup,
+                   vehicle: VehicleParams, clock: ScaledClock, noise: bool, stop_event, on_stack, **stack_kw) -> tuple:
+    """The stack of a demo against a running simulator ``node`` (either kind: it takes the drive
+    logger's records); returns (result, stack)."""
+    from sim.sensors import SensorConfig
+
+    stack = build_stack(bus=bus, gnss_port=gnss_port, trajectory=trajectory, setup=setup, vehicle=vehicle,
+                        clock=clock, frozen_check=noise, sim_truth=True,
+                        gnss_latency_s=SensorConfig(enabled=noise).gnss_output_latency_s, **stack_kw)
+    try:
+        if stack.logger is not None:
+            node.attach_logger(stack.logger)
+        if stop_event is not None:
+            stack.loop.stop_event = stop_event
+        if on_stack is not None:
+            on_stack(stack.loop)
+        return stack.loop.run(), stack
+    finally:
+        stack.close()
 
 
 def run_virtual_demo(
@@ -300,8 +325,10 @@ def run_virtual_demo(
     ``port``: both ends speak that car's bus (vehicle_io.port_bus).
     ``live``: a live view (build_stack); the node writes its truth to it and to the log (``/sim/truth``).
     """
+    import threading
     import uuid
 
+    from sim.node_process import NodeOutcome
     from sim.pty_port import PtyPort
     from sim.sensors import SensorConfig
     from sim.sim_node import SimulatorNode
@@ -313,36 +340,75 @@ def run_virtual_demo(
     node_bus = on_port(open_bus("virtual", channel), port, codec, "car")
     stack_bus = open_bus("virtual", channel)
     pty = PtyPort()
-    sensors = SensorConfig(enabled=noise)
-    node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=sensors, seed=seed,
+    node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
                          clock=clock, gnss_port=pty, faults=faults, presses=presses, steer_key=steer_key, codec=codec)
     if prepare is not None:
         prepare(node, node_bus, pty)
-    import threading
-
     stop = threading.Event()
-    stack = None
     try:
         node.start(stop)
-        stack = build_stack(bus=stack_bus, gnss_port=pty.slave_path, trajectory=trajectory, setup=setup,
-                            vehicle=vehicle, clock=clock, log_path=log_path, argv=argv, t_max_s=t_max_s,
-                            frozen_check=noise, engage=engage, steer_key=steer_key, port=port, live=live,
-                            sim_truth=True, gnss_latency_s=sensors.gnss_output_latency_s)
-        if stack.logger is not None:
-            node.attach_logger(stack.logger)
-        if stop_event is not None:
-            stack.loop.stop_event = stop_event
-        if on_stack is not None:
-            on_stack(stack.loop)
-        res = stack.loop.run()
+        res, stack = _drive_against(node, bus=stack_bus, gnss_port=pty.slave_path, trajectory=trajectory, setup=setup,
+                                    vehicle=vehicle, clock=clock, noise=noise, stop_event=stop_event,
+                                    on_stack=on_stack, log_path=log_path, argv=argv, t_max_s=t_max_s, engage=engage,
+                                    steer_key=steer_key, port=port, live=live)
     finally:
         stop.set()
-        if stack is not None:
-            stack.close()
         try:
             node.join(5.0)
         finally:
             pty.close()
             node_bus.shutdown()
             stack_bus.shutdown()
-    return VirtualDemo(res, node, stack)
+    return VirtualDemo(res, NodeOutcome.of(node, node.stats()), stack, node)
+
+
+def run_process_demo(
+    trajectory_spec: str,
+    setup: Setup,
+    vehicle: VehicleParams,
+    *,
+    bus_options: dict,
+    speedup: float = 1.0,
+    seed: int = 0,
+    noise: bool = True,
+    faults=(),
+    presses=(),
+    steer_key: bytes | None = None,
+    port: Port | None = None,
+    stop_event=None,
+    on_stack=None,
+    **stack_kw,
+) -> VirtualDemo:
+    """The stack here and the simulator node in a process of its own (sim.node_process) on the bus
+    that ``bus_options`` open (``vehicle_io.can_bus.open_bus`` keywords: a SocketCAN channel, or
+    ``sim.node_process.private_multicast_bus()``), so that the stack's interpreter is its alone, as
+    in the car. Otherwise as ``run_virtual_demo`` (``stack_kw``: its log, argv, t_max_s, engage and
+    live arguments); ``trajectory_spec`` is rebuilt in the child (T1..T6 or a path CSV).
+    Raises ValueError (one line) if the bus cannot be opened or the simulator does not start."""
+    from sim.node_process import NodeProcess, NodeSpec
+    from vehicle_io.can_bus import open_bus
+
+    trajectory = get_trajectory(trajectory_spec)
+    codec = port_codec(port)
+    options = dict(bus_options)
+    interface, channel, bitrate = (options.pop(k, None) for k in ("interface", "channel", "bitrate"))
+    stack_bus = open_bus(interface, channel, bitrate, own_ids=stack_tx_ids(), **options)  # first: a bad bus is one line
+    to_log = stack_kw.get("log_path") is not None or stack_kw.get("live") is not None
+    node = NodeProcess(NodeSpec(
+        bus=dict(bus_options), own_ids=tuple(node_tx_ids(codec)), trajectory=trajectory_spec, vehicle=vehicle,
+        rate=speedup, noise=noise, seed=seed, faults=tuple(faults),
+        presses=tuple(presses), steer_key=steer_key, port_path=None if port is None else str(port.path), log=to_log,
+        log_level=logging.getLogger().getEffectiveLevel()))
+    try:
+        gnss = node.start()
+        try:
+            clock = ScaledClock(speedup)
+            node.go(clock)
+            res, stack = _drive_against(node, bus=stack_bus, gnss_port=gnss, trajectory=trajectory, setup=setup,
+                                        vehicle=vehicle, clock=clock, noise=noise, stop_event=stop_event,
+                                        on_stack=on_stack, steer_key=steer_key, port=port, realtime=True, **stack_kw)
+        finally:
+            outcome = node.stop()
+    finally:
+        stack_bus.shutdown()
+    return VirtualDemo(res, outcome, stack)

@@ -34,7 +34,7 @@ ALLOWED: dict[str, set[str]] = {
 }
 """Top-level packages each package may import besides itself (tools: not even itself)."""
 
-DEMO_ONLY = {("latctl.stack", "run_virtual_demo")}
+DEMO_ONLY = {("latctl.stack", f) for f in ("run_virtual_demo", "run_process_demo", "_drive_against")}
 """Functions of the drive path's modules that only the demo calls: their imports are not followed."""
 
 LOG_TOOL_SCRIPTS = ("decode_can", "log_metrics", "mcap_info", "mcap_to_candump", "mcap_to_csv", "plot_drive",

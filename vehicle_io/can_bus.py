@@ -193,10 +193,16 @@ def open_bus(
         raise ValueError(f"cannot open CAN bus ({where}): {_first_line(exc)}") from None
 
 
-def open_bus_from_args(args: argparse.Namespace, **kw: Any) -> can.BusABC:
-    """``open_bus`` with the options ``add_can_args`` put into ``args``."""
+def bus_options_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``open_bus`` keyword arguments that ``add_can_args`` put into ``args`` (those given)."""
     given = {k: getattr(args, k) for k in _CLI_KEYS if getattr(args, k, None) is not None}
     given.update(getattr(args, "bus_kwargs", None) or {})
+    return given
+
+
+def open_bus_from_args(args: argparse.Namespace, **kw: Any) -> can.BusABC:
+    """``open_bus`` with the options ``add_can_args`` put into ``args``."""
+    given = bus_options_from_args(args)
     given.update(kw)
     interface, channel, bitrate = (given.pop(k, None) for k in ("interface", "channel", "bitrate"))
     return open_bus(interface, channel, bitrate, **given)

@@ -22,6 +22,16 @@ class ScaledClock:
         if not self.rate > 0:
             raise ValueError("clock rate must be > 0")
 
+    @classmethod
+    def starting_at(cls, rate: float, zero_monotonic_s: float) -> ScaledClock:
+        """A clock that reads 0 at ``time.monotonic() == zero_monotonic_s``: CLOCK_MONOTONIC is
+        system-wide, so another process's clock with the same zero and rate reads the same."""
+        return cls(rate, zero_monotonic_s)
+
+    @property
+    def zero_monotonic_s(self) -> float:
+        return self._t0
+
     def now(self) -> float:
         return (time.monotonic() - self._t0) * self.rate
 
