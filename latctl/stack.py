@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import datetime as _dt
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -17,7 +16,7 @@ from controllers.sampling import CONTROL_PERIOD_S
 from controllers.speed_control import SpeedPlan
 from controllers.vehicle_params import VehicleParams
 from reference.metrics import evaluate_drive
-from reference.trajectories import Trajectory, get_trajectory
+from reference.trajectories import Trajectory
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import CanStore, start_notifier
 from vehicle_io.clock import ScaledClock
@@ -33,9 +32,7 @@ from vehicle_io.port_bus import PortBus, on_port, port_codec
 from vehicle_io.safety_gate import TX_MESSAGES, GateLimits, SafetyGate
 from vehicle_io.secoc import SecOcSender, SecuredLayout
 
-if TYPE_CHECKING:  # the simulator is imported by the demo alone: `latctl drive` loads no sim module
-    from sim.node_process import NodeOutcome
-    from sim.sim_node import SimulatorNode
+if TYPE_CHECKING:
     from vehicle_io.foxglove_live import FoxgloveLive
 
 ENGAGE_MODES = ("button", "auto")
@@ -255,160 +252,3 @@ def print_summary(row: dict) -> None:
     if refused:
         print(f"  engage requests refused: {len(refused)}"
               + "".join(f"\n    t={e['t_s']:.2f} s: {e['message']}" for e in refused))
-
-
-@dataclass
-class VirtualDemo:
-    """Outcome of ``run_virtual_demo`` / ``run_process_demo``: the drive, the stack and the simulator
-    node's outcome (and, in one process, the node itself: its truth, stats and parts for tests)."""
-
-    result: DriveResult
-    outcome: NodeOutcome
-    stack: Stack
-    node: SimulatorNode | None = None
-
-
-def _drive_against(node, *, bus: can.BusABC, gnss_port: str, trajectory: Trajectory, setup: Setup,
-                   vehicle: VehicleParams, clock: ScaledClock, noise: bool, stop_event, on_stack, **stack_kw) -> tuple:
-    """The stack of a demo against a running simulator ``node`` (either kind: it takes the drive
-    logger's records); returns (result, stack)."""
-    from sim.sensors import SensorConfig
-
-    stack = build_stack(bus=bus, gnss_port=gnss_port, trajectory=trajectory, setup=setup, vehicle=vehicle,
-                        clock=clock, frozen_check=noise, sim_truth=True,
-                        gnss_latency_s=SensorConfig(enabled=noise).gnss_output_latency_s, **stack_kw)
-    try:
-        if stack.logger is not None:
-            node.attach_logger(stack.logger)
-        if stop_event is not None:
-            stack.loop.stop_event = stop_event
-        if on_stack is not None:
-            on_stack(stack.loop)
-        return stack.loop.run(), stack
-    finally:
-        stack.close()
-
-
-def run_virtual_demo(
-    trajectory: Trajectory,
-    setup: Setup,
-    vehicle: VehicleParams,
-    *,
-    speedup: float = 1.0,
-    seed: int = 0,
-    noise: bool = True,
-    log_path: Path | None = None,
-    argv: list[str] | None = None,
-    t_max_s: float | None = None,
-    channel: str | None = None,
-    prepare=None,
-    faults=(),
-    stop_event=None,
-    engage: str = "auto",
-    presses=(),
-    steer_key: bytes | None = None,
-    on_stack=None,
-    port: Port | None = None,
-    live: FoxgloveLive | None = None,
-) -> VirtualDemo:
-    """The stack and the simulator node in one process over python-can's ``virtual`` interface.
-
-    ``prepare(node, node_bus, port)``, if given, runs before the drive starts (tests use it to
-    schedule driver overrides and faults, or to wrap the node's bus and GNSS port). ``faults``
-    (sim.faults.FaultSpec) are injected by the node; with a log, the node writes their starts and
-    ends to the stack's ``/events`` next to the stack's own reactions. ``stop_event`` (a
-    threading.Event, e.g. set by a signal handler) replaces the loop's own: setting it ends the drive.
-    ``engage``: ``ENGAGE_MODES`` (default auto: one request at the start); ``presses``
-    (sim.driver_input.ButtonPress): the simulated driver's DRIVER_INPUT button presses.
-    ``steer_key``: the STEER_CMD key of both ends (the stack authenticates, the node's EPS verifies).
-    ``on_stack(loop)`` is called with the stack's loop before it runs (latctl.live.StatusLine.attach).
-    ``port``: both ends speak that car's bus (vehicle_io.port_bus).
-    ``live``: a live view (build_stack); the node writes its truth to it and to the log (``/sim/truth``).
-    """
-    import threading
-    import uuid
-
-    from sim.node_process import NodeOutcome
-    from sim.pty_port import PtyPort
-    from sim.sensors import SensorConfig
-    from sim.sim_node import SimulatorNode
-    from vehicle_io.can_bus import open_bus
-
-    channel = channel or f"latctl-demo-{uuid.uuid4().hex[:8]}"
-    clock = ScaledClock(speedup)
-    codec = port_codec(port)
-    node_bus = on_port(open_bus("virtual", channel), port, codec, "car")
-    stack_bus = open_bus("virtual", channel)
-    pty = PtyPort()
-    node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=SensorConfig(enabled=noise), seed=seed,
-                         clock=clock, gnss_port=pty, faults=faults, presses=presses, steer_key=steer_key, codec=codec)
-    if prepare is not None:
-        prepare(node, node_bus, pty)
-    stop = threading.Event()
-    try:
-        node.start(stop)
-        res, stack = _drive_against(node, bus=stack_bus, gnss_port=pty.slave_path, trajectory=trajectory, setup=setup,
-                                    vehicle=vehicle, clock=clock, noise=noise, stop_event=stop_event,
-                                    on_stack=on_stack, log_path=log_path, argv=argv, t_max_s=t_max_s, engage=engage,
-                                    steer_key=steer_key, port=port, live=live)
-    finally:
-        stop.set()
-        try:
-            node.join(5.0)
-        finally:
-            pty.close()
-            node_bus.shutdown()
-            stack_bus.shutdown()
-    return VirtualDemo(res, NodeOutcome.of(node, node.stats()), stack, node)
-
-
-def run_process_demo(
-    trajectory_spec: str,
-    setup: Setup,
-    vehicle: VehicleParams,
-    *,
-    bus_options: dict,
-    speedup: float = 1.0,
-    seed: int = 0,
-    noise: bool = True,
-    faults=(),
-    presses=(),
-    steer_key: bytes | None = None,
-    port: Port | None = None,
-    stop_event=None,
-    on_stack=None,
-    **stack_kw,
-) -> VirtualDemo:
-    """The stack here and the simulator node in a process of its own (sim.node_process) on the bus
-    that ``bus_options`` open (``vehicle_io.can_bus.open_bus`` keywords: a SocketCAN channel, or
-    ``sim.node_process.private_multicast_bus()``), so that the stack's interpreter is its alone, as
-    in the car. Otherwise as ``run_virtual_demo`` (``stack_kw``: its log, argv, t_max_s, engage and
-    live arguments); ``trajectory_spec`` is rebuilt in the child (T1..T6 or a path CSV).
-    Raises ValueError (one line) if the bus cannot be opened or the simulator does not start."""
-    from sim.node_process import NodeProcess, NodeSpec
-    from vehicle_io.can_bus import open_bus
-
-    trajectory = get_trajectory(trajectory_spec)
-    codec = port_codec(port)
-    options = dict(bus_options)
-    interface, channel, bitrate = (options.pop(k, None) for k in ("interface", "channel", "bitrate"))
-    stack_bus = open_bus(interface, channel, bitrate, own_ids=stack_tx_ids(), **options)  # first: a bad bus is one line
-    to_log = stack_kw.get("log_path") is not None or stack_kw.get("live") is not None
-    node = NodeProcess(NodeSpec(
-        bus=dict(bus_options), own_ids=tuple(node_tx_ids(codec)), trajectory=trajectory_spec, vehicle=vehicle,
-        rate=speedup, noise=noise, seed=seed, faults=tuple(faults),
-        presses=tuple(presses), steer_key=steer_key, port_path=None if port is None else str(port.path), log=to_log,
-        log_level=logging.getLogger().getEffectiveLevel()))
-    try:
-        gnss = node.start()
-        try:
-            clock = ScaledClock(speedup)
-            node.go(clock)
-            res, stack = _drive_against(node, bus=stack_bus, gnss_port=gnss, trajectory=trajectory, setup=setup,
-                                        vehicle=vehicle, clock=clock, noise=noise, stop_event=stop_event,
-                                        on_stack=on_stack, steer_key=steer_key, port=port, realtime=True, **stack_kw)
-        finally:
-            outcome = node.stop()
-    finally:
-        stack_bus.shutdown()
-    return VirtualDemo(res, outcome, stack)

@@ -4,8 +4,8 @@ of ours (module level, inside functions, under ``if TYPE_CHECKING:``) read from 
 - layering, lowest first: controllers < reference < vehicle_io < sim < latctl; dbc (the CAN contract)
   imports nothing of ours; tools/ are scripts that nothing imports;
 - ``latctl drive`` (latctl/commands/drive.py and what it imports) and the log tools (latctl/logtools,
-  their tools/*.py wrappers) load no sim module. latctl/stack.py serves drive and demo: the demo's
-  simulator is imported inside ``run_virtual_demo`` only, the one function the drive path never runs;
+  their tools/*.py wrappers) load no sim module, not even in a function (the demo's compositions of
+  the stack with the simulator are latctl/demo_runs.py, outside the drive path);
 - no import cycles between modules, function-level imports included: a cycle that "works" because
   one side imports lazily is still two modules that cannot be understood one without the other.
 """
@@ -33,9 +33,6 @@ ALLOWED: dict[str, set[str]] = {
     "tools": {"controllers", "reference", "dbc", "vehicle_io", "sim", "latctl"},
 }
 """Top-level packages each package may import besides itself (tools: not even itself)."""
-
-DEMO_ONLY = {("latctl.stack", f) for f in ("run_virtual_demo", "run_process_demo", "_drive_against")}
-"""Functions of the drive path's modules that only the demo calls: their imports are not followed."""
 
 LOG_TOOL_SCRIPTS = ("decode_can", "log_metrics", "mcap_info", "mcap_to_candump", "mcap_to_csv", "plot_drive",
                     "recover")
@@ -139,8 +136,8 @@ def test_the_scan_sees_imports_at_every_level():
 
     assert has("sim.closed_loop", "controllers.lateral_step", function=None, typing_only=False)
     assert has("sim.bench", "sim.figures", function="write_outputs")
-    assert has("latctl.stack", "sim.sim_node", function="run_virtual_demo", typing_only=False)
-    assert has("latctl.stack", "sim.sim_node", function=None, typing_only=True)
+    assert has("latctl.commands.demo", "latctl.demo_runs", function="run", typing_only=False)
+    assert has("latctl.stack", "vehicle_io.foxglove_live", function=None, typing_only=True)
     assert len(MODULES) > 80 and len(EDGES) > 300
 
 
@@ -152,14 +149,14 @@ def test_layering():
 
 
 def _closure(roots: set[str]) -> dict[str, list[str]]:
-    """Modules reached from ``roots`` by executed imports (typing-only ones skipped, and those inside
-    the DEMO_ONLY functions), each with the chain that reaches it."""
+    """Modules reached from ``roots`` by executed imports (typing-only ones skipped), each with the
+    chain that reaches it."""
     chain = {r: [r] for r in roots}
     todo = sorted(roots)
     while todo:
         src = todo.pop()
         for e in EDGES:
-            if e.src != src or e.typing_only or (e.src, e.function) in DEMO_ONLY or e.dst in chain:
+            if e.src != src or e.typing_only or e.dst in chain:
                 continue
             chain[e.dst] = chain[src] + [f"{e.dst} (line {e.line})"]
             todo.append(e.dst)
@@ -175,14 +172,6 @@ def test_drive_and_log_tools_import_no_sim_module():
     sim = {m: c for m, c in chain.items() if _top(m) == "sim"}
     assert not sim, "\n".join(" -> ".join(c) for c in sim.values())
     assert "vehicle_io.loop" in chain and "latctl.logtools.mcap_info" in chain  # the closure does follow imports
-
-
-def test_drive_never_calls_the_demo_only_functions():
-    """DEMO_ONLY is an exception to the closure above only as long as the drive command does not use it."""
-    names = {n.id for n in ast.walk(ast.parse((ROOT / "latctl/commands/drive.py").read_text()))
-             if isinstance(n, ast.Name)} | {n.attr for n in ast.walk(ast.parse(
-                 (ROOT / "latctl/commands/drive.py").read_text())) if isinstance(n, ast.Attribute)}
-    assert not names & {f for _, f in DEMO_ONLY}
 
 
 def test_drive_modules_load_no_sim_module_when_imported():

@@ -82,7 +82,8 @@ def run(args) -> int:
     key = steer_key_from_args(args)
     port = port_from_args(args)
     interface = getattr(args, "interface", None)
-    from latctl.stack import drive_summary, print_summary, run_process_demo, run_virtual_demo
+    from latctl.demo_runs import run_process_demo, run_virtual_demo
+    from latctl.stack import drive_summary, print_summary
 
     path = log_path(args, "demo")
     common = dict(seed=args.seed, noise=not args.no_noise, faults=faults, presses=presses, steer_key=key, port=port)

@@ -28,7 +28,7 @@ import latctl.stack as stack_mod
 from controllers.interface import ControllerWrapper
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from latctl.stack import run_virtual_demo
+from latctl.demo_runs import run_virtual_demo
 from reference.trajectories import get_trajectory
 from sim.driver_input import ButtonPress
 from sim.steering_ecu import SteerMode

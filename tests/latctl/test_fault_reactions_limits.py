@@ -26,7 +26,7 @@ import latctl.stack as stack_mod
 from controllers.interface import ControllerWrapper
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from latctl.stack import run_virtual_demo
+from latctl.demo_runs import run_virtual_demo
 from reference.trajectories import get_trajectory
 from sim.steering_ecu import SteerMode
 from vehicle_io.safety_gate import HARD_ANGLE_MARGIN_RAD, HARD_MAX_SW_ANGLE_RAD, HARD_MAX_SW_RATE_RADPS

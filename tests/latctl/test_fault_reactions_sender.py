@@ -23,7 +23,7 @@ import pytest
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from latctl.stack import run_virtual_demo
+from latctl.demo_runs import run_virtual_demo
 from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode

@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from latctl.stack import run_virtual_demo
+from latctl.demo_runs import run_virtual_demo
 from reference.trajectories import get_trajectory
 from tests.support.foxglove_client import FoxgloveClient, Received
 from vehicle_io import log_schema as ls

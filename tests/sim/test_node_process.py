@@ -11,7 +11,8 @@ import pytest
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from latctl.stack import node_tx_ids, run_process_demo
+from latctl.demo_runs import run_process_demo
+from latctl.stack import node_tx_ids
 from sim.faults import parse_fault
 from sim.node_process import NodeProcess, NodeSpec, multicast_problem, private_multicast_bus
 from vehicle_io.can_bus import open_bus

@@ -10,7 +10,8 @@ import pytest
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from latctl.stack import drive_summary, run_virtual_demo
+from latctl.demo_runs import run_virtual_demo
+from latctl.stack import drive_summary
 from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
 from sim.sim_log import write_sim_log

@@ -58,7 +58,7 @@ def _by_topic(msgs) -> dict[str, list]:
 
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
-    from latctl.stack import run_virtual_demo
+    from latctl.demo_runs import run_virtual_demo
 
     path = tmp_path_factory.mktemp("eco") / "drive.mcap"
     demo = run_virtual_demo(get_trajectory("T1"), get_setup("pid-1"), default_vehicle(), speedup=SPEEDUP,
