@@ -119,6 +119,31 @@ def make_loop(
     )
 
 
+def drive_logger(log_path: Path | None, live: FoxgloveLive | None, *, codec: CanCodec, bus: can.BusABC, clock,
+                 setup: Setup, vehicle: VehicleParams, trajectory: Trajectory, argv: list[str] | None,
+                 sim_truth: bool) -> DriveLogger | None:
+    """The drive's MCAP logger (a file at ``log_path``, and/or the ``live`` view's feed; None with
+    neither), its log time on the drive's ``clock``, with the run's metadata and the reference path."""
+    if log_path is None and live is None:
+        return None
+    if log_path is not None:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+    logger = DriveLogger(log_path, dbc_path=codec.dbc_path, metadata=run_metadata(
+        setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv),
+        bus_name=bus_channel(bus), clock=LogClock.of(clock),  # log time on the drive's clock
+        live=(live,) if live is not None else (), sim_truth=sim_truth)
+    lat, lon = trajectory.geodetic()
+    logger.log_reference_path(lat, lon)
+    return logger
+
+
+def nmea_logging(logger: DriveLogger | None):
+    """The GNSS reader's ``on_sentence``: each sentence into the log (None without a logger)."""
+    if logger is None:
+        return None
+    return lambda rx, line: logger.log_nmea(line.decode("ascii", "replace").strip())
+
+
 def build_stack(
     *,
     bus: can.BusABC,
@@ -156,19 +181,9 @@ def build_stack(
     check_steer_key(port, steer_key)  # before anything is started
     codec = port_codec(port)
     bus = on_port(bus, port, codec, "stack")
-    logger = None
-    if log_path is not None or live is not None:
-        if log_path is not None:
-            log_path.parent.mkdir(parents=True, exist_ok=True)
-        logger = DriveLogger(log_path, dbc_path=codec.dbc_path, metadata=run_metadata(
-            setup=setup, vehicle=vehicle, trajectory=trajectory.name, argv=argv),
-            bus_name=bus_channel(bus), clock=LogClock.of(clock),  # log time on the drive's clock
-            live=(live,) if live is not None else (), sim_truth=sim_truth)
-        lat, lon = trajectory.geodetic()
-        logger.log_reference_path(lat, lon)
-    gnss = GnssSerialReader(gnss_port, gnss_baud, clock=clock.now,
-                            on_sentence=(lambda rx, line: logger.log_nmea(line.decode("ascii", "replace").strip()))
-                            if logger else None)
+    logger = drive_logger(log_path, live, codec=codec, bus=bus, clock=clock, setup=setup, vehicle=vehicle,
+                          trajectory=trajectory, argv=argv, sim_truth=sim_truth)
+    gnss = GnssSerialReader(gnss_port, gnss_baud, clock=clock.now, on_sentence=nmea_logging(logger))
     try:
         gnss.start()  # before the CAN reception: a missing device must leave nothing running
     except Exception:

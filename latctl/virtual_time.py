@@ -17,21 +17,25 @@ from __future__ import annotations
 
 import threading
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import can
 
 from controllers.interface import Setup
 from controllers.vehicle_params import VehicleParams
-from latctl.stack import make_loop
+from latctl.stack import drive_logger, make_loop, nmea_logging
 from reference.trajectories import Trajectory
+from sim.driver_input import ButtonPress
+from sim.faults import FaultSpec
 from sim.sensors import SensorConfig
 from sim.sim_node import SimulatorNode, TruthSeries
 from vehicle_io.can_bus import open_bus
 from vehicle_io.can_store import CanStore
 from vehicle_io.gnss_serial import GnssSerialReader
 from vehicle_io.loop import REQUIRED_MESSAGES, ControlLoop, DriveResult
+from vehicle_io.mcap_log import DriveLogger
 from vehicle_io.port import Port
 from vehicle_io.port_bus import PortBus, on_port, port_codec
 
@@ -67,6 +71,19 @@ class _NmeaToReader:
         return True
 
 
+class _StampedFrames(can.Listener):
+    """Received frames into the drive log at the virtual time they are handled: python-can stamps
+    them with the wall clock, which the logger would map to the drive clock of a real-time run; an
+    unstamped frame gets the logger's clock, the virtual one."""
+
+    def __init__(self, logger: DriveLogger) -> None:
+        self._logger = logger
+
+    def on_message_received(self, msg: can.Message) -> None:
+        msg.timestamp = 0.0
+        self._logger.log_can_rx(msg)
+
+
 @dataclass
 class VirtualRun:
     drive: DriveResult
@@ -76,11 +93,17 @@ class VirtualRun:
 def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParams, *, seed: int = 0,
                      noise: bool = True, t_max_s: float | None = None, port: Port | None = None,
                      raw_listener: can.Listener | None = None,
-                     on_loop: Callable[[ControlLoop], None] | None = None) -> VirtualRun:
+                     on_loop: Callable[[ControlLoop], None] | None = None, log_path: Path | None = None,
+                     faults: Sequence[FaultSpec] = (), presses: Sequence[ButtonPress] = (),
+                     argv: list[str] | None = None, plant_vehicle: VehicleParams | None = None) -> VirtualRun:
     """One drive of the stack against the simulator node in virtual time (see the module docstring).
     ``port``: both ends speak that car's bus (vehicle_io.port_bus); ``raw_listener`` then gets the
     car's frames as the stack received them; ``on_loop`` is called with the stack's loop before the
-    drive (a test's hook)."""
+    drive (a test's hook). ``log_path``: the drive's MCAP log, as ``latctl demo`` writes it (the
+    node's truth and fault events included), stamped with the virtual clock; ``faults`` and
+    ``presses``: the node's (sim.faults, sim.driver_input). ``plant_vehicle``: the simulated car's
+    parameters when they differ from the stack's ``vehicle`` (the car the stack believes it drives),
+    e.g. a car with hidden parameters for an identification test."""
     channel = f"latctl-vt-{uuid.uuid4().hex[:8]}"
     codec = port_codec(port)
     node_bus = on_port(open_bus("virtual", channel), port, codec, "car")
@@ -88,6 +111,7 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
     if raw_listener is not None and isinstance(stack_bus, PortBus):
         stack_bus.add_raw_listener(raw_listener)
     rows: list[dict] = []
+    log_rx: _StampedFrames | None = None
     state = {"next_cycle": 0, "end": False}
     stop = threading.Event()
     loop: ControlLoop | None = None
@@ -97,6 +121,8 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
         period = loop.cfg.period_s
         while (msg := stack_bus.recv(0.0)) is not None:  # the frames of the tick just run, stamped with its time
             store.feed(msg, now)
+            if log_rx is not None:
+                log_rx.on_message_received(msg)
         while not stop.is_set() and state["next_cycle"] * period <= now + 1e-9:
             t = state["next_cycle"] * period
             state["next_cycle"] += 1
@@ -109,19 +135,30 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
                 stop.set()
 
     clock = VirtualClock(stack_cycles)
-    reader = GnssSerialReader("virtual", clock=clock.now)
+    logger = drive_logger(log_path, None, codec=codec, bus=stack_bus, clock=clock, setup=setup, vehicle=vehicle,
+                          trajectory=trajectory, argv=argv, sim_truth=True)
+    reader = GnssSerialReader("virtual", clock=clock.now, on_sentence=nmea_logging(logger))
     store = CanStore(codec, node="STACK", required=REQUIRED_MESSAGES, clock=clock.now)
+    if logger is not None:
+        if isinstance(stack_bus, PortBus):  # the log keeps the car's frames as they were on its bus
+            stack_bus.add_raw_listener(_StampedFrames(logger))
+            stack_bus.add_tx_hook(logger.log_can_tx)
+        else:
+            log_rx = _StampedFrames(logger)
     try:
         sensors = SensorConfig(enabled=noise)
-        node = SimulatorNode(node_bus, trajectory, vehicle=vehicle, sensors=sensors, seed=seed,
-                             clock=clock, gnss_port=_NmeaToReader(reader, clock), codec=codec)  # type: ignore[arg-type]
+        node = SimulatorNode(node_bus, trajectory, vehicle=plant_vehicle or vehicle, sensors=sensors, seed=seed,
+                             clock=clock, gnss_port=_NmeaToReader(reader, clock), codec=codec,  # type: ignore[arg-type]
+                             faults=faults, presses=presses, logger=logger)
         loop = make_loop(bus=stack_bus, codec=codec, store=store, gnss=reader, trajectory=trajectory, setup=setup,
                          vehicle=vehicle, clock=clock, t_max_s=t_max_s, frozen_check=noise,  # type: ignore[arg-type]
-                         engage="auto", port=port, gnss_latency_s=sensors.gnss_output_latency_s)
+                         engage="auto", port=port, gnss_latency_s=sensors.gnss_output_latency_s, logger=logger)
         if on_loop is not None:
             on_loop(loop)
         node.run(stop, None if t_max_s is None else t_max_s + 1.0)
         return VirtualRun(loop.result(rows, 0, bool(state["end"])), node.truth())  # no deadline in virtual time
     finally:
+        if logger is not None:
+            logger.close()
         node_bus.shutdown()
         stack_bus.shutdown()
