@@ -31,7 +31,7 @@ def test_a_virtual_time_drive_logs_what_a_demo_logs(tmp_path):
     t_cycle = (np.asarray(t_cycle) - t_cycle[0]) / 1e9
     np.testing.assert_allclose(t_cycle, run.drive.t_s - run.drive.t_s[0], atol=1e-6)
     t_can = np.asarray(log.messages("/can/raw")[0])
-    assert np.all(np.diff(t_can) >= 0) and len(t_can) > 10 * len(cycles)  # ~18 a cycle: 100 Hz IMU, wheels and steering, PT
+    assert np.all(np.diff(t_can) >= 0) and len(t_can) > 10 * len(cycles)  # ~18 a cycle
     _, _, events = log.messages("/events")
     faults = [(e["phase"], e["t_s"]) for e in events if e["kind"] == "sim_fault"]
     assert faults == [("start", 5.0), ("end", 5.5)]
