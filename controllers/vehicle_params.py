@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -154,6 +155,12 @@ class VehicleParams:
             if not isinstance(section, dict):
                 raise ValueError("vehicle TOML: every key must sit in a [section]")
             flat.update(section)
+        return cls.from_mapping(flat)
+
+    @classmethod
+    def from_mapping(cls, flat: Mapping[str, object]) -> VehicleParams:
+        """From one flat mapping of every field (a TOML's sections merged, a drive log's ``vehicle``
+        metadata), each value checked as ``validate_vehicle`` does."""
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(flat) - names)
         missing = sorted(names - set(flat))
@@ -162,7 +169,7 @@ class VehicleParams:
         values: dict[str, float] = {}
         for k, v in flat.items():
             try:
-                values[k] = float(v)
+                values[k] = float(v)  # type: ignore[arg-type]
             except (TypeError, ValueError):
                 raise ValueError(f"vehicle TOML: {k} must be a number, not {v!r}") from None
         validate_vehicle(values)

@@ -66,6 +66,9 @@ class SimResult:
     t_s: np.ndarray
     s_m: np.ndarray
     e_y_cog_m: np.ndarray
+    """The true lateral error at the CoG [m] (what the metrics use)."""
+    e_y_cog_est_m: np.ndarray
+    """The car's own estimate of it, from its localization [m] (what a car's log holds)."""
     e_y_preview_m: np.ndarray
     e_psi_rad: np.ndarray
     kappa_1pm: np.ndarray
@@ -210,8 +213,8 @@ def simulate_groups(
     length = path.length_m
     t_max = t_max_s if t_max_s is not None else 1.5 * trajectory.duration_s + 30.0
     n_steps = int(np.ceil(t_max / dt)) + 1
-    rec = ("s_m", "e_y_cog_m", "e_y_preview_m", "e_psi_rad", "kappa_1pm", "u_ff", "u_fb", "sw_angle_ref_rad",
-           "sw_angle_rad", "v_mps", "x_m", "y_m", "psi_rad")
+    rec = ("s_m", "e_y_cog_m", "e_y_cog_est_m", "e_y_preview_m", "e_psi_rad", "kappa_1pm", "u_ff", "u_fb",
+           "sw_angle_ref_rad", "sw_angle_rad", "v_mps", "x_m", "y_m", "psi_rad")
     shape = (n_steps, n) if record else (1, n)
     buf = {k: _nan(shape) for k in rec}
     active = np.zeros(shape, dtype=bool)
@@ -260,8 +263,9 @@ def simulate_groups(
         max_ey = np.where(live, np.maximum(max_ey, np.abs(e_true)), max_ey)
         row = k if record else 0
         if record:
-            vals = dict(s_m=true_err.s_m, e_y_cog_m=e_true, e_y_preview_m=trk.e_y_preview_m,
-                        e_psi_rad=wrap_angle(st.psi_rad - true_err.psi_path_rad), kappa_1pm=true_err.kappa_1pm,
+            vals = dict(s_m=true_err.s_m, e_y_cog_m=e_true, e_y_cog_est_m=trk.e_y_cog_m,
+                        e_y_preview_m=trk.e_y_preview_m, e_psi_rad=wrap_angle(st.psi_rad - true_err.psi_path_rad),
+                        kappa_1pm=true_err.kappa_1pm,
                         u_ff=trk.u_ff, u_fb=out.u_fb, sw_angle_ref_rad=sw_cmd, sw_angle_rad=st.sw_angle_rad,
                         v_mps=st.v_x_mps, x_m=st.x_m, y_m=st.y_m, psi_rad=st.psi_rad)
             for key in rec:
