@@ -110,8 +110,8 @@ def run_setups(
     ``extra`` columns (parameters, objectives) are copied into each row; rows already in the CSV
     with the same point id and extra columns are skipped. Setups run ``group`` at a time in one
     vehicle batch (consecutive in the given order, so the batches, and hence the results, do not
-    depend on what was already done). Every setup meets the same vehicles; the sensor noise of a
-    vehicle depends on its slot in the batch, so only ``group=1`` gives all setups the same noise.
+    depend on what was already done). Every setup meets the same vehicles and each vehicle the same
+    sensor noise (its own stream, sim.sensors), whatever the group: common random numbers.
     """
     if n_variants < 1:
         raise ValueError(f"--variants must be >= 1 (got {n_variants})")

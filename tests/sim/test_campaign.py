@@ -1,7 +1,11 @@
 """Campaign machinery: seeds, the append-only result log, and backend independence — the same small
-tuning campaign through a local process pool and through a Dask LocalCluster gives identical files."""
+tuning and robustness campaigns through a local process pool and through a Dask cluster (a scheduler
+and two workers, each its own process) give identical results."""
 
 from __future__ import annotations
+
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,12 +26,43 @@ def _fail_on_3(x: int) -> int:
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    from distributed import LocalCluster
+def cluster(tmp_path_factory):
+    """A Dask cluster as one is deployed: a scheduler and two single-threaded workers, each a
+    process of its own started by distributed's command line on loopback, the workers importing
+    this checkout (PYTHONPATH), as ``latctl tune/robustness --dask`` expects of a real cluster."""
+    import os
+    import subprocess
+    import sys
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as c:
-        yield c.scheduler_address
+    from distributed import Client
+
+    root = Path(__file__).resolve().parents[2]
+    info = tmp_path_factory.mktemp("dask") / "scheduler.json"
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    cli = [sys.executable, "-m"]
+    procs = [subprocess.Popen([*cli, "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(info)], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 60.0
+        while not info.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert info.exists(), "the scheduler did not start"
+        procs += [subprocess.Popen([*cli, "distributed.cli.dask_worker", "--scheduler-file", str(info),
+                                    "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{i}"],
+                                   env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(2)]
+        with Client(scheduler_file=str(info), timeout="30s") as client:
+            client.wait_for_workers(2, timeout=60)
+            address = client.scheduler.address
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
 
 
 def test_derive_seed_is_deterministic_and_separates_streams():
@@ -87,3 +122,22 @@ def test_tuning_through_pool_and_dask_is_identical(cluster, tmp_path, short_traj
     assert sorted(read_csv(tmp_path / "pool" / "evaluations.csv"), key=key) == \
         sorted(read_csv(tmp_path / "dask" / "evaluations.csv"), key=key)
     assert pool.front  # a non-trivial comparison
+
+
+@pytest.mark.slow
+def test_robustness_through_pool_and_dask_is_identical(cluster, tmp_path, short_trajectory_csv):
+    """A small Monte Carlo (§5.3) of three setups on 6 vehicles, 2 setups per batch: the same rows
+    from the process pool and from the cluster (the wall time of a job aside)."""
+    from controllers.registry import get_setup
+    from sim.robustness import run_setups
+
+    setups = [(i, get_setup(name), {"name": name}) for i, name in enumerate(("pid-1", "lqr-1", "samfc-1"))]
+    rows = {}
+    for label, ex in (("pool", Executor(workers=2)), ("dask", Executor(dask=cluster))):
+        with ex:
+            run_setups(setups, tmp_path / f"{label}.csv", n_variants=6, trajectory=short_trajectory_csv, seed=3,
+                       group=2, executor=ex, show_progress=False)
+        rows[label] = sorted(({k: v for k, v in r.items() if k != "job_wall_s"}
+                              for r in read_csv(tmp_path / f"{label}.csv")), key=lambda r: int(r["point"]))
+    assert len(rows["pool"]) == 3 and rows["pool"] == rows["dask"]
+    assert {r["n_variants"] for r in rows["pool"]} == {"6"}
