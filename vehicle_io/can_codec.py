@@ -208,10 +208,9 @@ class CanCodec:
             for sig, v in values.items():
                 if isinstance(v, float) and not math.isfinite(v):
                     raise ValueError(f"signal {sig!r} is {v}")
-            data = msg.encode(values, scaling=True, padding=False, strict=True)
-            values[CHECKSUM_SIGNAL] = frame_checksum(spec.frame_id, data, spec.checksum_byte)
-            # the same values but a checksum (0..255 fills its 8-bit signal): nothing left to check
-            data = msg.encode(values, scaling=True, padding=False, strict=False)
+            data = bytearray(msg.encode(values, scaling=True, padding=False, strict=True))
+            # CHECKSUM fills one whole byte (checked at construction): set it in place, not by a second encode
+            data[spec.checksum_byte] = frame_checksum(spec.frame_id, data, spec.checksum_byte)
         except (cantools.database.errors.EncodeError, ValueError, TypeError, KeyError) as exc:
             raise ValueError(f"cannot encode CAN message {name}: {exc}") from None
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data)
