@@ -1,5 +1,7 @@
 """Reactions to the faults of issue #8 that only vehicle_io.monitors detects, injected by the simulator
-node over the virtual CAN bus at real time (the demo helper of tests/latctl/test_fault_reactions.py).
+node over CAN: the faulted drive in virtual time (latctl.virtual_time: the same stack, node, frames and
+log as the demo, deterministic; under real time the drive's course after each re-engage varied with
+the thread timing), the clean drive in real time (no monitor may flag real-time arrival jitter).
 
 Bounds (from the monitors' thresholds, not from a run), after the fault starts:
 - frozen yaw rate: 9 fresh samples unchanged (0.45 s) after the first frozen one, which the loop
@@ -11,11 +13,13 @@ Bounds (from the monitors' thresholds, not from a run), after the fault starts:
   command has stayed at |cmd| >= 0.2 rad, the error (>= 0.18 rad) exceeds the limit (0.05 rad + the
   command's last step, <= 0.105 rad at the rate limit above 30 m/s), so from the first cycle of such a
   stretch: the 0.25 s persistence plus one cycle (the monitor compares the previous command);
-each plus one 50 ms loop cycle and ``SLACK_S`` (node tick and thread latency), as in
-tests/latctl/test_fault_reactions.py. A clean drive must not be flagged by any monitor.
+each plus one 50 ms loop cycle and ``SLACK_S`` (the node's 10 ms tick: a fault starts on the tick
+grid, the loop reads what the last tick sent). A clean drive must not be flagged by any monitor.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -23,17 +27,20 @@ import pytest
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.demo_runs import run_virtual_demo
+from latctl.virtual_time import run_virtual_time
 from reference.trajectories import get_trajectory
 from sim.driver_input import ButtonPress
 from sim.faults import parse_fault
+from sim.sim_node import TruthSeries
 from tests.support.steer_checks import assert_wheel_ramps_out_bounded
+from vehicle_io.loop import DriveResult
 from vehicle_io.mcap_read import DriveLog
 
-pytestmark = pytest.mark.slow  # real-time drives with injected faults
+pytestmark = pytest.mark.slow  # a 16 s drive in virtual time, an 18 s one in real time
 
 P = default_vehicle()
 CYCLE_S = 0.05
-SLACK_S = 0.04
+SLACK_S = 0.011
 
 # (fault, start, failure key in the reason, detection time after the start) on T4, pid-1.
 # The follow fault's detection starts when the command first stays above FOLLOW_CMD_RAD (None below).
@@ -52,17 +59,22 @@ T_MAX = 16.0
 PRESSES = [ButtonPress("engage", t) for t in (5.75, 7.75, 10.3)]
 ENGAGED_BEFORE_S = 0.25
 """The car must be engaged this long before each fault starts. The last press (10.3 s, once the IMU's
-late gaps are out of the arrival window) engages after the 0.3 s settle time, one cycle and the
-thread latency: by 10.69 s, 0.31 s before the saturation fault (a 0.4 s window had no margin left:
-it failed once in a full run on the cycle at 10.62 s)."""
+late gaps are out of the arrival window) engages after the 0.3 s settle time and one cycle: by
+10.65 s, 0.35 s before the saturation fault."""
+
+
+@dataclass
+class Drive:
+    result: DriveResult
+    truth: TruthSeries
 
 
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
     log = tmp_path_factory.mktemp("monitors") / "m.mcap"
-    demo = run_virtual_demo(get_trajectory("T4"), get_setup("pid-1"), P, seed=5, t_max_s=T_MAX, log_path=log,
-                            faults=[parse_fault(f) for f in (m[0] for m in MONITORED)], presses=PRESSES)
-    return demo, log
+    run = run_virtual_time(get_trajectory("T4"), get_setup("pid-1"), P, seed=5, t_max_s=T_MAX, log_path=log,
+                           faults=[parse_fault(f) for f in (m[0] for m in MONITORED)], presses=PRESSES)
+    return Drive(run.drive, run.truth), log
 
 
 def _detect_s(res, start, detect_s):
@@ -90,8 +102,7 @@ def _dis(res, t0, t1):
 def test_the_drive_ran_to_its_end_without_an_error(drive):
     demo, _ = drive
     res = demo.result
-    assert res.t_s[-1] >= T_MAX - 2 * CYCLE_S
-    assert demo.stack.store.callback_errors == 0 and demo.node.error is None
+    assert res.t_s[-1] >= T_MAX - 2 * CYCLE_S  # a node or loop error would have raised
     assert res.engaged[(res.t_s > 2.0) & (res.t_s < MONITORED[0][1])].all(), "engaged, unflagged, before the faults"
     # Every disengagement is one of the injected faults' (no false alarm between them); the last fault
     # lasts to the end and nothing re-engages after it.
@@ -131,9 +142,7 @@ def test_the_reasons_are_in_the_drive_log(drive):
 
 
 def test_after_each_disengagement_the_wheel_ramps_out_bounded(drive):
-    demo, _ = drive
-    truth = demo.node.truth()
-    assert_wheel_ramps_out_bounded(truth, len(MONITORED))
+    assert_wheel_ramps_out_bounded(drive[0].truth, len(MONITORED))
 
 
 def test_a_clean_drive_is_not_flagged():
