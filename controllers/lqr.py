@@ -6,12 +6,12 @@ the filtered derivative of Eq. 10 with C = N_LQR (not from the measured rates).
 Model: Eq. 7 (corrected, see controllers.linear_model), ZOH at T_s, input = road-wheel angle [rad].
 Cost: Eq. 8 with Q = diag(q1..q4) (Eq. 9), R = 1 per rad^2 of road-wheel angle.
 
-A depends on v_x, so the discrete DARE is solved once per grid speed at construction
-(scipy ``solve_discrete_are``, K = (B'XB + R)^-1 B'XA: what python-control's ``dlqr`` computes
-without slycot, done directly so that the core install needs neither python-control nor the
-matplotlib it pulls in), and K(v_x) is interpolated linearly per step: on the default 0.5 m/s
-grid the interpolation error is below 1e-3 of each gain (worst, 5e-4, on k2 near 1.2 m/s; below
-1e-4 for all gains above 5 m/s). Speeds outside the grid are clamped to it.
+A depends on v_x, so the discrete DARE is solved at construction for every grid speed at once
+(``dare_doubling``, checked against scipy's ``solve_discrete_are`` and python-control's ``dlqr``;
+K = (B'XB + R)^-1 B'XA, what ``dlqr`` computes, done directly so that the core install needs
+neither python-control nor the matplotlib it pulls in), and K(v_x) is interpolated linearly per
+step: on the default 0.5 m/s grid the interpolation error is below 1e-3 of each gain (worst, 5e-4,
+on k2 near 1.2 m/s; below 1e-4 for all gains above 5 m/s). Speeds outside the grid are clamped to it.
 
 Output: the DARE gives delta_road = -K x [rad] (Eq. 11 with the sign of the minimiser). The
 normalized feedback is u_fb = delta_road * R_S / delta_max (steering ratio R_S, delta_max the
@@ -22,7 +22,7 @@ maximum steering-wheel angle, Eq. 24), clipped to [-1, 1]. With the vehicle left
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solve, solve_discrete_are
+from scipy.linalg import solve_discrete_are
 
 from controllers.family_params import LQRParams
 from controllers.filters import lqr_derivative
@@ -34,19 +34,64 @@ from controllers.vehicle_params import VehicleParams
 DEFAULT_SPEED_GRID_MPS = np.arange(1.0, 40.0 + 1e-9, 0.5)
 
 
+DARE_TOL = 1e-13
+"""Relative change of the doubling iterate at which the DARE counts as solved."""
+DARE_MAX_DOUBLINGS = 64
+"""Each doubling squares the closed loop's contraction: 64 cover any stabilizable grid speed; a
+speed that does not converge (not stabilizable) goes to scipy, which says why."""
+
+
+def dare_doubling(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """X of the discrete algebraic Riccati equation X = A'XA - A'XB (R + B'XB)^-1 B'XA + Q for a
+    stack of systems at once: a (S, n, n), b (S, n, m), q (n, n), r (m, m); returns (S, n, n).
+
+    The structure-preserving doubling algorithm (E. K.-W. Chu, H.-Y. Fan, W.-W. Lin, "A
+    structure-preserving doubling algorithm for continuous-time algebraic Riccati equations", Linear
+    Algebra Appl. 396 (2005); the discrete-time form in W.-W. Lin and S.-F. Xu, SIAM J. Matrix Anal.
+    Appl. 28 (2006)): A_0 = A, G_0 = B R^-1 B', H_0 = Q, and with W = (I + G_k H_k)^-1
+    A_k+1 = A_k W A_k, G_k+1 = G_k + A_k W G_k A_k', H_k+1 = H_k + A_k' H_k W A_k; H_k -> X
+    quadratically. A handful of batched 4x4 solves instead of one QZ decomposition per speed
+    (scipy's solve_discrete_are, the reference it is tested against to 1e-10). Systems whose
+    iterate has not converged are solved by scipy."""
+    s, n = a.shape[0], a.shape[1]
+    eye = np.broadcast_to(np.eye(n), (s, n, n))
+    ak = a.copy()
+    gk = b @ np.linalg.solve(r, np.swapaxes(b, 1, 2))
+    hk = np.broadcast_to(q, (s, n, n)).copy()
+    done = np.zeros(s, dtype=bool)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging (unstabilizable) system: scipy below
+        for _ in range(DARE_MAX_DOUBLINGS):
+            w_a = np.linalg.solve(eye + gk @ hk, ak)  # W A_k
+            w_g = np.linalg.solve(eye + gk @ hk, gk)  # W G_k
+            at = np.swapaxes(ak, 1, 2)
+            h_next = hk + at @ hk @ w_a
+            g_next = gk + ak @ w_g @ at
+            ak = ak @ w_a
+            change = np.max(np.abs(h_next - hk), axis=(1, 2))
+            size = np.max(np.abs(h_next), axis=(1, 2))
+            done = np.isfinite(size) & (change <= DARE_TOL * size)
+            hk, gk = h_next, g_next
+            if done.all():
+                break
+    for i in np.flatnonzero(~done):
+        hk[i] = solve_discrete_are(a[i], b[i], q, r)
+    return 0.5 * (hk + np.swapaxes(hk, 1, 2))
+
+
 def gain_table(
     vehicle: VehicleParams, q: np.ndarray, dt_s: float, speeds_mps: np.ndarray = DEFAULT_SPEED_GRID_MPS
 ) -> np.ndarray:
     """K(v) of the infinite-horizon discrete LQR (R = 1) at each grid speed: shape (len(speeds), 4)."""
     model = discretize(vehicle, speeds_mps, dt_s)
     qm = np.diag(np.asarray(q, dtype=float))
-    table = np.empty((len(speeds_mps), 4))
     r = np.eye(1)
-    for i in range(len(speeds_mps)):
-        a, b = model.a[i], model.b[i][:, None]
-        x = solve_discrete_are(a, b, qm, r)
-        table[i] = solve(b.T @ x @ b + r, b.T @ x @ a).ravel()
-    return table
+    b = model.b[:, :, None]
+    x = dare_doubling(model.a, b, qm, r)
+    bt = np.swapaxes(b, 1, 2)
+    k = np.linalg.solve(bt @ x @ b + r, bt @ x @ model.a)
+    if not np.all(np.isfinite(k)):
+        raise np.linalg.LinAlgError("the Riccati solution is not finite")
+    return k[:, 0, :]
 
 
 class LQRController(ControllerBase):

@@ -109,3 +109,34 @@ def test_gains_equal_python_control_dlqr() -> None:
     ref = [np.asarray(control.dlqr(model.a[i], model.b[i][:, None], np.diag(q), np.eye(1))[0]).ravel()
            for i in range(len(DEFAULT_SPEED_GRID_MPS))]
     np.testing.assert_allclose(gain_table(VEH, q, TS), np.array(ref), rtol=1e-9, atol=1e-12)
+
+
+def test_the_doubling_dare_equals_scipys_on_random_systems() -> None:
+    """dare_doubling against scipy's solve_discrete_are (QZ): 200 random stabilizable systems of
+    the LQR's size, unstable ones among them, in one batch; the residual of the Riccati equation
+    itself is checked too (an independent test of both)."""
+    from controllers.lqr import dare_doubling
+
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(200, 4, 4)) * 0.6
+    b = rng.normal(size=(200, 4, 1))
+    q, r = np.diag([2e-3, 2e-4, 1e-3, 2e-4]) + 1e-6 * np.eye(4), np.eye(1)
+    assert np.any(np.max(np.abs(np.linalg.eigvals(a)), axis=1) > 1.0)
+    x = dare_doubling(a, b, q, r)
+    for i in range(200):
+        ref = scipy.linalg.solve_discrete_are(a[i], b[i], q, r)
+        np.testing.assert_allclose(x[i], ref, rtol=1e-8, atol=1e-10 * np.max(np.abs(ref)))
+        ai, bi, xi = a[i], b[i], x[i]
+        res = ai.T @ xi @ ai - ai.T @ xi @ bi @ np.linalg.solve(r + bi.T @ xi @ bi, bi.T @ xi @ ai) + q - xi
+        assert np.max(np.abs(res)) <= 1e-9 * max(1.0, np.max(np.abs(xi)))
+
+
+def test_a_system_the_doubling_cannot_solve_goes_to_scipy() -> None:
+    """An unstabilizable system (an unstable mode B cannot reach): the doubling does not converge and
+    scipy's solver says why."""
+    from controllers.lqr import dare_doubling
+
+    a = np.diag([1.5, 0.5, 0.5, 0.5])[None]
+    b = np.array([[0.0], [1.0], [0.0], [0.0]])[None]
+    with pytest.raises((np.linalg.LinAlgError, ValueError)):
+        dare_doubling(a, b, np.eye(4), np.eye(1))
