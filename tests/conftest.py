@@ -4,7 +4,13 @@ Plain builders that tests call with arguments (observations, trajectories) are i
 
 from __future__ import annotations
 
-import socket
+import os
+
+# As latctl.cli and `make test` do, before numpy loads: a threaded BLAS on small matrices costs more in
+# thread hand-offs than it saves (the controller tests ran 1.6x slower here with it).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import socket  # noqa: E402
 from pathlib import Path
 
 import pytest

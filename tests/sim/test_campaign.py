@@ -38,7 +38,7 @@ def cluster(tmp_path_factory):
 
     root = Path(__file__).resolve().parents[2]
     info = tmp_path_factory.mktemp("dask") / "scheduler.json"
-    env = {**os.environ, "PYTHONPATH": str(root)}
+    env = {**os.environ, "PYTHONPATH": str(root), "OPENBLAS_NUM_THREADS": "1"}  # as README says for workers
     cli = [sys.executable, "-m"]
     procs = [subprocess.Popen([*cli, "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
                                "--no-dashboard", "--scheduler-file", str(info)], env=env,
