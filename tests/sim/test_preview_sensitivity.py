@@ -1,0 +1,47 @@
+"""latctl sensitivity (issue #14 item 3): each setup's metrics over a grid of preview times."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from controllers.registry import get_setup
+from latctl.cli import main
+from reference.trajectories import get_trajectory
+from sim.closed_loop import simulate
+from sim.preview_sensitivity import parse_grid, sweep
+
+
+def test_grid_specs():
+    assert parse_grid("0:1:0.25") == (0.0, 0.25, 0.5, 0.75, 1.0)
+    assert parse_grid("0,0.3") == (0.0, 0.3)
+    for bad in ("1:0:0.1", "0:1:0", "a", "-1,0.2", "0:9:1", ""):
+        with pytest.raises(ValueError, match="--tp"):
+            parse_grid(bad)
+
+
+def test_the_sweep_passes_through_the_preset_and_t_p_matters():
+    setups = [get_setup("pid-1"), get_setup("samfc-1")]
+    rows = sweep(setups, ["T3"], (0.0, 0.5, 1.0), seed=2)
+    assert len(rows) == 2 * 4  # the preset's own t_p joins the grid
+    for s in setups:
+        rs = [r for r in rows if r["setup"] == s.name]
+        assert [r["t_p_s"] for r in rs] == sorted({0.0, 0.5, 1.0, s.preview_time_s})
+        # the preset's point is the setup's own run (same noise stream: vehicle 0 of the seed)
+        at = next(r for r in rs if r["t_p_s"] == s.preview_time_s)
+        ref = simulate(get_trajectory("T3"), s, seed=2).metrics()[0]
+        assert at["iae_m"] == pytest.approx(ref["iae_m"], rel=1e-12)
+        assert at["mle_m"] == pytest.approx(ref["mle_m"], rel=1e-12)
+        assert len({round(r["iae_m"], 6) for r in rs}) == len(rs)  # the preview time changes the run
+
+
+def test_the_command_writes_its_files(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert main(["sensitivity", "--setups", "pid-1", "--trajectories", "T3", "--tp", "0,0.4", "-o", str(out),
+                 "--workers", "1", "--no-figures"]) == 0
+    rows = list(csv.DictReader((out / "sensitivity.csv").open()))
+    assert [float(r["t_p_s"]) for r in rows] == [0.0, 0.175, 0.4]
+    assert "| pid-1 | T3 | 0.175 |" in (out / "summary.md").read_text()
+    assert main(["sensitivity", "--tp", "x", "-o", str(out)]) == 2
+    assert "--tp 'x'" in capsys.readouterr().err
