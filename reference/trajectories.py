@@ -11,18 +11,21 @@ the stack share one path.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
 import numpy as np
 
 from controllers.geometry import Path
+from reference.path_fit import DEFAULT_POSITION_SIGMA_M, FitReport, fit_path
 
 ORIGIN_LAT_DEG = 40.3129
 ORIGIN_LON_DEG = -3.4834
 STRAIGHT_KAPPA_1PM = 0.01  # §5.1.3: |kappa| below this is "straight"
 STRAIGHT_MIN_DURATION_S = 5.0  # §5.1.3: ... for more than 5 s of the planned speed profile
 SAMPLE_SPACING_M = 0.25
+RECORDED_SPACING_M = 1.0
+"""Point spacing of Trajectory.recorded [m]: a 10 Hz GNSS fix at 36 km/h."""
 
 # Plausibility of a trajectory (every one, path CSVs above all: a user's file is the hostile input).
 MAX_KAPPA_1PM = 0.3
@@ -79,6 +82,8 @@ class Trajectory:
     limits: SpeedLimits
     origin_lat_deg: float = ORIGIN_LAT_DEG
     origin_lon_deg: float = ORIGIN_LON_DEG
+    fit: FitReport | None = field(default=None, compare=False)
+    """How the path was fitted to its CSV's points (reference.path_fit); None: taken as given."""
 
     def __post_init__(self) -> None:
         problem = trajectory_problem(self.path, self.speed_mps)
@@ -134,7 +139,7 @@ class Trajectory:
         lim = self.limits
         header = (
             f"# latctl path name={self.name} origin_lat_deg={self.origin_lat_deg!r} "
-            f"origin_lon_deg={self.origin_lon_deg!r} closed={int(p.closed)} "
+            f"origin_lon_deg={self.origin_lon_deg!r} closed={int(p.closed)} smooth=1 "
             f"max_speed_mps={lim.max_speed_mps!r} max_accel_mps2={lim.max_accel_mps2!r} "
             f"max_decel_mps2={lim.max_decel_mps2!r} max_lat_accel_mps2={lim.max_lat_accel_mps2!r}\n"
             "s,x,y,psi,kappa,v,lat,lon\n"
@@ -145,11 +150,14 @@ class Trajectory:
             np.savetxt(f, data, delimiter=",", fmt="%.10f")
 
     @classmethod
-    def from_csv(cls, file: str | FsPath, name: str | None = None) -> Trajectory:
+    def from_csv(cls, file: str | FsPath, name: str | None = None, fit_sigma_m: float | None = None) -> Trajectory:
         """Load a path CSV (header ``s,x,y,psi,kappa,v[,lat,lon]``; an optional ``# latctl path`` line).
 
         A recorded path without the comment line gets its origin from its first row's lat/lon (its
-        x, y must then start at 0, 0) and limits derived from its speed column.
+        x, y must then start at 0, 0) and limits derived from its speed column. ``fit_sigma_m``: fit
+        the points with that position noise [m] (reference.path_fit) and take heading and curvature
+        from the fit; then only ``x,y`` (or ``lat,lon``) and ``v`` are needed. A file whose comment
+        line says ``smooth=1`` (written by ``to_csv``: synthesized or already fitted) is taken as is.
         """
         file = FsPath(file)
         meta: dict[str, str] = {}
@@ -167,9 +175,13 @@ class Trajectory:
         if not body:
             raise ValueError(f"{file}: empty path file")
         cols = [c.strip() for c in body[0].split(",")]
+        fitting = bool(fit_sigma_m) and meta.get("smooth") != "1"
         need = ["s", "x", "y", "psi", "kappa", "v"]
+        if fitting and "v" in cols and ({"x", "y"} <= set(cols) or {"lat", "lon"} <= set(cols)):
+            need = []
         if any(c not in cols for c in need):
-            raise ValueError(f"{file}: header must name columns {','.join(need)}[,lat,lon], got {body[0]!r}")
+            alt = " (or x,y,v / lat,lon,v to be fitted)" if fit_sigma_m else ""
+            raise ValueError(f"{file}: header must name columns {','.join(need)}[,lat,lon]{alt}, got {body[0]!r}")
         try:
             data = np.array([[float(v) for v in row.split(",")] for row in body[1:]], dtype=float)
         except ValueError as exc:
@@ -179,15 +191,11 @@ class Trajectory:
         c = {k: data[:, cols.index(k)] for k in cols}
         if np.any(c["v"] < 0) or not np.all(np.isfinite(data)):
             raise ValueError(f"{file}: speeds must be finite and >= 0")
-        path = Path(c["s"], c["x"], c["y"], c["psi"], c["kappa"], closed=meta.get("closed", "0") == "1")
-        problem = trajectory_problem(path, c["v"])
-        if problem:
-            raise ValueError(f"{file}: {problem}")
         try:
             if "origin_lat_deg" in meta:
                 lat0, lon0 = float(meta["origin_lat_deg"]), float(meta["origin_lon_deg"])
             elif "lat" in c:
-                if abs(c["x"][0]) > 1e-3 or abs(c["y"][0]) > 1e-3:
+                if "x" in c and (abs(c["x"][0]) > 1e-3 or abs(c["y"][0]) > 1e-3):
                     raise ValueError(f"{file}: without an origin line, x and y must start at 0")
                 lat0, lon0 = float(c["lat"][0]), float(c["lon"][0])
             else:
@@ -202,7 +210,48 @@ class Trajectory:
             )
         except (KeyError, ValueError) as exc:
             raise ValueError(f"{file}: bad origin or limits in the header ({exc})") from None
-        return cls(meta.get("name", name or file.stem), "recorded", path, c["v"], limits, lat0, lon0)
+        closed = meta.get("closed", "0") == "1"
+        report = None
+        if fitting:
+            assert fit_sigma_m is not None
+            if "x" in c and "y" in c:
+                x, y = c["x"], c["y"]
+            else:
+                import pymap3d
+
+                x, y, _ = pymap3d.geodetic2enu(c["lat"], c["lon"], np.zeros_like(c["lat"]), lat0, lon0, 0.0)
+            if closed and (problem := closing_gap_problem(np.asarray(x), np.asarray(y))):
+                raise ValueError(f"{file}: {problem}")
+            try:
+                fit = fit_path(np.asarray(x), np.asarray(y), c["v"], fit_sigma_m, SAMPLE_SPACING_M, closed)
+            except ValueError as exc:
+                raise ValueError(f"{file}: {exc}") from None
+            path, speed, report = fit.path, fit.speed_mps, fit.report
+        else:
+            path = Path(c["s"], c["x"], c["y"], c["psi"], c["kappa"], closed=closed)
+            speed = c["v"]
+        problem = trajectory_problem(path, speed)
+        if problem:
+            raise ValueError(f"{file}: {problem}")
+        return cls(meta.get("name", name or file.stem), "recorded", path, speed, limits, lat0, lon0, report)
+
+    def recorded(self, sigma_m: float, seed: int, spacing_m: float = RECORDED_SPACING_M) -> Trajectory:
+        """This trajectory as a path recorded in the field: its points every spacing_m [m] with
+        Gaussian position noise sigma_m [m per axis] (seeded), fitted as a path CSV is
+        (reference.path_fit); the planned speed is kept. The fitted path carries the recording's
+        position error and the curvature error the fit leaves."""
+        p = self.path
+        n = max(2, int(math.ceil(p.length_m / spacing_m)) + 1)
+        s = np.linspace(p.s_m[0], p.s_m[-1], n)
+        x, y, _, _ = p.evaluate(s)
+        rng = np.random.default_rng(seed)
+        x = x + rng.normal(0.0, sigma_m, n)
+        y = y + rng.normal(0.0, sigma_m, n)
+        if p.closed:
+            x[-1], y[-1] = x[0], y[0]
+        fit = fit_path(x, y, np.interp(s, p.s_m, self.speed_mps), sigma_m, SAMPLE_SPACING_M, p.closed)
+        return Trajectory(f"{self.name}~{sigma_m:g}m", f"{self.purpose}, recorded", fit.path, fit.speed_mps,
+                          self.limits, self.origin_lat_deg, self.origin_lon_deg, fit.report)
 
 
 def planned_times(s_m: np.ndarray, speed_mps: np.ndarray) -> np.ndarray:
@@ -255,11 +304,14 @@ def trajectory_problem(path: Path, speed_mps: np.ndarray) -> str | None:
         i = int(np.argmax(turn))
         return (f"heading turns {turn[i]:.3g} rad/m between s = {path.s_m[i]:.2f} and {path.s_m[i + 1]:.2f} m: beyond "
                 f"what a car can drive ({MAX_KAPPA_1PM:g} rad/m)")
-    if path.closed:
-        gap = float(np.hypot(path.x_m[-1] - path.x_m[0], path.y_m[-1] - path.y_m[0]))
-        if gap > MAX_CLOSING_GAP_M:
-            return (f"closed=1 but the path ends {gap:.3g} m from its start (allowed {MAX_CLOSING_GAP_M:g} m): "
-                    "an open path")
+    return closing_gap_problem(path.x_m, path.y_m) if path.closed else None
+
+
+def closing_gap_problem(x_m: np.ndarray, y_m: np.ndarray) -> str | None:
+    """A closed path's points must end where they start (MAX_CLOSING_GAP_M): the problem, or None."""
+    gap = float(np.hypot(x_m[-1] - x_m[0], y_m[-1] - y_m[0]))
+    if gap > MAX_CLOSING_GAP_M:
+        return f"closed=1 but the path ends {gap:.3g} m from its start (allowed {MAX_CLOSING_GAP_M:g} m): an open path"
     return None
 
 
@@ -430,8 +482,9 @@ def periodic_speed_profile(path: Path, limits: SpeedLimits) -> np.ndarray:
     return v
 
 
-def get_trajectory(name: str) -> Trajectory:
-    """A benchmark trajectory (T1..T6), a closed circuit (C1) by name, or a path CSV by file name."""
+def get_trajectory(name: str, path_sigma_m: float = DEFAULT_POSITION_SIGMA_M) -> Trajectory:
+    """A benchmark trajectory (T1..T6), a closed circuit (C1) by name, or a path CSV by file name,
+    fitted with position noise path_sigma_m [m] (0: taken as given; see Trajectory.from_csv)."""
     key = name.upper()
     if key in _SPECS:
         limits, length, purpose, segments = _SPECS[key]
@@ -440,6 +493,8 @@ def get_trajectory(name: str) -> Trajectory:
     if key in _CIRCUITS:
         return closed_circuit(key)
     if name.lower().endswith(".csv"):
-        return Trajectory.from_csv(name)
+        if not (math.isfinite(path_sigma_m) and path_sigma_m >= 0.0):
+            raise ValueError(f"path position sigma must be finite and >= 0 m (got {path_sigma_m!r})")
+        return Trajectory.from_csv(name, fit_sigma_m=path_sigma_m or None)
     raise ValueError(f"unknown trajectory {name!r}; use one of {', '.join(TRAJECTORY_NAMES + CIRCUIT_NAMES)} "
                      "or a path .csv")
