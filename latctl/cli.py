@@ -18,8 +18,8 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # Subcommand modules, in --help order.
-COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo", "port", "log", "bench", "perf", "tune", "robustness",
-            "select", "soak")
+COMMANDS = ("trajectories", "path", "simulate", "sim", "drive", "demo", "port", "log", "bench", "perf", "tune",
+            "robustness", "select", "soak")
 
 
 class UsageError(Exception):

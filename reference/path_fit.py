@@ -16,7 +16,7 @@ curvature goes to 0 at an open path's ends: a recording should start and end on 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -50,6 +50,8 @@ class FitReport:
     """RMS orthogonal distance of the points from the fitted path [m]."""
     max_deviation_m: float
     """Largest orthogonal distance of a point from the fitted path [m]."""
+    points_xy_m: np.ndarray = field(repr=False, compare=False)
+    """The distinct points fitted, (n, 2) [m] (the plot of ``latctl path fit``)."""
 
     @property
     def tolerance_m(self) -> float:
@@ -119,7 +121,7 @@ def fit_path(x_m: np.ndarray, y_m: np.ndarray, speed_mps: np.ndarray, sigma_m: f
     speed = np.interp(s, s_of_point, v)
     e_y = path.project(pts[:, 0], pts[:, 1], s_guess=s_of_point).e_y_m
     report = FitReport(len(pts) - int(closed), float(sigma_m), float(np.sqrt(np.mean(e_y**2))),
-                       float(np.abs(e_y).max()))
+                       float(np.abs(e_y).max()), pts)
     if report.max_deviation_m > report.tolerance_m:
         i = int(np.argmax(np.abs(e_y)))
         raise ValueError(f"path fit: point {i} (s = {s_of_point[i]:.2f} m) is {abs(e_y[i]):.3g} m from the fitted "
@@ -167,6 +169,27 @@ def _smoothing_spline(u: np.ndarray, pts: np.ndarray, sigma_m: float, closed: bo
         log_lam = brentq(excess, lo, hi, xtol=0.02)  # lam within 5 %
     fx, fy = splines(log_lam)
     return lambda uu, nu: np.array([fx(uu, nu), fy(uu, nu)])
+
+
+@dataclass(frozen=True)
+class PathDifference:
+    """How far a path (e.g. a fitted recording) lies from another (the true one)."""
+
+    offset_rms_m: float
+    """RMS lateral offset of its samples from the other path [m]."""
+    offset_max_m: float
+    kappa_rms_1pm: float
+    """RMS of its curvature minus the other's at the samples' projections [1/m]."""
+    kappa_max_1pm: float
+
+
+def path_difference(path: Path, truth: Path) -> PathDifference:
+    """Offsets and curvature errors of path's samples against truth (projected onto it; the two
+    paths' arc lengths agree to within the search window, 10 m)."""
+    proj = truth.project(path.x_m, path.y_m, s_guess=path.s_m - path.s_m[0] + truth.s_m[0])
+    dk = path.kappa_1pm - truth.curvature_at(proj.s_m)
+    return PathDifference(float(np.sqrt(np.mean(proj.e_y_m**2))), float(np.abs(proj.e_y_m).max()),
+                          float(np.sqrt(np.mean(dk**2))), float(np.abs(dk).max()))
 
 
 def chord_curvature(x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:

@@ -150,14 +150,16 @@ class Trajectory:
             np.savetxt(f, data, delimiter=",", fmt="%.10f")
 
     @classmethod
-    def from_csv(cls, file: str | FsPath, name: str | None = None, fit_sigma_m: float | None = None) -> Trajectory:
+    def from_csv(cls, file: str | FsPath, name: str | None = None, fit_sigma_m: float | None = None,
+                 refit: bool = False) -> Trajectory:
         """Load a path CSV (header ``s,x,y,psi,kappa,v[,lat,lon]``; an optional ``# latctl path`` line).
 
         A recorded path without the comment line gets its origin from its first row's lat/lon (its
         x, y must then start at 0, 0) and limits derived from its speed column. ``fit_sigma_m``: fit
         the points with that position noise [m] (reference.path_fit) and take heading and curvature
         from the fit; then only ``x,y`` (or ``lat,lon``) and ``v`` are needed. A file whose comment
-        line says ``smooth=1`` (written by ``to_csv``: synthesized or already fitted) is taken as is.
+        line says ``smooth=1`` (written by ``to_csv``: synthesized or already fitted) is taken as is
+        unless ``refit``.
         """
         file = FsPath(file)
         meta: dict[str, str] = {}
@@ -175,7 +177,7 @@ class Trajectory:
         if not body:
             raise ValueError(f"{file}: empty path file")
         cols = [c.strip() for c in body[0].split(",")]
-        fitting = bool(fit_sigma_m) and meta.get("smooth") != "1"
+        fitting = bool(fit_sigma_m) and (refit or meta.get("smooth") != "1")
         need = ["s", "x", "y", "psi", "kappa", "v"]
         if fitting and "v" in cols and ({"x", "y"} <= set(cols) or {"lat", "lon"} <= set(cols)):
             need = []

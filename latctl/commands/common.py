@@ -13,8 +13,29 @@ from controllers.vehicle_params import VehicleParams, default_vehicle
 from vehicle_io.tool_cli import DeprecatedAlias
 
 
-def add_controller_args(p) -> None:
+def add_trajectory_args(p) -> None:
+    """-t and the position noise its path CSV is fitted with (reference.path_fit)."""
+    from reference.path_fit import DEFAULT_POSITION_SIGMA_M
+
     p.add_argument("--trajectory", "-t", default="T1", help="T1..T6 or a path CSV (default T1)")
+    p.add_argument("--path-sigma-m", type=float, default=DEFAULT_POSITION_SIGMA_M, metavar="S",
+                   help="position noise of a -t path CSV [m, 1 sigma]: its points are fitted with it before "
+                        f"heading and curvature are taken (default {DEFAULT_POSITION_SIGMA_M:g}, RTK; 0: as given; a "
+                        "file marked smooth=1, as `latctl path fit` writes it, is taken as given)")
+
+
+def load_trajectory(args):
+    """The trajectory of -t (fitted when a path CSV); the fit's figures on stderr."""
+    from reference.trajectories import get_trajectory
+
+    traj = get_trajectory(args.trajectory, args.path_sigma_m)
+    if traj.fit is not None:
+        print(f"{traj.name}: {traj.fit.summary()}", file=sys.stderr, flush=True)
+    return traj
+
+
+def add_controller_args(p) -> None:
+    add_trajectory_args(p)
     p.add_argument("--controller", default="pid-1", help="setup name, e.g. lqr-1, nlmpc-3 (default pid-1)")
     p.add_argument("--presets", type=Path, action="append", default=[], help="extra presets TOML")
     p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")

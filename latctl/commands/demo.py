@@ -30,6 +30,7 @@ from latctl.commands.common import (
     add_log_args,
     add_max_time_arg,
     foxglove_row,
+    load_trajectory,
     log_path,
     max_time,
     report,
@@ -37,7 +38,6 @@ from latctl.commands.common import (
     start_foxglove,
 )
 from latctl.live import StatusLine, status_wanted
-from reference.trajectories import get_trajectory
 from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
@@ -73,7 +73,7 @@ def run(args) -> int:
     if not args.speedup > 0:
         raise ValueError("--speedup must be > 0")
     setup, vehicle = setup_and_vehicle(args)
-    traj = get_trajectory(args.trajectory)
+    traj = load_trajectory(args)
     max_time(args)
     from vehicle_io.can_codec import CanCodec
 
@@ -137,7 +137,7 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key, port) -> int:
     verbosity = getattr(args, "verbose", 0) - getattr(args, "quiet", 0)  # the child logs its faults likewise
     cmd = [sys.executable, "-m", "latctl.cli", *(["-v"] * verbosity or ["-q"] * -verbosity), "sim",
            "-i", args.interface, "-c", channel,
-           "--trajectory", args.trajectory, "--seed", str(args.seed)]
+           "--trajectory", args.trajectory, "--path-sigma-m", repr(args.path_sigma_m), "--seed", str(args.seed)]
     if args.no_noise:
         cmd.append("--no-noise")
     for f in faults:

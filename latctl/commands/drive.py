@@ -21,6 +21,7 @@ from latctl.commands.common import (
     add_log_args,
     add_max_time_arg,
     foxglove_row,
+    load_trajectory,
     log_path,
     max_time,
     report,
@@ -28,7 +29,6 @@ from latctl.commands.common import (
     start_foxglove,
 )
 from latctl.live import StatusLine, status_wanted
-from reference.trajectories import get_trajectory
 from vehicle_io.can_bus import add_can_args, open_bus_from_args
 from vehicle_io.clock import ScaledClock
 from vehicle_io.gnss_serial import GnssPortError
@@ -65,7 +65,7 @@ def run(args) -> int:
     from latctl.stack import build_stack, drive_summary, print_summary
 
     setup, vehicle = setup_and_vehicle(args)
-    traj = get_trajectory(args.trajectory)
+    traj = load_trajectory(args)
     t_max = max_time(args)
     key = steer_key_from_args(args)
     port = port_from_args(args)

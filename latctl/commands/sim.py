@@ -24,8 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from latctl.commands.common import add_foxglove_args, start_foxglove
-from reference.trajectories import get_trajectory
+from latctl.commands.common import add_foxglove_args, add_trajectory_args, load_trajectory, start_foxglove
 from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from sim.pty_port import PtyPort
@@ -43,7 +42,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("sim", help="simulated vehicle on CAN (DBC) and a GNSS pty, in real time",
                        epilog=fault_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
     add_can_args(p)
-    p.add_argument("--trajectory", "-t", default="T1", help="T1..T6 or a path CSV (default T1)")
+    add_trajectory_args(p)
     p.add_argument("--rate", type=float, default=1.0, help="clock rate: > 1 runs faster than real time")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     p.add_argument("--no-noise", action="store_true", help="perfect sensors, no GNSS latency")
@@ -152,7 +151,7 @@ def run(args) -> int:
         raise ValueError("--rate must be a positive number")
     if args.max_time is not None and not args.max_time > 0:
         raise ValueError("--max-time must be > 0")
-    traj = get_trajectory(args.trajectory)
+    traj = load_trajectory(args)
     port = port_from_args(args)  # the simulated car speaks that car's bus (vehicle_io.port_bus)
     codec = port_codec(port)
     faults = faults_from_args(args, codec.message_names)

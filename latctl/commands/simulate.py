@@ -12,14 +12,15 @@ from latctl.commands.common import (
     StopSignals,
     add_foxglove_args,
     add_log_args,
+    add_trajectory_args,
     exit_status,
+    load_trajectory,
     log_keys,
     log_line,
     log_path,
     start_foxglove,
 )
 from reference.criteria import FAIL_LATERAL_ERROR_M, check_initial_offset
-from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
 from sim.sensors import SensorConfig
 from sim.variants import variants_for
@@ -28,13 +29,16 @@ from vehicle_io.tool_cli import finite_float
 
 def add_parser(sub) -> None:
     p = sub.add_parser("simulate", help="run a controller setup in the closed-loop simulation")
-    p.add_argument("--trajectory", "-t", default="T1", help="T1..T6 or a path CSV (default T1)")
+    add_trajectory_args(p)
     p.add_argument("--controller", default="pid-1", help="setup name, e.g. lqr-1, nlmpc-3 (default pid-1)")
     p.add_argument("--presets", type=Path, action="append", default=[],
                    help="extra presets TOML (e.g. written by `latctl select`)")
     p.add_argument("--variants", type=int, default=1,
                    help="1: the nominal vehicle; N > 1: N Monte Carlo vehicles of §5.3, run as one batch")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the variants")
+    p.add_argument("--path-noise-m", type=finite_float, default=0.0, metavar="S",
+                   help="drive the path as recorded in the field: its points every 1 m with S m of position noise "
+                        "(seeded by --seed), fitted with sigma S (Trajectory.recorded); default 0: the exact path")
     p.add_argument("--no-noise", action="store_true", help="perfect sensors")
     p.add_argument("--offset", type=finite_float, default=0.0,
                    help=f"initial lateral offset [m], + = left, |offset| < {FAIL_LATERAL_ERROR_M:g}")
@@ -47,13 +51,29 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def recorded(traj, sigma_m: float, seed: int):
+    """--path-noise-m: the trajectory as recorded, and on stderr what the recording costs the path."""
+    from reference.path_fit import path_difference
+
+    if not sigma_m > 0:
+        raise ValueError("--path-noise-m must be >= 0")
+    rec = traj.recorded(sigma_m, seed)
+    d = path_difference(rec.path, traj.path)
+    print(f"{rec.name}: {rec.fit.summary() if rec.fit else ''}; off the true path by RMS {d.offset_rms_m:.4f} m "
+          f"(max {d.offset_max_m:.4f} m), curvature error RMS {d.kappa_rms_1pm:.2g} 1/m (max {d.kappa_max_1pm:.2g})",
+          file=sys.stderr, flush=True)
+    return rec
+
+
 def run(args) -> int:
     if args.variants < 1:
         raise ValueError("--variants must be >= 1")
     check_initial_offset(args.offset, "--offset")
     vehicle = VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle()
     setup = get_setup(args.controller, tuple(args.presets))
-    traj = get_trajectory(args.trajectory)
+    traj = load_trajectory(args)
+    if args.path_noise_m:
+        traj = recorded(traj, args.path_noise_m, args.seed)
     path = log_path(args, None)  # before the run: an existing file is refused at once
     if not args.playback_rate > 0:
         raise ValueError("--playback-rate must be > 0")
