@@ -68,18 +68,17 @@ class PathFit:
     path: Path
     speed_mps: np.ndarray
     """The points' speed, interpolated at the fitted samples' arc lengths [m/s]."""
-    dkappa_ds_1pm2: np.ndarray
-    """Curvature's derivative along the path at each sample [1/m^2] (from the spline's third derivative)."""
     report: FitReport
 
 
 def fit_path(x_m: np.ndarray, y_m: np.ndarray, speed_mps: np.ndarray, sigma_m: float, spacing_m: float,
-             closed: bool = False) -> PathFit:
+             closed: bool = False, *, max_kappa_1pm: float) -> PathFit:
     """Fit points (x, y) [m] with position noise sigma_m [m] and resample every ~spacing_m of arc length.
 
     ``closed``: the points go round a circuit (the last may repeat the first): a periodic spline.
-    ValueError (one line) for too few points, a too short path, or a fit that misses a point by more
-    than the tolerance.
+    ``max_kappa_1pm``: the tightest curvature a path may have (the outlier test, ``_outlier_problem``).
+    ValueError (one line) for too few points, a too short path, an outlier, or a fit that misses a
+    point by more than the tolerance.
     """
     if not (math.isfinite(sigma_m) and sigma_m > 0.0):
         raise ValueError(f"position sigma must be finite and > 0 m (got {sigma_m!r})")
@@ -93,6 +92,8 @@ def fit_path(x_m: np.ndarray, y_m: np.ndarray, speed_mps: np.ndarray, sigma_m: f
     if len(pts) < MIN_POINTS or chord.sum() < MIN_LENGTH_M:
         raise ValueError(f"path fit: {len(pts)} distinct points over {chord.sum():.3g} m; needs >= {MIN_POINTS} "
                          f"points over >= {MIN_LENGTH_M:g} m")
+    if problem := _outlier_problem(pts, sigma_m, max_kappa_1pm):
+        raise ValueError(problem)
     if closed:
         pts, v = np.vstack([pts, pts[:1]]), np.append(v, v[0])
         chord = np.append(chord, np.hypot(*(pts[-1] - pts[-2])))
@@ -107,12 +108,10 @@ def fit_path(x_m: np.ndarray, y_m: np.ndarray, speed_mps: np.ndarray, sigma_m: f
     s_fine = cumulative_simpson(np.hypot(d1[0], d1[1]), x=u_fine, initial=0.0)
     s = np.linspace(0.0, s_fine[-1], n_out)
     uu = np.interp(s, s_fine, u_fine)
-    (x, y), (dx, dy), (ddx, ddy), (d3x, d3y) = (spline(uu, nu) for nu in range(4))
+    (x, y), (dx, dy), (ddx, ddy) = (spline(uu, nu) for nu in range(3))
     speed2 = dx * dx + dy * dy
     cross = dx * ddy - dy * ddx
     kappa = cross / speed2**1.5
-    # d kappa/du = (cross' |r'|^2 - 3 cross (r'.r'')) / |r'|^5, cross' = x' y''' - y' x'''; d/ds = d/du / |r'|.
-    dkappa_ds = ((dx * d3y - dy * d3x) * speed2 - 3.0 * cross * (dx * ddx + dy * ddy)) / speed2**3
     psi = np.unwrap(np.arctan2(dy, dx))
     if closed:
         x[-1], y[-1] = x[0], y[0]
@@ -127,7 +126,28 @@ def fit_path(x_m: np.ndarray, y_m: np.ndarray, speed_mps: np.ndarray, sigma_m: f
         raise ValueError(f"path fit: point {i} (s = {s_of_point[i]:.2f} m) is {abs(e_y[i]):.3g} m from the fitted "
                          f"path, beyond the tolerance {report.tolerance_m:.3g} m ({MAX_DEVIATION_SIGMAS:g} x sigma "
                          f"{sigma_m:g} m): an outlier, or a recording noisier than sigma")
-    return PathFit(path, speed, dkappa_ds, report)
+    return PathFit(path, speed, report)
+
+
+def _outlier_problem(pts: np.ndarray, sigma_m: float, max_kappa_1pm: float) -> str | None:
+    """A point farther from the line through its two neighbours than noise and curvature allow:
+    MAX_DEVIATION_SIGMAS x sqrt(2) sigma (that distance's standard deviation is sigma sqrt(1 + w1^2 +
+    w2^2) <= sqrt(2) sigma, w the neighbours' interpolation weights) plus the sagitta of the
+    tightest allowed curve over the neighbours' chord c, max_kappa c^2 / 8 (not the middle point's
+    own distances: an outlier would widen its own allowance). Checked before the fit because one outlier lowers
+    the smoothing of the whole path (lam is global): the spline bends towards it until its residual
+    is a few sigma, and the curvature everywhere gets noisier. None if there is none."""
+    a, b, c = pts[:-2], pts[1:-1], pts[2:]
+    ac = c - a
+    chord = np.hypot(*ac.T)
+    off = np.abs(ac[:, 0] * (b - a)[:, 1] - ac[:, 1] * (b - a)[:, 0]) / np.maximum(chord, 1e-12)
+    allowed = MAX_DEVIATION_SIGMAS * math.sqrt(2.0) * sigma_m + max_kappa_1pm * chord**2 / 8.0
+    if not np.any(off > allowed):
+        return None
+    i = int(np.argmax(off - allowed))
+    return (f"path fit: point {i + 1} lies {off[i]:.3g} m off the line through its neighbours (allowed "
+            f"{allowed[i]:.3g} m at sigma {sigma_m:g} m and curvature <= {max_kappa_1pm:g} 1/m): an outlier, "
+            "or a recording noisier than sigma")
 
 
 def _smoothing_spline(u: np.ndarray, pts: np.ndarray, sigma_m: float, closed: bool):

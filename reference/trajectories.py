@@ -225,7 +225,8 @@ class Trajectory:
             if closed and (problem := closing_gap_problem(np.asarray(x), np.asarray(y))):
                 raise ValueError(f"{file}: {problem}")
             try:
-                fit = fit_path(np.asarray(x), np.asarray(y), c["v"], fit_sigma_m, SAMPLE_SPACING_M, closed)
+                fit = fit_path(np.asarray(x), np.asarray(y), c["v"], fit_sigma_m, SAMPLE_SPACING_M, closed,
+                               max_kappa_1pm=MAX_KAPPA_1PM)
             except ValueError as exc:
                 raise ValueError(f"{file}: {exc}") from None
             path, speed, report = fit.path, fit.speed_mps, fit.report
@@ -251,7 +252,8 @@ class Trajectory:
         y = y + rng.normal(0.0, sigma_m, n)
         if p.closed:
             x[-1], y[-1] = x[0], y[0]
-        fit = fit_path(x, y, np.interp(s, p.s_m, self.speed_mps), sigma_m, SAMPLE_SPACING_M, p.closed)
+        fit = fit_path(x, y, np.interp(s, p.s_m, self.speed_mps), sigma_m, SAMPLE_SPACING_M, p.closed,
+                       max_kappa_1pm=MAX_KAPPA_1PM)
         return Trajectory(f"{self.name}~{sigma_m:g}m", f"{self.purpose}, recorded", fit.path, fit.speed_mps,
                           self.limits, self.origin_lat_deg, self.origin_lon_deg, fit.report)
 
