@@ -30,8 +30,14 @@ def _bad_files(d: Path) -> dict[str, str]:
     bad_faults.write_text('[[fault]]\nkind = "can_loss"\nstart = "soon"\n')
     existing = d / "old.mcap"
     existing.write_bytes(b"an earlier drive")
+    few = d / "few.csv"  # a recording (x, y, v) of 5 points: too few to fit
+    few.write_text("x,y,v\n" + "".join(f"{i},0,5\n" for i in range(5)))
+    words = d / "words.csv"
+    words.write_text("x,y,v\n0,0,5\n1,north,5\n")
+    outlier = d / "outlier.csv"  # 100 m straight, one point 1 m off
+    outlier.write_text("x,y,v\n" + "".join(f"{0.5 * i},{1.0 if i == 100 else 0.0},5\n" for i in range(201)))
     return {"csv": str(bad_csv), "toml": str(bad_toml), "faults": str(bad_faults), "dir": str(d),
-            "existing": str(existing)}
+            "existing": str(existing), "few": str(few), "words": str(words), "outlier": str(outlier)}
 
 
 def _preset(name: str, kind: str, params: str, d_p0: str = "0.0") -> str:
@@ -94,6 +100,13 @@ CASES = {
     "select-front": (["select", "--front", "{dir}/nofront"], "nofront"),
     "soak-hours": (["soak", "--hours", "0"], "--hours"),
     "soak-open-path": (["soak", "-t", "T1", "--no-log"], "closed circuit"),
+    "path-fit-missing": (["path", "fit", "{dir}/missing.csv", "{dir}/o.csv"], "missing.csv"),
+    "path-fit-few": (["path", "fit", "{few}", "{dir}/o.csv"], "5 distinct points over 4 m; needs >= 10 points"),
+    "path-fit-words": (["path", "fit", "{words}", "{dir}/o.csv"], "not a numeric CSV"),
+    "path-fit-sigma": (["path", "fit", "{few}", "{dir}/o.csv", "--sigma-m", "0"], "--sigma-m must be > 0"),
+    "path-fit-columns": (["path", "fit", "{existing}", "{dir}/o.csv"], "header must name columns"),
+    "simulate-path-outlier": (["simulate", "-t", "{outlier}"], "point 100 lies 1 m off the line"),
+    "simulate-path-sigma": (["simulate", "-t", "{few}", "--path-sigma-m", "nan"], "path position sigma must be"),
 }
 CASES.update({
     "sim-rate-word": (["sim", "--rate", "abc"], "invalid float value"),
