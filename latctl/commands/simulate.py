@@ -65,13 +65,23 @@ def recorded(traj, sigma_m: float, seed: int):
     return rec
 
 
+def true_path_errors(res, i: int, truth) -> tuple[float, float]:
+    """IAE and MLE [m] of vehicle i's CoG against the true path (res measured them against the
+    recorded one it was given); the two paths' arc lengths agree to within the search window."""
+    from reference.metrics import iae_m, mle_m
+
+    m = res.active[:, i]
+    e_y = truth.project(res.x_m[m, i], res.y_m[m, i], s_guess=res.s_m[m, i]).e_y_m
+    return float(iae_m(e_y, res.t_s[m])), float(mle_m(e_y))
+
+
 def run(args) -> int:
     if args.variants < 1:
         raise ValueError("--variants must be >= 1")
     check_initial_offset(args.offset, "--offset")
     vehicle = VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle()
     setup = get_setup(args.controller, tuple(args.presets))
-    traj = load_trajectory(args)
+    truth = traj = load_trajectory(args)
     if args.path_noise_m:
         traj = recorded(traj, args.path_noise_m, args.seed)
     path = log_path(args, None)  # before the run: an existing file is refused at once
@@ -95,6 +105,8 @@ def run(args) -> int:
     rows = res.metrics()
     for i, row in enumerate(rows):
         row["variant"] = i
+        if truth is not traj:
+            row["iae_true_path_m"], row["mle_true_path_m"] = true_path_errors(res, i, truth.path)
     if path is not None:
         from sim.sim_log import write_sim_log
 
@@ -111,6 +123,10 @@ def run(args) -> int:
         print(f"{r['variant']:4d} {r['iae_m']:7.3f} {r['mle_m']:7.3f} {r['m_eps']:7.3f} {r['m_zeta']:7.3f} "
               f"{r['duration_s']:7.2f}  {'yes' if r['success'] else 'NO'}"
               + (f" (fault at {r['fault']})" if "fault" in r else ""))
+    if truth is not traj:
+        print(f"against the true path {truth.name} (the road the recording was made on): "
+              + ", ".join(f"var {r['variant']}: IAE {r['iae_true_path_m']:.3f} m, MLE {r['mle_true_path_m']:.3f} m"
+                          for r in rows))
     if line := log_line(rows[0]):
         print(line.strip())
     sys.stdout.flush()

@@ -61,3 +61,25 @@ def test_simulate_fits_a_recorded_path_and_reports_it(recording):
     assert r.returncode == 0, r.stderr
     assert "rec: path fit: 260 points, sigma 0.03 m: residual RMS" in r.stderr
     assert "yes" in r.stdout.splitlines()[-1]
+
+
+def test_simulate_path_noise_measures_against_the_true_path(short_trajectory_csv, tmp_path):
+    """simulate --path-noise-m 0.1: the car follows the recording (Trajectory.recorded, same seed),
+    and its errors against the true path differ from those against the recording by at most the
+    recording's offset from the true path (triangle inequality: |e_true - e_rec| <= offset, up to
+    the two projections' foot points being a few cm apart: 0.01 m allowed)."""
+    import json
+
+    from reference.path_fit import path_difference
+    from reference.trajectories import get_trajectory
+
+    r = _latctl("simulate", "-t", short_trajectory_csv, "--path-noise-m", "0.1", "--seed", "3", "--json",
+                cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    row = json.loads(r.stdout)
+    truth = get_trajectory(short_trajectory_csv)
+    offset = path_difference(truth.recorded(0.1, 3).path, truth.path).offset_max_m
+    assert 0.05 < offset < 0.5  # 0.1 m of noise leaves a recording a few cm off the road
+    assert abs(row["mle_true_path_m"] - row["mle_m"]) <= offset + 0.01
+    assert abs(row["iae_true_path_m"] - row["iae_m"]) <= offset + 0.01
+    assert row["iae_true_path_m"] != row["iae_m"]
