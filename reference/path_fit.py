@@ -173,8 +173,12 @@ def _smoothing_spline(u: np.ndarray, pts: np.ndarray, sigma_m: float, closed: bo
         uf = np.concatenate([base_u[tail] - lap, base_u, base_u[head] + lap])
         pf = np.vstack([base_p[tail], base_p, base_p[head]])
 
+    fitted: dict[float, list] = {}  # per lam: brentq evaluates the bracket's ends again, the root maybe too
+
     def splines(log_lam: float):
-        return [make_smoothing_spline(uf, pf[:, j], lam=10.0**log_lam) for j in (0, 1)]
+        if log_lam not in fitted:
+            fitted[log_lam] = [make_smoothing_spline(uf, pf[:, j], lam=10.0**log_lam) for j in (0, 1)]
+        return fitted[log_lam]
 
     def excess(log_lam: float) -> float:
         fx, fy = splines(log_lam)
