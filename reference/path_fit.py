@@ -30,8 +30,13 @@ MAX_DEVIATION_SIGMAS = 8.0
 """Fit tolerance: a point farther than this many sigma from the fitted path fails the fit. A point's
 orthogonal residual is ~N(0, sigma) (P(|r| > 6 sigma) = 2e-9 per point) plus the fit's bias, which
 is largest where an open path ends in a curve (the natural spline's curvature is 0 at its ends): up
-to ~6 sigma measured there on a clothoid ending at 1/40 m (tests/reference/test_path_fit.py). Beyond
-8 sigma the point is an outlier or the recording is noisier than sigma."""
+to 6.7 sigma measured there on a clothoid ending at 1/40 m (20 seeds of tests/reference/
+test_path_fit.py). Beyond 8 sigma the point is an outlier or the recording is noisier than sigma."""
+MIN_SPACING_SIGMAS = 5.0
+"""Points closer than this many sigma to the previous kept one are dropped (a car standing still, a
+receiver faster than the car): their chord is mostly noise, which the chord-length parameter would
+carry into the fit as a zig-zag (curvature errors of 0.1 1/m and more, measured). A 10 Hz receiver
+at >= 1 m/s keeps every point at sigma = 0.02 m."""
 MIN_POINTS = 10
 MIN_LENGTH_M = 5.0
 PERIODIC_MARGIN_M = 50.0
@@ -51,7 +56,7 @@ class FitReport:
     max_deviation_m: float
     """Largest orthogonal distance of a point from the fitted path [m]."""
     points_xy_m: np.ndarray = field(repr=False, compare=False)
-    """The distinct points fitted, (n, 2) [m] (the plot of ``latctl path fit``)."""
+    """The points fitted (those MIN_SPACING_SIGMAS apart), (n, 2) [m] (the plot of ``latctl path fit``)."""
 
     @property
     def tolerance_m(self) -> float:
@@ -84,14 +89,14 @@ def fit_path(x_m: np.ndarray, y_m: np.ndarray, speed_mps: np.ndarray, sigma_m: f
         raise ValueError(f"position sigma must be finite and > 0 m (got {sigma_m!r})")
     pts = np.column_stack([x_m, y_m]).astype(float)
     v = np.asarray(speed_mps, dtype=float)
-    keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])  # repeated points stall u
+    keep = _thinned(pts, MIN_SPACING_SIGMAS * sigma_m)
     pts, v = pts[keep], v[keep]
-    if closed and np.hypot(*(pts[-1] - pts[0])) <= 1e-9 * max(1.0, float(np.abs(pts).max())):
-        pts, v = pts[:-1], v[:-1]  # the periodic spline closes it
+    if closed and np.hypot(*(pts[-1] - pts[0])) < MIN_SPACING_SIGMAS * sigma_m:
+        pts, v = pts[:-1], v[:-1]  # the first point again: the periodic spline closes it
     chord = np.hypot(*np.diff(pts, axis=0).T)
     if len(pts) < MIN_POINTS or chord.sum() < MIN_LENGTH_M:
-        raise ValueError(f"path fit: {len(pts)} distinct points over {chord.sum():.3g} m; needs >= {MIN_POINTS} "
-                         f"points over >= {MIN_LENGTH_M:g} m")
+        raise ValueError(f"path fit: {len(pts)} points {MIN_SPACING_SIGMAS:g} sigma apart over {chord.sum():.3g} m; "
+                         f"needs >= {MIN_POINTS} points over >= {MIN_LENGTH_M:g} m")
     if problem := _outlier_problem(pts, sigma_m, max_kappa_1pm):
         raise ValueError(problem)
     if closed:
@@ -127,6 +132,16 @@ def fit_path(x_m: np.ndarray, y_m: np.ndarray, speed_mps: np.ndarray, sigma_m: f
                          f"path, beyond the tolerance {report.tolerance_m:.3g} m ({MAX_DEVIATION_SIGMAS:g} x sigma "
                          f"{sigma_m:g} m): an outlier, or a recording noisier than sigma")
     return PathFit(path, speed, report)
+
+
+def _thinned(pts: np.ndarray, min_spacing_m: float) -> np.ndarray:
+    """Mask of the points kept: each at least min_spacing_m from the previous kept one."""
+    keep = np.zeros(len(pts), dtype=bool)
+    keep[0], last = True, pts[0]
+    for i in range(1, len(pts)):
+        if math.hypot(pts[i, 0] - last[0], pts[i, 1] - last[1]) >= min_spacing_m:
+            keep[i], last = True, pts[i]
+    return keep
 
 
 def _outlier_problem(pts: np.ndarray, sigma_m: float, max_kappa_1pm: float) -> str | None:

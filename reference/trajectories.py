@@ -5,7 +5,8 @@ clothoids and arcs (curvature continuous) with its Table 2 length (to 1e-9 m: th
 absorbs the difference) and a shape that fits its driving purpose. Paths are geo-referenced at an
 origin near the CAR test track in Arganda del Rey, and are saved/loaded as CSV
 (s, x, y, psi, kappa, v, lat, lon) so a recorded path can be brought in and the simulator's GNSS and
-the stack share one path.
+the stack share one path. A recorded path's points are fitted first (reference.path_fit), and
+``Trajectory.recorded`` makes a synthesized path look like a recording.
 """
 
 from __future__ import annotations

@@ -101,7 +101,7 @@ CASES = {
     "soak-hours": (["soak", "--hours", "0"], "--hours"),
     "soak-open-path": (["soak", "-t", "T1", "--no-log"], "closed circuit"),
     "path-fit-missing": (["path", "fit", "{dir}/missing.csv", "{dir}/o.csv"], "missing.csv"),
-    "path-fit-few": (["path", "fit", "{few}", "{dir}/o.csv"], "5 distinct points over 4 m; needs >= 10 points"),
+    "path-fit-few": (["path", "fit", "{few}", "{dir}/o.csv"], "5 points 5 sigma apart over 4 m; needs >= 10"),
     "path-fit-words": (["path", "fit", "{words}", "{dir}/o.csv"], "not a numeric CSV"),
     "path-fit-sigma": (["path", "fit", "{few}", "{dir}/o.csv", "--sigma-m", "0"], "--sigma-m must be > 0"),
     "path-fit-columns": (["path", "fit", "{existing}", "{dir}/o.csv"], "header must name columns"),

@@ -33,11 +33,11 @@ SEEDS = range(8)
 KAPPA_TOL_1PM = STRAIGHT_KAPPA_1PM
 """The requirement on the fitted curvature [1/m]: within 0.01 1/m of the true one everywhere, the
 curvature below which §5.1.3 calls a road straight (a fitted straight stays a straight for M_eps and
-M_zeta, and a curve's feedforward errs by at most what a 100 m radius asks for, L * 0.01 = 26 mrad
-of road-wheel angle at the peak). Measured over SEEDS at SIGMA_M: at most 0.0042 (clothoid), 0.0021
-(arc), 0.0003 1/m (full circle), 0.0030 (the recorded turns), a margin of >= 2.4x."""
+M_zeta, and a curve's feedforward errs by at most what a 100 m radius asks for, L * 0.01 = 25 mrad
+of road-wheel angle at the peak, L = 2.46 m). Measured over SEEDS at SIGMA_M: at most 0.0035 (clothoid), 0.0021
+(arc), 0.0003 1/m (full circle), 0.0030 (the recorded turns), a margin of >= 2.8x."""
 KAPPA_RMS_TOL_1PM = 0.003
-"""RMS requirement [1/m] (the feedforward's typical error, 8 mrad); measured at most 0.0018."""
+"""RMS requirement [1/m] (the feedforward's typical error, 7 mrad); measured at most 0.0016."""
 CLOTHOID_A2_M2 = 40.0 * 60.0
 """Clothoid parameter A^2 = R L [m^2]: curvature s / A^2, 1/40 m after 60 m (T1's tightest turn is 1/30)."""
 
@@ -146,6 +146,21 @@ def test_feedforward_on_a_fitted_recording_is_smooth():
     psi = np.unwrap(np.arctan2(*np.diff(pts, axis=0).T[::-1]))
     raw = Path(s_raw, pts[:, 0], pts[:, 1], np.append(psi, psi[-1]), chord_curvature(pts[:, 0], pts[:, 1]))
     assert _feedforward_rate(traj, raw).max() > 10.0 * bound
+
+
+def test_a_standstill_in_the_recording_changes_nothing():
+    """200 fixes of a car standing at the clothoid's start (noise only) before it drives: the points
+    closer than MIN_SPACING_SIGMAS sigma are dropped, and the curvature meets KAPPA_TOL_1PM as
+    without them (kept, their noisy chords zig-zag the parameter: 0.16 1/m of error, measured)."""
+    rng = np.random.default_rng(11)
+    _, x, y = _clothoid_points(rng, -20.0, 80.0)
+    x0, y0 = x[0] + rng.normal(0, SIGMA_M, 200), y[0] + rng.normal(0, SIGMA_M, 200)
+    fit = fit_path(np.concatenate([x0, x]), np.concatenate([y0, y]), np.full(len(x) + 200, 5.0), SIGMA_M, SPACING_M)
+    assert fit.report.n_points < len(x) + 5
+    truth = _true_clothoid(-25.0, 85.0)
+    proj = truth.project(fit.path.x_m, fit.path.y_m, s_guess=fit.path.s_m - 20.0)
+    inner = (proj.s_m > 0.0) & (proj.s_m < 60.0)
+    assert np.abs(fit.path.kappa_1pm[inner] - proj.s_m[inner] / CLOTHOID_A2_M2).max() < KAPPA_TOL_1PM
 
 
 def test_fit_checks_its_input():
