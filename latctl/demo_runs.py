@@ -17,7 +17,8 @@ import can
 from controllers.interface import Setup
 from controllers.vehicle_params import VehicleParams
 from latctl.stack import Stack, build_stack, node_tx_ids, stack_tx_ids
-from reference.trajectories import Trajectory, get_trajectory
+from reference.path_fit import DEFAULT_POSITION_SIGMA_M
+from reference.trajectories import Trajectory
 from sim.node_process import NodeOutcome, NodeProcess, NodeSpec
 from sim.pty_port import PtyPort
 from sim.sensors import SensorConfig
@@ -127,11 +128,13 @@ def run_virtual_demo(
 
 
 def run_process_demo(
+    trajectory: Trajectory,
     trajectory_spec: str,
     setup: Setup,
     vehicle: VehicleParams,
     *,
     bus_options: dict,
+    path_sigma_m: float = DEFAULT_POSITION_SIGMA_M,
     speedup: float = 1.0,
     seed: int = 0,
     noise: bool = True,
@@ -147,9 +150,9 @@ def run_process_demo(
     that ``bus_options`` open (``vehicle_io.can_bus.open_bus`` keywords: a SocketCAN channel, or
     ``sim.node_process.private_multicast_bus()``), so that the stack's interpreter is its alone, as
     in the car. Otherwise as ``run_virtual_demo`` (``stack_kw``: its log, argv, t_max_s, engage and
-    live arguments); ``trajectory_spec`` is rebuilt in the child (T1..T6 or a path CSV).
+    live arguments). ``trajectory`` is what ``trajectory_spec`` (T1..T6 or a path CSV, fitted with
+    ``path_sigma_m``: reference.trajectories.get_trajectory) gives; the child rebuilds it from them.
     Raises ValueError (one line) if the bus cannot be opened or the simulator does not start."""
-    trajectory = get_trajectory(trajectory_spec)
     codec = port_codec(port)
     options = dict(bus_options)
     interface, channel, bitrate = (options.pop(k, None) for k in ("interface", "channel", "bitrate"))
@@ -157,7 +160,7 @@ def run_process_demo(
     to_log = stack_kw.get("log_path") is not None or stack_kw.get("live") is not None
     node = NodeProcess(NodeSpec(
         bus=dict(bus_options), own_ids=tuple(node_tx_ids(codec)), trajectory=trajectory_spec, vehicle=vehicle,
-        rate=speedup, noise=noise, seed=seed, faults=tuple(faults),
+        path_sigma_m=path_sigma_m, rate=speedup, noise=noise, seed=seed, faults=tuple(faults),
         presses=tuple(presses), steer_key=steer_key, port_path=None if port is None else str(port.path), log=to_log,
         log_level=logging.getLogger().getEffectiveLevel()))
     try:

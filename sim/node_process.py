@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from controllers.vehicle_params import VehicleParams
+from reference.path_fit import DEFAULT_POSITION_SIGMA_M
 from sim.driver_input import ButtonPress
 from sim.faults import FaultEvent, FaultSpec
 from sim.sim_node import SimulatorNode, TickStats, TruthSeries
@@ -84,6 +85,8 @@ class NodeSpec:
     trajectory: str
     """T1..T6 or a path CSV (``reference.trajectories.get_trajectory``)."""
     vehicle: VehicleParams
+    path_sigma_m: float = DEFAULT_POSITION_SIGMA_M
+    """Position noise a path CSV is fitted with (as the parent's trajectory was)."""
     rate: float = 1.0
     noise: bool = True
     seed: int = 0
@@ -190,7 +193,7 @@ def _child(spec: NodeSpec, conn, stop) -> None:
             kind, zero = conn.recv()  # the parent's clock starts when its stack is about to
             if kind != "go":
                 return
-            node = SimulatorNode(bus, get_trajectory(spec.trajectory), vehicle=spec.vehicle,
+            node = SimulatorNode(bus, get_trajectory(spec.trajectory, spec.path_sigma_m), vehicle=spec.vehicle,
                                  sensors=SensorConfig(enabled=spec.noise), seed=spec.seed,
                                  clock=ScaledClock.starting_at(spec.rate, zero), gnss_port=pty,
                                  codec=codec, faults=spec.faults, presses=spec.presses, steer_key=spec.steer_key,

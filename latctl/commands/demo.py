@@ -30,6 +30,7 @@ from latctl.commands.common import (
     add_log_args,
     add_max_time_arg,
     foxglove_row,
+    load_trajectory,
     log_path,
     max_time,
     report,
@@ -37,7 +38,6 @@ from latctl.commands.common import (
     start_foxglove,
 )
 from latctl.live import StatusLine, status_wanted
-from reference.trajectories import get_trajectory
 from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
 from vehicle_io.can_bus import add_can_args, bus_options_from_args
@@ -73,7 +73,7 @@ def run(args) -> int:
     if not args.speedup > 0:
         raise ValueError("--speedup must be > 0")
     setup, vehicle = setup_and_vehicle(args)
-    traj = get_trajectory(args.trajectory)
+    traj = load_trajectory(args)
     max_time(args)
     from vehicle_io.can_codec import CanCodec
 
@@ -97,7 +97,8 @@ def run(args) -> int:
                 demo = run_virtual_demo(traj, setup, vehicle, channel=getattr(args, "channel", None), **common,
                                         **stack_kw)
             else:
-                demo = run_process_demo(args.trajectory, setup, vehicle, bus_options=bus_options, **common, **stack_kw)
+                demo = run_process_demo(traj, args.trajectory, setup, vehicle, bus_options=bus_options,
+                                        path_sigma_m=args.path_sigma_m, **common, **stack_kw)
     finally:
         live_stats = live.stop() if live is not None else None
     res, outcome, stack = demo.result, demo.outcome, demo.stack

@@ -13,6 +13,7 @@ from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
 from latctl.demo_runs import run_process_demo
 from latctl.stack import node_tx_ids
+from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
 from sim.node_process import NodeProcess, NodeSpec, multicast_problem, private_multicast_bus
 from vehicle_io.can_bus import open_bus
@@ -56,7 +57,8 @@ def test_the_private_bus_stays_on_this_host_and_in_its_group():
 def test_a_process_demo_brings_back_what_one_process_has(tmp_path, caplog):
     log = tmp_path / "p.mcap"
     with caplog.at_level(logging.INFO):
-        demo = run_process_demo("T1", get_setup("pid-1"), P, bus_options=_private_bus(), seed=1, t_max_s=6.0,
+        demo = run_process_demo(get_trajectory("T1"), "T1", get_setup("pid-1"), P, bus_options=_private_bus(),
+                                seed=1, t_max_s=6.0,
                                 log_path=log, faults=[parse_fault("actuator_fault@3s+0.5s")], engage="auto")
     res, out = demo.result, demo.outcome
     assert demo.node is None and out.error is None
