@@ -30,9 +30,10 @@ from sim.faults import FaultEvent, FaultSpec
 from sim.sim_node import SimulatorNode, TickStats, TruthSeries
 from vehicle_io.clock import ScaledClock
 
-START_TIMEOUT_S = 60.0
+START_TIMEOUT_S = 180.0
 """The child imports numpy, scipy and the numba kernels (from their on-disk cache): seconds on a
-loaded machine, more on the first start after an install (the kernels compile once)."""
+loaded machine; the first start after an install compiles the kernels once (here 15-60 s, while
+the parent may be compiling its own)."""
 LOGGED_CALLS = frozenset({"log_event", "log_truth"})
 """The drive-logger methods the node calls (``SimulatorNode.attach_logger``), forwarded to the parent."""
 
