@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
+from typing import Any
+
+from controllers.plant_params import PlantParams
 
 GRAVITY_MPS2 = 9.81
 _DEG = math.pi / 180.0
@@ -97,6 +100,9 @@ class VehicleParams:
     kinematic_blend_low_mps: float
     kinematic_blend_high_mps: float
     kinematic_relaxation_s: float
+    # real-car effects of the simulated plant ([plant.*], controllers.plant_params; ideal when built
+    # directly, the shipped ones from a TOML)
+    plant: PlantParams = field(default_factory=lambda: PlantParams.from_table(None).ideal())
 
     @property
     def wheelbase_m(self) -> float:
@@ -139,22 +145,32 @@ class VehicleParams:
         return out[0], out[1]
 
     def with_(self, **changes: float) -> VehicleParams:
-        return replace(self, **changes)
+        values: dict[str, Any] = dict(changes)  # the numbers only (the plant: with_plant)
+        return replace(self, **values)
+
+    def ideal(self) -> VehicleParams:
+        """This vehicle in the ideal plant (every ``[plant.*]`` effect off: ``--ideal``)."""
+        return replace(self, plant=self.plant.ideal())
+
+    def with_plant(self, plant: PlantParams) -> VehicleParams:
+        return replace(self, plant=plant)
 
     @classmethod
     def from_toml(cls, path: str | Path | None = None) -> VehicleParams:
-        """Read a vehicle TOML (sections are only for the reader; keys must match the fields)."""
+        """Read a vehicle TOML (sections are only for the reader; keys must match the fields; the
+        ``[plant.*]`` sections are the plant's effects, controllers.plant_params)."""
         if path is None:
             text = resources.files("controllers").joinpath("data/vehicle.toml").read_text()
         else:
             text = Path(path).read_text()
         raw = tomllib.loads(text)
+        plant = PlantParams.from_table(raw.pop("plant", None))
         flat: dict[str, float] = {}
         for section in raw.values():
             if not isinstance(section, dict):
                 raise ValueError("vehicle TOML: every key must sit in a [section]")
             flat.update(section)
-        names = {f.name for f in fields(cls)}
+        names = {f.name for f in fields(cls)} - {"plant"}
         unknown = sorted(set(flat) - names)
         missing = sorted(names - set(flat))
         if unknown or missing:
@@ -166,7 +182,7 @@ class VehicleParams:
             except (TypeError, ValueError):
                 raise ValueError(f"vehicle TOML: {k} must be a number, not {v!r}") from None
         validate_vehicle(values)
-        return cls(**values)
+        return cls(**values, plant=plant)
 
 
 def validate_vehicle(values: dict[str, float]) -> None:
@@ -188,6 +204,7 @@ def validate_vehicle(values: dict[str, float]) -> None:
                              f"peak_cornering_stiffness_npr = {values['peak_cornering_stiffness_npr']:g}")
 
 
-def default_vehicle() -> VehicleParams:
-    """The shipped hatchback (Table 1 + controllers/data/vehicle.toml)."""
-    return VehicleParams.from_toml()
+def default_vehicle(ideal: bool = False) -> VehicleParams:
+    """The shipped hatchback (Table 1 + controllers/data/vehicle.toml); ``ideal``: in the ideal plant."""
+    v = VehicleParams.from_toml()
+    return v.ideal() if ideal else v

@@ -40,6 +40,7 @@ import numpy as np
 
 from controllers.interface import Setup
 from controllers.registry import load_setups
+from controllers.vehicle_params import default_vehicle
 from reference.criteria import WORK_ZONE
 from reference.metrics import METRIC_LABELS, METRICS
 from reference.trajectories import get_trajectory
@@ -124,13 +125,16 @@ class Job:
     """T1..T6 or a path CSV (rebuilt in the worker: cheaper to pickle than the path arrays)."""
     seed: int
     noise: bool
+    ideal: bool = False
+    """The ideal plant (every real-car effect off, docs/plant.md)."""
 
 
 def run_job(job: Job) -> RunData:
     """Worker entry point: one closed-loop run on the nominal vehicle."""
     t0 = time.perf_counter()
     traj = get_trajectory(job.trajectory)
-    res = simulate(traj, job.setup, seed=job.seed, sensors=SensorConfig(enabled=job.noise))
+    res = simulate(traj, job.setup, vehicle=default_vehicle(job.ideal), seed=job.seed,
+                   sensors=SensorConfig(enabled=job.noise))
     m = res.active[:, 0]
 
     def f32(name: str) -> np.ndarray:
@@ -161,6 +165,7 @@ def run_bench(
     noise: bool = True,
     workers: int | None = None,
     progress: bool = True,
+    ideal: bool = False,
 ) -> BenchResult:
     """Run every setup on every trajectory, in parallel over ``workers`` processes (default: all cores)."""
     from tqdm import tqdm
@@ -171,7 +176,7 @@ def run_bench(
     setups = order_setups(setups)
     traj_names = {spec: get_trajectory(spec).name for spec in trajectories}
     durations = {spec: get_trajectory(spec).duration_s for spec in trajectories}
-    jobs = [Job(s, t, seed, noise) for s in setups for t in trajectories]
+    jobs = [Job(s, t, seed, noise, ideal) for s in setups for t in trajectories]
     jobs.sort(key=lambda j: -_job_cost(j, durations))
     load_before = _loadavg()
     t0 = time.perf_counter()
@@ -204,7 +209,8 @@ def run_bench(
         runs=runs, setups=[s.name for s in setups], kinds={s.name: s.kind for s in setups},
         trajectories=[traj_names[t] for t in trajectories], seed=seed, noise=noise, workers=workers,
         wall_s=time.perf_counter() - t0,
-        info={"load average (1 min) before / after": f"{load_before} / {_loadavg()}"},
+        info={"load average (1 min) before / after": f"{load_before} / {_loadavg()}",
+              "plant": "ideal (--ideal)" if ideal else "realistic (docs/plant.md)"},
     )
 
 
@@ -389,7 +395,8 @@ def report_markdown(result: BenchResult, figures: Sequence[tuple[str, str]], com
         "# latctl bench: lateral controllers in the closed-loop simulation",
         "",
         f"{len(result.setups)} setups x {len(result.trajectories)} trajectories "
-        f"({', '.join(result.trajectories)}) on the nominal simulated vehicle, sensor noise "
+        f"({', '.join(result.trajectories)}) on the nominal simulated vehicle "
+        f"({result.info.get('plant', 'realistic')} plant), sensor noise "
         f"{'on' if result.noise else 'off'}, seed {result.seed}: {len(result.runs)} runs in "
         f"{result.wall_s:.1f} s wall time on {result.workers} worker process(es).",
         "",
@@ -446,6 +453,7 @@ def bench(
     command_line: str = "",
     progress: bool = True,
     figures: bool = True,
+    ideal: bool = False,
 ) -> tuple[BenchResult, dict[str, Path]]:
     """Validate the input, run the campaign, write everything. All bad input fails before any run."""
     chosen = resolve_setups(setups, presets)
@@ -453,5 +461,5 @@ def bench(
     out_dir = prepare_out_dir(out)
     if workers is not None and workers < 1:
         raise ValueError("--workers must be >= 1")
-    result = run_bench(chosen, trajs, seed=seed, noise=noise, workers=workers, progress=progress)
+    result = run_bench(chosen, trajs, seed=seed, noise=noise, workers=workers, progress=progress, ideal=ideal)
     return result, write_outputs(result, out_dir, command_line or "latctl bench", figures=figures)

@@ -175,13 +175,13 @@ def simulate_groups(
     names = [g.setup.name for g in groups for _ in range(g.variants.n)]
 
     path = trajectory.path
-    car = BatchVehicle(p, variants, substep_s)
+    car = BatchVehicle(p, variants, substep_s, path=path, seed=seed)
     x0, y0, psi0, _ = path.evaluate(np.zeros(1))
     st = VehicleState.zeros(n)
     st.x_m[:] = x0 - initial_offset_m * np.sin(psi0)
     st.y_m[:] = y0 + initial_offset_m * np.cos(psi0)
     st.psi_rad[:] = psi0
-    car.reset(st)
+    car.reset(st, t_s=PRE_ROLL_CYCLES * dt)  # the clock of the sensors and the wind (sense below)
     sens = SensorModel(sensors, n, seed, streams=variants.noise_stream.tolist())
     loc = BatchLocalization(n, LocalizationConfig(gnss_latency_s=sensors.gnss_output_latency_s))
 

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from controllers.interface import Setup
+from controllers.vehicle_params import default_vehicle
 from sim.campaign import Executor, ResultLog, derive_seed, progress
 from sim.tuning import OBJECTIVES, load_front, param_space, setup_from_row
 from sim.variants import sample_variants
@@ -34,7 +35,7 @@ from sim.vehicle import VehicleVariants
 PAPER_RUNS = 217_400
 """§5.3: 1087 front setups x 200 variants of T5."""
 RESULT_FIELDS = ("trajectory", "n_variants", "group_size", "n_success", "n_end_reached", "success_rate",
-                 "median_max_abs_e_y_m", "job_wall_s")
+                 "median_max_abs_e_y_m", "job_wall_s", "plant")
 DEFAULT_GROUP = 4
 """Setups per vehicle batch: 4 x 200 vehicles amortize the per-step Python cost better than 200."""
 
@@ -48,6 +49,8 @@ class RobustnessJob:
     trajectory: str
     n_variants: int
     seed: int
+    ideal: bool = False
+    """The ideal plant (every real-car effect off, docs/plant.md)."""
 
 
 def job_variants(job: RobustnessJob) -> VehicleVariants:
@@ -63,7 +66,8 @@ def run_robustness_job(job: RobustnessJob) -> list[dict[str, Any]]:
     t0 = time.perf_counter()
     variants = job_variants(job)
     res = simulate_groups(get_trajectory(job.trajectory), [Group(s, variants) for s in job.setups],
-                          seed=derive_seed(job.seed, "robustness-noise"), record=False)
+                          vehicle=default_vehicle(job.ideal), seed=derive_seed(job.seed, "robustness-noise"),
+                          record=False)
     wall = time.perf_counter() - t0
     rows = []
     for g, point in enumerate(job.points):
@@ -72,7 +76,8 @@ def run_robustness_job(job: RobustnessJob) -> list[dict[str, Any]]:
         rows.append({"point": point, "trajectory": job.trajectory, "n_variants": job.n_variants,
                      "group_size": len(job.setups), "n_success": int(ok.sum()),
                      "n_end_reached": int(res.end_reached[sl].sum()), "success_rate": float(ok.mean()),
-                     "median_max_abs_e_y_m": float(np.median(res.max_abs_e_y_m[sl])), "job_wall_s": wall})
+                     "median_max_abs_e_y_m": float(np.median(res.max_abs_e_y_m[sl])), "job_wall_s": wall,
+                     "plant": _plant_name(job.ideal)})
     return rows
 
 
@@ -93,6 +98,10 @@ class RobustnessResult:
         return self.runs_computed / self.elapsed_s if self.runs_computed and self.elapsed_s > 0 else 0.0
 
 
+def _plant_name(ideal: bool) -> str:
+    return "ideal" if ideal else "realistic"
+
+
 def run_setups(
     setups: Sequence[tuple[int, Setup, dict[str, Any]]],
     csv_path: str | Path,
@@ -104,6 +113,7 @@ def run_setups(
     executor: Executor | None = None,
     show_progress: bool = True,
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    ideal: bool = False,
 ) -> RobustnessResult:
     """Run (or resume) the Monte Carlo of a list of (point id, setup, extra columns) into ``csv_path``.
 
@@ -129,6 +139,9 @@ def run_setups(
     log = ResultLog(csv_path, ["point", *extra_cols, *RESULT_FIELDS])
     done: dict[int, dict[str, str]] = {}
     for raw in log.read():
+        if raw.get("plant") != _plant_name(ideal):
+            raise ValueError(f"{log.path} was made with the {raw.get('plant') or 'ideal'} plant; delete it or "
+                             f"{'add' if raw.get('plant') != 'realistic' else 'drop'} --ideal")
         if (raw["trajectory"], int(raw["n_variants"])) != (trajectory, n_variants):
             raise ValueError(f"{log.path} was made with other arguments (trajectory {raw['trajectory']}, "
                              f"{raw['n_variants']} variants, group {raw['group_size']}); delete it or use the "
@@ -152,7 +165,7 @@ def run_setups(
         if all(rows[k] is not None for k in ks):
             continue
         jobs.append(RobustnessJob(tuple(setups[k][0] for k in ks), tuple(setups[k][1] for k in ks), trajectory,
-                                  n_variants, seed))
+                                  n_variants, seed, ideal))
         slots.append(ks)
     n_todo = sum(len(ks) for ks in slots)
     bar = progress(len(setups) * n_variants, f"robustness {trajectory}", initial=(len(setups) - n_todo) * n_variants,
@@ -208,6 +221,7 @@ def robustness(
     show_progress: bool = True,
     figures: bool = True,
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    ideal: bool = False,
 ) -> RobustnessResult:
     """§5.3 for every setup of DIR/front.csv; writes DIR/robustness.csv (+ robustness.png)."""
     d = Path(front_dir)
@@ -219,9 +233,10 @@ def robustness(
                                           f"{cfg.controller}-front-{r['point']}"),
                {**{n: r[n] for n in names}, **{k: r[k] for k in OBJECTIVES}}) for r in front]
     res = run_setups(setups, d / "robustness.csv", n_variants=n_variants, trajectory=trajectory, seed=seed,
-                     group=group, executor=executor, show_progress=show_progress, on_result=on_result)
+                     group=group, executor=executor, show_progress=show_progress, on_result=on_result, ideal=ideal)
     meta = {"front": str(d), "controller": cfg.controller, "trajectory": trajectory, "n_variants": n_variants,
-            "seed": seed, "group": group, "setups": len(setups), "computed_in_last_call": res.computed,
+            "seed": seed, "group": group, "plant": _plant_name(ideal), "setups": len(setups),
+            "computed_in_last_call": res.computed,
             "elapsed_last_call_s": round(res.elapsed_s, 3), "runs_per_s": round(res.runs_per_s, 3)}
     (d / "robustness.json").write_text(json.dumps(meta, indent=2))
     res.files["meta"] = d / "robustness.json"

@@ -125,19 +125,24 @@ _BLOCK_TICKS = 64
 
 
 class NoiseStreams:
-    """One numpy Generator per vehicle, ``SeedSequence(seed, spawn_key=(key,))``; the draws of grid
-    point i (time i * NOISE_TICK_S) come from its generator in blocks of _BLOCK_TICKS points."""
+    """One numpy Generator per vehicle, ``SeedSequence(seed, spawn_key=(key,) + domain)``; the draws
+    of grid point i (time i * NOISE_TICK_S) come from its generator in blocks of _BLOCK_TICKS points.
+    ``channels`` and ``n_initial``: the draws per grid point and at the start (default: the
+    sensors'); ``domain``: another consumer's streams (sim.disturbances), independent of these."""
 
-    def __init__(self, seed: int | None, keys: Sequence[int]) -> None:
+    def __init__(self, seed: int | None, keys: Sequence[int], channels: tuple[str, ...] = _STEP_CHANNELS,
+                 n_initial: int = _INIT_DRAWS, domain: tuple[int, ...] = ()) -> None:
         entropy = np.random.SeedSequence(seed).entropy  # seed None: fresh entropy, shared by the batch
-        self._gens = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(int(k),))) for k in keys]
-        self._block = np.zeros((0, len(self._gens), len(_STEP_CHANNELS)))
+        self._gens = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(int(k), *domain)))
+                      for k in keys]
+        self._channels, self._n_initial = channels, n_initial
+        self._block = np.zeros((0, len(self._gens), len(channels)))
         self._block_start: int | None = None
         """Grid index of the block's first row (the first sample's block: runs may start before 0)."""
 
     def initial(self) -> np.ndarray:
-        """The start draws, shape (_INIT_DRAWS, N): call once, before ``at``."""
-        return np.stack([g.standard_normal(_INIT_DRAWS) for g in self._gens], axis=1)
+        """The start draws, shape (n_initial, N): call once, before ``at``."""
+        return np.stack([g.standard_normal(self._n_initial) for g in self._gens], axis=1)
 
     def at(self, t_s: float) -> dict[str, np.ndarray]:
         """The draws of the grid point at ``t_s`` by channel, each shape (N,); times never go back."""
@@ -150,10 +155,10 @@ class NoiseStreams:
             raise ValueError(f"sensor sample at t = {t_s} s is older than the last one")
         while i >= self._block_start + len(self._block):  # every block drawn in turn: the stream stays one
             self._block_start += len(self._block)
-            self._block = np.stack([g.standard_normal((_BLOCK_TICKS, len(_STEP_CHANNELS))) for g in self._gens],
+            self._block = np.stack([g.standard_normal((_BLOCK_TICKS, len(self._channels))) for g in self._gens],
                                    axis=1)
         z = self._block[i - self._block_start]
-        return {name: z[:, j] for j, name in enumerate(_STEP_CHANNELS)}
+        return {name: z[:, j] for j, name in enumerate(self._channels)}
 
 
 class SensorModel:

@@ -164,6 +164,7 @@ class TuneJob:
     trajectories: tuple[str, ...]
     seed: int
     noise: bool = True
+    ideal: bool = False
 
     @property
     def key(self) -> str:
@@ -193,7 +194,7 @@ def evaluate_chunk(job: TuneJob) -> list[dict[str, Any]]:
     from sim.sensors import SensorConfig
     from sim.vehicle import VehicleVariants
 
-    vehicle = default_vehicle()
+    vehicle = default_vehicle(job.ideal)
     setups = [make_setup(job.kind, v, f"{job.kind}-g{job.generation}-i{i}") for i, v in zip(job.indices,
                                                                                             job.values, strict=True)]
     per: list[dict[str, Any]] = [{} for _ in setups]
@@ -247,6 +248,8 @@ class TuneConfig:
     noise: bool = True
     initial: tuple[str, ...] = ()
     """Preset names put into the initial population (e.g. the family's Table 3 setups); LHS fills the rest."""
+    ideal: bool = False
+    """The ideal plant (every real-car effect off, docs/plant.md); campaigns from before it were ideal."""
 
     def __post_init__(self) -> None:
         param_space(self.controller)
@@ -451,7 +454,7 @@ def _check_resume(out: Path, cfg: TuneConfig) -> None:
     meta = out / "tune.json"
     if not meta.exists():
         return
-    old = read_campaign(meta)
+    old = {"ideal": True, **read_campaign(meta)}  # written before the realistic plant: the ideal one
     new = cfg.describe()
     diff = [k for k in new if old.get(k) != new[k]]
     if diff:
@@ -524,7 +527,7 @@ def tune(
                     bar.update(len(idx))
                     continue
                 jobs.append(TuneJob(cfg.controller, gen, idx, tuple(values[i] for i in idx), cfg.trajectories,
-                                    cfg.seed, cfg.noise))
+                                    cfg.seed, cfg.noise, cfg.ideal))
 
             def landed(_: int, result: list[dict[str, Any]], rows=rows) -> None:
                 nonlocal computed
@@ -590,7 +593,8 @@ def load_front(front_dir: str | Path) -> tuple[TuneConfig, list[dict[str, Any]]]
     try:
         cfg = TuneConfig(controller=camp["controller"], trajectories=tuple(camp["trajectories"]),
                          budget=camp["budget"], seed=camp["seed"], pop_size=camp["pop_size"], batch=camp["batch"],
-                         noise=camp["noise"], initial=tuple(camp.get("initial", ())))
+                         noise=camp["noise"], initial=tuple(camp.get("initial", ())),
+                         ideal=bool(camp.get("ideal", True)))
     except ValueError as exc:
         raise ValueError(f"{meta_path}: campaign: {exc}") from None
     return cfg, parse_rows(cfg, d / "front.csv", read_csv(d / "front.csv"), point=True)

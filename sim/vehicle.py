@@ -21,6 +21,14 @@ and an exact zero-order-hold solution for the linear steering system (Eq. 6 with
 fast pole (~(K_lld+B_u)/J_s, thousands of 1/s) would otherwise dictate a tiny step. Below
 ``kinematic_blend_low_mps`` the model is kinematic (slip angles are singular at standstill), above
 ``kinematic_blend_high_mps`` fully dynamic, linearly blended in between.
+
+The real-car effects of ``params.plant`` (controllers.plant_params, docs/plant.md) act in the same
+kernel: the steering offset, the request's delay, the PD's torque limit, the column's play, the
+road's bank (from ``path``'s curvature at the distance driven: sim.road), the crosswind (drawn per
+vehicle from ``seed`` and its noise-stream key: sim.disturbances) and the tyres' relaxation. Their
+own states (distance, lagged forces, rack angle, delay line) live beside ``state``; the model's
+clock (``t_s``, set by ``reset``) indexes the wind and the delay line, so the node (10 ms ticks
+from t = 0) and the lockstep (50 ms steps from its pre-roll's end) meet the same wind.
 """
 
 from __future__ import annotations
@@ -31,8 +39,11 @@ import numpy as np
 from scipy.linalg import expm
 
 from controllers.elementwise import column, columns
+from controllers.geometry import Path
 from controllers.vehicle_params import GRAVITY_MPS2, VehicleParams
 from sim import vehicle_kernels as vk
+from sim.disturbances import CrosswindField
+from sim.road import bank_angle_rad
 
 # The fastest body eigenvalue kept by the dynamic model above the blend speed is
 # (2C_f+2C_r)/(m v_x) ~ 106/v_x 1/s, i.e. ~35 1/s at 3 m/s: Heun at 10 ms gives lambda*dt ~ 0.35,
@@ -40,6 +51,10 @@ from sim import vehicle_kernels as vk
 # laterally and 1.7 mrad in heading (tests/sim/test_vehicle.py), far below the GNSS noise, at half the
 # cost of 5 ms.
 DEFAULT_SUBSTEP_S = 0.01
+TORQUE_LIMIT_PARTS = 10
+"""Parts of a substep in which the PD's torque is beyond its limit (sim.vehicle_kernels.steer_substep):
+1 ms at the default substep, against the open-loop column's time constant J_s/B_u = 0.1 s and the
+1 ms the limited torque takes to reach the wheel's rate limit."""
 
 
 @dataclass
@@ -135,7 +150,10 @@ class BatchVehicle:
         params: VehicleParams,
         variants: VehicleVariants | int = 1,
         substep_s: float = DEFAULT_SUBSTEP_S,
+        path: Path | None = None,
+        seed: int | None = 0,
     ) -> None:
+        """``path``: the road (its bank; None: a level road); ``seed``: the crosswind's seed."""
         self.params = params
         self.variants = VehicleVariants.nominal(params, variants) if isinstance(variants, int) else variants
         self.n = self.variants.n
@@ -152,14 +170,63 @@ class BatchVehicle:
         m[:2, :2], m[:2, 2:] = a, b
         em = expm(m * substep_s)
         self._steer_phi, self._steer_gamma = em[:2, :2], em[:2, 2:]
+        # The torque-limited substep's parts: the PD's ZOH and the open-loop column's (input T_c - T_sa).
+        sat = np.zeros((3, 2, 3))
+        em_part = expm(m * substep_s / TORQUE_LIMIT_PARTS)
+        sat[0, :, :2], sat[1] = em_part[:2, :2], em_part[:2, 2:]
+        mo = np.zeros((3, 3))
+        mo[0, 1], mo[1, 1], mo[1, 2] = 1.0, -p.column_damping_nmspr / j, 1.0 / j
+        eo = expm(mo * substep_s / TORQUE_LIMIT_PARTS)
+        sat[2, :, :2], sat[2, :, 2] = eo[:2, :2], eo[:2, 2]
+        self._sat = sat
+        plant = p.plant
+        delay_steps = plant.eps_delay.effective_s / substep_s
+        self._delay_n = round(delay_steps)
+        if abs(self._delay_n - delay_steps) > 1e-6:
+            raise ValueError(f"plant.eps_delay.delay_s = {plant.eps_delay.delay_s:g} s is not a whole number of "
+                             f"the vehicle model's {substep_s:g} s substeps")
+        self._bank_on = path is not None and plant.road_bank.enabled
+        if self._bank_on:
+            assert path is not None
+            self._bank_s, self._bank_v = path.s_m, bank_angle_rad(plant.road_bank, path.kappa_1pm)
+            self._bank_period = path.length_m if path.closed else 0.0
+        else:
+            self._bank_s, self._bank_v, self._bank_period = np.array([0.0, 1.0]), np.zeros(2), 0.0
+        self._seed = seed
         self.last_forces: TyreForces | None = None
         self._kernel_params = np.empty(0)
         self._kernel_params_of: VehicleParams | None = None
+        self._start_plant(0.0)
 
-    def reset(self, state: VehicleState) -> None:
+    def _start_plant(self, t_s: float) -> None:
+        """The effects' own states at the start: rack where the wheel is, the delay line full of the
+        wheel's angle (a request of no rate), the wind's recursion from t = 0."""
+        st = self.state
+        self._t0_s = float(t_s)
+        self._substeps = 0
+        self._plant_state = np.zeros((vk.N_PLANT_STATES, self.n))
+        self._plant_state[vk.RACK] = st.sw_angle_rad
+        self._delay = np.zeros((max(self._delay_n, 1), 2, self.n))
+        self._delay[:, 0, :] = st.sw_angle_rad
+        wind = self.params.plant.crosswind
+        self._wind = CrosswindField(wind, self._seed, self.variants.noise_stream.tolist()) if wind.enabled else None
+
+    def reset(self, state: VehicleState, t_s: float = 0.0) -> None:
+        """Start from ``state`` at the time ``t_s`` (the clock the wind is indexed by)."""
         if state.x_m.shape != (self.n,):
             raise ValueError(f"state must have shape ({self.n},)")
         self.state = state.copy()
+        self._start_plant(t_s)
+
+    @property
+    def t_s(self) -> float:
+        """The model's clock [s]: the time of ``state``."""
+        return self._t0_s + self._substeps * self.substep_s
+
+    @property
+    def distance_m(self) -> np.ndarray:
+        """Distance each vehicle drove since ``reset`` (what the road's bank is looked up by) [m]."""
+        return self._plant_state[vk.DIST].copy()
 
     def _params_array(self) -> np.ndarray:
         """The kernel's shared scalars (sim.vehicle_kernels' indices), rebuilt when ``params`` is
@@ -177,6 +244,17 @@ class BatchVehicle:
             k[vk.RATE_MAX], k[vk.ANGLE_MAX] = p.max_steering_wheel_rate_radps, p.max_steering_wheel_angle_rad
             k[vk.DECEL_MAX], k[vk.ACCEL_MAX] = p.max_decel_mps2, p.max_accel_mps2
             k[vk.LAG] = 1.0 - np.exp(-self.substep_s / p.powertrain_time_constant_s)
+            plant = p.plant
+            k[vk.SW_OFFSET], k[vk.DELAY_N] = plant.steering_offset.sw_offset_rad, self._delay_n
+            k[vk.TORQUE_MAX], k[vk.PD_KP], k[vk.PD_KD] = plant.eps_torque_limit.effective_nm, p.pd_kp_nm_per_rad, \
+                p.pd_kd_nms_per_rad
+            k[vk.PLAY_HALF] = 0.5 * plant.column_backlash.width_rad
+            k[vk.BANK_ON], k[vk.BANK_PERIOD] = float(self._bank_on), self._bank_period
+            wind = plant.crosswind
+            k[vk.WIND_ON] = float(wind.enabled)
+            k[vk.WIND_COEF] = 0.5 * p.air_density_kgpm3 * p.frontal_area_m2 * wind.side_force_slope_per_rad
+            k[vk.WIND_CP] = wind.pressure_centre_ahead_m
+            k[vk.RELAX_SIGMA], k[vk.N_MICRO] = plant.tyre_relaxation.effective_m, TORQUE_LIMIT_PARTS
             self._kernel_params, self._kernel_params_of = k, p
         return self._kernel_params
 
@@ -190,11 +268,16 @@ class BatchVehicle:
         if abs(n_sub * self.substep_s - duration_s) > 1e-9:
             raise ValueError(f"duration {duration_s} s is not a multiple of the substep {self.substep_s} s")
         var = self.variants
+        h = self.substep_s
+        wind = self._wind.over(self.t_s, n_sub, h) if self._wind is not None else np.zeros((n_sub, 2, self.n))
         state, forces = vk.step_batch(self.state.as_array(), column(sw_angle_ref_rad, self.n),
                                       column(sw_rate_ref_radps, self.n), column(accel_request_mps2, self.n),
                                       column(var.mass_kg), column(var.yaw_inertia_kgm2), column(var.friction),
                                       column(var.peak_cornering_stiffness_npr), self._params_array(),
-                                      self._steer_phi, self._steer_gamma, float(self.substep_s), int(n_sub))
+                                      self._steer_phi, self._steer_gamma, float(h), int(n_sub),
+                                      self._plant_state, self._delay, wind, self._bank_s, self._bank_v, self._sat,
+                                      int(self._substeps))
+        self._substeps += n_sub
         st = VehicleState(*state)
         self.last_forces = TyreForces(*forces)
         self.state = st

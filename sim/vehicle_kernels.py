@@ -6,6 +6,14 @@ of the steering (Eq. 6 with the PD of §5.1.1). ``step_batch`` runs it per vehic
 simulator node) and N = 800 (a Monte Carlo batch) alike; the arithmetic is that of the former numpy
 expressions, term for term, so results agree with them to rounding of the transcendental functions.
 
+The real-car effects (controllers.plant_params) are branches taken only when their effect is on,
+so the ideal plant runs the paper's arithmetic unchanged: the steering offset and the column's
+play between the EPS's angle and the road wheels, the request's transport delay (a ring buffer of
+substeps), the PD's torque limit (the saturated substep in ``N_MICRO``-th steps, exact ZOH of the
+linear PD or of the open-loop column with the torque held), the road's bank (-g sin(phi) in Eq. 1,
+phi from the distance driven), the crosswind's side force and yaw moment, and the tyres' first-order
+force lag (relaxation length).
+
 Kernels call kernels of this module only (controllers.elementwise: the disk cache's staleness check).
 """
 
@@ -19,8 +27,14 @@ from controllers.elementwise import kernel
 
 # Indices of the shared scalar parameters in ``params`` (sim.vehicle.BatchVehicle._kernel_params).
 LF, LR, WB, H_COG, G, KIN_LOW, KIN_HIGH, KIN_TAU, A4_FRONT, A4_REAR, SHAPE_C, CURV_E, BRAKE_FRONT, DRIVE_FRONT, \
-    DRAG, ROLLING, STEER_RATIO, TRAIL, RATE_MAX, ANGLE_MAX, DECEL_MAX, ACCEL_MAX, LAG = range(23)
-N_PARAMS = 23
+    DRAG, ROLLING, STEER_RATIO, TRAIL, RATE_MAX, ANGLE_MAX, DECEL_MAX, ACCEL_MAX, LAG, \
+    SW_OFFSET, DELAY_N, TORQUE_MAX, PD_KP, PD_KD, PLAY_HALF, BANK_ON, BANK_PERIOD, WIND_ON, WIND_COEF, WIND_CP, \
+    RELAX_SIGMA, N_MICRO = range(36)
+N_PARAMS = 36
+# Rows of the plant's own state (sim.vehicle.BatchVehicle): distance driven, the axles' lagged
+# lateral forces, the rack's angle (in steering-wheel radians) behind the column's play.
+DIST, FY_FRONT, FY_REAR, RACK = range(4)
+N_PLANT_STATES = 4
 
 
 @kernel
@@ -45,9 +59,25 @@ def pacejka_batch(slip_rad, fz_n, friction, a3_npr, a4_n, shape_c: float, curvat
 
 
 @kernel
+def interp(xs, ys, x: float) -> float:
+    """Linear interpolation in a sorted table, clamped at its ends."""
+    n = xs.shape[0]
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    k = np.searchsorted(xs, x) - 1
+    f = (x - xs[k]) / (xs[k + 1] - xs[k])
+    return ys[k] + f * (ys[k + 1] - ys[k])
+
+
+@kernel
 def derivatives(vx: float, vy: float, r: float, psi: float, ax: float, road: float, m: float, iz: float,
-                mu: float, a3: float, p):
-    """d/dt of (x, y, psi, v_x, v_y, r) and the axle forces (F_yf, F_yr, F_zf, F_zr) of one vehicle."""
+                mu: float, a3: float, p, bank: float, wind_e: float, wind_n: float, fyf_lag: float,
+                fyr_lag: float):
+    """d/dt of (x, y, psi, v_x, v_y, r), the axle forces (F_yf, F_yr, F_zf, F_zr) of one vehicle and
+    d/dt of the lagged forces (F_yf, F_yr: 0 without relaxation). ``bank``: the road's bank angle
+    (positive falling to the right); ``wind_e``, ``wind_n``: the wind's world-frame velocity."""
     lf, lr, wb = p[LF], p[LR], p[WB]
     # Longitudinal load transfer from the applied acceleration (per axle).
     fzf = m * (p[G] * lr - ax * p[H_COG]) / wb
@@ -57,6 +87,13 @@ def derivatives(vx: float, vy: float, r: float, psi: float, ax: float, road: flo
     alpha_r = -math.atan2(vy - lr * r, vxs)  # Eq. 5's slip (with the yaw RATE)
     fyf = 2.0 * pacejka(alpha_f, 0.5 * fzf, mu, a3, p[A4_FRONT], p[SHAPE_C], p[CURV_E])
     fyr = 2.0 * pacejka(alpha_r, 0.5 * fzr, mu, a3, p[A4_REAR], p[SHAPE_C], p[CURV_E])
+    dfyf = 0.0
+    dfyr = 0.0
+    if p[RELAX_SIGMA] > 0.0:  # first-order lag of each axle's force, time constant sigma / v_x
+        rate = vxs / p[RELAX_SIGMA]
+        dfyf = (fyf - fyf_lag) * rate
+        dfyr = (fyr - fyr_lag) * rate
+        fyf, fyr = fyf_lag, fyr_lag
     f_total = m * ax
     fxf = (p[DRIVE_FRONT] if f_total >= 0.0 else p[BRAKE_FRONT]) * f_total
     fxr = f_total - fxf
@@ -65,6 +102,15 @@ def derivatives(vx: float, vy: float, r: float, psi: float, ax: float, road: flo
     dvy_dyn = (fxf * sd + fyf * cd + fyr) / m - vx * r  # Eq. 1
     dr_dyn = (lf * fxf * sd + lf * fyf * cd - lr * fyr) / iz  # Eq. 2
     dvx_dyn = (fxf * cd - fyf * sd + fxr - resist) / m + vy * r  # Eq. 3
+    c, s = math.cos(psi), math.sin(psi)
+    if p[BANK_ON] > 0.0:  # gravity's component in the road plane
+        dvy_dyn -= p[G] * math.sin(bank)
+    if p[WIND_ON] > 0.0:  # side force of the air's velocity relative to the car, at the pressure centre
+        ux = vx - (wind_e * c + wind_n * s)
+        uy = -wind_e * s + wind_n * c
+        f_side = p[WIND_COEF] * (ux * ux + uy * uy) * math.atan2(uy, ux)
+        dvy_dyn += f_side / m
+        dr_dyn += p[WIND_CP] * f_side / iz
     # Kinematic single-track at low speed: v_y, r relax to their kinematic values.
     tan_d = math.tan(road)
     r_kin = vx * tan_d / wb
@@ -76,40 +122,92 @@ def derivatives(vx: float, vy: float, r: float, psi: float, ax: float, road: flo
     dvx = w * dvx_dyn + (1.0 - w) * (f_total - resist) / m
     if vx <= 0.0 and dvx < 0.0:  # no reversing: brakes and resistances hold the car at standstill
         dvx = 0.0
-    c, s = math.cos(psi), math.sin(psi)
-    return vx * c - vy * s, vx * s + vy * c, r, dvx, dvy, dr, fyf, fyr, fzf, fzr
+    return vx * c - vy * s, vx * s + vy * c, r, dvx, dvy, dr, fyf, fyr, fzf, fzr, dfyf, dfyr
 
 
 @kernel
-def step_batch(state, ref_in, ref_rate, a_req_in, mass, iz, mu, a3, p, phi, gam, h: float, n_sub: int):
+def steer_substep(sw: float, sw_rate: float, ref: float, ref_rate: float, t_sa: float, phi, gam, sat, p):
+    """One substep of Eq. 6 with the PD (exact ZOH); with the PD's torque beyond the limit, the
+    substep in N_MICRO parts, each the exact ZOH of the linear PD (torque within the limit at the
+    part's start) or of the open-loop column with the limited torque held (``sat``: those parts'
+    [phi | gam] of the PD, and [phi | gam] of the column with input T_c - T_sa)."""
+    torque = p[PD_KP] * (ref - sw) + p[PD_KD] * (ref_rate - sw_rate)
+    if not abs(torque) > p[TORQUE_MAX]:  # (a NaN request takes the paper's path too)
+        d1 = phi[0, 0] * sw + phi[0, 1] * sw_rate + gam[0, 0] * ref + gam[0, 1] * ref_rate + gam[0, 2] * t_sa
+        w1 = phi[1, 0] * sw + phi[1, 1] * sw_rate + gam[1, 0] * ref + gam[1, 1] * ref_rate + gam[1, 2] * t_sa
+        return d1, w1
+    d, w = sw, sw_rate
+    for _ in range(int(p[N_MICRO])):
+        torque = p[PD_KP] * (ref - d) + p[PD_KD] * (ref_rate - w)
+        if abs(torque) <= p[TORQUE_MAX]:
+            d, w = (sat[0, 0, 0] * d + sat[0, 0, 1] * w + sat[1, 0, 0] * ref + sat[1, 0, 1] * ref_rate
+                    + sat[1, 0, 2] * t_sa,
+                    sat[0, 1, 0] * d + sat[0, 1, 1] * w + sat[1, 1, 0] * ref + sat[1, 1, 1] * ref_rate
+                    + sat[1, 1, 2] * t_sa)
+        else:
+            u = (p[TORQUE_MAX] if torque > 0.0 else -p[TORQUE_MAX]) - t_sa
+            d, w = sat[2, 0, 0] * d + sat[2, 0, 1] * w + sat[2, 0, 2] * u, sat[2, 1, 0] * d + sat[2, 1, 1] * w \
+                + sat[2, 1, 2] * u
+    return d, w
+
+
+@kernel
+def step_batch(state, ref_in, ref_rate, a_req_in, mass, iz, mu, a3, p, phi, gam, h: float, n_sub: int,
+               plant, delay_buf, wind, bank_s, bank_v, sat, k0: int):
     """``n_sub`` substeps of every vehicle with its inputs held (ZOH). ``state``: (9, N) rows x, y,
     psi, v_x, v_y, r, delta_sw, delta_sw', a_applied; returns the new state and (4, N) forces of the
-    last substep (F_yf, F_yr, F_zf, F_zr)."""
+    last substep (F_yf, F_yr, F_zf, F_zr). The plant's effects: ``plant`` (N_PLANT_STATES, N) and
+    ``delay_buf`` (max(DELAY_N, 1), 2, N) of requests and their rates (both updated in place),
+    ``wind`` (n_sub, 2, N) East and North wind per substep, the bank angle table over the
+    distance driven (``bank_s``, ``bank_v``), ``sat`` (steer_substep) and ``k0``, the substeps done
+    so far (the delay's ring index)."""
     n = state.shape[1]
     out = state.copy()
     forces = np.zeros((4, n))
     rate_max, ang_max = p[RATE_MAX], p[ANGLE_MAX]
+    n_delay = int(p[DELAY_N])
+    half_play, offset = p[PLAY_HALF], p[SW_OFFSET]
     for i in range(n):
         x, y, psi, vx, vy, r = out[0, i], out[1, i], out[2, i], out[3, i], out[4, i], out[5, i]
         sw, sw_rate, acc = out[6, i], out[7, i], out[8, i]
-        ref = min(max(ref_in[i], -ang_max), ang_max)
+        dist, fl_f, fl_r, rack = plant[DIST, i], plant[FY_FRONT, i], plant[FY_REAR, i], plant[RACK, i]
+        ref_now = min(max(ref_in[i], -ang_max), ang_max)
         a_req = min(max(a_req_in[i], -p[DECEL_MAX]), p[ACCEL_MAX])
-        for _ in range(n_sub):
-            road = sw / p[STEER_RATIO]
-            k1 = derivatives(vx, vy, r, psi, acc, road, mass[i], iz[i], mu[i], a3[i], p)
+        for j in range(n_sub):
+            ref, rref = ref_now, ref_rate[i]
+            if n_delay > 0:  # the request of n_delay substeps ago reaches the PD
+                slot = (k0 + j) % n_delay
+                ref, rref = delay_buf[slot, 0, i], delay_buf[slot, 1, i]
+                delay_buf[slot, 0, i], delay_buf[slot, 1, i] = ref_now, ref_rate[i]
+            wheel = sw
+            if half_play > 0.0:
+                wheel = rack
+            if offset != 0.0:
+                wheel = wheel + offset
+            road = wheel / p[STEER_RATIO]
+            bank = 0.0
+            if p[BANK_ON] > 0.0:
+                along = dist % p[BANK_PERIOD] if p[BANK_PERIOD] > 0.0 else dist
+                bank = interp(bank_s, bank_v, along)
+            we, wn = wind[j, 0, i], wind[j, 1, i]
+            k1 = derivatives(vx, vy, r, psi, acc, road, mass[i], iz[i], mu[i], a3[i], p, bank, we, wn, fl_f, fl_r)
             k2 = derivatives(vx + h * k1[3], vy + h * k1[4], r + h * k1[5], psi + h * k1[2], acc, road,
-                             mass[i], iz[i], mu[i], a3[i], p)
+                             mass[i], iz[i], mu[i], a3[i], p, bank, we, wn, fl_f + h * k1[10], fl_r + h * k1[11])
             hh = 0.5 * h
             x = x + hh * (k1[0] + k2[0])
             y = y + hh * (k1[1] + k2[1])
             psi = psi + hh * (k1[2] + k2[2])
-            vx = max(vx + hh * (k1[3] + k2[3]), 0.0)
+            vx_new = max(vx + hh * (k1[3] + k2[3]), 0.0)
+            dist = dist + hh * (vx + vx_new)
+            vx = vx_new
             vy = vy + hh * (k1[4] + k2[4])
             r = r + hh * (k1[5] + k2[5])
+            if p[RELAX_SIGMA] > 0.0:
+                fl_f = fl_f + hh * (k1[10] + k2[10])
+                fl_r = fl_r + hh * (k1[11] + k2[11])
             # Steering: exact ZOH step of Eq. 6 + PD, self-aligning torque held over the substep.
             t_sa = p[TRAIL] * k1[6] / p[STEER_RATIO]
-            d1 = phi[0, 0] * sw + phi[0, 1] * sw_rate + gam[0, 0] * ref + gam[0, 1] * ref_rate[i] + gam[0, 2] * t_sa
-            w1 = phi[1, 0] * sw + phi[1, 1] * sw_rate + gam[1, 0] * ref + gam[1, 1] * ref_rate[i] + gam[1, 2] * t_sa
+            d1, w1 = steer_substep(sw, sw_rate, ref, rref, t_sa, phi, gam, sat, p)
             # Actuator limits: rate first, then the end stops.
             d1 = sw + min(max(d1 - sw, -rate_max * h), rate_max * h)
             w1 = min(max(w1, -rate_max), rate_max)
@@ -119,7 +217,10 @@ def step_batch(state, ref_in, ref_rate, a_req_in, mass, iz, mu, a3, p, phi, gam,
                 w1 = 0.0
             acc = acc + p[LAG] * (a_req - acc)
             sw, sw_rate = d1, w1
+            if half_play > 0.0:  # the rack moves only when the column takes up the play
+                rack = min(max(rack, sw - half_play), sw + half_play)
             forces[0, i], forces[1, i], forces[2, i], forces[3, i] = k1[6], k1[7], k1[8], k1[9]
         out[0, i], out[1, i], out[2, i], out[3, i], out[4, i], out[5, i] = x, y, psi, vx, vy, r
         out[6, i], out[7, i], out[8, i] = sw, sw_rate, acc
+        plant[DIST, i], plant[FY_FRONT, i], plant[FY_REAR, i], plant[RACK, i] = dist, fl_f, fl_r, rack
     return out, forces

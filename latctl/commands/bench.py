@@ -6,7 +6,7 @@ import os
 import shlex
 from pathlib import Path
 
-from latctl.commands.common import add_no_progress_arg
+from latctl.commands.common import add_ideal_arg, add_no_progress_arg
 from sim.bench import DEFAULT_TRAJECTORIES, bench
 
 
@@ -21,6 +21,7 @@ def add_parser(sub) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help=f"worker processes (default: all cores, here {os.cpu_count()})")
     p.add_argument("--no-noise", action="store_true", help="perfect sensors")
+    add_ideal_arg(p)
     p.add_argument("--presets", type=Path, action="append", default=[], help="extra presets TOML")
     add_no_progress_arg(p, old=("--quiet",))
     p.set_defaults(func=run)
@@ -32,6 +33,7 @@ def command_line(args) -> str:
              "--seed", str(args.seed)]
     parts += ["--workers", str(args.workers)] if args.workers is not None else []
     parts += ["--no-noise"] if args.no_noise else []
+    parts += ["--ideal"] if args.ideal else []
     for p in args.presets:
         parts += ["--presets", str(p)]
     return shlex.join(parts)
@@ -41,7 +43,7 @@ def run(args) -> int:
     cmd = command_line(args)
     result, paths = bench(args.setups, args.trajectories, args.out, seed=args.seed, workers=args.workers,
                           noise=not args.no_noise, presets=args.presets, command_line=cmd,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, ideal=args.ideal)
     print(f"{len(result.runs)} runs in {result.wall_s:.1f} s; wrote {len(paths)} files to {args.out}")
     print(f"report: {paths['report.md']}")
     return 0

@@ -20,6 +20,17 @@ def add_controller_args(p) -> None:
     p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
 
 
+def add_ideal_arg(p) -> None:
+    """``--ideal``: the simulated car without the real-car effects (docs/plant.md)."""
+    p.add_argument("--ideal", action="store_true",
+                   help="the ideal plant: every real-car effect of the vehicle's [plant.*] off (docs/plant.md)")
+
+
+def plant_of(vehicle: VehicleParams, args) -> VehicleParams:
+    """The vehicle in the plant the command line asks for (``--ideal``: every effect off)."""
+    return vehicle.ideal() if getattr(args, "ideal", False) else vehicle
+
+
 def add_max_time_arg(p) -> None:
     p.add_argument("--max-time", type=float, metavar="S",
                    help="end the drive after S s (default: at the path's end, or after twice the path's "
@@ -199,4 +210,4 @@ def report(args, command: str, row: dict, log_status, stop: StopSignals | None, 
 
 def setup_and_vehicle(args):
     vehicle = VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle()
-    return get_setup(args.controller, tuple(args.presets)), vehicle
+    return get_setup(args.controller, tuple(args.presets)), plant_of(vehicle, args)

@@ -27,6 +27,7 @@ from latctl.commands.common import (
     StopSignals,
     add_controller_args,
     add_foxglove_args,
+    add_ideal_arg,
     add_log_args,
     add_max_time_arg,
     foxglove_row,
@@ -52,6 +53,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="drive a simulated car over CAN in real time (stack + simulator)",
                        epilog=fault_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
     add_controller_args(p)
+    add_ideal_arg(p)
     add_can_args(p)
     add_log_args(p)
     p.add_argument("--speedup", type=float, default=1.0, help="run the one-process demo K times faster than real time")
@@ -140,6 +142,10 @@ def _two_process(args, setup, vehicle, traj, faults, presses, key, port) -> int:
            "--trajectory", args.trajectory, "--seed", str(args.seed)]
     if args.no_noise:
         cmd.append("--no-noise")
+    if args.ideal:
+        cmd.append("--ideal")
+    if args.vehicle is not None:
+        cmd += ["--vehicle", str(args.vehicle)]
     for f in faults:
         cmd += ["--fault", f.text]
     for press in presses:

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from latctl.commands.common import add_foxglove_args, start_foxglove
+from controllers.vehicle_params import VehicleParams, default_vehicle
+from latctl.commands.common import add_foxglove_args, add_ideal_arg, plant_of, start_foxglove
 from reference.trajectories import get_trajectory
 from sim.driver_input import add_press_args, presses_from_args
 from sim.faults import add_fault_args, fault_help, faults_from_args
@@ -47,6 +48,8 @@ def add_parser(sub) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="clock rate: > 1 runs faster than real time")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     p.add_argument("--no-noise", action="store_true", help="perfect sensors, no GNSS latency")
+    p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
+    add_ideal_arg(p)
     p.add_argument("--gnss-link", type=Path, help="also make this symlink to the GNSS pty (e.g. /tmp/gnss0)")
     p.add_argument("--max-time", type=float, help="stop after this many seconds of simulated time")
     add_fault_args(p)
@@ -153,6 +156,7 @@ def run(args) -> int:
     if args.max_time is not None and not args.max_time > 0:
         raise ValueError("--max-time must be > 0")
     traj = get_trajectory(args.trajectory)
+    vehicle = plant_of(VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle(), args)
     port = port_from_args(args)  # the simulated car speaks that car's bus (vehicle_io.port_bus)
     codec = port_codec(port)
     faults = faults_from_args(args, codec.message_names)
@@ -181,7 +185,8 @@ def run(args) -> int:
                 _make_link(args.gnss_link, pty.slave_path)
             try:
                 print(f"GNSS pty: {pty.slave_path}", flush=True)
-                node = SimulatorNode(bus, traj, sensors=SensorConfig(enabled=not args.no_noise), seed=args.seed,
+                node = SimulatorNode(bus, traj, vehicle=vehicle, sensors=SensorConfig(enabled=not args.no_noise),
+                                     seed=args.seed,
                                      clock=clock, gnss_port=pty, codec=codec, faults=faults,
                                      presses=presses, reengage_after_s=args.reengage_after, steer_key=key)
                 if logger is not None:

@@ -11,11 +11,13 @@ from controllers.vehicle_params import VehicleParams, default_vehicle
 from latctl.commands.common import (
     StopSignals,
     add_foxglove_args,
+    add_ideal_arg,
     add_log_args,
     exit_status,
     log_keys,
     log_line,
     log_path,
+    plant_of,
     start_foxglove,
 )
 from reference.criteria import FAIL_LATERAL_ERROR_M, check_initial_offset
@@ -39,6 +41,7 @@ def add_parser(sub) -> None:
     p.add_argument("--offset", type=finite_float, default=0.0,
                    help=f"initial lateral offset [m], + = left, |offset| < {FAIL_LATERAL_ERROR_M:g}")
     p.add_argument("--vehicle", type=Path, help="vehicle parameters TOML (default: the shipped hatchback)")
+    add_ideal_arg(p)
     p.add_argument("--json", action="store_true", help="one JSON object per variant")
     add_log_args(p, default_log=False)  # variant 0 of the run as an MCAP drive log
     add_foxglove_args(p, control=False)
@@ -51,7 +54,7 @@ def run(args) -> int:
     if args.variants < 1:
         raise ValueError("--variants must be >= 1")
     check_initial_offset(args.offset, "--offset")
-    vehicle = VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle()
+    vehicle = plant_of(VehicleParams.from_toml(args.vehicle) if args.vehicle else default_vehicle(), args)
     setup = get_setup(args.controller, tuple(args.presets))
     traj = get_trajectory(args.trajectory)
     path = log_path(args, None)  # before the run: an existing file is refused at once

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from latctl.commands.common import add_ideal_arg
 from sim.campaign import Executor
 from sim.tuning import DEFAULT_TRAJECTORIES, PARAM_SPACES, TuneConfig, tune
 
@@ -24,6 +25,7 @@ def add_parser(sub) -> None:
     p.add_argument("--dask", metavar="tcp://HOST:PORT", help="run the jobs on this Dask scheduler instead")
     p.add_argument("-o", "--out", type=Path, required=True, help="output directory (rerun the same command to resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ideal_arg(p)
     p.set_defaults(func=run)
 
 
@@ -33,7 +35,7 @@ def run(args) -> int:
     if init == ("table3",):
         init = tuple(f"{args.controller}-{k}" for k in (1, 2, 3))
     cfg = TuneConfig(args.controller, trajs, budget=args.budget, seed=args.seed, pop_size=args.pop_size,
-                     batch=args.batch, noise=not args.no_noise, initial=init)
+                     batch=args.batch, noise=not args.no_noise, initial=init, ideal=args.ideal)
     from reference.trajectories import get_trajectory
 
     for t in trajs:  # fail early on a bad name, before any worker starts

@@ -6,7 +6,7 @@ import pytest
 from controllers.vehicle_params import GRAVITY_MPS2, default_vehicle
 from sim.vehicle import DEFAULT_SUBSTEP_S, BatchVehicle, VehicleState, VehicleVariants, pacejka_lateral
 
-P = default_vehicle()
+P = default_vehicle().ideal()  # the paper's model of Eqs. 1-6 (the plant's effects: test_plant_effects.py)
 
 
 def _car(n=1, v0=0.0, variants=None, substep_s=DEFAULT_SUBSTEP_S):
