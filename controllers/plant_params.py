@@ -80,10 +80,11 @@ class ColumnBacklash:
 class RoadBank:
     """Crossfall on straights and superelevation in curves: the road's bank angle phi under the car,
     positive where the surface falls to the car's right, adds -g sin(phi) to the lateral force
-    balance (Eq. 1). phi(kappa) = clip(crossfall - e_max R_min kappa, -e_max, e_max),
-    R_min = v_d^2 / (g (e_max + f_max)): the crossfall of a right-hand lane on straights, and the
-    AASHTO method-1 distribution (e proportional to 1/R up to e_max at R_min) rotated through it in
-    curves (sim/road.py; kappa > 0 a left curve)."""
+    balance (Eq. 1). tan phi = clip(crossfall - e_max R_min kappa, -e_max, e_max) with
+    R_min = v_d^2 / (g (e_max + f_max)): the crossfall of a right-hand lane on straights, and in
+    curves the AASHTO method-1 superelevation (e = e_max R_min / R, proportional to the curvature)
+    falling to the inside added to it, capped at e_max; continuous along the clothoids, where the
+    runoff is (sim/road.py; kappa > 0 a left curve)."""
 
     enabled: bool
     crossfall_pct: float

@@ -224,6 +224,13 @@ class BatchVehicle:
         return self._t0_s + self._substeps * self.substep_s
 
     @property
+    def road_wheel_angle_rad(self) -> np.ndarray:
+        """The road wheels' angle: the rack's (behind the column's play) plus the offset, over R_S [rad]."""
+        k = self._params_array()
+        wheel = self._plant_state[vk.RACK] if k[vk.PLAY_HALF] > 0.0 else self.state.sw_angle_rad
+        return (wheel + k[vk.SW_OFFSET]) / k[vk.STEER_RATIO]
+
+    @property
     def distance_m(self) -> np.ndarray:
         """Distance each vehicle drove since ``reset`` (what the road's bank is looked up by) [m]."""
         return self._plant_state[vk.DIST].copy()

@@ -27,8 +27,15 @@ def _toml(tmp_path: Path, key: str, value: str) -> Path:
     return path
 
 
-def test_every_field_has_a_range_and_the_shipped_car_is_inside_them():
+def _numbers() -> dict:
+    """The shipped car's numeric fields (its [plant.*] effects: tests/controllers/test_plant_params.py)."""
     values = asdict(default_vehicle())
+    del values["plant"]
+    return values
+
+
+def test_every_field_has_a_range_and_the_shipped_car_is_inside_them():
+    values = _numbers()
     assert set(PLAUSIBLE_RANGES) == set(values)
     for key, (lo, hi) in PLAUSIBLE_RANGES.items():
         assert lo < hi and lo <= values[key] <= hi, key
@@ -64,7 +71,7 @@ def test_each_range_end_is_accepted_and_just_beyond_is_refused(key):
     """Only ``key`` changes, so a range error can only name it (cross-field checks may still object
     at an end: those errors say "must lie below", not "outside")."""
     lo, hi = PLAUSIBLE_RANGES[key]
-    base = asdict(default_vehicle())
+    base = _numbers()
     for v in (lo, hi):
         err = _range_error(dict(base, **{key: v}))
         assert "outside" not in err, err

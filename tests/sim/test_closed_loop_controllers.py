@@ -23,7 +23,7 @@ NAMES = [f"{kind}-{i}" for kind in ("lqr", "mfc", "samfc", "pid", "nlmpc") for i
 # iPDs with K_p = 0: e'' = -K_d e' leaves a constant offset
 NO_PROPORTIONAL = {"mfc-1", "mfc-2", "mfc-3", "samfc-1"}
 TRAJECTORIES = ("T1", "T2", "T3", "T4", "T5", "T6")
-VEH = default_vehicle()
+VEH = default_vehicle(ideal=True)  # the presets in the paper's plant (the effects: test_plant_effects.py)
 
 
 def _run(traj: Trajectory, **kw):
