@@ -152,8 +152,12 @@ class BatchVehicle:
         substep_s: float = DEFAULT_SUBSTEP_S,
         path: Path | None = None,
         seed: int | None = 0,
+        command_latency_s: float = 0.0,
     ) -> None:
-        """``path``: the road (its bank; None: a level road); ``seed``: the crosswind's seed."""
+        """``path``: the road (its bank; None: a level road); ``seed``: the crosswind's seed;
+        ``command_latency_s``: what the runner's own command path already delays the request by
+        (the simulator node's: a command reaches the EPS at the next 10 ms tick), counted towards
+        the plant's EPS delay, so that every runner's requests are late by that delay in all."""
         self.params = params
         self.variants = VehicleVariants.nominal(params, variants) if isinstance(variants, int) else variants
         self.n = self.variants.n
@@ -181,10 +185,10 @@ class BatchVehicle:
         self._sat = sat
         plant = p.plant
         delay_steps = plant.eps_delay.effective_s / substep_s
-        self._delay_n = round(delay_steps)
-        if abs(self._delay_n - delay_steps) > 1e-6:
+        if abs(round(delay_steps) - delay_steps) > 1e-6:
             raise ValueError(f"plant.eps_delay.delay_s = {plant.eps_delay.delay_s:g} s is not a whole number of "
                              f"the vehicle model's {substep_s:g} s substeps")
+        self._delay_n = max(round(delay_steps - command_latency_s / substep_s), 0)
         self._bank_on = path is not None and plant.road_bank.enabled
         if self._bank_on:
             assert path is not None

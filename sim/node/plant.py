@@ -22,7 +22,8 @@ class Plant:
         self.params = params
         """The nominal vehicle (faults change ``car.params`` and ``car.variants``, never this)."""
         self.tick_s = float(tick_s)
-        self.car = BatchVehicle(params, 1, self.tick_s, path=trajectory.path, seed=seed)
+        # A command reaches the EPS at the tick after it was sent: that tick is part of the EPS delay.
+        self.car = BatchVehicle(params, 1, self.tick_s, path=trajectory.path, seed=seed, command_latency_s=self.tick_s)
         x0, y0, psi0, _ = trajectory.path.evaluate(np.zeros(1))
         st = VehicleState.zeros(1)
         st.x_m[:], st.y_m[:], st.psi_rad[:] = x0, y0, psi0
