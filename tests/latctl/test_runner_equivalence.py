@@ -1,7 +1,11 @@
 """The bench predicts the CAN demo: the lockstep simulation (sim.closed_loop, what bench, tune and
 robustness run) and the one-process CAN demo (the stack's ControlLoop against the simulator node,
 over CAN frames and NMEA; latctl.virtual_time runs it in virtual time, deterministically) give the
-same drive, with the sensor noise on.
+same drive, with the sensor noise on and the realistic plant (docs/plant.md: the shipped vehicle's
+effects, in the one vehicle kernel both runners step; the node's CAN hop of one tick counts towards
+the EPS delay, sim.node.plant). With the effects on, samfc-1 on T6 is a marginal loop (IAE 0.09-0.23
+over seeds 0-3 against 0.026 in the ideal plant): its two runners agree within 5 % there, but with
+the least margin.
 
 Both run the same pipeline (controllers.lateral_step), the same localization
 (vehicle_io.localization, its fixes stamped rx time - the receiver's latency in both) and the same
