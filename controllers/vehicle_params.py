@@ -10,9 +10,12 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
+from typing import Any
+
+from controllers.plant_params import PlantParams
 
 GRAVITY_MPS2 = 9.81
 _DEG = math.pi / 180.0
@@ -98,6 +101,9 @@ class VehicleParams:
     kinematic_blend_low_mps: float
     kinematic_blend_high_mps: float
     kinematic_relaxation_s: float
+    # real-car effects of the simulated plant ([plant.*], controllers.plant_params; ideal when built
+    # directly, the shipped ones from a TOML)
+    plant: PlantParams = field(default_factory=lambda: PlantParams.from_table(None).ideal())
 
     @property
     def wheelbase_m(self) -> float:
@@ -140,28 +146,43 @@ class VehicleParams:
         return out[0], out[1]
 
     def with_(self, **changes: float) -> VehicleParams:
-        return replace(self, **changes)
+        values: dict[str, Any] = dict(changes)  # the numbers only (the plant: with_plant)
+        return replace(self, **values)
+
+    def ideal(self) -> VehicleParams:
+        """This vehicle in the ideal plant (every ``[plant.*]`` effect off: ``--ideal``)."""
+        return replace(self, plant=self.plant.ideal())
+
+    def with_plant(self, plant: PlantParams) -> VehicleParams:
+        return replace(self, plant=plant)
 
     @classmethod
     def from_toml(cls, path: str | Path | None = None) -> VehicleParams:
-        """Read a vehicle TOML (sections are only for the reader; keys must match the fields)."""
+        """Read a vehicle TOML (sections are only for the reader; keys must match the fields; the
+        ``[plant.*]`` sections are the plant's effects, controllers.plant_params)."""
         if path is None:
             text = resources.files("controllers").joinpath("data/vehicle.toml").read_text()
         else:
             text = Path(path).read_text()
         raw = tomllib.loads(text)
+        plant = PlantParams.from_table(raw.pop("plant", None))
         flat: dict[str, float] = {}
         for section in raw.values():
             if not isinstance(section, dict):
                 raise ValueError("vehicle TOML: every key must sit in a [section]")
             flat.update(section)
-        return cls.from_mapping(flat)
+        return cls.from_mapping(flat, plant)
 
     @classmethod
-    def from_mapping(cls, flat: Mapping[str, object]) -> VehicleParams:
+    def from_mapping(cls, flat: Mapping[str, Any], plant: PlantParams | None = None) -> VehicleParams:
         """From one flat mapping of every field (a TOML's sections merged, a drive log's ``vehicle``
-        metadata), each value checked as ``validate_vehicle`` does."""
-        names = {f.name for f in fields(cls)}
+        metadata), each value checked as ``validate_vehicle`` does; the plant's effects are ``plant``,
+        or else the mapping's ``plant`` table (a log's), missing ones the shipped vehicle's."""
+        flat = dict(flat)
+        table = flat.pop("plant", None)
+        if plant is None:
+            plant = PlantParams.from_table(table)
+        names = {f.name for f in fields(cls)} - {"plant"}
         unknown = sorted(set(flat) - names)
         missing = sorted(names - set(flat))
         if unknown or missing:
@@ -169,11 +190,11 @@ class VehicleParams:
         values: dict[str, float] = {}
         for k, v in flat.items():
             try:
-                values[k] = float(v)  # type: ignore[arg-type]
+                values[k] = float(v)
             except (TypeError, ValueError):
                 raise ValueError(f"vehicle TOML: {k} must be a number, not {v!r}") from None
         validate_vehicle(values)
-        return cls(**values)
+        return cls(**values, plant=plant)
 
 
 def validate_vehicle(values: dict[str, float]) -> None:
@@ -195,6 +216,7 @@ def validate_vehicle(values: dict[str, float]) -> None:
                              f"peak_cornering_stiffness_npr = {values['peak_cornering_stiffness_npr']:g}")
 
 
-def default_vehicle() -> VehicleParams:
-    """The shipped hatchback (Table 1 + controllers/data/vehicle.toml)."""
-    return VehicleParams.from_toml()
+def default_vehicle(ideal: bool = False) -> VehicleParams:
+    """The shipped hatchback (Table 1 + controllers/data/vehicle.toml); ``ideal``: in the ideal plant."""
+    v = VehicleParams.from_toml()
+    return v.ideal() if ideal else v
