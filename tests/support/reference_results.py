@@ -1,6 +1,8 @@
 """The closed-loop results that a speed-up must leave unchanged (issue #18): the metrics of the 15
 Table 3 setups on T1-T6 (one nominal vehicle each, sensor noise on, seed 0) and of a 50-variant
-Monte Carlo batch (§5.3 draws, one setup per family on T5, success and worst lateral error).
+Monte Carlo batch (§5.3 draws, one setup per family on T5, success and worst lateral error), in
+the ideal plant (the paper's world, ``--ideal``) and in the realistic one (docs/plant.md, the
+default).
 
 The stored copy, tests/data/reference_results.json, is produced by the code of the commit that
 wrote it and regenerated only on purpose, when a change of results is intended and explained:
@@ -16,6 +18,7 @@ import sys
 from pathlib import Path
 
 from controllers.registry import get_setup
+from controllers.vehicle_params import VehicleParams, default_vehicle
 from reference.trajectories import get_trajectory
 from sim.bench import TABLE3_SETUPS
 from sim.closed_loop import Group, simulate_groups
@@ -32,25 +35,22 @@ def _row(m: dict) -> dict:
     return {k: float(m[k]) for k in METRICS} | {"success": bool(m["success"])}
 
 
-def table3_results() -> dict[str, dict]:
+def table3_results(p: VehicleParams) -> dict[str, dict]:
     """'T1/lqr-1' -> that run's metrics; each trajectory's 15 setups in one batch."""
-    from controllers.vehicle_params import default_vehicle
-
-    p = default_vehicle()
     out: dict[str, dict] = {}
     for name in TRAJECTORIES:
         groups = [Group(get_setup(s), VehicleVariants.nominal(p, 1)) for s in TABLE3_SETUPS]
-        res = simulate_groups(get_trajectory(name), groups, seed=0)
+        res = simulate_groups(get_trajectory(name), groups, vehicle=p, seed=0)
         for s, m in zip(TABLE3_SETUPS, res.metrics(), strict=True):
             out[f"{name}/{s}"] = _row(m)
     return out
 
 
-def monte_carlo_results() -> dict[str, dict]:
+def monte_carlo_results(p: VehicleParams) -> dict[str, dict]:
     """'lqr-1/j' -> vehicle j's success and worst |e_y| on T5, every setup on the same 50 draws."""
     variants = sample_variants(MC_VARIANTS, MC_SEED)
     res = simulate_groups(get_trajectory(MC_TRAJECTORY), [Group(get_setup(s), variants) for s in MC_SETUPS],
-                          seed=MC_SEED, record=False)
+                          vehicle=p, seed=MC_SEED, record=False)
     out: dict[str, dict] = {}
     for g, s in enumerate(MC_SETUPS):
         for j in range(MC_VARIANTS):
@@ -61,7 +61,11 @@ def monte_carlo_results() -> dict[str, dict]:
 
 
 def compute() -> dict[str, dict]:
-    return {"table3": table3_results(), "monte_carlo": monte_carlo_results()}
+    out = {}
+    for plant, p in (("ideal", default_vehicle(ideal=True)), ("realistic", default_vehicle())):
+        out[f"{plant}/table3"] = table3_results(p)
+        out[f"{plant}/monte_carlo"] = monte_carlo_results(p)
+    return out
 
 
 def differences(stored: dict, now: dict, rtol: float) -> list[str]:
