@@ -19,7 +19,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # Subcommand modules, in --help order.
 COMMANDS = ("trajectories", "simulate", "sim", "drive", "demo", "port", "log", "bench", "perf", "tune", "robustness",
-            "select", "soak", "validate")
+            "select", "soak", "validate", "identify")
 
 
 class UsageError(Exception):

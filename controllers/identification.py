@@ -1,0 +1,393 @@
+"""Vehicle identification from a drive's signals (issue #14 item 4): arrays in, parameters out.
+
+Three independent fits, each a ``scipy.optimize.least_squares`` output-error fit whose 1-sigma
+uncertainties come from the Jacobian, sigma^2 (J^T J)^-1, with sigma^2 the residual variance times
+the residuals' integrated autocorrelation time (free-run residuals are coloured, so the white-noise
+formula alone would claim too much):
+
+- the EPS: commanded to measured steering-wheel angle as a transport delay and a first-order lag
+  (the simulator's Eq. 6 column with its PD of §5.1.1 is a near pole-zero cancellation plus a fast
+  pole, i.e. first order to the eye of 100 Hz samples);
+- the lateral dynamics: the linear single-track model (Eq. 7's rows 2 and 4, written in body
+  coordinates v_y, r: the same matrices, ``linear_model.generator_terms``) driven by the measured
+  steering-wheel angle minus a constant offset, divided by the steering ratio, and the measured
+  speed, fitted to the IMU's yaw rate and lateral acceleration: C_f, C_r, the offset and (when
+  ``fit_ratio``) the steering ratio; mass, yaw inertia and l_f, l_r stay as given (a weighbridge
+  measures them; with them fixed C_f and C_r are what sets both the understeer gradient and the
+  yaw damping, so they are the parameters the controllers' model needs);
+- the GNSS latency: the time shift that best lays the GNSS fixes onto the dead-reckoned track of
+  wheel speed, yaw rate and the fitted model's side slip.
+
+``predict_path_errors`` is the held-out check: Eq. 7 (``linear_model.discretize``) run free from the
+logged state, driven by the logged steering, speed and path curvature.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.optimize
+import scipy.signal
+
+from controllers.linear_model import discretize, generator_terms
+from controllers.vehicle_params import VehicleParams
+
+EPS_GRID_S = 0.001
+"""Time step on which the EPS model is simulated: the delay resolves to a fraction of it."""
+
+
+class ExcitationError(ValueError):
+    """The signals do not excite what a fit needs (the message says what to drive)."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One fitted parameter: value and 1-sigma uncertainty, in the unit its name states."""
+
+    name: str
+    value: float
+    sigma: float
+
+
+@dataclass(frozen=True)
+class FitResult:
+    estimates: tuple[Estimate, ...]
+    rms: dict[str, float]
+    """Fit residual RMS per output channel, in the channel's unit."""
+
+    def value(self, name: str) -> float:
+        return next(e.value for e in self.estimates if e.name == name)
+
+
+def _covariance_sigmas(jac: np.ndarray, resid: np.ndarray, n_channels: int = 1) -> np.ndarray:
+    """1-sigma of each parameter: residual variance, inflated by the residuals' integrated
+    autocorrelation time (per channel, residuals concatenated channel by channel), times (J^T J)^-1."""
+    n = resid.size
+    dof = max(n - jac.shape[1], 1)
+    s2 = float(resid @ resid) / dof
+    tau = 1.0
+    for part in np.array_split(resid, n_channels):
+        tau = max(tau, _autocorrelation_time(part))
+    cov = np.linalg.pinv(jac.T @ jac) * s2 * tau
+    return np.sqrt(np.maximum(np.diag(cov), 0.0))
+
+
+def _autocorrelation_time(x: np.ndarray) -> float:
+    """1 + 2 sum of the autocorrelation up to its first non-positive lag (the number of samples one
+    independent sample is worth)."""
+    x = x - x.mean()
+    var = float(x @ x)
+    if x.size < 4 or var == 0.0:
+        return 1.0
+    f = np.fft.rfft(x, 2 * x.size)
+    acf = np.fft.irfft(f * np.conj(f))[: x.size] / var
+    neg = np.flatnonzero(acf[1:] <= 0.0)
+    k = int(neg[0]) + 1 if neg.size else x.size
+    return float(1.0 + 2.0 * acf[1:k].sum())
+
+
+# ------------------------------------------------------------------ EPS
+
+
+def eps_response(t_cmd_s: np.ndarray, cmd_rad: np.ndarray, t_out_s: np.ndarray, delay_s: float,
+                 time_constant_s: float) -> np.ndarray:
+    """The EPS model at t_out: the command held from each of its times (zero-order hold), delayed by
+    ``delay_s``, through a first-order lag of ``time_constant_s`` (starting at the first command)."""
+    grid = np.arange(t_cmd_s[0], t_out_s[-1] + EPS_GRID_S, EPS_GRID_S)
+    idx = np.clip(np.searchsorted(t_cmd_s, grid, side="right") - 1, 0, len(cmd_rad) - 1)
+    held = cmd_rad[idx]
+    a = math.exp(-EPS_GRID_S / max(time_constant_s, 1e-6))
+    y, _ = scipy.signal.lfilter([1.0 - a], [1.0, -a], held, zi=[a * held[0]])
+    return np.interp(t_out_s - delay_s, grid, y)
+
+
+def fit_eps(t_cmd_s: np.ndarray, cmd_rad: np.ndarray, t_meas_s: np.ndarray, meas_rad: np.ndarray,
+            use: np.ndarray, min_excitation_rad: float = 0.02) -> FitResult:
+    """Delay [s] and first-order time constant [s] from the commanded to the measured steering-wheel
+    angle, on the samples ``use`` (the EPS following the command: engaged)."""
+    if not use.any() or np.ptp(meas_rad[use]) < min_excitation_rad:
+        raise ExcitationError(f"no engaged steering motion above {min_excitation_rad} rad: "
+                              "the EPS response needs the stack steering (engaged, on curves or a chirp)")
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        return (eps_response(t_cmd_s, cmd_rad, t_meas_s, p[0], p[1]) - meas_rad)[use]
+
+    best = min(((d, tc) for d in (0.005, 0.02, 0.05, 0.1) for tc in (0.005, 0.03, 0.1)),
+               key=lambda p: float(np.sum(resid(np.array(p)) ** 2)))
+    sol = scipy.optimize.least_squares(resid, np.array(best), bounds=([0.0, 1e-4], [0.5, 1.0]),
+                                       diff_step=1e-3, x_scale=[0.01, 0.01])
+    sig = _covariance_sigmas(sol.jac, sol.fun)
+    return FitResult((Estimate("eps_delay_s", float(sol.x[0]), float(sig[0])),
+                      Estimate("eps_time_constant_s", float(sol.x[1]), float(sig[1]))),
+                     {"sw_angle_rad": float(np.sqrt(np.mean(sol.fun ** 2)))})
+
+
+# ------------------------------------------------------------------ lateral dynamics
+
+
+@numba.njit(cache=False)
+def _simulate_body(dt: np.ndarray, v: np.ndarray, delta: np.ndarray, r0: np.ndarray, start: np.ndarray,
+                   p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Body-frame single track (v_y, r), trapezoidal steps; state reset to (0, r0) where ``start``.
+    p = [a11, a12, a21, a22 (each times 1/v), b1, b2]: dx/dt = A(v) x + b delta, A's row 1 minus v r.
+    Returns v_y, r and a_y = dv_y/dt + v r."""
+    n = v.size
+    vy = np.zeros(n)
+    r = np.zeros(n)
+    ay = np.zeros(n)
+    for k in range(n):
+        if start[k]:
+            vy[k], r[k] = 0.0, r0[k]
+        else:
+            h = dt[k]
+            vm = 0.5 * (v[k] + v[k - 1])
+            a11, a12 = p[0] / vm, p[1] / vm - vm
+            a21, a22 = p[2] / vm, p[3] / vm
+            u = 0.5 * (delta[k] + delta[k - 1])
+            # (I - h/2 A) x1 = (I + h/2 A) x0 + h b u
+            rhs0 = vy[k - 1] + 0.5 * h * (a11 * vy[k - 1] + a12 * r[k - 1]) + h * p[4] * u
+            rhs1 = r[k - 1] + 0.5 * h * (a21 * vy[k - 1] + a22 * r[k - 1]) + h * p[5] * u
+            m00, m01, m10, m11 = 1.0 - 0.5 * h * a11, -0.5 * h * a12, -0.5 * h * a21, 1.0 - 0.5 * h * a22
+            det = m00 * m11 - m01 * m10
+            vy[k] = (m11 * rhs0 - m01 * rhs1) / det
+            r[k] = (m00 * rhs1 - m10 * rhs0) / det
+        ay[k] = (p[0] * vy[k] + p[1] * r[k]) / v[k] + p[4] * delta[k]
+    return vy, r, ay
+
+
+def _body_terms(vehicle: VehicleParams) -> np.ndarray:
+    """The body-frame entries of Eq. 7 (``generator_terms``): its e_y' and e_psi' rows at kappa = 0
+    are dv_y/dt + v r and dr/dt, with v_y = e_y' - v e_psi."""
+    g0, g_inv_v, _ = generator_terms(vehicle)
+    return np.array([g_inv_v[1, 1], g_inv_v[1, 3], g_inv_v[3, 1], g_inv_v[3, 3], g0[1, 4], g0[3, 4]])
+
+
+@dataclass(frozen=True)
+class LateralSignals:
+    """The lateral fit's inputs on one time grid (the IMU's): time [s], speed [m/s], measured
+    steering-wheel angle [rad], yaw rate [rad/s], lateral acceleration [m/s^2], and ``use``: the
+    samples to fit (speed above the model's floor)."""
+
+    t_s: np.ndarray
+    v_mps: np.ndarray
+    sw_angle_rad: np.ndarray
+    yaw_rate_radps: np.ndarray
+    accel_lat_mps2: np.ndarray
+    use: np.ndarray
+
+    def part(self, mask: np.ndarray) -> LateralSignals:
+        return LateralSignals(self.t_s, self.v_mps, self.sw_angle_rad, self.yaw_rate_radps,
+                              self.accel_lat_mps2, self.use & mask)
+
+
+def simulate_lateral(sig: LateralSignals, vehicle: VehicleParams, offset_rad: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Free run of the body-frame model over ``sig.use`` (restarted at each span's start from the
+    measured yaw rate): v_y [m/s], r [rad/s], a_y [m/s^2] (NaN outside ``use``)."""
+    use = sig.use
+    start = use & ~np.concatenate(([False], use[:-1]))
+    dt = np.diff(sig.t_s, prepend=sig.t_s[0])
+    v = np.where(use, sig.v_mps, 1.0)
+    delta = (sig.sw_angle_rad - offset_rad) / vehicle.steering_ratio
+    vy, r, ay = _simulate_body(dt, v, delta, sig.yaw_rate_radps, start, _body_terms(vehicle))
+    nan = np.where(use, 1.0, np.nan)
+    return vy * nan, r * nan, ay * nan
+
+
+LATERAL_PARAMS = ("cornering_stiffness_front_npr", "cornering_stiffness_rear_npr", "steering_offset_rad",
+                  "yaw_rate_bias_radps", "steering_ratio")
+"""In this order; the steering ratio last (it is optional). The gyro's bias is fitted beside the
+steering offset because a yaw-rate bias alone would show as an offset (r = v delta / (L + K v^2));
+the lateral acceleration, which the bias does not touch, tells the two apart."""
+
+
+def fit_lateral(sig: LateralSignals, vehicle: VehicleParams, fit_ratio: bool = True,
+                min_sw_excitation_rad: float = 0.02, min_speed_mps: float = 5.0) -> tuple[FitResult, VehicleParams]:
+    """C_f, C_r [N/rad per tyre], the steering-wheel angle offset [rad], the gyro's bias [rad/s] and
+    (``fit_ratio``) the steering ratio, from the IMU's yaw rate and lateral acceleration; ``vehicle``
+    gives everything else and the start. Each channel is weighted by its residual RMS (a second
+    pass), so neither dominates
+    by its unit. Returns the fit and ``vehicle`` with the fitted values."""
+    use = sig.use
+    if use.sum() < 200 or np.ptp(sig.sw_angle_rad[use]) < min_sw_excitation_rad \
+            or np.percentile(np.abs(sig.yaw_rate_radps[use]), 90) < 0.02:
+        raise ExcitationError(f"no steering excitation above {min_sw_excitation_rad} rad at speeds above "
+                              f"{min_speed_mps:g} m/s: drive a chirp/curves")
+    names = LATERAL_PARAMS if fit_ratio else LATERAL_PARAMS[:4]
+    scale = np.array([vehicle.cornering_stiffness_front_npr, vehicle.cornering_stiffness_rear_npr, 0.01, 0.001,
+                      vehicle.steering_ratio])[: len(names)]
+
+    def car(p: np.ndarray) -> VehicleParams:
+        ch = {"cornering_stiffness_front_npr": p[0] * scale[0], "cornering_stiffness_rear_npr": p[1] * scale[1]}
+        if fit_ratio:
+            ch["steering_ratio"] = p[4] * scale[4]
+        return vehicle.with_(**ch)
+
+    w = np.array([1.0 / 0.01, 1.0 / 0.1])  # first pass: 0.01 rad/s against 0.1 m/s^2
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        _, r, ay = simulate_lateral(sig, car(p), p[2] * scale[2])
+        r_meas = sig.yaw_rate_radps - p[3] * scale[3]
+        return np.concatenate(((r - r_meas)[use] * w[0], (ay - sig.accel_lat_mps2)[use] * w[1]))
+
+    p0 = np.ones(len(names))
+    p0[2:4] = 0.0
+    lo = np.array([0.2, 0.2, -10.0, -10.0, 0.5])[: len(names)]
+    hi = np.array([5.0, 5.0, 10.0, 10.0, 2.0])[: len(names)]
+    sol = scipy.optimize.least_squares(resid, p0, bounds=(lo, hi), x_scale=1.0)
+    n = int(use.sum())
+    w = w / np.array([np.sqrt(np.mean(sol.fun[:n] ** 2)), np.sqrt(np.mean(sol.fun[n:] ** 2))])
+    sol = scipy.optimize.least_squares(resid, sol.x, bounds=(lo, hi), x_scale=1.0)
+    sigmas = _covariance_sigmas(sol.jac, sol.fun, n_channels=2) * scale
+    values = sol.x * scale
+    fitted = car(sol.x)
+    rms = {"yaw_rate_radps": float(np.sqrt(np.mean((sol.fun[:n] / w[0]) ** 2))),
+           "accel_lat_mps2": float(np.sqrt(np.mean((sol.fun[n:] / w[1]) ** 2)))}
+    return FitResult(tuple(Estimate(nm, float(v), float(s)) for nm, v, s in zip(names, values, sigmas, strict=True)),
+                     rms), fitted
+
+
+# ------------------------------------------------------------------ GNSS latency
+
+
+def fit_gnss_latency(t_fix_s: np.ndarray, x_fix_m: np.ndarray, y_fix_m: np.ndarray, sig: LateralSignals,
+                     side_slip_mps: np.ndarray, min_speed_mps: float = 5.0) -> FitResult:
+    """The GNSS latency [s]: fixes received at t carry the position of t - latency. The track is
+    dead-reckoned from speed, yaw rate (with a constant gyro bias) and the model's side slip on the
+    IMU grid; the fit lays it on the fixes received while the car moved, with one rotation and
+    translation, the bias and a wheel-speed scale as nuisance parameters."""
+    t = sig.t_s
+    moving = np.interp(t_fix_s, t, sig.v_mps) > min_speed_mps
+    if moving.sum() < 40:
+        raise ExcitationError(f"fewer than 40 GNSS fixes at speeds above {min_speed_mps:g} m/s: "
+                              "the GNSS latency needs a drive, not a standstill")
+    dt = np.diff(t, prepend=t[0])
+    vy = np.nan_to_num(side_slip_mps)
+
+    def track(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        latency, theta0, x0, y0, bias, k = p
+        psi = theta0 + np.cumsum((sig.yaw_rate_radps - bias) * dt)
+        vx = k * sig.v_mps
+        xe = x0 + np.cumsum((vx * np.cos(psi) - vy * np.sin(psi)) * dt)
+        ye = y0 + np.cumsum((vx * np.sin(psi) + vy * np.cos(psi)) * dt)
+        tq = t_fix_s[moving] - latency
+        return np.interp(tq, t, xe), np.interp(tq, t, ye)
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        xe, ye = track(p)
+        return np.concatenate((xe - x_fix_m[moving], ye - y_fix_m[moving]))
+
+    # start: the heading and position the first moving fixes give, latency 0
+    i = np.flatnonzero(moving)[:10]
+    heading = math.atan2(y_fix_m[i[-1]] - y_fix_m[i[0]], x_fix_m[i[-1]] - x_fix_m[i[0]])
+    k0 = int(np.searchsorted(t, t_fix_s[i[0]]))
+    psi_rel = float(np.sum((sig.yaw_rate_radps * dt)[:k0]))
+    p = np.array([0.0, heading - psi_rel, 0.0, 0.0, 0.0, 1.0])
+    xe, ye = track(p)
+    p[2], p[3] = x_fix_m[i[0]] - xe[0], y_fix_m[i[0]] - ye[0]
+    sol = scipy.optimize.least_squares(resid, p, x_scale=[0.01, 0.01, 1.0, 1.0, 0.001, 0.01])
+    sig_p = _covariance_sigmas(sol.jac, sol.fun, n_channels=2)
+    return FitResult((Estimate("gnss_latency_s", float(sol.x[0]), float(sig_p[0])),
+                      Estimate("wheel_speed_scale", float(sol.x[5]), float(sig_p[5]))),
+                     {"position_m": float(np.sqrt(np.mean(sol.fun ** 2)))})
+
+
+# ------------------------------------------------------------------ held-out prediction
+
+
+def predict_path_errors(vehicle: VehicleParams, offset_rad: float, v_mps: np.ndarray, sw_angle_rad: np.ndarray,
+                        kappa_1pm: np.ndarray, x0: np.ndarray, dt_s: float) -> np.ndarray:
+    """Eq. 7 run free over control cycles of ``dt_s`` from the state x0 = [e_y, e_y', e_psi, e_psi'],
+    each cycle's measured steering (minus the offset, over the ratio) and curvature held (ZOH):
+    the states (N, 4). The yaw rate is e_psi' + v kappa."""
+    v = np.maximum(v_mps, 1.0)
+    model = discretize(vehicle, v, dt_s)
+    delta = (sw_angle_rad - offset_rad) / vehicle.steering_ratio
+    x = np.zeros((v.size, 4))
+    x[0] = x0
+    for k in range(v.size - 1):
+        x[k + 1] = (model.a[k] @ x[k] + model.b[k] * delta[k] + model.e[k] * kappa_1pm[k]
+                    + model.jump[k] * (kappa_1pm[k + 1] - kappa_1pm[k]))
+    return x
+
+
+# ------------------------------------------------------------------ the whole identification
+
+
+@dataclass(frozen=True)
+class DriveSignals:
+    """What identification reads from a drive, times in seconds on the drive's clock.
+
+    eps_*: STEER_CMD (time, commanded angle [rad], ENABLE) and STEER_STATUS (time, measured angle);
+    lateral: on the IMU grid; fix_*: GNSS fixes (reception time, local ENU x, y [m]); cycle_*: the
+    control cycles (time, speed [m/s], measured steering-wheel angle [rad], path curvature [1/m],
+    state [e_y, e_y', e_psi, e_psi'] as the car estimated it, engaged)."""
+
+    cmd_t_s: np.ndarray
+    cmd_rad: np.ndarray
+    cmd_enabled: np.ndarray
+    meas_t_s: np.ndarray
+    meas_rad: np.ndarray
+    lateral: LateralSignals
+    fix_t_s: np.ndarray
+    fix_x_m: np.ndarray
+    fix_y_m: np.ndarray
+    cycle_t_s: np.ndarray
+    cycle_v_mps: np.ndarray
+    cycle_sw_angle_rad: np.ndarray
+    cycle_kappa_1pm: np.ndarray
+    cycle_state: np.ndarray
+    cycle_engaged: np.ndarray
+
+
+@dataclass(frozen=True)
+class Identification:
+    vehicle: VehicleParams
+    """The given vehicle with the fitted C_f, C_r (and steering ratio)."""
+    offset_rad: float
+    estimates: tuple[Estimate, ...]
+    fit_rms: dict[str, float]
+    holdout_rms: dict[str, float]
+    """Free-run prediction error on the held-out part: yaw rate [rad/s], lateral error [m]."""
+    holdout_start_s: float
+    ratio_fitted: bool
+
+
+def identify(s: DriveSignals, vehicle: VehicleParams, holdout_fraction: float = 0.3,
+             fit_ratio: bool = True, min_speed_mps: float = 5.0) -> Identification:
+    """Fit the EPS, the lateral dynamics and the GNSS latency on the first (1 - holdout_fraction) of
+    the drive's moving time, and predict the rest free-running (``predict_path_errors``)."""
+    lat = s.lateral
+    moving_t = lat.t_s[lat.use]
+    if moving_t.size < 2:
+        raise ExcitationError(f"the car never drove above {min_speed_mps:g} m/s: drive a chirp/curves")
+    t_split = float(moving_t[0] + (1.0 - holdout_fraction) * (moving_t[-1] - moving_t[0]))
+    engaged = s.cmd_enabled[np.clip(np.searchsorted(s.cmd_t_s, s.meas_t_s, side="right") - 1, 0, None)] > 0.5
+    eps = fit_eps(s.cmd_t_s, s.cmd_rad, s.meas_t_s, s.meas_rad, engaged & (s.meas_t_s < t_split))
+    lat_fit, car = fit_lateral(lat.part(lat.t_s < t_split), vehicle, fit_ratio, min_speed_mps=min_speed_mps)
+    offset = lat_fit.value("steering_offset_rad")
+    vy, _, _ = simulate_lateral(lat, car, offset)
+    gnss = fit_gnss_latency(s.fix_t_s, s.fix_x_m, s.fix_y_m, lat, vy, min_speed_mps)
+    holdout = _holdout_errors(s, car, offset, lat_fit.value("yaw_rate_bias_radps"), t_split, min_speed_mps)
+    return Identification(car, offset, eps.estimates + lat_fit.estimates + gnss.estimates,
+                          {**eps.rms, **lat_fit.rms, **gnss.rms}, holdout, t_split, fit_ratio)
+
+
+def _holdout_errors(s: DriveSignals, car: VehicleParams, offset_rad: float, gyro_bias_radps: float, t_split_s: float,
+                    min_speed_mps: float) -> dict[str, float]:
+    k = np.flatnonzero((s.cycle_t_s >= t_split_s) & (s.cycle_v_mps > min_speed_mps)
+                       & np.all(np.isfinite(s.cycle_state), axis=1))
+    if k.size < 10:
+        return {"yaw_rate_radps": math.nan, "e_y_m": math.nan}
+    k = np.arange(k[0], k[-1] + 1)
+    dt = float(np.median(np.diff(s.cycle_t_s)))
+    x = predict_path_errors(car, offset_rad, s.cycle_v_mps[k], s.cycle_sw_angle_rad[k], s.cycle_kappa_1pm[k],
+                            s.cycle_state[k[0]], dt)
+    r_pred = x[:, 3] + s.cycle_v_mps[k] * s.cycle_kappa_1pm[k]
+    r_meas = np.interp(s.cycle_t_s[k], s.lateral.t_s, s.lateral.yaw_rate_radps) - gyro_bias_radps
+    ok = np.isfinite(s.cycle_state[k, 0])
+    return {"yaw_rate_radps": float(np.sqrt(np.mean((r_pred - r_meas) ** 2))),
+            "e_y_m": float(np.sqrt(np.mean((x[ok, 0] - s.cycle_state[k[ok], 0]) ** 2)))}
