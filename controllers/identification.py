@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+import scipy.integrate
 import scipy.optimize
 import scipy.signal
 
@@ -109,8 +110,8 @@ def fit_eps(t_cmd_s: np.ndarray, cmd_rad: np.ndarray, t_meas_s: np.ndarray, meas
     """Delay [s] and first-order time constant [s] from the commanded to the measured steering-wheel
     angle, on the samples ``use`` (the EPS following the command: engaged)."""
     if not use.any() or np.ptp(meas_rad[use]) < min_excitation_rad:
-        raise ExcitationError(f"no engaged steering motion above {min_excitation_rad} rad: "
-                              "the EPS response needs the stack steering (engaged, on curves or a chirp)")
+        raise ExcitationError(f"no engaged steering motion above {min_excitation_rad} rad (the EPS response "
+                              "needs the stack steering): drive a chirp/curves engaged")
 
     def resid(p: np.ndarray) -> np.ndarray:
         return (eps_response(t_cmd_s, cmd_rad, t_meas_s, p[0], p[1]) - meas_rad)[use]
@@ -183,60 +184,66 @@ class LateralSignals:
                               self.accel_lat_mps2, self.use & mask)
 
 
-def simulate_lateral(sig: LateralSignals, vehicle: VehicleParams, offset_rad: float
+def simulate_lateral(sig: LateralSignals, vehicle: VehicleParams, offset_rad: float, delay_s: float = 0.0
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Free run of the body-frame model over ``sig.use`` (restarted at each span's start from the
-    measured yaw rate): v_y [m/s], r [rad/s], a_y [m/s^2] (NaN outside ``use``)."""
+    measured yaw rate), the measured angle reaching the tyres ``delay_s`` later: v_y [m/s], r [rad/s],
+    a_y [m/s^2] (NaN outside ``use``)."""
     use = sig.use
     start = use & ~np.concatenate(([False], use[:-1]))
     dt = np.diff(sig.t_s, prepend=sig.t_s[0])
     v = np.where(use, sig.v_mps, 1.0)
-    delta = (sig.sw_angle_rad - offset_rad) / vehicle.steering_ratio
+    sw = np.interp(sig.t_s - delay_s, sig.t_s, sig.sw_angle_rad) if delay_s else sig.sw_angle_rad
+    delta = (sw - offset_rad) / vehicle.steering_ratio
     vy, r, ay = _simulate_body(dt, v, delta, sig.yaw_rate_radps, start, _body_terms(vehicle))
     nan = np.where(use, 1.0, np.nan)
     return vy * nan, r * nan, ay * nan
 
 
 LATERAL_PARAMS = ("cornering_stiffness_front_npr", "cornering_stiffness_rear_npr", "steering_offset_rad",
-                  "yaw_rate_bias_radps", "steering_ratio")
+                  "yaw_rate_bias_radps", "steering_delay_s", "steering_ratio")
 """In this order; the steering ratio last (it is optional). The gyro's bias is fitted beside the
 steering offset because a yaw-rate bias alone would show as an offset (r = v delta / (L + K v^2));
-the lateral acceleration, which the bias does not touch, tells the two apart."""
+the lateral acceleration, which the bias does not touch, tells the two apart. The delay from the
+measured angle to the tyres' force (sensor timing, tyre relaxation) is fitted because a lag the
+model lacks is otherwise taken for softer tyres: 5 ms unmodelled cost 3-5 % of C_f and C_r in
+tests (the simulator holds the steering over its 10 ms step)."""
 
 
 def fit_lateral(sig: LateralSignals, vehicle: VehicleParams, fit_ratio: bool = True,
                 min_sw_excitation_rad: float = 0.02, min_speed_mps: float = 5.0) -> tuple[FitResult, VehicleParams]:
-    """C_f, C_r [N/rad per tyre], the steering-wheel angle offset [rad], the gyro's bias [rad/s] and
-    (``fit_ratio``) the steering ratio, from the IMU's yaw rate and lateral acceleration; ``vehicle``
-    gives everything else and the start. Each channel is weighted by its residual RMS (a second
-    pass), so neither dominates
-    by its unit. Returns the fit and ``vehicle`` with the fitted values."""
+    """C_f, C_r [N/rad per tyre], the steering-wheel angle offset [rad], the gyro's bias [rad/s], the
+    steering-to-tyre delay [s] and (``fit_ratio``) the steering ratio, from the IMU's yaw rate and
+    lateral acceleration; ``vehicle`` gives everything else and the start. Each channel is weighted
+    by its residual RMS (a second pass), so neither dominates by its unit. Returns the fit and
+    ``vehicle`` with the fitted values."""
     use = sig.use
     if use.sum() < 200 or np.ptp(sig.sw_angle_rad[use]) < min_sw_excitation_rad \
             or np.percentile(np.abs(sig.yaw_rate_radps[use]), 90) < 0.02:
         raise ExcitationError(f"no steering excitation above {min_sw_excitation_rad} rad at speeds above "
                               f"{min_speed_mps:g} m/s: drive a chirp/curves")
-    names = LATERAL_PARAMS if fit_ratio else LATERAL_PARAMS[:4]
+    names = LATERAL_PARAMS if fit_ratio else LATERAL_PARAMS[:5]
     scale = np.array([vehicle.cornering_stiffness_front_npr, vehicle.cornering_stiffness_rear_npr, 0.01, 0.001,
-                      vehicle.steering_ratio])[: len(names)]
+                      0.01, vehicle.steering_ratio])[: len(names)]
 
     def car(p: np.ndarray) -> VehicleParams:
         ch = {"cornering_stiffness_front_npr": p[0] * scale[0], "cornering_stiffness_rear_npr": p[1] * scale[1]}
         if fit_ratio:
-            ch["steering_ratio"] = p[4] * scale[4]
+            ch["steering_ratio"] = p[5] * scale[5]
         return vehicle.with_(**ch)
 
     w = np.array([1.0 / 0.01, 1.0 / 0.1])  # first pass: 0.01 rad/s against 0.1 m/s^2
 
     def resid(p: np.ndarray) -> np.ndarray:
-        _, r, ay = simulate_lateral(sig, car(p), p[2] * scale[2])
+        _, r, ay = simulate_lateral(sig, car(p), p[2] * scale[2], p[4] * scale[4])
         r_meas = sig.yaw_rate_radps - p[3] * scale[3]
         return np.concatenate(((r - r_meas)[use] * w[0], (ay - sig.accel_lat_mps2)[use] * w[1]))
 
     p0 = np.ones(len(names))
     p0[2:4] = 0.0
-    lo = np.array([0.2, 0.2, -10.0, -10.0, 0.5])[: len(names)]
-    hi = np.array([5.0, 5.0, 10.0, 10.0, 2.0])[: len(names)]
+    p0[4] = 0.5
+    lo = np.array([0.2, 0.2, -10.0, -10.0, 0.0, 0.5])[: len(names)]
+    hi = np.array([5.0, 5.0, 10.0, 10.0, 10.0, 2.0])[: len(names)]
     sol = scipy.optimize.least_squares(resid, p0, bounds=(lo, hi), x_scale=1.0)
     n = int(use.sum())
     w = w / np.array([np.sqrt(np.mean(sol.fun[:n] ** 2)), np.sqrt(np.mean(sol.fun[n:] ** 2))])
@@ -264,15 +271,14 @@ def fit_gnss_latency(t_fix_s: np.ndarray, x_fix_m: np.ndarray, y_fix_m: np.ndarr
     if moving.sum() < 40:
         raise ExcitationError(f"fewer than 40 GNSS fixes at speeds above {min_speed_mps:g} m/s: "
                               "the GNSS latency needs a drive, not a standstill")
-    dt = np.diff(t, prepend=t[0])
     vy = np.nan_to_num(side_slip_mps)
 
     def track(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         latency, theta0, x0, y0, bias, k = p
-        psi = theta0 + np.cumsum((sig.yaw_rate_radps - bias) * dt)
+        psi = theta0 + _integral(sig.yaw_rate_radps - bias, t)
         vx = k * sig.v_mps
-        xe = x0 + np.cumsum((vx * np.cos(psi) - vy * np.sin(psi)) * dt)
-        ye = y0 + np.cumsum((vx * np.sin(psi) + vy * np.cos(psi)) * dt)
+        xe = x0 + _integral(vx * np.cos(psi) - vy * np.sin(psi), t)
+        ye = y0 + _integral(vx * np.sin(psi) + vy * np.cos(psi), t)
         tq = t_fix_s[moving] - latency
         return np.interp(tq, t, xe), np.interp(tq, t, ye)
 
@@ -284,7 +290,7 @@ def fit_gnss_latency(t_fix_s: np.ndarray, x_fix_m: np.ndarray, y_fix_m: np.ndarr
     i = np.flatnonzero(moving)[:10]
     heading = math.atan2(y_fix_m[i[-1]] - y_fix_m[i[0]], x_fix_m[i[-1]] - x_fix_m[i[0]])
     k0 = int(np.searchsorted(t, t_fix_s[i[0]]))
-    psi_rel = float(np.sum((sig.yaw_rate_radps * dt)[:k0]))
+    psi_rel = float(_integral(sig.yaw_rate_radps, t)[min(k0, t.size - 1)])
     p = np.array([0.0, heading - psi_rel, 0.0, 0.0, 0.0, 1.0])
     xe, ye = track(p)
     p[2], p[3] = x_fix_m[i[0]] - xe[0], y_fix_m[i[0]] - ye[0]
@@ -293,6 +299,12 @@ def fit_gnss_latency(t_fix_s: np.ndarray, x_fix_m: np.ndarray, y_fix_m: np.ndarr
     return FitResult((Estimate("gnss_latency_s", float(sol.x[0]), float(sig_p[0])),
                       Estimate("wheel_speed_scale", float(sol.x[5]), float(sig_p[5]))),
                      {"position_m": float(np.sqrt(np.mean(sol.fun ** 2)))})
+
+
+def _integral(y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Trapezoidal running integral from t[0] (a rectangle rule would lead by half a sample, which
+    the latency would absorb)."""
+    return scipy.integrate.cumulative_trapezoid(y, t, initial=0.0)
 
 
 # ------------------------------------------------------------------ held-out prediction
@@ -324,7 +336,7 @@ class DriveSignals:
     eps_*: STEER_CMD (time, commanded angle [rad], ENABLE) and STEER_STATUS (time, measured angle);
     lateral: on the IMU grid; fix_*: GNSS fixes (reception time, local ENU x, y [m]); cycle_*: the
     control cycles (time, speed [m/s], measured steering-wheel angle [rad], path curvature [1/m],
-    state [e_y, e_y', e_psi, e_psi'] as the car estimated it, engaged)."""
+    state [e_y, e_y', e_psi, e_psi'] as the car estimated it)."""
 
     cmd_t_s: np.ndarray
     cmd_rad: np.ndarray
@@ -340,7 +352,6 @@ class DriveSignals:
     cycle_sw_angle_rad: np.ndarray
     cycle_kappa_1pm: np.ndarray
     cycle_state: np.ndarray
-    cycle_engaged: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -369,7 +380,7 @@ def identify(s: DriveSignals, vehicle: VehicleParams, holdout_fraction: float = 
     eps = fit_eps(s.cmd_t_s, s.cmd_rad, s.meas_t_s, s.meas_rad, engaged & (s.meas_t_s < t_split))
     lat_fit, car = fit_lateral(lat.part(lat.t_s < t_split), vehicle, fit_ratio, min_speed_mps=min_speed_mps)
     offset = lat_fit.value("steering_offset_rad")
-    vy, _, _ = simulate_lateral(lat, car, offset)
+    vy, _, _ = simulate_lateral(lat, car, offset, lat_fit.value("steering_delay_s"))
     gnss = fit_gnss_latency(s.fix_t_s, s.fix_x_m, s.fix_y_m, lat, vy, min_speed_mps)
     holdout = _holdout_errors(s, car, offset, lat_fit.value("yaw_rate_bias_radps"), t_split, min_speed_mps)
     return Identification(car, offset, eps.estimates + lat_fit.estimates + gnss.estimates,

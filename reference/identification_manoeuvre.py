@@ -1,33 +1,60 @@
-"""An identification manoeuvre (issue #14): a slalom at constant speed, as a path the controllers track.
+"""An identification manoeuvre (issue #14): a slalom at two steady speeds, as a path the controllers track.
 
-What ``latctl identify`` needs from a drive is steering at a steady speed: the lateral dynamics are
+What ``latctl identify`` needs from a drive is steering at steady speeds: the lateral dynamics are
 fitted with the linear single-track model, which has no longitudinal load transfer and no drive
 force in the steered wheels, so accelerating or braking in the curves biases the cornering
-stiffnesses (on T3 by +30 %). Here the car accelerates on a straight, then weaves through
-alternating turns at one speed, below the lateral acceleration at which the tyres leave their
-linear range (about 3 m/s^2 on dry asphalt: the Pacejka force of the shipped car is then 3 %
-below linear), and the path ends at that speed. It is an ordinary trajectory: the stack steers it
-through the safety gate like any other.
+stiffnesses (on T3 by +30 %). At one speed the steady yaw gain v / (R_S (L + K v^2)) gives one
+number for the steering ratio R_S and the understeer gradient K together; at two speeds they
+separate, and the short, quick turns (about 0.7 Hz) excite the yaw dynamics that set C_f and C_r
+apart. The lateral acceleration stays where the tyres are linear (2 m/s^2 on dry asphalt: the
+Pacejka force of the shipped car is then 2 % below linear), and the path ends at speed. It is an
+ordinary trajectory: the stack steers it through the safety gate like any other.
 """
 
 from __future__ import annotations
 
 import math
 
-from reference.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path, speed_profile
+import numpy as np
+
+from reference.trajectories import SpeedLimits, Straight, Trajectory, Turn, build_path
+
+LAT_ACCEL_MPS2 = 2.0
+ACCEL_MPS2 = 2.0
 
 
-def slalom(speed_mps: float = 15.0, lat_accel_mps2: float = 2.0, turns: int = 8, turn_deg: float = 20.0,
-           clothoid_m: float = 10.0, accel_mps2: float = 2.5) -> Trajectory:
-    """Accelerate to ``speed_mps``, then ``turns`` alternating turns of ``turn_deg`` on arcs of the
-    radius that gives ``lat_accel_mps2`` at that speed; ends at that speed."""
+def _turns(speed_mps: float, lat_accel_mps2: float) -> list[Straight | Turn]:
+    """Three long turns (quasi-static gain), then eight short ones (dynamics), alternating sides."""
     radius = speed_mps ** 2 / lat_accel_mps2
-    run_up = speed_mps ** 2 / (2.0 * accel_mps2) + 2.0 * speed_mps  # 2 s at speed before the first turn
-    segments: list[Straight | Turn] = [Straight(run_up)]
-    segments += [Turn(turn_deg if i % 2 == 0 else -turn_deg, radius, clothoid_m) for i in range(turns)]
-    tail = 2.0 * speed_mps
-    length = run_up + turns * (math.radians(turn_deg) * radius + clothoid_m) + tail
-    path = build_path([*segments, Straight(tail)], length)
-    limits = SpeedLimits(speed_mps, accel_mps2, 3.0, lat_accel_mps2 * 1.2)
-    return Trajectory(f"slalom-{speed_mps:g}", "identification manoeuvre: slalom at constant speed", path,
-                      speed_profile(path, limits, v_end_mps=speed_mps), limits)
+    long = [Turn(15.0 * (-1) ** i, radius, 10.0) for i in range(3)]
+    short_deg = math.degrees(6.0 / radius)  # 6 m of turn: a clothoid of 5 m in and out, 1 m of arc
+    short = [Turn(short_deg * (-1) ** i, radius, 5.0) for i in range(8)]
+    return [*long, *short]
+
+
+def _length(segments: list[Straight | Turn]) -> float:
+    return sum(s.length_m if isinstance(s, Straight) else math.radians(abs(s.angle_deg)) * s.radius_m + s.clothoid_m
+               for s in segments)
+
+
+def slalom(speeds_mps: tuple[float, float] = (10.0, 17.0), lat_accel_mps2: float = LAT_ACCEL_MPS2,
+           accel_mps2: float = ACCEL_MPS2) -> Trajectory:
+    """Accelerate to the first speed, weave (``_turns``), accelerate to the second on a straight,
+    weave again; the planned speed is each block's, the accelerations ``accel_mps2``."""
+    v1, v2 = speeds_mps
+    if not 5.0 < v1 < v2:
+        raise ValueError("slalom speeds must rise and lie above 5 m/s (the identification's floor)")
+    run_up = v1 ** 2 / (2.0 * accel_mps2) + 2.0 * v1
+    block1 = [Straight(run_up), *_turns(v1, lat_accel_mps2)]
+    s_switch = _length(block1)
+    gap = (v2 ** 2 - v1 ** 2) / (2.0 * accel_mps2) + 2.0 * v2
+    block2 = [Straight(gap), *_turns(v2, lat_accel_mps2)]
+    tail = 2.0 * v2
+    segments = [*block1, *block2, Straight(tail)]
+    path = build_path(segments, _length(segments))
+    s = path.s_m
+    v = np.minimum(np.sqrt(2.0 * accel_mps2 * s), v1)
+    v = np.where(s > s_switch, np.minimum(np.sqrt(v1 ** 2 + 2.0 * accel_mps2 * np.maximum(s - s_switch, 0.0)), v2), v)
+    limits = SpeedLimits(v2, accel_mps2, 3.0, lat_accel_mps2 * 1.2)
+    return Trajectory(f"slalom-{v1:g}-{v2:g}", "identification manoeuvre: slalom at two steady speeds", path,
+                      v, limits)

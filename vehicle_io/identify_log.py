@@ -13,12 +13,12 @@ import numpy as np
 
 from controllers.identification import DriveSignals, LateralSignals
 from vehicle_io import log_schema as ls
-from vehicle_io.mcap_read import DriveLog, LogError
+from vehicle_io.mcap_read import DriveLog, LogError, fixes_enu
 
 _NEEDED = {"STEER_CMD": ("ANGLE_REQ_RAD", "ENABLE"), "STEER_STATUS": ("ANGLE_RAD",),
            "IMU": ("YAW_RATE_RADPS", "ACCEL_LAT_MPS2"), "WHEEL_SPEEDS": ("RL_MPS", "RR_MPS")}
 _CYCLE = ("t_s", "v_mps", "sw_angle_meas_rad", "kappa_1pm", "e_y_cog_m", "e_y_rate_est_mps", "e_psi_rad",
-          "e_psi_rate_est_radps", "engaged")
+          "e_psi_rate_est_radps")
 
 
 def read_drive_signals(path: str | Path, min_speed_mps: float = 5.0) -> DriveSignals:
@@ -46,18 +46,9 @@ def read_drive_signals(path: str | Path, min_speed_mps: float = 5.0) -> DriveSig
     v = np.interp(t, wheels["t_s"], 0.5 * (wheels["RL_MPS"] + wheels["RR_MPS"]))  # rear: not steered, not driven
     lateral = LateralSignals(t, v, np.interp(t, status["t_s"], status["ANGLE_RAD"]), imu["YAW_RATE_RADPS"],
                              imu["ACCEL_LAT_MPS2"], v > min_speed_mps)
-    fx, fy, _ = _fixes_enu(log)
+    fx, fy, _ = fixes_enu(log)
     fix = log.columns(ls.TOPIC_FIX, ["latitude"])
     state = np.column_stack([cyc[k] for k in ("e_y_cog_m", "e_y_rate_est_mps", "e_psi_rad", "e_psi_rate_est_radps")])
     return DriveSignals(cmd["t_s"], cmd["ANGLE_REQ_RAD"], cmd["ENABLE"], status["t_s"], status["ANGLE_RAD"], lateral,
                         (fix["log_time_ns"] - zero_ns) / 1e9, fx, fy, cyc["t_s"], cyc["v_mps"],
-                        cyc["sw_angle_meas_rad"], cyc["kappa_1pm"], state, np.asarray(cyc["engaged"], bool))
-
-
-def _fixes_enu(log: DriveLog) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
-    import pymap3d
-
-    c = log.columns(ls.TOPIC_FIX, ["latitude", "longitude", "altitude"])
-    origin = (float(c["latitude"][0]), float(c["longitude"][0]), float(c["altitude"][0]))
-    x, y, _ = pymap3d.geodetic2enu(c["latitude"], c["longitude"], c["altitude"], *origin)
-    return np.asarray(x), np.asarray(y), origin
+                        cyc["sw_angle_meas_rad"], cyc["kappa_1pm"], state)

@@ -891,21 +891,30 @@ def driven_track_enu(log: DriveLog, origin: tuple[float, float, float] | None
                      ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float] | None]:
     """Driven track (x_m, y_m) in ENU: ``/pose`` if logged, else ``/gnss/fix`` projected on
     ``origin`` (default: the first fix). Returns the origin used for the projection (None: /pose)."""
-    import pymap3d
-
     topics = log.topics
     if ls.TOPIC_POSE in topics:
         c = log.columns(ls.TOPIC_POSE)
         if c["log_time_ns"].size:
             return c["pose.position.x"], c["pose.position.y"], None
     if ls.TOPIC_FIX in topics:
-        c = log.columns(ls.TOPIC_FIX, ["latitude", "longitude", "altitude"])
-        if c["latitude"].size:
-            if origin is None:
-                origin = (float(c["latitude"][0]), float(c["longitude"][0]), float(c["altitude"][0]))
-            x, y, _ = pymap3d.geodetic2enu(c["latitude"], c["longitude"], c["altitude"], *origin)
-            return np.asarray(x), np.asarray(y), origin
+        x, y, origin = fixes_enu(log, origin)
+        if x.size:
+            return x, y, origin
     return np.zeros(0), np.zeros(0), None
+
+
+def fixes_enu(log: DriveLog, origin: tuple[float, float, float] | None = None
+              ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float] | None]:
+    """``/gnss/fix`` in ENU (x_m, y_m) at ``origin`` (default: the first fix; None when there is none)."""
+    import pymap3d
+
+    c = log.columns(ls.TOPIC_FIX, ["latitude", "longitude", "altitude"])
+    if not c["latitude"].size:
+        return np.zeros(0), np.zeros(0), None
+    if origin is None:
+        origin = (float(c["latitude"][0]), float(c["longitude"][0]), float(c["altitude"][0]))
+    x, y, _ = pymap3d.geodetic2enu(c["latitude"], c["longitude"], c["altitude"], *origin)
+    return np.asarray(x), np.asarray(y), origin
 
 
 # ---------------------------------------------------------------------- CAN

@@ -1,0 +1,71 @@
+"""controllers.identification on synthetic signals (issue #14 item 4): each fit recovers what an
+independent generator put in, and refuses signals without the excitation it needs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from controllers.identification import ExcitationError, LateralSignals, fit_eps, fit_lateral, simulate_lateral
+from controllers.vehicle_params import default_vehicle
+
+P = default_vehicle()
+
+
+def test_the_eps_fit_recovers_a_delay_and_lag_generated_by_scipy():
+    """The measured angle is scipy.signal.lsim's first-order lag (T = 40 ms) of the 20 Hz command
+    held, shifted by 30 ms, sampled at 100 Hz with 2 mrad noise: within 5 ms of each (the fit's own
+    1-sigma is ~1 ms here)."""
+    rng = np.random.default_rng(3)
+    t_cmd = np.arange(0.0, 20.0, 0.05)
+    cmd = 0.3 * np.sin(2 * np.pi * 0.4 * t_cmd) + 0.1 * np.sin(2 * np.pi * 1.3 * t_cmd)
+    fine = np.arange(0.0, 20.0, 0.0005)
+    held = cmd[np.searchsorted(t_cmd, fine, side="right") - 1]
+    _, y, _ = scipy.signal.lsim(([1.0], [0.04, 1.0]), held, fine)
+    t_meas = np.arange(1.0, 19.9, 0.01)
+    meas = np.interp(t_meas - 0.03, fine, y) + 0.002 * rng.standard_normal(t_meas.size)
+    fit = fit_eps(t_cmd, cmd, t_meas, meas, np.ones(t_meas.size, bool))
+    assert fit.value("eps_delay_s") == pytest.approx(0.03, abs=0.005)
+    assert fit.value("eps_time_constant_s") == pytest.approx(0.04, abs=0.005)
+
+
+def _signals(car, offset_rad, gyro_bias, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 40.0, 0.01)
+    v = 12.0 + 4.0 * np.sin(2 * np.pi * t / 40.0)
+    sw = 0.25 * np.sin(2 * np.pi * 0.3 * t) + 0.1 * np.sin(2 * np.pi * 0.9 * t) + offset_rad
+    base = LateralSignals(t, v, sw, np.zeros_like(t), np.zeros_like(t), np.ones(t.size, bool))
+    _, r, ay = simulate_lateral(base, car, offset_rad)
+    return LateralSignals(t, v, sw + 0.002 * rng.standard_normal(t.size),
+                          r + gyro_bias + 0.002 * rng.standard_normal(t.size),
+                          ay + 0.05 * rng.standard_normal(t.size), np.ones(t.size, bool))
+
+
+def test_the_lateral_fit_recovers_stiffnesses_ratio_and_an_offset_of_the_measured_angle():
+    """Signals of a car 20 % stiffer in front, 15 % softer behind, with ratio 14 and a steering
+    offset of 0.03 rad (the angle sensor's zero) plus a 1 mrad/s gyro bias, with the sensors' noise
+    of sim.sensors: the fit, started from the shipped car, lands within 3 % (C), 2 % (ratio),
+    2 mrad (offset); with no offset it finds none (|offset| < 2 mrad). The noise alone moves the
+    estimates by their 1-sigma, well below these bounds (asserted too)."""
+    hidden = P.with_(cornering_stiffness_front_npr=1.2 * P.cornering_stiffness_front_npr,
+                     cornering_stiffness_rear_npr=0.85 * P.cornering_stiffness_rear_npr, steering_ratio=14.0)
+    for offset in (0.03, 0.0):
+        fit, car = fit_lateral(_signals(hidden, offset, 0.001), P)
+        assert car.cornering_stiffness_front_npr == pytest.approx(hidden.cornering_stiffness_front_npr, rel=0.03)
+        assert car.cornering_stiffness_rear_npr == pytest.approx(hidden.cornering_stiffness_rear_npr, rel=0.03)
+        assert car.steering_ratio == pytest.approx(14.0, rel=0.02)
+        assert fit.value("steering_offset_rad") == pytest.approx(offset, abs=0.002)
+        assert fit.value("yaw_rate_bias_radps") == pytest.approx(0.001, abs=0.0005)
+        for e in fit.estimates:
+            assert 0.0 < e.sigma < 0.02 * max(abs(e.value), 0.05)
+
+
+def test_signals_without_steering_are_refused_with_what_to_drive():
+    sig = _signals(P, 0.0, 0.0)
+    straight = LateralSignals(sig.t_s, sig.v_mps, 0.001 * np.ones_like(sig.t_s), sig.yaw_rate_radps * 0,
+                              sig.accel_lat_mps2 * 0, sig.use)
+    with pytest.raises(ExcitationError, match="no steering excitation above 0.02 rad at speeds above 5 m/s"):
+        fit_lateral(straight, P)
+    with pytest.raises(ExcitationError, match="engaged steering"):
+        fit_eps(sig.t_s, np.zeros_like(sig.t_s), sig.t_s, np.zeros_like(sig.t_s), np.ones(sig.t_s.size, bool))
