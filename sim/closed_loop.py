@@ -138,13 +138,15 @@ def simulate(
     substep_s: float = DEFAULT_SUBSTEP_S,
     t_max_s: float | None = None,
     record: bool = True,
+    stack_vehicle: VehicleParams | None = None,
 ) -> SimResult:
-    """Run one setup on ``n`` vehicles (nominal unless ``variants`` are given) over a trajectory."""
+    """Run one setup on ``n`` vehicles (nominal unless ``variants`` are given) over a trajectory.
+    ``stack_vehicle``: see ``simulate_groups``."""
     vehicle = vehicle or default_vehicle()
     variants = variants or VehicleVariants.nominal(vehicle, n)
     return simulate_groups(trajectory, [Group(setup, variants)], vehicle=vehicle, seed=seed, sensors=sensors,
                            initial_offset_m=initial_offset_m, substep_s=substep_s, t_max_s=t_max_s,
-                           record=record)
+                           record=record, stack_vehicle=stack_vehicle)
 
 
 def simulate_groups(
@@ -158,14 +160,20 @@ def simulate_groups(
     substep_s: float = DEFAULT_SUBSTEP_S,
     t_max_s: float | None = None,
     record: bool = True,
+    stack_vehicle: VehicleParams | None = None,
 ) -> SimResult:
     """Run several setups, each on its own slice of one batched vehicle.
+
+    ``stack_vehicle``: the car the controllers and the lateral pipeline believe they drive, when it
+    differs from the simulated ``vehicle`` (a drive log's stack against a calibrated plant, as
+    latctl.virtual_time's ``plant_vehicle``); default ``vehicle``.
 
     Each vehicle meets the sensor noise of its own stream (``variants.noise_stream`` of ``seed``,
     sim.sensors), so its run depends neither on its slot in the batch nor on the other vehicles; the
     j-th vehicle of every group meets the same noise (common random numbers across setups)."""
     check_initial_offset(initial_offset_m)
     p = vehicle or default_vehicle()
+    stack = stack_vehicle or p
     sensors = sensors if sensors is not None else SensorConfig()
     dt = CONTROL_PERIOD_S
     variants = VehicleVariants.concat([g.variants for g in groups])
@@ -173,7 +181,7 @@ def simulate_groups(
     slices = []  # each group's controller on its own slice of the batch, in order
     for g in groups:
         if g.controller is None:
-            g.controller = make_controller(g.setup, p, g.variants.n, dt)
+            g.controller = make_controller(g.setup, stack, g.variants.n, dt)
         slices.append(SetupSlice(g.setup, g.controller, g.variants.n))
     names = [g.setup.name for g in groups for _ in range(g.variants.n)]
 
@@ -207,7 +215,7 @@ def simulate_groups(
         sense(k)
     loc.set_engaged(True)  # steered from t = 0: no re-initialisation under the controller
     plan = SpeedPlan(path.s_m, trajectory.speed_mps, END_TOLERANCE_M)
-    lateral = LateralStep(path, plan, p, slices, dt, fast_window_m=GUESS_WINDOW_M, s_start_m=0.0)
+    lateral = LateralStep(path, plan, stack, slices, dt, fast_window_m=GUESS_WINDOW_M, s_start_m=0.0)
     lateral.reset()
 
     length = path.length_m

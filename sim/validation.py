@@ -1,8 +1,9 @@
 """Sim-vs-car: how well the simulator predicts a logged drive (issue #14, ``latctl validate``).
 
 The logged drive's setup, vehicle and path come from its log (the ``latctl.run`` metadata that
-``drive`` and ``demo`` write; ``--vehicle`` replaces the logged vehicle, e.g. by one that ``latctl
-identify`` fitted). The lockstep simulation (sim.closed_loop) drives that setup on that path
+``drive`` and ``demo`` write; ``--vehicle`` replaces the logged vehicle as the simulated car, e.g.
+by one that ``latctl identify`` fitted, while the simulated stack keeps the logged one: the car's
+stack believed it drove that). The lockstep simulation (sim.closed_loop) drives that setup on that path
 ``runs`` times, each vehicle with its own sensor-noise stream (the car's noise is not known, so the
 prediction is a spread, not one number). Both sides are evaluated the same way and on the same
 quantity: the lateral error the car's own localization gives (the log has no other; the simulation
@@ -106,8 +107,11 @@ class LoggedDrive:
     path: Path
     setup: Setup
     vehicle: VehicleParams
+    """The car to simulate: the logged one, or the one given (e.g. calibrated by latctl identify)."""
     trajectory: Trajectory
     series: DriveSeries
+    stack_vehicle: VehicleParams | None = None
+    """The vehicle the logged stack was configured with, when ``vehicle`` replaces it (None: the same)."""
 
 
 def _meta_json(run: dict[str, str], key: str, path: Path) -> dict:
@@ -134,11 +138,14 @@ def read_logged_drive(path: str | Path, vehicle: VehicleParams | None = None) ->
                       preview_time_s=float(s.get("preview_time_s", 0.0)))
     except (KeyError, TypeError, ValueError) as exc:
         raise LogError(f"{path}: the logged controller setup is incomplete ({exc})") from None
-    if vehicle is None:
-        try:
-            vehicle = VehicleParams.from_mapping(_meta_json(run, "vehicle", path))
-        except ValueError as exc:
+    try:
+        logged: VehicleParams | None = VehicleParams.from_mapping(_meta_json(run, "vehicle", path))
+    except (ValueError, LogError) as exc:
+        if vehicle is None:
             raise LogError(f"{path}: the logged vehicle: {exc}; give one with --vehicle") from None
+        logged = None  # the stack then is simulated with the given vehicle too
+    if vehicle is None:
+        vehicle, logged = logged, None
     name = run.get("trajectory")
     if not name:
         raise LogError(f"{path}: the run metadata names no trajectory")
@@ -154,7 +161,8 @@ def read_logged_drive(path: str | Path, vehicle: VehicleParams | None = None) ->
                          np.asarray(c["u_fb"], float), np.asarray(c["straight"], bool), np.asarray(c["engaged"], bool))
     if not series.engaged.any():
         raise LogError(f"{path}: the drive was never engaged: nothing to compare")
-    return LoggedDrive(path, setup, vehicle, trajectory, series)
+    assert vehicle is not None
+    return LoggedDrive(path, setup, vehicle, trajectory, series, logged)
 
 
 def simulated_drives(drive: LoggedDrive, runs: int, seed: int = 0) -> list[DriveSeries]:
@@ -162,7 +170,8 @@ def simulated_drives(drive: LoggedDrive, runs: int, seed: int = 0) -> list[Drive
     noise stream, in one batch; each series as the car's log would hold it."""
     if runs < 1:
         raise ValueError("--runs must be >= 1")
-    res = simulate(drive.trajectory, drive.setup, vehicle=drive.vehicle, n=runs, seed=seed)
+    res = simulate(drive.trajectory, drive.setup, vehicle=drive.vehicle, n=runs, seed=seed,
+                   stack_vehicle=drive.stack_vehicle)
     out = []
     for i in range(runs):
         m = res.active[:, i]

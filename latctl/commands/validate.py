@@ -20,7 +20,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("validate", help="compare a logged drive with the simulator's prediction of it",
                        description=__doc__.splitlines()[0])
     p.add_argument("log", type=Path, help="drive log (.mcap) of latctl drive or demo")
-    p.add_argument("--vehicle", type=Path, help="vehicle TOML to simulate (default: the vehicle the log names)")
+    p.add_argument("--vehicle", type=Path, help="vehicle TOML of the simulated car, e.g. from latctl identify "
+                   "(default: the vehicle the log names; the simulated stack keeps the logged one)")
     p.add_argument("--runs", type=int, default=3, help="simulated runs, each with its own sensor noise (default 3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensor noise")
     p.add_argument("--plot", type=Path, metavar="FIG.png", help="write a figure of the comparison")
