@@ -1,0 +1,98 @@
+"""latctl identify (issue #14 item 4) on logs of the CAN stack in virtual time against a simulated
+car whose parameters the stack does not know (run_virtual_time's plant_vehicle)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from controllers.identification import identify
+from controllers.registry import get_setup
+from controllers.vehicle_params import VehicleParams, default_vehicle
+from latctl.cli import main
+from latctl.virtual_time import run_virtual_time
+from reference.identification_manoeuvre import slalom
+from reference.trajectories import get_trajectory
+from sim.validation import validate
+from vehicle_io.identify_log import read_drive_signals
+
+P = default_vehicle()
+SETUP = get_setup("lqr-1")
+
+
+def _hidden(rng: np.random.Generator) -> VehicleParams:
+    """C_f, C_r each +-30 %, the steering ratio +-15 % (production racks 13-18 around 15.6)."""
+    return P.with_(cornering_stiffness_front_npr=P.cornering_stiffness_front_npr * rng.uniform(0.7, 1.3),
+                   cornering_stiffness_rear_npr=P.cornering_stiffness_rear_npr * rng.uniform(0.7, 1.3),
+                   steering_ratio=P.steering_ratio * rng.uniform(0.85, 1.15))
+
+
+@pytest.mark.slow  # 10 logged 44 s slaloms (~6-10 s each in virtual time here) and their fits: ~1.5-2 min
+def test_ten_hidden_cars_are_identified_within_tolerance(tmp_path):
+    """Tolerances: C_f, C_r within 6 %, steering ratio within 2 %, GNSS latency within 6 ms of the
+    simulator's 50 ms, EPS delay below 40 ms (the node's EPS answers at its next 10 ms tick, through
+    a first-order lag of a few ms), no steering offset (|offset| < 3 mrad: the plant has none).
+    Why these and not the fits' 1-sigma (~0.5 % on C, 0.1 % on the ratio, 2 ms on the latency):
+    the plant is not the linear model (Pacejka tyres 2 % below linear at the slalom's 2 m/s^2, load
+    transfer, the steering held over the simulator's 10 ms step), so the best linear fit sits 1-4 %
+    from the tyres' small-slip stiffness even without noise (measured: C_f -3.0 %, C_r -1.0 %, ratio
+    -0.6 % on a noise-free log); the bounds are that bias plus 3 sigma of the noise."""
+    rng = np.random.default_rng(14)
+    traj = slalom()
+    errors = []
+    for i in range(10):
+        hidden = _hidden(rng)
+        log = tmp_path / f"d{i}.mcap"
+        run_virtual_time(traj, SETUP, P, seed=i, log_path=log, plant_vehicle=hidden)
+        res = identify(read_drive_signals(log), P)
+        est = {e.name: e.value for e in res.estimates}
+        err = {k: est[k] / getattr(hidden, k) - 1.0 for k in
+               ("cornering_stiffness_front_npr", "cornering_stiffness_rear_npr", "steering_ratio")}
+        errors.append(err)
+        print(i, {k: round(100 * v, 1) for k, v in err.items()}, round(est["gnss_latency_s"], 4),
+              round(est["eps_delay_s"], 4), round(est["steering_offset_rad"], 5), res.holdout_rms)
+        assert abs(err["cornering_stiffness_front_npr"]) < 0.06
+        assert abs(err["cornering_stiffness_rear_npr"]) < 0.06
+        assert abs(err["steering_ratio"]) < 0.02
+        assert est["gnss_latency_s"] == pytest.approx(0.05, abs=0.006)
+        assert 0.0 <= est["eps_delay_s"] < 0.04
+        assert abs(est["steering_offset_rad"]) < 0.003
+        assert res.holdout_rms["yaw_rate_radps"] < 0.02
+
+
+@pytest.mark.slow  # a slalom and a T3 drive logged, the fit, 3 lockstep runs: ~40 s
+def test_the_calibrated_car_predicts_another_drives_iae_and_the_command_writes_it(tmp_path, capsys):
+    """Calibrated on a slalom, the simulator with the written TOML predicts a T3 drive of the same
+    hidden car (a different path, speed and controller demand) within 10 % in overall IAE (mean of
+    3 noise streams); the shipped car, which the stack believed it drove, is the baseline it must beat."""
+    hidden = _hidden(np.random.default_rng(7))
+    ident, t3 = tmp_path / "slalom.mcap", tmp_path / "t3.mcap"
+    run_virtual_time(slalom(), SETUP, P, seed=1, log_path=ident, plant_vehicle=hidden)
+    run_virtual_time(get_trajectory("T3"), SETUP, P, seed=2, log_path=t3, plant_vehicle=hidden)
+    toml = tmp_path / "car.toml"
+    assert main(["identify", str(ident), "--out", str(toml), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["estimates"]) >= {"cornering_stiffness_front_npr", "steering_ratio", "gnss_latency_s",
+                                     "eps_delay_s", "steering_offset_rad"}
+    car = VehicleParams.from_toml(toml)
+    fitted = out["estimates"]["cornering_stiffness_front_npr"]["value"]
+    assert car.cornering_stiffness_front_npr == pytest.approx(fitted)
+    _, _, rows = validate(t3, car, runs=3, seed=0)
+    _, _, rows_nominal = validate(t3, None, runs=3, seed=0)
+    iae = next(c for c in rows if c.section.name == "overall" and c.metric == "iae_m")
+    iae_nominal = next(c for c in rows_nominal if c.section.name == "overall" and c.metric == "iae_m")
+    print("IAE error calibrated", iae.error_pct, "nominal", iae_nominal.error_pct)
+    assert abs(iae.error_pct) < 10.0
+    assert abs(iae.error_pct) < abs(iae_nominal.error_pct)
+
+
+def test_a_log_without_driving_is_refused_in_one_line(tmp_path, capsys):
+    log = tmp_path / "short.mcap"
+    run_virtual_time(get_trajectory("T3"), SETUP, P, seed=0, log_path=log, t_max_s=3.0)
+    capsys.readouterr()
+    assert main(["identify", str(log), "--out", str(tmp_path / "x.toml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "drive a chirp/curves" in err
+    assert not (tmp_path / "x.toml").exists()
