@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 import uuid
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import can
@@ -95,7 +95,8 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
                      raw_listener: can.Listener | None = None,
                      on_loop: Callable[[ControlLoop], None] | None = None, log_path: Path | None = None,
                      faults: Sequence[FaultSpec] = (), presses: Sequence[ButtonPress] = (),
-                     argv: list[str] | None = None, plant_vehicle: VehicleParams | None = None) -> VirtualRun:
+                     argv: list[str] | None = None, plant_vehicle: VehicleParams | None = None,
+                     plant_gnss_latency_s: float | None = None) -> VirtualRun:
     """One drive of the stack against the simulator node in virtual time (see the module docstring).
     ``port``: both ends speak that car's bus (vehicle_io.port_bus); ``raw_listener`` then gets the
     car's frames as the stack received them; ``on_loop`` is called with the stack's loop before the
@@ -103,7 +104,9 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
     node's truth and fault events included), stamped with the virtual clock; ``faults`` and
     ``presses``: the node's (sim.faults, sim.driver_input). ``plant_vehicle``: the simulated car's
     parameters when they differ from the stack's ``vehicle`` (the car the stack believes it drives),
-    e.g. a car with hidden parameters for an identification test."""
+    e.g. a car with hidden parameters for an identification test; ``plant_gnss_latency_s`` likewise
+    the simulated receiver's latency, when it differs from the one the stack's localization assumes
+    (sim.sensors.SensorConfig's)."""
     channel = f"latctl-vt-{uuid.uuid4().hex[:8]}"
     codec = port_codec(port)
     node_bus = on_port(open_bus("virtual", channel), port, codec, "car")
@@ -147,7 +150,9 @@ def run_virtual_time(trajectory: Trajectory, setup: Setup, vehicle: VehicleParam
             log_rx = _StampedFrames(logger)
     try:
         sensors = SensorConfig(enabled=noise)
-        node = SimulatorNode(node_bus, trajectory, vehicle=plant_vehicle or vehicle, sensors=sensors, seed=seed,
+        plant_sensors = (sensors if plant_gnss_latency_s is None
+                         else replace(sensors, gnss_latency_s=plant_gnss_latency_s))
+        node = SimulatorNode(node_bus, trajectory, vehicle=plant_vehicle or vehicle, sensors=plant_sensors, seed=seed,
                              clock=clock, gnss_port=_NmeaToReader(reader, clock), codec=codec,  # type: ignore[arg-type]
                              faults=faults, presses=presses, logger=logger)
         loop = make_loop(bus=stack_bus, codec=codec, store=store, gnss=reader, trajectory=trajectory, setup=setup,

@@ -29,34 +29,36 @@ def _hidden(rng: np.random.Generator) -> VehicleParams:
                    steering_ratio=P.steering_ratio * rng.uniform(0.85, 1.15))
 
 
-@pytest.mark.slow  # 10 logged 44 s slaloms (~6-10 s each in virtual time here) and their fits: ~1.5-2 min
+@pytest.mark.slow  # 10 logged 44 s slaloms in virtual time and their fits: ~75 s here
 def test_ten_hidden_cars_are_identified_within_tolerance(tmp_path):
-    """Tolerances: C_f, C_r within 6 %, steering ratio within 2 %, GNSS latency within 6 ms of the
-    simulator's 50 ms, EPS delay below 40 ms (the node's EPS answers at its next 10 ms tick, through
-    a first-order lag of a few ms), no steering offset (|offset| < 3 mrad: the plant has none).
+    """Each draw also hides the GNSS receiver's latency (20-100 ms on the node's 10 ms tick, where it
+    sends its NMEA: a latency between ticks reaches the bus at the next one; the stack's
+    localization assumes 50 ms). Tolerances: C_f, C_r within 6 %, steering ratio within 2 %, GNSS latency within 6 ms,
+    EPS delay below 40 ms (the node's EPS answers at its next 10 ms tick, through a first-order lag
+    of a few ms), no steering offset (|offset| < 3 mrad: the plant has none).
     Why these and not the fits' 1-sigma (~0.5 % on C, 0.1 % on the ratio, 2 ms on the latency):
     the plant is not the linear model (Pacejka tyres 2 % below linear at the slalom's 2 m/s^2, load
-    transfer, the steering held over the simulator's 10 ms step), so the best linear fit sits 1-4 %
-    from the tyres' small-slip stiffness even without noise (measured: C_f -3.0 %, C_r -1.0 %, ratio
-    -0.6 % on a noise-free log); the bounds are that bias plus 3 sigma of the noise."""
+    transfer, the steering held over the simulator's 10 ms step), so the best linear fit sits below
+    the tyres' small-slip stiffness even without noise (measured: C_f -3.0 %, C_r -1.0 %, ratio
+    -0.6 % on a noise-free log; over these draws C_f -2.3..-4.3 %, C_r -0.6..-3.7 %, ratio
+    -0.3..-0.9 %, latency within 4 ms); the bounds are that bias plus 3 sigma of the noise."""
     rng = np.random.default_rng(14)
     traj = slalom()
-    errors = []
     for i in range(10):
         hidden = _hidden(rng)
+        latency = 0.01 * rng.integers(2, 11)
         log = tmp_path / f"d{i}.mcap"
-        run_virtual_time(traj, SETUP, P, seed=i, log_path=log, plant_vehicle=hidden)
+        run_virtual_time(traj, SETUP, P, seed=i, log_path=log, plant_vehicle=hidden, plant_gnss_latency_s=latency)
         res = identify(read_drive_signals(log), P)
         est = {e.name: e.value for e in res.estimates}
         err = {k: est[k] / getattr(hidden, k) - 1.0 for k in
                ("cornering_stiffness_front_npr", "cornering_stiffness_rear_npr", "steering_ratio")}
-        errors.append(err)
-        print(i, {k: round(100 * v, 1) for k, v in err.items()}, round(est["gnss_latency_s"], 4),
+        print(i, {k: round(100 * v, 1) for k, v in err.items()}, round(latency, 4), round(est["gnss_latency_s"], 4),
               round(est["eps_delay_s"], 4), round(est["steering_offset_rad"], 5), res.holdout_rms)
         assert abs(err["cornering_stiffness_front_npr"]) < 0.06
         assert abs(err["cornering_stiffness_rear_npr"]) < 0.06
         assert abs(err["steering_ratio"]) < 0.02
-        assert est["gnss_latency_s"] == pytest.approx(0.05, abs=0.006)
+        assert est["gnss_latency_s"] == pytest.approx(latency, abs=0.006)
         assert 0.0 <= est["eps_delay_s"] < 0.04
         assert abs(est["steering_offset_rad"]) < 0.003
         assert res.holdout_rms["yaw_rate_radps"] < 0.02
