@@ -5,7 +5,7 @@ offset and the GNSS latency on the first 70 % of the drive (controllers.identifi
 the rest free-running and writes the logged vehicle with the fitted values as a vehicle TOML that
 ``simulate``/``validate`` take with ``--vehicle``. Drive the slalom of
 reference.identification_manoeuvre (steady speed, moderate lateral acceleration) for a
-well-conditioned log.
+well-conditioned log (``--manoeuvre PATH.csv`` writes it as a path to drive with ``-t``).
 """
 
 from __future__ import annotations
@@ -23,8 +23,10 @@ from controllers.vehicle_params import VehicleParams
 def add_parser(sub) -> None:
     p = sub.add_parser("identify", help="fit the vehicle's parameters to a drive log, write a vehicle TOML",
                        description=__doc__.splitlines()[0])
-    p.add_argument("log", type=Path, help="drive log (.mcap) of latctl drive or demo")
-    p.add_argument("-o", "--out", type=Path, required=True, help="vehicle TOML to write")
+    p.add_argument("log", type=Path, nargs="?", help="drive log (.mcap) of latctl drive or demo")
+    p.add_argument("-o", "--out", type=Path, help="vehicle TOML to write (required with a log)")
+    p.add_argument("--manoeuvre", type=Path, metavar="PATH.csv",
+                   help="write the identification slalom as a path CSV to drive with -t PATH.csv, and exit")
     p.add_argument("--vehicle", type=Path, help="vehicle TOML to start from (default: the vehicle the log names)")
     p.add_argument("--fix-ratio", action="store_true", help="keep the steering ratio as given (not fitted)")
     p.add_argument("--holdout", type=float, default=0.3, help="held-out fraction at the end (default 0.3)")
@@ -38,6 +40,10 @@ def run(args) -> int:
     from vehicle_io.identify_log import read_drive_signals
     from vehicle_io.mcap_read import DriveLog, LogError
 
+    if args.manoeuvre is not None:
+        return _write_manoeuvre(args.manoeuvre, args.force)
+    if args.log is None or args.out is None:
+        raise ValueError("give a drive log and --out (or --manoeuvre PATH.csv)")
     if not args.log.is_file():
         raise ValueError(f"{args.log}: no such log file")
     if args.out.exists() and not args.force:
@@ -75,6 +81,21 @@ def run(args) -> int:
     print("  held-out free run RMS: yaw rate {:.4f} rad/s, lateral error {:.3f} m".format(
         result.holdout_rms["yaw_rate_radps"], result.holdout_rms["e_y_m"]))
     print(f"vehicle: {args.out}")
+    return 0
+
+
+def _write_manoeuvre(path: Path, force: bool) -> int:
+    from reference.identification_manoeuvre import slalom
+
+    if path.exists() and not force:
+        raise ValueError(f"{path} exists (--force to overwrite)")
+    traj = slalom()
+    try:
+        traj.to_csv(path)
+    except OSError as exc:
+        raise ValueError(f"--manoeuvre {path}: {exc.strerror or exc}") from None
+    print(f"{path}: {traj.purpose}, {traj.length_m:.0f} m, {traj.duration_s:.0f} s; drive it with "
+          f"`latctl drive ... -t {path}` (or demo/sim), then `latctl identify LOG.mcap --out my-car.toml`")
     return 0
 
 

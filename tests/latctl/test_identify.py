@@ -98,3 +98,15 @@ def test_a_log_without_driving_is_refused_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "drive a chirp/curves" in err
     assert not (tmp_path / "x.toml").exists()
+
+
+def test_the_manoeuvre_is_written_as_a_path_the_stack_loads(tmp_path, capsys):
+    """The CSV is the slalom itself (get_trajectory reads it back: same curvature and speed)."""
+    csv = tmp_path / "slalom.csv"
+    assert main(["identify", "--manoeuvre", str(csv)]) == 0
+    assert f"-t {csv}" in capsys.readouterr().out
+    back, ref = get_trajectory(str(csv)), slalom()
+    assert np.abs(back.path.kappa_1pm - ref.path.kappa_1pm).max() < 1e-8
+    assert np.abs(back.speed_mps - ref.speed_mps).max() < 1e-8
+    assert main(["identify", "--out", str(tmp_path / "x.toml")]) == 2
+    assert "give a drive log" in capsys.readouterr().err
