@@ -19,7 +19,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # Subcommand modules, in --help order.
 COMMANDS = ("trajectories", "path", "simulate", "sim", "drive", "demo", "port", "log", "bench", "perf", "tune",
-            "robustness", "select", "soak", "validate", "sensitivity")
+            "robustness", "select", "soak", "validate", "identify", "sensitivity")
 
 
 class UsageError(Exception):
