@@ -104,14 +104,24 @@ def write_vehicle_toml(vehicle: VehicleParams, path: Path, notes: list[str]) -> 
     (the fitted EPS and GNSS values have no key of the vehicle yet)."""
     shipped = tomllib.loads(resources.files("controllers").joinpath("data/vehicle.toml").read_text())
     values = asdict(vehicle)
+    plant = values.pop("plant")
     lines = [f"# {n}" for n in notes]
     for section, keys in shipped.items():
+        if section == "plant":  # [plant.<effect>]: the vehicle's effects as they are (docs/plant.md)
+            for effect, fields_ in keys.items():
+                lines += ["", f"[plant.{effect}]"]
+                lines += [f"{k} = {_value(plant[effect][k])}" for k in fields_]
+            continue
         lines += ["", f"[{section}]"]
         lines += [f"{k} = {_number(values[k])}" for k in keys]
     try:
         path.write_text("\n".join(lines) + "\n")
     except OSError as exc:
         raise ValueError(f"--out {path}: {exc.strerror or exc}") from None
+
+
+def _value(v: bool | float) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else _number(v)
 
 
 def _number(v: float) -> str:
