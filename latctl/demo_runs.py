@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import threading
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -44,10 +45,12 @@ class VirtualDemo:
     node: SimulatorNode | None = None
 
 
-def _drive_against(node, *, bus: can.BusABC, gnss_port: str, trajectory: Trajectory, setup: Setup,
-                   vehicle: VehicleParams, clock: ScaledClock, noise: bool, stop_event, on_stack, **stack_kw) -> tuple:
+def _drive_against(node, stop_node: Callable[[], None], *, bus: can.BusABC, gnss_port: str, trajectory: Trajectory,
+                   setup: Setup, vehicle: VehicleParams, clock: ScaledClock, noise: bool, stop_event, on_stack,
+                   **stack_kw) -> tuple:
     """The stack of a demo against a running simulator ``node`` (either kind: it takes the drive
-    logger's records); returns (result, stack)."""
+    logger's records); returns (result, stack). ``stop_node()`` ends the node before the stack (and
+    its logger) closes: a record the node sends after the logger closed would count as dropped."""
     stack = build_stack(bus=bus, gnss_port=gnss_port, trajectory=trajectory, setup=setup, vehicle=vehicle,
                         clock=clock, frozen_check=noise, sim_truth=True,
                         gnss_latency_s=SensorConfig(enabled=noise).gnss_output_latency_s, **stack_kw)
@@ -60,7 +63,10 @@ def _drive_against(node, *, bus: can.BusABC, gnss_port: str, trajectory: Traject
             on_stack(stack.loop)
         return stack.loop.run(), stack
     finally:
-        stack.close()
+        try:
+            stop_node()
+        finally:
+            stack.close()
 
 
 def run_virtual_demo(
@@ -110,16 +116,24 @@ def run_virtual_demo(
     if prepare is not None:
         prepare(node, node_bus, pty)
     stop = threading.Event()
+    joined: list[bool] = []
+
+    def stop_node() -> None:
+        stop.set()
+        joined.append(True)
+        node.join(5.0)
+
     try:
         node.start(stop)
-        res, stack = _drive_against(node, bus=stack_bus, gnss_port=pty.slave_path, trajectory=trajectory, setup=setup,
-                                    vehicle=vehicle, clock=clock, noise=noise, stop_event=stop_event,
+        res, stack = _drive_against(node, stop_node, bus=stack_bus, gnss_port=pty.slave_path, trajectory=trajectory,
+                                    setup=setup, vehicle=vehicle, clock=clock, noise=noise, stop_event=stop_event,
                                     on_stack=on_stack, log_path=log_path, argv=argv, t_max_s=t_max_s, engage=engage,
                                     steer_key=steer_key, port=port, live=live)
     finally:
         stop.set()
         try:
-            node.join(5.0)
+            if not joined:  # the stack did not come up
+                node.join(5.0)
         finally:
             pty.close()
             node_bus.shutdown()
@@ -163,16 +177,19 @@ def run_process_demo(
         path_sigma_m=path_sigma_m, rate=speedup, noise=noise, seed=seed, faults=tuple(faults),
         presses=tuple(presses), steer_key=steer_key, port_path=None if port is None else str(port.path), log=to_log,
         log_level=logging.getLogger().getEffectiveLevel()))
+    outcomes: list[NodeOutcome] = []
     try:
         gnss = node.start()
         try:
             clock = ScaledClock(speedup)
             node.go(clock)
-            res, stack = _drive_against(node, bus=stack_bus, gnss_port=gnss, trajectory=trajectory, setup=setup,
+            res, stack = _drive_against(node, lambda: outcomes.append(node.stop()), bus=stack_bus, gnss_port=gnss,
+                                        trajectory=trajectory, setup=setup,
                                         vehicle=vehicle, clock=clock, noise=noise, stop_event=stop_event,
                                         on_stack=on_stack, steer_key=steer_key, port=port, realtime=True, **stack_kw)
         finally:
-            outcome = node.stop()
+            if not outcomes:  # the stack did not come up
+                outcomes.append(node.stop())
     finally:
         stack_bus.shutdown()
-    return VirtualDemo(res, outcome, stack)
+    return VirtualDemo(res, outcomes[0], stack)
