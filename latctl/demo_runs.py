@@ -63,6 +63,7 @@ def _drive_against(node, stop_node: Callable[[], None], *, bus: can.BusABC, gnss
             on_stack(stack.loop)
         return stack.loop.run(), stack
     finally:
+        stack.gnss.stop()  # before the node: a node in its own process closes the pty as it ends
         try:
             stop_node()
         finally:
