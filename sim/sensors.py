@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from controllers.elementwise import kernel
 from controllers.plant_params import GnssRtk, ImuErrors, PlantParams
 from controllers.sampling import CONTROL_PERIOD_S
 from vehicle_io.localization import LocalizationConfig, fixes_from_enu
@@ -176,8 +177,9 @@ class NoiseStreams:
         self._identity = bool(np.array_equal(self._of_vehicle, np.arange(len(keys))))
         """Distinct keys in increasing order (the node's one, a batch of distinct variants): no gather."""
         self._channels, self._n_initial = channels, n_initial
-        self._block = np.zeros((len(self._gens), 0, len(channels)))
-        """(keys, grid points, channels): each generator's block drawn in place (``out=``)."""
+        self._block = np.zeros((len(keys), 0, len(channels)))
+        """(vehicles, grid points, channels): each generator's block drawn in place (``out=``), then
+        given to each of its vehicles once per block (not per call)."""
         self._block_ticks = _BLOCK_TICKS * max(1, _BLOCK_DRAWS // (_BLOCK_TICKS * len(channels)))
         self._block_start: int | None = None
         """Grid index of the block's first row (the first sample's block: runs may start before 0)."""
@@ -199,7 +201,7 @@ class NoiseStreams:
         write into it); times never go back. ``at`` without the dict, for the per-tick
         callers with one or two channels (a dict per 10 ms tick is most of their cost)."""
         j = self._row(self._index(t_s), t_s)  # first: it may draw a new block
-        return self._per_vehicle(self._block[:, j]).T
+        return self._block[:, j].T
 
     def span(self, t_s: float, count: int) -> np.ndarray:
         """The draws of ``count`` consecutive grid points from the one at ``t_s``, (count, N, channels)
@@ -209,7 +211,7 @@ class NoiseStreams:
         while count > 0:
             j = self._row(i, t_s)
             take = min(count, self._block.shape[1] - j)
-            parts.append(self._per_vehicle(self._block[:, j:j + take]).transpose(1, 0, 2))
+            parts.append(self._block[:, j:j + take].transpose(1, 0, 2))
             i, count = i + take, count - take
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
@@ -229,10 +231,20 @@ class NoiseStreams:
             raise ValueError(f"sensor sample at t = {t_s} s is older than the last one")
         while i >= self._block_start + self._block.shape[1]:
             self._block_start += self._block.shape[1]
-            self._block = np.empty((len(self._gens), self._block_ticks, len(self._channels)))
-            for g, rows in zip(self._gens, self._block, strict=True):
+            drawn = np.empty((len(self._gens), self._block_ticks, len(self._channels)))
+            for g, rows in zip(self._gens, drawn, strict=True):
                 g.standard_normal(out=rows)
+            self._block = self._per_vehicle(drawn)
         return i - self._block_start
+
+
+@kernel
+def bias_walk(walk: np.ndarray, step: float, z: np.ndarray) -> None:
+    """walk (N,) += step z_k for the points k of ``z`` (points, N, 1) in turn (in place): the terms
+    summed in the order of the grid points, as every runner sums them."""
+    for k in range(z.shape[0]):
+        for v in range(walk.shape[0]):
+            walk[v] = walk[v] + step * z[k, v, 0]
 
 
 _IMU_DOMAIN = (2,)
@@ -273,8 +285,8 @@ class _ImuErrorModel:
             self._tick = min(i, 0)  # walked from t = 0 (from the first sample if that is earlier)
         if self._tick < i:  # one grid point at a time: every runner sums the same terms in order
             z = self._streams.span((self._tick + 1) * NOISE_TICK_S, i - self._tick)
-            for row in z:
-                self.walk = self.walk + self._walk_step * row[:, 0]
+            self.walk = self.walk.copy()  # a new array: callers may hold the last one
+            bias_walk(self.walk, self._walk_step, z)
             self._tick = i
         return self.walk
 
