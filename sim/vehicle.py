@@ -66,6 +66,12 @@ quarter of that time. With 1 ms parts the decision chattered between +-T_max eve
 demand swings by K_lld * T_max / J_s * 1 ms, 340 N m, per part), and a wheel held after a release
 drifted off its hold at ~0.1 rad/s (tests/sim/test_eps_release.py)."""
 TORQUE_LIMIT_PARTS_MIN = 10
+PD_RUN_PARTS = 4 * PARTS_PER_FAST_TIME_CONSTANT
+"""Parts of the linear PD taken in one step in a torque-limited substep when the torque is within
+the limit at both ends (sim.vehicle_kernels.steer_substep): four fast time constants (0.7 ms for
+the shipped car). A demand that left the limit and came back within such a run goes unseen; after
+a torque-limited start (the usual case: a new request through the delay line) the PD's torque
+relaxes with its slow time constant (K_lld + B_u) / K_llp, about a quarter second for the shipped car."""
 
 
 def torque_limit_parts(params: VehicleParams, substep_s: float) -> int:
@@ -264,10 +270,13 @@ class BatchVehicle:
         em = expm(m * substep_s)
         self._steer_phi, self._steer_gamma = em[:2, :2], em[:2, 2:]
         # The torque-limited substep's parts: the PD's ZOH and the open-loop column's (input T_c - T_sa).
-        sat = np.zeros((3, 2, 3))
+        # And a run of PD_RUN_PARTS of the PD's parts in one step (steer_substep).
+        sat = np.zeros((5, 2, 3))
         self._torque_parts = torque_limit_parts(p, substep_s)
         em_part = expm(m * substep_s / self._torque_parts)
         sat[0, :, :2], sat[1] = em_part[:2, :2], em_part[:2, 2:]
+        em_run = expm(m * substep_s * PD_RUN_PARTS / self._torque_parts)
+        sat[3, :, :2], sat[4] = em_run[:2, :2], em_run[:2, 2:]
         mo = np.zeros((3, 3))
         mo[0, 1], mo[1, 1], mo[1, 2] = 1.0, -p.column_damping_nmspr / j, 1.0 / j
         eo = expm(mo * substep_s / self._torque_parts)
@@ -378,6 +387,7 @@ class BatchVehicle:
             k[vk.WIND_COEF] = 0.5 * p.air_density_kgpm3 * p.frontal_area_m2 * wind.side_force_slope_per_rad
             k[vk.WIND_CP] = wind.pressure_centre_ahead_m
             k[vk.ROUGH_ON], k[vk.N_MICRO] = float(plant.road_roughness.enabled), self._torque_parts
+            k[vk.N_RUN] = PD_RUN_PARTS
             self._kernel_params, self._kernel_params_of = k, p
         return self._kernel_params
 

@@ -6,15 +6,16 @@ of the steering (Eq. 6 with the PD of §5.1.1). ``step_batch`` runs it per vehic
 simulator node) and N = 800 (a Monte Carlo batch) alike; the arithmetic is that of the former numpy
 expressions, term for term, so results agree with them to rounding of the transcendental functions.
 
-The real-car effects (controllers.plant_params) are branches taken only when their effect is on,
-so the ideal plant runs the paper's arithmetic unchanged: the steering offset and the column's
-play between the EPS's angle and the road wheels, the request's transport delay (a ring buffer of
+The real-car effects (controllers.plant_params) are branches taken only when their effect is on, so
+the ideal plant runs the paper's arithmetic unchanged: the steering offset and the column's play
+between the EPS's angle and the road wheels, the request's transport delay (a ring buffer of
 substeps), the PD's torque limit (the saturated substep in ``N_MICRO``-th steps, exact ZOH of the
-linear PD or of the open-loop column with the torque held), the road's bank (-g sin(phi) in Eq. 1,
-phi from the distance driven), the crosswind's side force and yaw moment, the road roughness's
-lateral force and yaw moment, and the tyres' first-order force lag (relaxation length). The effects'
-magnitudes that a Monte Carlo draws per vehicle (sim.variants: the offset, the delay, the crossfall,
-the relaxation length) are rows of ``pv``, one column per vehicle; the rest are shared scalars.
+linear PD or of the open-loop column with the torque held, the linear PD's in runs of ``N_RUN``),
+the road's bank (-g sin(phi) in Eq. 1, phi from the distance driven), the crosswind's side force and
+yaw moment, the road roughness's lateral force and yaw moment, and the tyres' first-order force lag
+(relaxation length). The effects' magnitudes that a Monte Carlo draws per vehicle (sim.variants: the
+offset, the delay, the crossfall, the relaxation length) are rows of ``pv``, one column per vehicle;
+the rest are shared scalars.
 
 Kernels call kernels of this module only (controllers.elementwise: the disk cache's staleness check).
 """
@@ -31,8 +32,8 @@ from controllers.elementwise import kernel
 LF, LR, WB, H_COG, G, KIN_LOW, KIN_HIGH, KIN_TAU, A4_FRONT, A4_REAR, SHAPE_C, CURV_E, BRAKE_FRONT, DRIVE_FRONT, \
     DRAG, ROLLING, STEER_RATIO, TRAIL, RATE_MAX, ANGLE_MAX, DECEL_MAX, ACCEL_MAX, LAG, \
     TORQUE_MAX, PD_KP, PD_KD, PLAY_HALF, BANK_ON, BANK_PERIOD, WIND_ON, WIND_COEF, WIND_CP, ROUGH_ON, \
-    N_MICRO = range(34)
-N_PARAMS = 34
+    N_MICRO, N_RUN = range(35)
+N_PARAMS = 35
 # Rows of the per-vehicle plant parameters ``pv`` (sim.vehicle.BatchVehicle): the steering offset
 # [rad at the wheel], the delay line's length [substeps], the crossfall [tan], the bank's cap [tan],
 # the relaxation length [m] (0: no force lag).
@@ -110,6 +111,14 @@ def bank_angle(crossfall: float, cap: float, superelevation: float) -> float:
 
 
 @kernel
+def bank_sine(crossfall: float, cap: float, superelevation: float) -> float:
+    """sin of ``bank_angle``, as t / sqrt(1 + t^2) of its tangent t (sin(atan t), without either:
+    the vehicle's substep needs the sine alone, g sin(phi) in Eq. 1)."""
+    t = min(max(crossfall - superelevation, -cap), cap)
+    return t / math.sqrt(1.0 + t * t)
+
+
+@kernel
 def bank_angle_batch(crossfall: float, cap: float, superelevation):
     out = np.empty(superelevation.shape[0])
     for i in range(superelevation.shape[0]):
@@ -132,17 +141,18 @@ def rolling_tanh(x: float) -> float:
 
 
 @kernel
-def substep_constants(ax: float, road: float, m: float, mu: float, a3: float, p, bank: float):
+def substep_constants(ax: float, road: float, m: float, mu: float, a3: float, p, sin_bank: float):
     """What both of a Heun substep's ``derivatives`` share (its inputs held over it): the axle loads
     (F_zf, F_zr), the tyres' ``tyre_coefficients`` (per axle, half the load each), sin, cos and tan
-    of the road wheels' angle and the bank's gravity g sin(phi) (0 with the bank off)."""
+    of the road wheels' angle and the bank's gravity g sin(phi) (0 with the bank off; ``sin_bank``:
+    ``bank_sine``)."""
     lf, lr, wb = p[LF], p[LR], p[WB]
     # Longitudinal load transfer from the applied acceleration (per axle).
     fzf = m * (p[G] * lr - ax * p[H_COG]) / wb
     fzr = m * (p[G] * lf + ax * p[H_COG]) / wb
     df, bf = tyre_coefficients(0.5 * fzf, mu, a3, p[A4_FRONT], p[SHAPE_C])
     dr, br = tyre_coefficients(0.5 * fzr, mu, a3, p[A4_REAR], p[SHAPE_C])
-    g_bank = p[G] * math.sin(bank) if p[BANK_ON] > 0.0 else 0.0
+    g_bank = p[G] * sin_bank if p[BANK_ON] > 0.0 else 0.0
     return fzf, fzr, df, bf, dr, br, math.sin(road), math.cos(road), math.tan(road), g_bank
 
 
@@ -206,16 +216,30 @@ def steer_substep(sw: float, sw_rate: float, ref: float, ref_rate: float, t_sa: 
     """One substep of Eq. 6 with the PD (exact ZOH); with the PD's torque beyond the limit, the
     substep in N_MICRO parts, each the exact ZOH of the linear PD (torque within the limit at the
     part's start) or of the open-loop column with the limited torque held (``sat``: those parts'
-    [phi | gam] of the PD, and [phi | gam] of the column with input T_c - T_sa)."""
+    [phi | gam] of the PD, of the column with input T_c - T_sa, and of a run of N_RUN parts of the
+    PD). Where the torque is within the limit, N_RUN parts are one step when the torque at the run's
+    end is within it too (else one part): after the torque-limited parts (at most ~30 of 230 in a
+    campaign) the rest of the substep takes ~15 steps, not ~200."""
     torque = p[PD_KP] * (ref - sw) + p[PD_KD] * (ref_rate - sw_rate)
     if not abs(torque) > p[TORQUE_MAX]:  # (a NaN request takes the paper's path too)
         d1 = phi[0, 0] * sw + phi[0, 1] * sw_rate + gam[0, 0] * ref + gam[0, 1] * ref_rate + gam[0, 2] * t_sa
         w1 = phi[1, 0] * sw + phi[1, 1] * sw_rate + gam[1, 0] * ref + gam[1, 1] * ref_rate + gam[1, 2] * t_sa
         return d1, w1
     d, w = sw, sw_rate
-    for _ in range(int(p[N_MICRO])):
+    parts, run = int(p[N_MICRO]), int(p[N_RUN])
+    k = 0
+    while k < parts:
         torque = p[PD_KP] * (ref - d) + p[PD_KD] * (ref_rate - w)
         if abs(torque) <= p[TORQUE_MAX]:
+            if run > 1 and k + run <= parts:
+                dr = sat[3, 0, 0] * d + sat[3, 0, 1] * w + sat[4, 0, 0] * ref + sat[4, 0, 1] * ref_rate \
+                    + sat[4, 0, 2] * t_sa
+                wr = sat[3, 1, 0] * d + sat[3, 1, 1] * w + sat[4, 1, 0] * ref + sat[4, 1, 1] * ref_rate \
+                    + sat[4, 1, 2] * t_sa
+                if abs(p[PD_KP] * (ref - dr) + p[PD_KD] * (ref_rate - wr)) <= p[TORQUE_MAX]:
+                    d, w = dr, wr
+                    k += run
+                    continue
             d, w = (sat[0, 0, 0] * d + sat[0, 0, 1] * w + sat[1, 0, 0] * ref + sat[1, 0, 1] * ref_rate
                     + sat[1, 0, 2] * t_sa,
                     sat[0, 1, 0] * d + sat[0, 1, 1] * w + sat[1, 1, 0] * ref + sat[1, 1, 1] * ref_rate
@@ -224,6 +248,7 @@ def steer_substep(sw: float, sw_rate: float, ref: float, ref_rate: float, t_sa: 
             u = (p[TORQUE_MAX] if torque > 0.0 else -p[TORQUE_MAX]) - t_sa
             d, w = sat[2, 0, 0] * d + sat[2, 0, 1] * w + sat[2, 0, 2] * u, sat[2, 1, 0] * d + sat[2, 1, 1] * w \
                 + sat[2, 1, 2] * u
+        k += 1
     return d, w
 
 
@@ -263,13 +288,13 @@ def step_batch(state, ref_in, ref_rate, a_req_in, mass, iz, mu, a3, p, pv, phi, 
             if offset != 0.0:
                 wheel = wheel + offset
             road = wheel / p[STEER_RATIO]
-            bank = 0.0
+            sin_bank = 0.0
             if p[BANK_ON] > 0.0:
                 along = dist % p[BANK_PERIOD] if p[BANK_PERIOD] > 0.0 else dist
                 superelevation, k_bank = interp(bank_s, bank_v, along, k_bank)
-                bank = bank_angle(pv[PV_CROSSFALL, i], pv[PV_BANK_CAP, i], superelevation)
+                sin_bank = bank_sine(pv[PV_CROSSFALL, i], pv[PV_BANK_CAP, i], superelevation)
             we, wn, fr, mr = disturb[j, 0, i], disturb[j, 1, i], disturb[j, 2, i], disturb[j, 3, i]
-            sc = substep_constants(acc, road, mass[i], mu[i], a3[i], p, bank)
+            sc = substep_constants(acc, road, mass[i], mu[i], a3[i], p, sin_bank)
             k1 = derivatives(vx, vy, r, psi, acc, road, mass[i], iz[i], p, sc, we, wn, fl_f, fl_r, relax, fr, mr)
             k2 = derivatives(vx + h * k1[3], vy + h * k1[4], r + h * k1[5], psi + h * k1[2], acc, road,
                              mass[i], iz[i], p, sc, we, wn, fl_f + h * k1[10], fl_r + h * k1[11], relax, fr, mr)
