@@ -12,6 +12,8 @@
   cluster is the wall rate with K workers over K times the rate with one, both at the same job size;
 - ``--save FILE.npz``: every vehicle's max |e_y|, end reached and duration of the throughput runs,
   to compare two code versions (``--compare OLD.npz``);
+- ``--vs-ideal PAIRS``: instead, the realistic plant's throughput against the ideal plant's, PAIRS
+  batches of each alternated in this process (CPU time; the ratio per pair and the median);
 - ``--amdahl``: instead, one ``--throughput`` batch per setup in this process, its CPU per lockstep
   step split into the compiled numba kernels (each timed where Python calls it), the noise
   generators (sim.sensors.NoiseStreams) and the rest, the Python and numpy glue of a step.
@@ -179,6 +181,38 @@ def amdahl(name: str, group: int, variants: int, ideal: bool = False, paper: boo
                                 for k, v in sorted(spent.items(), key=lambda kv: -kv[1])[:8]}}
 
 
+def versus_ideal(names: list[str], group: int, variants: int, pairs: int, paper: bool = False) -> dict:
+    """The realistic plant's campaign throughput against the ideal plant's: ``pairs`` batches of
+    each, alternated in this process (the same load, caches and compiled kernels for both: on a
+    shared machine the rates of separate runs move by +-15 %), CPU time per batch; per setup each
+    pair's ratio and their median, and the paper campaign's projection from the median CPU times."""
+    import statistics
+
+    for name in names:
+        throughput_job((name, group, 10, 0, False, paper))  # compiled or loaded: no compilation timed
+        throughput_job((name, group, 10, 0, True, paper))
+    rows, medians = [], {False: [], True: []}
+    for name in names:
+        cpu: dict[bool, list[float]] = {False: [], True: []}
+        for _ in range(pairs):
+            for ideal in (False, True):
+                cpu[ideal].append(throughput_job((name, group, variants, 0, ideal, paper))["cpu_s"])
+        ratios = [r / i for r, i in zip(cpu[False], cpu[True], strict=True)]
+        runs = group * variants
+        for ideal in (False, True):
+            medians[ideal].append({"setup": name, "runs_per_s": runs / statistics.median(cpu[ideal])})
+        rows.append({"setup": name, "cpu_s_realistic": [round(c, 2) for c in cpu[False]],
+                     "cpu_s_ideal": [round(c, 2) for c in cpu[True]], "cpu_ratio": [round(x, 3) for x in ratios],
+                     "throughput_change_pct": round((1 / statistics.median(ratios) - 1) * 100, 1)})
+    out: dict = {"setups": rows}
+    real, ideal = projection(medians[False]), projection(medians[True])
+    if real and ideal:
+        out["projection_runs_per_s"] = {"realistic": real["harmonic_runs_per_s"], "ideal": ideal["harmonic_runs_per_s"],
+                                        "change_pct": round((real["harmonic_runs_per_s"]
+                                                             / ideal["harmonic_runs_per_s"] - 1) * 100, 1)}
+    return out
+
+
 def projection(rows: list[dict], key: str = "runs_per_s") -> dict:
     """Paper campaign hours from per-family runs/s (``key``): NLMPC one fifth of the setups, the
     rest shared equally by the other families measured. ``runs_per_s`` is the wall rate at the
@@ -221,6 +255,8 @@ def main() -> int:
     ap.add_argument("--amdahl", action="store_true",
                     help="with --throughput: where a batch's CPU per step goes (kernels, noise, glue)")
     ap.add_argument("--ideal", action="store_true", help="the ideal plant (every real-car effect off)")
+    ap.add_argument("--vs-ideal", type=int, default=0, metavar="PAIRS",
+                    help="with --throughput: PAIRS realistic and ideal batches alternated in one process")
     ap.add_argument("--paper-variants", action="store_true",
                     help="Monte Carlo draws of the paper only (mass, I_z, mu, a3), the real-car effects nominal")
     ap.add_argument("--dask", default=None, metavar="tcp://HOST:PORT", help="run --throughput's jobs on this scheduler")
@@ -228,7 +264,10 @@ def main() -> int:
                     help="run --throughput's jobs on a loopback Dask cluster of K worker processes")
     args = ap.parse_args()
     out: dict = {}
-    if args.throughput and args.amdahl:
+    if args.throughput and args.vs_ideal:
+        out["vs_ideal"] = versus_ideal([n for n in args.throughput.split(",") if n], args.group, args.variants,
+                                       args.vs_ideal, args.paper_variants)
+    elif args.throughput and args.amdahl:
         out["amdahl"] = [amdahl(name, args.group, args.variants, args.ideal, args.paper_variants)
                          for name in args.throughput.split(",") if name]
     elif args.throughput:
