@@ -1,20 +1,28 @@
 """Bad input on the command line: every case exits with status 2 and one line on stderr, never a
-traceback. Each case runs ``python -m latctl.cli ...`` in a subprocess (as a user would); they run
-concurrently, a handful per command.
+traceback. Each case runs ``latctl.cli.main`` in this process, with stdout and stderr captured and
+the cwd and environment a user's shell would give (an exception out of ``main`` is the traceback a
+user would see; argparse's SystemExit is the exit status); a few cases also run as ``python -m
+latctl.cli`` / ``python -m latctl`` subprocesses, so each entry point's exit status and one-line
+message is checked as a user sees it (63 subprocesses were a minute of CPU, ~2 s of imports each).
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import io
 import os
 import subprocess
 import sys
+import traceback
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from importlib import resources
 from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow  # every bad-input case as a latctl subprocess (module fixture, tens of seconds)
+pytestmark = pytest.mark.slow  # every bad-input case through latctl.cli.main, a few as subprocesses (~10 s)
 
 ROOT = Path(__file__).resolve().parents[2]
 CASE_TIMEOUT_S = 120.0
@@ -152,29 +160,71 @@ CASES.update({
 })
 
 
-def _argv(args: list[str]) -> list[str]:
-    return [sys.executable, "-m", "latctl.cli", *args]
+SUBPROCESS_CASES = {"sim-rate-word": "latctl.cli", "simulate-controller": "latctl", "demo-can-channel": "latctl.cli"}
+"""Cases also run as a subprocess of each entry point (``python -m latctl.cli``: the module's
+``__main__``; ``python -m latctl``: latctl/__main__.py): one argparse-level and two run-level errors."""
+
+
+def _in_process(args: list[str]) -> tuple[int | None, str, str]:
+    """``latctl.cli.main(args)`` as the process of a subprocess run would see it: (exit status,
+    stdout, stderr). An exception out of ``main`` is written as the interpreter would write it (a
+    traceback, status 1), warnings as Python's default filters print them; the garbage collector
+    runs and the logging thread is flushed before stderr is read, so what a process prints at its
+    exit (python-can's "not properly shut down", queued log records) is in it too."""
+    from latctl import cli, live
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
+            warnings.catch_warnings(record=True) as caught:
+        # Python's default filters, each warning shown (a fresh process shows each once); pytest
+        # would otherwise record them away from stderr
+        warnings.simplefilter("always")
+        for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
+            warnings.filterwarnings("ignore", category=category)
+        try:
+            rc: int | None = cli.main(args)
+        except SystemExit as exc:  # argparse: its message is already on stderr
+            rc = exc.code if isinstance(exc.code, int) else 1
+        except BaseException:  # noqa: BLE001 - the traceback a user would see, for _check to refuse
+            traceback.print_exc()
+            rc = 1
+        gc.collect()
+        live.flush_logging()
+        for w in caught:
+            err.write(warnings.formatwarning(w.message, w.category, w.filename, w.lineno, w.line))
+    return rc, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
+def files(tmp_path_factory) -> dict[str, str]:
     d = tmp_path_factory.mktemp("cli")
-    files = {**_bad_files(d), **_input_files(d)}
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
-    env.pop("CAN_INTERFACE", None)  # python-can's config must not pick an interface for the cases
-    cases = CASES
+    return {**_bad_files(d), **_input_files(d)}
 
-    def run(item):
-        name, (args, _) = item
-        argv = _argv([a.format(**files) for a in args])
+
+@pytest.fixture(scope="module")
+def results(files):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(files["dir"])
+        mp.setenv("MPLBACKEND", "Agg")
+        mp.delenv("CAN_INTERFACE", raising=False)  # python-can's config must not pick an interface for the cases
+        return {name: _in_process([a.format(**files) for a in args]) for name, (args, _) in CASES.items()}
+
+
+@pytest.fixture(scope="module")
+def subprocess_results(files):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
+    env.pop("CAN_INTERFACE", None)
+
+    def run(name: str) -> tuple[str, tuple[int | None, str, str]]:
+        argv = [sys.executable, "-m", SUBPROCESS_CASES[name], *(a.format(**files) for a in CASES[name][0])]
         try:
             p = subprocess.run(argv, capture_output=True, text=True, timeout=CASE_TIMEOUT_S, cwd=files["dir"], env=env)
             return name, (p.returncode, p.stdout, p.stderr)
         except subprocess.TimeoutExpired:
             return name, (None, "", f"timed out after {CASE_TIMEOUT_S} s")
 
-    with ThreadPoolExecutor(max_workers=8) as pool:
-        return dict(pool.map(run, cases.items()))
+    with ThreadPoolExecutor(max_workers=len(SUBPROCESS_CASES)) as pool:
+        return dict(pool.map(run, SUBPROCESS_CASES))
 
 
 def _check(result, words):
@@ -189,3 +239,35 @@ def _check(result, words):
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_bad_input_exits_2_with_one_line(results, name):
     _check(results[name], CASES[name][1])
+
+
+@pytest.mark.parametrize("name", sorted(SUBPROCESS_CASES))
+def test_bad_input_exits_2_with_one_line_from_a_subprocess(subprocess_results, name):
+    _check(subprocess_results[name], CASES[name][1])
+
+
+def test_the_in_process_run_sees_what_a_process_would_print(monkeypatch):
+    """The in-process harness keeps the subprocess's power: a command that raises shows its
+    traceback (status 1), one that warns or logs beside its error line has more than one line."""
+    import logging
+
+    from latctl.commands import trajectories
+
+    def raises(args):
+        raise RuntimeError("a bug")
+
+    def warns(args):
+        warnings.warn("a second line", UserWarning, stacklevel=1)
+        raise ValueError("bad")
+
+    def logs(args):
+        logging.getLogger("latctl").warning("a log line")
+        raise ValueError("bad")
+
+    for func, seen in ((raises, "Traceback"), (warns, "UserWarning: a second line"), (logs, "a log line")):
+        monkeypatch.setattr(trajectories, "run", func)
+        rc, out, err = _in_process(["trajectories"])
+        assert seen in err, err
+        with pytest.raises(AssertionError):
+            _check((rc, out, err), "bad")
+        assert rc == (1 if func is raises else 2)
