@@ -1,6 +1,7 @@
 """Shared pytest setup: SocketCAN (tests marked ``socketcan`` skip unless vcan0 is usable) and the
-fixtures many tests need: the default vehicle, a controller setup by name, a short trajectory's CSV.
-Plain builders that tests call with arguments (observations, trajectories) are in tests/support/."""
+fixtures many tests need: the default vehicle, a controller setup by name, a short trajectory's CSV,
+the one real-time drive of T3 that several modules check. Plain builders that tests call with
+arguments (observations, trajectories) are in tests/support/."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import socket  # noqa: E402
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -69,3 +72,30 @@ def short_trajectory_csv(tmp_path_factory: pytest.TempPathFactory) -> str:
     path = tmp_path_factory.mktemp("traj") / "short.csv"
     short_trajectory().to_csv(path)
     return str(path)
+
+
+@dataclass(frozen=True)
+class RealtimeDrive:
+    """A logged real-time drive (``run_virtual_demo``, speed-up 1) and what it was run with."""
+
+    demo: Any
+    """latctl.demo_runs.VirtualDemo: the drive's result, the stack and the simulator node."""
+    log: Path
+    setup: str
+    seed: int
+
+
+@pytest.fixture(scope="session")
+def realtime_t3(tmp_path_factory: pytest.TempPathFactory) -> RealtimeDrive:
+    """The whole of T3 in real time with lqr-1 (the fastest steering of the clean demos: command
+    rate up to 2.5 rad/s in lockstep), the default vehicle and a drive log, driven once for every
+    test that checks a clean real-time drive: its course and limits (tests/latctl/test_realtime.py),
+    that no monitor flags it (test_fault_reactions_more.py) and its log's metrics
+    (tests/tools/test_drive_logs.py). Each ran its own 18-35 s drive before; none of them changes it."""
+    from latctl.demo_runs import run_virtual_demo
+    from reference.trajectories import get_trajectory
+
+    log, setup, seed = tmp_path_factory.mktemp("realtime") / "t3.mcap", "lqr-1", 4
+    demo = run_virtual_demo(get_trajectory("T3"), get_setup(setup), default_vehicle(), speedup=1.0, seed=seed,
+                            log_path=log)
+    return RealtimeDrive(demo, log, setup, seed)

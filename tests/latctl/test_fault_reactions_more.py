@@ -26,7 +26,6 @@ import pytest
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from latctl.demo_runs import run_virtual_demo
 from latctl.virtual_time import run_virtual_time
 from reference.trajectories import get_trajectory
 from sim.driver_input import ButtonPress
@@ -36,7 +35,7 @@ from tests.support.steer_checks import assert_wheel_ramps_out_bounded
 from vehicle_io.loop import DriveResult
 from vehicle_io.mcap_read import DriveLog
 
-pytestmark = pytest.mark.slow  # a 16 s drive in virtual time, an 18 s one in real time
+pytestmark = pytest.mark.slow  # a 16 s drive in virtual time, the shared real-time drive of T3 (tests/conftest.py)
 
 P = default_vehicle()
 """The default (realistic) plant, sensor effects included. On the torque-limited EPS before 6a29341
@@ -148,9 +147,10 @@ def test_after_each_disengagement_the_wheel_ramps_out_bounded(drive):
     assert_wheel_ramps_out_bounded(drive[0].truth, len(MONITORED))
 
 
-def test_a_clean_drive_is_not_flagged():
-    # lqr-1 on T3: the fastest steering of the clean demos (command rate up to 2.5 rad/s in lockstep).
-    demo = run_virtual_demo(get_trajectory("T3"), get_setup("lqr-1"), P, seed=4, t_max_s=18.0)
+def test_a_clean_drive_is_not_flagged(realtime_t3):
+    # lqr-1 on the whole of T3 in real time (tests/conftest.py): the fastest steering of the clean demos
+    # (command rate up to 2.5 rad/s in lockstep).
+    demo = realtime_t3.demo
     res = demo.result
     assert res.disengagements == [], res.disengagements
     on = np.flatnonzero(res.engaged)

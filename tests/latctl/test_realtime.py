@@ -16,7 +16,7 @@ from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
 from vehicle_io.can_codec import CanCodec
 
-pytestmark = pytest.mark.slow  # a real-time drive of T3 (module fixture, ~30 s) and one real-time drive per test
+pytestmark = pytest.mark.slow  # a real-time drive of T3 (session fixture, ~30 s) and one real-time drive per test
 
 P = default_vehicle()
 SPEEDUP = 1.0  # real time: a faster clock shrinks the 100 ms CAN timeouts below what a loaded machine keeps
@@ -29,17 +29,19 @@ def t3():
 
 
 @pytest.fixture(scope="module")
-def full_drive(t3):
-    return run_virtual_demo(t3, get_setup("pid-1"), P, speedup=SPEEDUP, seed=1)
+def full_drive(realtime_t3):
+    """The whole of T3 in real time (tests/conftest.py's realtime_t3, lqr-1: its steering is the
+    fastest, so the rate bound below is checked where it is nearest)."""
+    return realtime_t3.demo
 
 
 def _disengagements_after(res, t0):
     return [d for d in res.disengagements if d["t_s"] >= t0 - 1e-9]
 
 
-def test_drive_completes_engaged_without_disengagement(full_drive, t3):
+def test_drive_completes_engaged_without_disengagement(full_drive, t3, realtime_t3):
     res = full_drive.result
-    row = drive_summary(res, t3, get_setup("pid-1"))
+    row = drive_summary(res, t3, get_setup(realtime_t3.setup))
     assert row["success"], row
     assert res.disengagements == []
     assert res.engaged.mean() > 0.9
@@ -51,11 +53,11 @@ def test_drive_completes_engaged_without_disengagement(full_drive, t3):
     assert res.t_s[np.argmax(res.engaged)] - res.t_s[np.argmax(res.pose_valid)] <= recover + settle + 2 * 0.05 + 0.05
 
 
-def test_same_metrics_as_lockstep_within_tolerance(full_drive, t3):
+def test_same_metrics_as_lockstep_within_tolerance(full_drive, t3, realtime_t3):
     """Over CAN the sensors and timing differ from the lockstep simulation (NMEA and CAN
     quantisation, frame latency and jitter, ZOH phase; both run the one localization filter): the
     tolerance is 0.05 m or 30 % on IAE and 0.3 m on MLE of the true CoG error."""
-    lock = simulate(t3, get_setup("pid-1"), seed=1).metrics()[0]
+    lock = simulate(t3, get_setup(realtime_t3.setup), seed=realtime_t3.seed).metrics()[0]
     truth = full_drive.node.truth()
     e = truth.e_y_m[np.isfinite(truth.e_y_m)]
     iae_can, mle_can = np.mean(np.abs(e)), np.max(np.abs(e))

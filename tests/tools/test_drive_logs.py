@@ -10,7 +10,6 @@ import pytest
 
 from controllers.registry import get_setup
 from controllers.vehicle_params import default_vehicle
-from latctl.demo_runs import run_virtual_demo
 from latctl.stack import drive_summary
 from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
@@ -39,10 +38,10 @@ def test_lockstep_log_metrics_equal_the_run(tmp_path):
 
 
 @pytest.mark.slow
-def test_realtime_log_metrics_equal_the_loop(tmp_path):
-    traj, setup = get_trajectory("T3"), get_setup("pid-1")
-    demo = run_virtual_demo(traj, setup, default_vehicle(), speedup=1.0, seed=3, log_path=tmp_path / "d.mcap")
-    own = drive_summary(demo.result, traj, setup)
-    got = _log_metrics(tmp_path / "d.mcap")
+def test_realtime_log_metrics_equal_the_loop(realtime_t3):
+    """The log of a real-time drive of T3 (tests/conftest.py's realtime_t3)."""
+    traj = get_trajectory("T3")
+    own = drive_summary(realtime_t3.demo.result, traj, get_setup(realtime_t3.setup))
+    got = _log_metrics(realtime_t3.log)
     for k in KEYS:
         assert got[k] == pytest.approx(own[k], abs=1e-9), k
