@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from functools import cache
 from pathlib import Path
 
 import can
@@ -32,6 +31,7 @@ from controllers.vehicle_params import default_vehicle
 from latctl.stack import drive_summary
 from latctl.virtual_time import run_virtual_time
 from reference.trajectories import get_trajectory
+from tests.support.virtual_drives import virtual_drive
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.port import Port, load_port
 
@@ -62,9 +62,10 @@ def _summary(port: Port | None, listener: can.Listener | None = None) -> dict:
     return drive_summary(run.drive, traj, get_setup(SETUP))
 
 
-@cache
 def _reference() -> dict:
-    return _summary(None)
+    """The drive through latctl's own CAN contract (the same drive as test_runner_equivalence's T1)."""
+    traj = get_trajectory("T1")
+    return drive_summary(virtual_drive("T1", SETUP, seed=0, noise=True).drive, traj, get_setup(SETUP))
 
 
 def _bound_m(port: Port) -> float:

@@ -46,6 +46,7 @@ from reference.metrics import iae_m, mle_m
 from reference.trajectories import get_trajectory
 from sim.closed_loop import PRE_ROLL_CYCLES, simulate
 from sim.sensors import SensorConfig
+from tests.support.virtual_drives import virtual_drive
 
 pytestmark = pytest.mark.slow  # a CAN drive of T1 or T6 in virtual time: 5-15 s each
 
@@ -64,7 +65,7 @@ NOISE_DRIVEN = {("samfc-1", "T6")}
 def test_lockstep_and_can_demo_drive_alike(setup_name, trajectory):
     traj, setup, vehicle = get_trajectory(trajectory), get_setup(setup_name), default_vehicle()
     noise = (setup_name, trajectory) not in NOISE_DRIVEN
-    can_run = run_virtual_time(traj, setup, vehicle, seed=SEED, noise=noise)
+    can_run = virtual_drive(trajectory, setup_name, seed=SEED, noise=noise)
     lock = simulate(traj, setup, vehicle=vehicle, seed=SEED, sensors=SensorConfig(enabled=noise))
     assert can_run.drive.end_reached and not can_run.drive.disengagements, can_run.drive.disengagements
     assert bool(lock.success[0])
