@@ -11,6 +11,7 @@ import os
 # thread hand-offs than it saves (the controller tests ran 1.6x slower here with it).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import gc  # noqa: E402
 import socket  # noqa: E402
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +46,36 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
         reason = _socketcan_unavailable()
         if reason:
             pytest.skip(reason)
+
+
+def _freeze_the_heap_before_real_time_drives(module) -> None:
+    """A real-time drive's ControlLoop.run starts with ``gc.collect()`` over the whole heap (then
+    freezes it, and unfreezes it at its end) while the simulator node's clock already runs: ~0.4 s
+    in a ``latctl demo`` process, seconds in a late pytest session's heap (3 M objects: 6.6 s,
+    measured), so the stack engaged later the longer the session had run and a fault at a fixed
+    node time (test_gnss_reactions: 3 s, engaged the second before) found it not yet engaged.
+    Collected and frozen here, before the drive's clock starts, that scan is the process's own
+    again. Only in modules that drive in real time, and only when no freeze is in force."""
+    if any(hasattr(module, f) for f in ("run_virtual_demo", "run_soak")):
+        _freeze_the_heap()
+
+
+def _freeze_the_heap() -> None:
+    if gc.get_freeze_count() == 0:
+        gc.collect()
+        gc.freeze()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _heap_frozen_for_module_drives(request: pytest.FixtureRequest) -> None:
+    """Before a module's drive fixtures (autouse: set up before the module's other fixtures)."""
+    _freeze_the_heap_before_real_time_drives(request.module)
+
+
+@pytest.fixture(autouse=True)
+def _heap_frozen_for_test_drives(request: pytest.FixtureRequest) -> None:
+    """Before a test's own drive (the previous drive's loop unfroze the heap at its end)."""
+    _freeze_the_heap_before_real_time_drives(request.module)
 
 
 @pytest.fixture
@@ -96,6 +127,7 @@ def realtime_t3(tmp_path_factory: pytest.TempPathFactory) -> RealtimeDrive:
     from reference.trajectories import get_trajectory
 
     log, setup, seed = tmp_path_factory.mktemp("realtime") / "t3.mcap", "lqr-1", 4
+    _freeze_the_heap()  # a session fixture: set up before the modules' autouse ones
     demo = run_virtual_demo(get_trajectory("T3"), get_setup(setup), default_vehicle(), speedup=1.0, seed=seed,
                             log_path=log)
     return RealtimeDrive(demo, log, setup, seed)
