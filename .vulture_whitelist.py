@@ -55,6 +55,8 @@ _._recv_internal  # python-can BusABC hook (vehicle_io.can_bus)
 _.on_error  # python-can Listener hook (vehicle_io.mcap_log.CanLogListener)
 pytest_runtest_setup  # pytest hook (tests/conftest.py)
 pytestmark  # pytest module marker (tests/vehicle_io/test_can_socketcan.py)
+_heap_frozen_for_module_drives  # autouse pytest fixture (tests/conftest.py): pytest sets it up, no test names it
+_heap_frozen_for_test_drives  # likewise
 
 # Public API for programs that embed the package (documented in docs/mcap_log.md).
 install_signal_handlers  # vehicle_io.mcap_log
