@@ -160,9 +160,9 @@ CASES.update({
 })
 
 
-SUBPROCESS_CASES = {"sim-rate-word": "latctl.cli", "simulate-controller": "latctl", "demo-can-channel": "latctl.cli"}
+SUBPROCESS_CASES = {"sim-rate-word": "latctl.cli", "simulate-controller": "latctl"}
 """Cases also run as a subprocess of each entry point (``python -m latctl.cli``: the module's
-``__main__``; ``python -m latctl``: latctl/__main__.py): one argparse-level and two run-level errors."""
+``__main__``; ``python -m latctl``: latctl/__main__.py): an argparse-level and a run-level error."""
 
 
 def _in_process(args: list[str]) -> tuple[int | None, str, str]:
