@@ -31,13 +31,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-import numba
 import numpy as np
 import scipy.integrate
 import scipy.linalg
 import scipy.optimize
 import scipy.signal
 
+from controllers.elementwise import kernel
 from controllers.linear_model import discretize, generator
 from controllers.plant_params import EpsDelay, SteeringOffset
 from controllers.vehicle_params import PLAUSIBLE_RANGES, VehicleParams
@@ -185,7 +185,7 @@ def fit_eps(t_cmd_s: np.ndarray, cmd_rad: np.ndarray, t_meas_s: np.ndarray, meas
 # ------------------------------------------------------------------ lateral dynamics
 
 
-@numba.njit(cache=False)
+@kernel
 def _gauss_jordan(aug: np.ndarray) -> None:
     """Reduce ``aug`` = [M | R] (n x n+k) in place to [I | M^-1 R], partial pivoting (no allocation:
     LAPACK's call overhead per 10 ms sample was most of a fit's time)."""
@@ -208,7 +208,7 @@ def _gauss_jordan(aug: np.ndarray) -> None:
                     aug[i, j] -= f * aug[col, j]
 
 
-@numba.njit(cache=False)
+@kernel
 def _simulate_body(dt: np.ndarray, v: np.ndarray, delta: np.ndarray, r0: np.ndarray, start: np.ndarray,
                    p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Body-frame single track (v_y, r) with each axle's lateral force lagging its linear value over
