@@ -196,7 +196,7 @@ def _child(spec: NodeSpec, conn, stop) -> None:
                 return
             node = SimulatorNode(bus, get_trajectory(spec.trajectory, spec.path_sigma_m), vehicle=spec.vehicle,
                                  sensors=SensorConfig(enabled=spec.noise), seed=spec.seed,
-                                 clock=ScaledClock.starting_at(spec.rate, zero), gnss_port=pty,
+                                 clock=ScaledClock.starting_at(spec.rate, zero, spin_s=0.0), gnss_port=pty,
                                  codec=codec, faults=spec.faults, presses=spec.presses, steer_key=spec.steer_key,
                                  record_truth=spec.record_truth, reengage_after_s=spec.reengage_after_s)
             if spec.log:

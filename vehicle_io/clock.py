@@ -10,23 +10,35 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+SPIN_S = 2e-4
+"""``sleep_until`` spins (instead of sleeping) for the last this much of a wait [s wall]: time.sleep
+overshoots by ~0.1 ms on Linux."""
+
 
 @dataclass
 class ScaledClock:
-    """Seconds since construction, ``rate`` times faster than ``time.monotonic``."""
+    """Seconds since construction, ``rate`` times faster than ``time.monotonic``.
+
+    ``spin_s``: how much of the end of each ``sleep_until`` is spun for a start on time (``SPIN_S``
+    for the 20 Hz loop's start jitter); 0: sleep only, ~0.1 ms late (the simulator node in a process
+    of its own: at rate 10 its period is 1 ms of wall time, and a spin would fill most of what its
+    tick leaves, a busy core the stack beside it needs)."""
 
     rate: float = 1.0
     _t0: float = field(default_factory=time.monotonic)
+    spin_s: float = SPIN_S
 
     def __post_init__(self) -> None:
         if not self.rate > 0:
             raise ValueError("clock rate must be > 0")
+        if not self.spin_s >= 0:
+            raise ValueError("clock spin_s must be >= 0")
 
     @classmethod
-    def starting_at(cls, rate: float, zero_monotonic_s: float) -> ScaledClock:
+    def starting_at(cls, rate: float, zero_monotonic_s: float, spin_s: float = SPIN_S) -> ScaledClock:
         """A clock that reads 0 at ``time.monotonic() == zero_monotonic_s``: CLOCK_MONOTONIC is
         system-wide, so another process's clock with the same zero and rate reads the same."""
-        return cls(rate, zero_monotonic_s)
+        return cls(rate, zero_monotonic_s, spin_s)
 
     @property
     def zero_monotonic_s(self) -> float:
@@ -37,12 +49,15 @@ class ScaledClock:
 
     def sleep_until(self, t_s: float) -> None:
         """Sleep until this clock reads ``t_s`` (returns at once if that is past)."""
+        spin = self.spin_s
         while True:
             remaining = (t_s - self.now()) / self.rate
             if remaining <= 0:
                 return
-            # Sleep most of the way, then spin briefly: time.sleep overshoots by ~0.1 ms on Linux.
-            time.sleep(remaining - 2e-4 if remaining > 5e-4 else 0)
+            if not spin:
+                time.sleep(remaining)
+            else:  # sleep most of the way, then spin briefly
+                time.sleep(remaining - spin if remaining > spin + 3e-4 else 0)
 
 
 @dataclass
