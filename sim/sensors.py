@@ -271,7 +271,10 @@ class _ImuErrorModel:
         i = round(t_s / NOISE_TICK_S)
         if self._tick is None:
             self._tick = min(i, 0)  # walked from t = 0 (from the first sample if that is earlier)
-        if self._tick < i:  # one grid point at a time: every runner sums the same terms in order
+        if self._tick == i - 1:  # the next grid point (the node's every tick): its draws alone, no span
+            self.walk = self.walk + self._walk_step * self._streams.draws(i * NOISE_TICK_S)[0]
+            self._tick = i
+        elif self._tick < i:  # one grid point at a time: every runner sums the same terms in order
             z = self._streams.span((self._tick + 1) * NOISE_TICK_S, i - self._tick)
             for row in z:
                 self.walk = self.walk + self._walk_step * row[:, 0]
@@ -320,6 +323,8 @@ class SensorModel:
             if plant.wheel_speed_scale.enabled:
                 self._wheel_factor = 1.0 + scale_errors.wheel_speed_pct / 100.0
             imu_scales = (scale_errors.gyro_pct, scale_errors.accel_pct)
+        self._wheel_scaled = bool(np.any(self._wheel_factor != 1.0))
+        """Any wheel-speed scale error at all (the factor is fixed: asked once, not every sample)."""
         self._imu = (_ImuErrorModel(plant.imu_errors, c.enabled, seed, keys, imu_scales)
                      if plant is not None and plant.imu_errors.enabled else None)
         self._streams = NoiseStreams(seed, keys) if c.enabled else None
@@ -359,9 +364,6 @@ class SensorModel:
             if self._white_off:
                 white[self._white_off] = 0.0
 
-        def noise(channel: str) -> np.ndarray:
-            return white[_STEP_INDEX[channel]]
-
         if self._arm != (0.0, 0.0):  # the receiver measures the antenna: p_cog + R(psi) (forward, left)
             psi = np.asarray(psi_rad)
             (fwd, left), cs, sn = self._arm, np.cos(psi), np.sin(psi)
@@ -383,9 +385,9 @@ class SensorModel:
                                             c.gnss_position_correlation_s, dt)
                 self._gm_psi = _gauss_markov(self._gm_psi, z[_STEP_INDEX["gm_psi"]], c.gnss_heading_sigma_rad, 1.0,
                                              dt)
-            self._gnss = (hx + self._gm_xy[0] + noise("jitter_x"),
-                          hy + self._gm_xy[1] + noise("jitter_y"),
-                          hpsi + self._gm_psi + noise("jitter_psi"))
+            self._gnss = (hx + self._gm_xy[0] + white[_STEP_INDEX["jitter_x"]],
+                          hy + self._gm_xy[1] + white[_STEP_INDEX["jitter_y"]],
+                          hpsi + self._gm_psi + white[_STEP_INDEX["jitter_psi"]])
             self._gnss_t = th
             utc = (np.round((c.utc_start_s + th) / _GGA_TIME_RESOLUTION_S) * _GGA_TIME_RESOLUTION_S) % 86400.0
             self._gnss_epoch = (np.full(self.n, float(t_s)), np.full(self.n, utc),
@@ -393,18 +395,19 @@ class SensorModel:
         assert self._gnss is not None  # the first call always samples a fix (_last_gnss_t = -inf)
         gx, gy, gpsi = self._gnss
         out_s, utc_s, quality, std = self._gnss_epoch
-        yaw, ax, ay, v = (np.asarray(a) for a in (yaw_rate_radps, accel_x_mps2, accel_y_mps2, v_x_mps))
+        yaw, ax, ay, v = np.asarray(yaw_rate_radps), np.asarray(accel_x_mps2), np.asarray(accel_y_mps2), \
+            np.asarray(v_x_mps)
         if (imu := self._imu) is not None:  # scale, the bias walk beside the turn-on bias (the ARW: white)
             yaw = imu.gyro_scale * yaw + imu.gyro_walk(t_s)
             ax, ay = imu.accel_scale * ax + imu.accel_bias[0], imu.accel_scale * ay + imu.accel_bias[1]
-        if np.any(self._wheel_factor != 1.0):
+        if self._wheel_scaled:
             v = self._wheel_factor * v
         return Measurements(
             gnss_x_m=gx, gnss_y_m=gy, gnss_psi_rad=gpsi, gnss_age_s=t_s - self._gnss_t, gnss_new=new,
-            yaw_rate_radps=yaw + self.gyro_bias + noise("yaw_rate"),
-            accel_x_mps2=ax + noise("accel_x"),
-            accel_y_mps2=ay + noise("accel_y"),
-            speed_mps=np.maximum(v + noise("speed"), 0.0),
-            sw_angle_rad=np.asarray(sw_angle_rad) + noise("sw_angle"),
+            yaw_rate_radps=yaw + self.gyro_bias + white[_STEP_INDEX["yaw_rate"]],
+            accel_x_mps2=ax + white[_STEP_INDEX["accel_x"]],
+            accel_y_mps2=ay + white[_STEP_INDEX["accel_y"]],
+            speed_mps=np.maximum(v + white[_STEP_INDEX["speed"]], 0.0),
+            sw_angle_rad=np.asarray(sw_angle_rad) + white[_STEP_INDEX["sw_angle"]],
             gnss_output_s=out_s, gnss_utc_s=utc_s, gnss_quality=quality, gnss_std_m=std,
         )
