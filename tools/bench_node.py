@@ -6,9 +6,11 @@ own tick timing (CPU mean, p50, p99 of its ticks, ``tick_mean_us``: the node's f
 process CPU per tick (``cpu_mean_us``: the node's warm-up before its first tick, the schedule and
 the virtual bus's drain included) in microseconds. ``--bus``: where the frames go: ``virtual``
 (python-can's, drained at every tick; its send deepcopies each frame, ~17 us a frame with the drain
-here, a cost of the test bus) or ``null`` (takes each frame at no cost: the node's own CPU alone; on
-SocketCAN a send is one syscall). A benchmark, not a test: quote medians, and compare two checkouts
-in one run of the machine, alternating them:
+here, a cost of the test bus), ``null`` (takes each frame at no cost: the node's own CPU alone; on
+SocketCAN a send is one syscall) or ``udp_multicast`` (a private group of this host, as ``latctl demo``
+and a two-process soak use it: each frame's send and the read of its echo, which that interface
+returns to its sender, are in the tick). A benchmark, not a test: quote medians, and compare two
+checkouts in one run of the machine, alternating them:
 
     python tools/bench_node.py /tmp/base; python tools/bench_node.py .; python tools/bench_node.py /tmp/base
 """
@@ -28,8 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("checkout", nargs="?", default=".", help="the checkout whose node runs (default: .)")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=20.0, help="node time per drive")
-    ap.add_argument("--bus", choices=("virtual", "null"), default="virtual",
-                    help="virtual: python-can's virtual bus (default); null: frames cost nothing")
+    ap.add_argument("--bus", choices=("virtual", "null", "udp_multicast"), default="virtual",
+                    help="virtual: python-can's virtual bus (default); null: frames cost nothing; "
+                    "udp_multicast: the two-process stand-in bus (its echoes read back)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(Path(args.checkout).resolve()))
     import can
@@ -51,7 +54,14 @@ def main(argv: list[str] | None = None) -> int:
         def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
             return None, False
 
-    bus = NullBus() if args.bus == "null" else open_bus("virtual", "bench-node")
+    if args.bus == "udp_multicast":
+        from latctl.stack import node_tx_ids
+        from sim.node_process import private_multicast_bus
+
+        opts = private_multicast_bus()
+        bus = open_bus(opts.pop("interface"), opts.pop("channel"), own_ids=node_tx_ids(), **opts)
+    else:
+        bus = NullBus() if args.bus == "null" else open_bus("virtual", "bench-node")
     other = open_bus("virtual", "bench-node") if args.bus == "virtual" else None  # the frames' other end
 
     def drain(_now: float) -> None:
