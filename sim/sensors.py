@@ -364,10 +364,7 @@ class SensorModel:
             if self._white_off:
                 white[self._white_off] = 0.0
 
-        if self._arm != (0.0, 0.0):  # the receiver measures the antenna: p_cog + R(psi) (forward, left)
-            psi = np.asarray(psi_rad)
-            (fwd, left), cs, sn = self._arm, np.cos(psi), np.sin(psi)
-            x_m, y_m = np.asarray(x_m) + cs * fwd - sn * left, np.asarray(y_m) + sn * fwd + cs * left
+        # The CoG's pose: the antenna's is made of the one sample an epoch takes (below), not of each
         self._history.append((t_s, np.array(x_m), np.array(y_m), np.array(psi_rad)))
         latency = c.gnss_output_latency_s
         # Keep only what the latency needs: the newest sample at least the latency old first (with no
@@ -379,6 +376,9 @@ class SensorModel:
             self._last_gnss_t = t_s
             # the newest sample at least the latency old (at the start of a run, the first: younger)
             th, hx, hy, hpsi = self._history[0]
+            if self._arm != (0.0, 0.0):  # the receiver measures the antenna: p_cog + R(psi) (forward, left)
+                (fwd, left), cs, sn = self._arm, np.cos(hpsi), np.sin(hpsi)
+                hx, hy = hx + cs * fwd - sn * left, hy + sn * fwd + cs * left
             if z is not None:
                 dt = 1.0 / c.gnss_rate_hz
                 self._gm_xy = _gauss_markov(self._gm_xy, z[_GM_XY], c.gnss_position_sigma_m,
