@@ -283,10 +283,7 @@ class _ImuErrorModel:
         i = round(t_s / NOISE_TICK_S)
         if self._tick is None:
             self._tick = min(i, 0)  # walked from t = 0 (from the first sample if that is earlier)
-        if self._tick == i - 1:  # the next grid point (the node's every tick): its draws alone, no span
-            self.walk = self.walk + self._walk_step * self._streams.draws(i * NOISE_TICK_S)[0]
-            self._tick = i
-        elif self._tick < i:  # one grid point at a time: every runner sums the same terms in order
+        if self._tick < i:  # one grid point at a time: every runner sums the same terms in order
             z = self._streams.span((self._tick + 1) * NOISE_TICK_S, i - self._tick)
             self.walk = self.walk.copy()  # a new array: callers may hold the last one
             bias_walk(self.walk, self._walk_step, z)
