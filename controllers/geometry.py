@@ -195,20 +195,63 @@ def _nearest_batch(tab, s_m, closed, x, y, s_guess, w_narrow, w_wide):
 
 
 @kernel
-def _errors_batch(tab, s_m, closed, x, y, psi, preview, s_guess, w_narrow, w_wide):
-    """(8, N) in TrackingErrors' field order; the preview point P_p = CoG + d_p (cos psi, sin psi) is
+def _errors_one(tab, s_m, closed, x, y, psi, d_p, g, has_guess, w_narrow, w_wide, it):
+    """One pose's TrackingErrors fields; the preview point P_p = CoG + d_p (cos psi, sin psi) is
     projected with the guess s + d_p."""
+    s, e_y, psi_path, kappa = _project_one(tab, s_m, closed, x, y, g, has_guess, w_narrow, w_wide, it)
+    xp, yp = x + d_p * math.cos(psi), y + d_p * math.sin(psi)
+    s_p, e_y_p, _, kappa_p = _project_one(tab, s_m, closed, xp, yp, s + d_p, _GUESSED, w_narrow, w_wide, it)
+    return s, e_y, _wrap(psi - psi_path), kappa, s_p, e_y_p, kappa_p, d_p
+
+
+@kernel
+def _errors_batch(tab, s_m, closed, x, y, psi, preview, s_guess, w_narrow, w_wide):
+    """(8, N) in TrackingErrors' field order."""
     n, has_guess, it = x.shape[0], s_guess.shape[0] > 0, np.int64(NEWTON_ITERATIONS)  # typed (see _GUESSED)
     out = np.empty((8, n))
     for k in range(n):
         g = s_guess[k] if has_guess else 0.0
-        d_p = preview[k]
-        s, e_y, psi_path, kappa = _project_one(tab, s_m, closed, x[k], y[k], g, has_guess, w_narrow, w_wide, it)
-        xp, yp = x[k] + d_p * math.cos(psi[k]), y[k] + d_p * math.sin(psi[k])
-        s_p, e_y_p, _, kappa_p = _project_one(tab, s_m, closed, xp, yp, s + d_p, _GUESSED, w_narrow, w_wide, it)
-        out[0, k], out[1, k], out[2, k], out[3, k] = s, e_y, _wrap(psi[k] - psi_path), kappa
-        out[4, k], out[5, k], out[6, k], out[7, k] = s_p, e_y_p, kappa_p, d_p
+        (out[0, k], out[1, k], out[2, k], out[3, k], out[4, k], out[5, k], out[6, k],
+         out[7, k]) = _errors_one(tab, s_m, closed, x[k], y[k], psi[k], preview[k], g, has_guess, w_narrow, w_wide,
+                                  it)
     return out
+
+
+@kernel
+def _frenet_one(e_y, e_psi, kappa, v, vy, r):
+    """(e_y rate, e_psi rate): the Frenet kinematics of the CoG (controllers.observe.observe)."""
+    c, s = math.cos(e_psi), math.sin(e_psi)
+    s_dot = (v * c - vy * s) / np.maximum(1.0 - kappa * e_y, 0.1)
+    return vy * c + v * s, r - kappa * s_dot
+
+
+OBSERVATION_ROWS = 12
+"""Rows of ``observation_batch``'s first result: TrackingErrors' 8 fields, u_ff, v_y, e_y rate, e_psi rate."""
+
+
+@kernel
+def _observation_batch(tab, kappa_dk, s_m, closed, x, y, psi, v, vy, r, preview, s_guess, w_narrow, w_wide, ff_gain,
+                       wheelbase_m, spacing_dt_s, samples):
+    """What controllers.observe derives from N poses, in one call: (OBSERVATION_ROWS, N) and the
+    curvature ahead (N, samples) at s + k v dt (samples > 1; (N, 0) otherwise)."""
+    n, has_guess, it = x.shape[0], s_guess.shape[0] > 0, np.int64(NEWTON_ITERATIONS)  # typed (see _GUESSED)
+    out = np.empty((OBSERVATION_ROWS, n))
+    ahead = np.empty((n, samples if samples > 1 else 0))
+    for k in range(n):
+        g = s_guess[k] if has_guess else 0.0
+        s, e_y, e_psi, kappa, s_p, e_y_p, kappa_p, d_p = _errors_one(tab, s_m, closed, x[k], y[k], psi[k], preview[k],
+                                                                     g, has_guess, w_narrow, w_wide, it)
+        out[0, k], out[1, k], out[2, k], out[3, k], out[4, k], out[5, k], out[6, k], out[7, k] = \
+            s, e_y, e_psi, kappa, s_p, e_y_p, kappa_p, d_p
+        out[8, k] = _feedforward_one(kappa_p, ff_gain, wheelbase_m)
+        out[9, k] = vy[k]
+        out[10, k], out[11, k] = _frenet_one(e_y, e_psi, kappa, v[k], vy[k], r[k])
+        if samples > 1:
+            i = np.int64(-1)  # typed: a literal first value compiles _curvature_one twice
+            spacing = v[k] * spacing_dt_s
+            for j in range(samples):
+                ahead[k, j], i = _curvature_one(kappa_dk, s_m, closed, s + spacing * j, i)
+    return out, ahead
 
 
 @kernel
@@ -251,10 +294,15 @@ def _curvature_ahead_batch(kappa_dk, s_m, closed, s, spacing, samples):
 
 
 @kernel
+def _feedforward_one(kappa, gain, wheelbase_m):
+    return np.minimum(np.maximum(gain * math.atan(wheelbase_m * kappa), -1.0), 1.0)
+
+
+@kernel
 def _feedforward_batch(kappa, gain, wheelbase_m):
     out = np.empty_like(kappa)
     for k in range(kappa.shape[0]):
-        out[k] = np.minimum(np.maximum(gain * math.atan(wheelbase_m * kappa[k]), -1.0), 1.0)
+        out[k] = _feedforward_one(kappa[k], gain, wheelbase_m)
     return out
 
 
@@ -452,6 +500,32 @@ def tracking_errors(
     out = _errors_batch(path._anchors, path.s_m, path.closed, x, column(y_m, n), column(psi_rad, n),
                         column(preview_m, n), path._guess(s_guess, n), *path._windows(window_m, fast_window_m))
     return TrackingErrors(*out)
+
+
+def observation_terms(
+    path: Path,
+    x: np.ndarray,
+    y: np.ndarray,
+    psi: np.ndarray,
+    v: np.ndarray,
+    vy: np.ndarray,
+    r: np.ndarray,
+    preview: np.ndarray,
+    s_guess: np.ndarray | float | None,
+    fast_window_m: float | None,
+    ff_gain: float,
+    wheelbase_m: float,
+    spacing_dt_s: float,
+    samples: int,
+    window_m: float = 10.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``tracking_errors``, ``feedforward`` (gain R_S / delta_max), the Frenet rates and
+    ``Path.curvature_ahead`` (spacing v dt, ``samples`` > 1) of N poses in one kernel call, for
+    controllers.observe: ((OBSERVATION_ROWS, N), (N, samples or 0)). Inputs are (N,) arrays of the
+    kernels' form (controllers.elementwise.column)."""
+    return _observation_batch(path._anchors, path._kappa_dk, path.s_m, path.closed, x, y, psi, v, vy, r, preview,
+                              path._guess(s_guess, len(x)), *path._windows(window_m, fast_window_m), float(ff_gain),
+                              float(wheelbase_m), float(spacing_dt_s), int(samples))
 
 
 def feedforward(kappa_1pm, wheelbase_m: float, steering_ratio: float, max_sw_angle_rad: float):

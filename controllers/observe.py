@@ -3,13 +3,11 @@ real-time loop, so both feed the controllers exactly the same quantities)."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from controllers.command_limits import limit_command
-from controllers.elementwise import column, kernel
-from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, feedforward, tracking_errors
+from controllers.elementwise import column
+from controllers.geometry import FAST_WINDOW_M, Path, TrackingErrors, observation_terms
 from controllers.interface import Observation
 from controllers.sampling import AHEAD_SAMPLES
 from controllers.speed_control import SpeedController, SpeedPlan
@@ -49,36 +47,22 @@ def observe(
     n = len(x)
     v = np.maximum(column(v_mps, n), 0.0)
     r = column(yaw_rate_radps, n)
-    err = tracking_errors(path, x, y_m, psi_rad, preview_m, s_guess, fast_window_m=fast_window_m)
-    u_ff = feedforward(err.kappa_preview_1pm, params.wheelbase_m, params.steering_ratio,
-                       params.max_steering_wheel_angle_rad)
     if n == 1:  # one pose: the same formula on floats (a numpy call on a (1,) array costs ~20 times its arithmetic)
         vy = np.array([lateral_speed_estimate(params, float(v[0]), float(r[0]))])
     else:
         vy = lateral_speed_estimate(params, v, r)
-    e_y_rate, e_psi_rate = _frenet_rates(err.e_y_cog_m, err.e_psi_rad, err.kappa_1pm, v, vy, r)
-    if ahead_samples == 1:  # the curvature at s itself: the projection's
-        ahead = err.kappa_1pm[:, None]
-    else:
-        ahead = path.curvature_ahead(err.s_m, v * dt_s, ahead_samples)
+    # One kernel call: the projections, u_ff, the rates and the curvature ahead (controllers.geometry).
+    rows, ahead = observation_terms(path, x, column(y_m, n), column(psi_rad, n), v, vy, r, column(preview_m, n),
+                                    s_guess, fast_window_m, params.steering_ratio / params.max_steering_wheel_angle_rad,
+                                    params.wheelbase_m, dt_s, ahead_samples)
+    err = TrackingErrors(*rows[:8])
     obs = Observation(
-        e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
-        e_y_rate_mps=e_y_rate, e_psi_rate_radps=e_psi_rate, v_x_mps=v, v_y_mps=vy,
-        yaw_rate_radps=r, kappa_1pm=err.kappa_1pm, kappa_preview_1pm=err.kappa_preview_1pm,
-        kappa_ahead_1pm=ahead, u_ff=u_ff,
-        u_applied_prev=np.full(np.shape(v), u_applied_prev, dtype=float), dt_s=dt_s)
+        e_y_cog_m=rows[1], e_y_preview_m=rows[5], e_psi_rad=rows[2],
+        e_y_rate_mps=rows[10], e_psi_rate_radps=rows[11], v_x_mps=v, v_y_mps=vy,
+        yaw_rate_radps=r, kappa_1pm=rows[3], kappa_preview_1pm=rows[6],
+        kappa_ahead_1pm=rows[3][:, None] if ahead_samples == 1 else ahead,  # samples 1: the projection's kappa at s
+        u_ff=rows[8], u_applied_prev=np.full(n, u_applied_prev, dtype=float), dt_s=dt_s)
     return obs, err
-
-
-@kernel
-def _frenet_rates(e_y, e_psi, kappa, v, vy, r):
-    """(2, N): e_y rate and e_psi rate (the Frenet kinematics of the CoG, see ``observe``)."""
-    out = np.empty((2, e_y.shape[0]))
-    for k in range(e_y.shape[0]):
-        c, s = math.cos(e_psi[k]), math.sin(e_psi[k])
-        s_dot = (v[k] * c - vy[k] * s) / np.maximum(1.0 - kappa[k] * e_y[k], 0.1)
-        out[0, k], out[1, k] = vy[k] * c + v[k] * s, r[k] - kappa[k] * s_dot
-    return out
 
 
 def warm_up() -> None:

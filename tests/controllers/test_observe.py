@@ -78,7 +78,7 @@ def test_warm_up_compiles_every_kernel_the_callers_need():
     trajectories = [get_trajectory(name) for name in ("T1", "C1")]
     warm_up()
     before = _kernel_signatures()
-    assert before["controllers.geometry._errors_batch"] == 1
+    assert before["controllers.geometry._observation_batch"] == 1
     for tr in trajectories:
         plan = SpeedPlan(tr.path.s_m, tr.speed_mps, closed=tr.path.closed)
         for args in ((1, 2, 0, 5, 0, 3, 4), (np.float64(1.0), 2.0, 0.0, 5.0, 0.0, 3.0, None),
