@@ -383,6 +383,8 @@ class LocalizationStats:
 _REASONS = (Reason.OK, Reason.NOT_INITIALISED, Reason.ODOMETRY_TIMEOUT, Reason.FIX_QUALITY, Reason.GNSS_TIMEOUT,
             Reason.GNSS_STUCK, Reason.GNSS_TIME_BACK, Reason.GNSS_INCONSISTENT)
 """Reason of each code of the kernels (localization_kernels.R_*)."""
+_NO_ROW = np.zeros(0)
+"""localization_kernels.gnss_step's row for "the solution as it stands"."""
 _HISTORY_CAPACITY = 64
 """Initial dead-reckoning history per vehicle (2 s at 20 Hz is 41 samples); doubled when full (a
 power of two: the kernels index the ring with a mask)."""
@@ -476,6 +478,12 @@ class BatchLocalization:
         kernels.gnss_batch(self._state, self._hist, self._cfg, gnss, fused)
         return fused
 
+    def update_gnss_of(self, i: int, gnss: np.ndarray, row: np.ndarray) -> bool:
+        """update_gnss of vehicle i alone (the car's N = 1 case): its solution ``row``
+        (localization_kernels.gnss_step: GNSS_DTYPE's fields as floats; empty: ``gnss[i]`` as it
+        stands) is written into ``gnss[i]`` and fused; True if a fix was fused."""
+        return bool(kernels.gnss_step(self._state, self._hist, self._cfg, gnss, i, row))
+
     def pose(self, t_s) -> PoseBatch:
         """Every vehicle's pose predicted to t_s (one float or (N,)), with its validity for control."""
         t = self._column(t_s)
@@ -562,18 +570,20 @@ class Localization:
         within ``pairing_window_s`` of it; a newer HDT alone is fused at its own measurement time.
         ``velocity`` (course over ground) only serves to initialise the heading without HDT.
         """
-        records = (fix, heading, accuracy, velocity)
-        if any(a is not b for a, b in zip(records, self._packed, strict=True)):
-            self._gnss[0] = self._pack(fix, heading, accuracy, velocity)
-            self._packed = records
-        return bool(self._core.update_gnss(self._gnss)[0])
+        packed = self._packed
+        row = _NO_ROW  # the records of the last call: self._gnss holds them already
+        if fix is not packed[0] or heading is not packed[1] or accuracy is not packed[2] or velocity is not packed[3]:
+            row = np.array(self._pack(fix, heading, accuracy, velocity), dtype=np.float64)
+            self._packed = (fix, heading, accuracy, velocity)
+        return self._core.update_gnss_of(0, self._gnss, row)
 
     def _pack(self, fix: GnssFix | None, heading: GnssHeading | None, accuracy: GnssAccuracy | None,
               velocity: GnssVelocity | None) -> tuple:
-        """The records as one GNSS_DTYPE row: the fix in the local frame at its measurement time
-        (rx - gnss_latency_s), its UTC of day, content and GST (when paired by rx time)."""
+        """The records as one GNSS_DTYPE row, flat (localization_kernels.gnss_step): the fix in the
+        local frame at its measurement time (rx - gnss_latency_s), its UTC of day, content and GST
+        (when paired by rx time)."""
         cfg, nan = self.cfg, math.nan
-        fix_row: tuple = (False, nan, nan, False, nan, (nan,) * 5, -1, False, nan, nan, nan, nan)
+        fix_row: tuple = (False, nan, nan, False, nan) + (nan,) * kernels.KEY_FIELDS + (-1, False, nan, nan, nan, nan)
         if fix is not None:
             x, y = (self.frame.to_enu(fix.lat_deg, fix.lon_deg, fix.height_m)[:2] if fix.has_position
                     else (nan, nan))
@@ -581,10 +591,10 @@ class Localization:
             if accuracy is not None and abs(accuracy.rx_time_s - fix.rx_time_s) <= cfg.pairing_window_s:
                 std_e, std_n = accuracy.std_lon_m, accuracy.std_lat_m
             u = fix.utc_time
-            key = (fix.lat_deg, fix.lon_deg, fix.alt_msl_m, fix.quality, fix.num_sats)
             fix_row = (True, fix.rx_time_s, cfg.measured_at(fix.rx_time_s), u is not None,
-                       _seconds_of_day(u) if u is not None else nan, key, int(fix.quality), fix.has_position,
-                       float(x), float(y), std_e, std_n)
+                       _seconds_of_day(u) if u is not None else nan,
+                       fix.lat_deg, fix.lon_deg, fix.alt_msl_m, fix.quality, fix.num_sats,  # the key (KEY_FIELDS)
+                       int(fix.quality), fix.has_position, float(x), float(y), std_e, std_n)
         heading_row = ((True, heading.rx_time_s, cfg.measured_at(heading.rx_time_s), heading.psi_rad)
                        if heading is not None else (False, nan, nan, nan))
         course_row: tuple = (False, nan, nan, nan)
