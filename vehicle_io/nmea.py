@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 from datetime import date, time
 from enum import IntEnum
 
-from pynmeagps import VALCKSUM, NMEAReader
+from pynmeagps import VALNONE, NMEAReader
 from pynmeagps.nmeahelpers import calc_checksum
 
 KNOT_MPS = 1852.0 / 3600.0
@@ -291,7 +291,8 @@ class NmeaParser:
             st.unsupported += 1
             return None
         try:
-            msg = NMEAReader.parse(stripped, validate=VALCKSUM)
+            # VALNONE: the checksum was checked above (pynmeagps' VALCKSUM computes it a second time)
+            msg = NMEAReader.parse(stripped, validate=VALNONE)
         except Exception:  # noqa: BLE001 - untrusted bytes into a third-party parser: never propagate
             st.bad_field += 1
             return None
