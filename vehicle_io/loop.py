@@ -322,7 +322,6 @@ class ControlLoop:
         if not pose.valid:
             failures["pose"] = f"{pose.reason}: {pose.detail}" if pose.detail else pose.reason
         sw_meas = float(status.signals["ANGLE_RAD"]) if status is not None else self._cmd_prev
-        rec: dict[str, Any] = {"t_s": t, "pose_valid": pose.valid, "sw_angle_meas_rad": sw_meas}
         trk = self.lateral.observe(PoseInput(pose.x_m, pose.y_m, pose.psi_rad, pose.v_mps, pose.yaw_rate_radps,
                                              pose.valid, self._cmd_prev))
         if trk.speed_faults:  # NaN passes min/max: it would reach the encoder (the request is 0 instead)
@@ -339,13 +338,14 @@ class ControlLoop:
         # fault): the command follows the wheel, so engaging causes no step.
         out = self.lateral.command(trk, CommandInput(engaged, tr is not None and tr.to_state == "engaged", sw_meas,
                                                      self._cmd_prev, dt_cmd))
-        rec.update(out.row(0))
         if out.output_faults:
             failures["controller_output"] = out.output_faults[0]
             self._log_engage(self.engage.fail(t, failures))
             engaged = False  # the value is in the reason; u_fb is 0 (a NaN column would void the metrics)
         cmd, a_req = out.sw_angle_cmd_rad, out.accel_req_mps2
-        ctx = GateContext(t, engaged, sw_meas, rec.get("v_mps", 0.0))
+        v_gate = trk.v_mps if trk.valid else 0.0  # the record's v_mps (none without a valid pose)
+        ctx = GateContext(t, engaged, sw_meas, v_gate)
+        gate_violation: str | None = None
         steer: can.Message | None  # None: the gate blocked even the disengaged commands
         accel: can.Message | None
         steer = self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": int(engaged)}, self._tx_count,
@@ -355,12 +355,12 @@ class ControlLoop:
         violation = self.gate.check(steer, ctx) or self.gate.check(accel, ctx)
         if violation is not None:
             # Blocked: disengage now and send the disengaged commands instead (they pass the gate).
-            rec["gate_violation"] = violation
+            gate_violation = violation
             self._log_engage(self.engage.fail(t, {**failures, "safety_gate": violation}))
             if self.logger is not None:
                 self.logger.log_event("safety_gate", violation, "fault", t_s=t)
             engaged, cmd, a_req = False, sw_meas, 0.0
-            ctx = GateContext(t, False, sw_meas, rec.get("v_mps", 0.0))
+            ctx = GateContext(t, False, sw_meas, v_gate)
             steer = self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": 0}, self._tx_count, clip=True)
             accel = self.codec.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": 0.0, "ENABLE": 0}, self._tx_count, clip=True)
             if self.gate.check(steer, ctx) is not None or self.gate.check(accel, ctx) is not None:
@@ -372,6 +372,11 @@ class ControlLoop:
             if msg is not None:
                 self._send(msg)
         t_sent = time.perf_counter()
+        # The cycle's record after its frames: nothing in it is needed to send them.
+        rec: dict[str, Any] = {"t_s": t, "pose_valid": pose.valid, "sw_angle_meas_rad": sw_meas}
+        rec.update(out.row(0))
+        if gate_violation is not None:
+            rec["gate_violation"] = gate_violation
         logger = self.logger
         if logger is not None:  # after the frames: the cycle's fix and pose are logged, not waited for
             fix = sol.fix
