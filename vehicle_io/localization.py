@@ -494,7 +494,22 @@ class BatchLocalization:
     def pose_of(self, i: int, t_s: float) -> Pose:
         """Vehicle i's pose at t_s as a Pose, with the detail of an invalid one."""
         t_s = float(t_s)
-        x, y, psi, v, r, code, quality, age = kernels.pose_one(self._state, self._hist, self._cfg, i, t_s)
+        return self._pose(i, t_s, *kernels.pose_one(self._state, self._hist, self._cfg, i, t_s))
+
+    def cycle_of(self, i: int, odometry: tuple[float, float, float] | None, engaged: bool, gnss: np.ndarray,
+                 row: np.ndarray, t_s: float) -> Pose:
+        """Vehicle i's cycle in one compiled call (the car's N = 1 case): ``update_odometry_of`` with
+        ``odometry`` (t_s, v_mps, yaw_rate_radps) if given, ``set_engaged``, ``update_gnss_of`` (its
+        ``gnss``, ``row``), then ``pose_of`` at t_s: the same steps, in this order."""
+        t_s = float(t_s)
+        t_odo, v, r = odometry if odometry is not None else (math.nan, math.nan, math.nan)
+        longest, _fused, *pose = kernels.cycle_step(self._state, self._hist, self._cfg, i, odometry is not None,
+                                                    t_odo, v, r, bool(engaged), gnss, row, t_s)
+        self._room(longest)  # the next odometry sample needs a free slot (only odometry pushes history)
+        return self._pose(i, t_s, *pose)
+
+    def _pose(self, i: int, t_s: float, x: float, y: float, psi: float, v: float, r: float, code: int,
+              quality: int, age: float) -> Pose:
         reason = _REASONS[code]
         detail = self._detail(i, code) if code >= kernels.R_GNSS_STUCK else ""
         return Pose(t_s, x, y, psi, v, r, code == kernels.R_OK, reason.value, int(quality), age, detail)
@@ -570,12 +585,28 @@ class Localization:
         within ``pairing_window_s`` of it; a newer HDT alone is fused at its own measurement time.
         ``velocity`` (course over ground) only serves to initialise the heading without HDT.
         """
+        return self._core.update_gnss_of(0, self._gnss, self._row(fix, heading, accuracy, velocity))
+
+    def cycle(self, t_s: float, odometry: tuple[float, float, float] | None, engaged: bool, fix: GnssFix | None,
+              heading: GnssHeading | None = None, accuracy: GnssAccuracy | None = None,
+              velocity: GnssVelocity | None = None) -> Pose:
+        """The loop's cycle in one call: ``update_odometry(*odometry)`` (if given), ``set_engaged``,
+        ``update_gnss`` with the records, then ``pose(t_s)``; the same steps in this order, one
+        compiled call (BatchLocalization.cycle_of)."""
+        row = self._row(fix, heading, accuracy, velocity)
+        if odometry is not None:
+            odometry = (float(odometry[0]), float(odometry[1]), float(odometry[2]))
+        return self._core.cycle_of(0, odometry, engaged, self._gnss, row, t_s)
+
+    def _row(self, fix: GnssFix | None, heading: GnssHeading | None, accuracy: GnssAccuracy | None,
+             velocity: GnssVelocity | None) -> np.ndarray:
+        """The records packed for the kernels, or the empty row when they are the last call's (then
+        self._gnss holds them already)."""
         packed = self._packed
-        row = _NO_ROW  # the records of the last call: self._gnss holds them already
-        if fix is not packed[0] or heading is not packed[1] or accuracy is not packed[2] or velocity is not packed[3]:
-            row = np.array(self._pack(fix, heading, accuracy, velocity), dtype=np.float64)
-            self._packed = (fix, heading, accuracy, velocity)
-        return self._core.update_gnss_of(0, self._gnss, row)
+        if fix is packed[0] and heading is packed[1] and accuracy is packed[2] and velocity is packed[3]:
+            return _NO_ROW
+        self._packed = (fix, heading, accuracy, velocity)
+        return np.array(self._pack(fix, heading, accuracy, velocity), dtype=np.float64)
 
     def _pack(self, fix: GnssFix | None, heading: GnssHeading | None, accuracy: GnssAccuracy | None,
               velocity: GnssVelocity | None) -> tuple:

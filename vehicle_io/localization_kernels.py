@@ -505,26 +505,48 @@ def gnss_batch(state, hist, cfg, gnss, fused):
 
 
 @_jit
+def _fill_gnss(g, row):
+    """g (a GNSS_DTYPE record) from ``row``: its fields in order as floats (the key's KEY_FIELDS
+    in place; flags 0/1, the quality integral)."""
+    g.fix, g.fix_rx_s, g.fix_t_meas_s, g.has_utc, g.utc_s = row[0] != 0.0, row[1], row[2], row[3] != 0.0, row[4]
+    for j in range(KEY_FIELDS):
+        g.key[j] = row[5 + j]
+    k = 5 + KEY_FIELDS
+    g.quality, g.has_position, g.x_m, g.y_m = np.int64(row[k]), row[k + 1] != 0.0, row[k + 2], row[k + 3]
+    g.std_e_m, g.std_n_m = row[k + 4], row[k + 5]
+    g.heading, g.heading_rx_s, g.heading_t_meas_s, g.heading_psi_rad = (row[k + 6] != 0.0, row[k + 7], row[k + 8],
+                                                                        row[k + 9])
+    g.course, g.course_rx_s, g.speed_mps, g.course_psi_rad = row[k + 10] != 0.0, row[k + 11], row[k + 12], row[k + 13]
+
+
+@_jit
 def gnss_step(state, hist, cfg, gnss, i, row):
-    """Vehicle i's GNSS solution of the cycle given as ``row``, GNSS_DTYPE's fields in order as
-    floats (the key's KEY_FIELDS in place; flags 0/1, the quality integral), written into gnss[i]
-    (kept: a later call with the same solution passes it again), then fused as gnss_batch does;
-    True if a fix was fused. row empty: gnss[i] as it stands. The car's N = 1 case: one call, no
-    structured-array assignment from Python."""
+    """Vehicle i's GNSS solution of the cycle: ``row`` (_fill_gnss's form; empty: gnss[i] as it
+    stands) written into gnss[i] and kept, then fused as gnss_batch does; True if a fix was fused."""
     g = gnss[i]
     if row.shape[0] > 0:
-        g.fix, g.fix_rx_s, g.fix_t_meas_s, g.has_utc, g.utc_s = row[0] != 0.0, row[1], row[2], row[3] != 0.0, row[4]
-        for j in range(KEY_FIELDS):
-            g.key[j] = row[5 + j]
-        k = 5 + KEY_FIELDS
-        g.quality, g.has_position, g.x_m, g.y_m = np.int64(row[k]), row[k + 1] != 0.0, row[k + 2], row[k + 3]
-        g.std_e_m, g.std_n_m = row[k + 4], row[k + 5]
-        g.heading, g.heading_rx_s, g.heading_t_meas_s, g.heading_psi_rad = (row[k + 6] != 0.0, row[k + 7],
-                                                                            row[k + 8], row[k + 9])
-        g.course, g.course_rx_s, g.speed_mps, g.course_psi_rad = row[k + 10] != 0.0, row[k + 11], row[k + 12], \
-            row[k + 13]
+        _fill_gnss(g, row)
     w = np.empty((5, 3, 3))  # scratch, as gnss_batch's
     return _gnss_one(state[i], hist[i], cfg[0], g, w)
+
+
+@_jit
+def cycle_step(state, hist, cfg, i, has_odometry, t_odo, v, r, engaged, gnss, row, t):
+    """One cycle of vehicle i in one call (the car's N = 1 case: each compiled call from Python
+    costs more than these steps' arithmetic): odometry_step (if ``has_odometry``), the engaged flag,
+    the GNSS solution (``row``: _fill_gnss's form, written into gnss[i] and kept; empty: gnss[i] as
+    it stands) fused as gnss_batch does, then pose_one at t. Returns (history length: the caller
+    grows the buffer once it is full, fused, then pose_one's tuple)."""
+    st, h, c = state[i], hist[i], cfg[0]
+    longest = _odometry(st, h, c, t_odo, v, r) if has_odometry else st.hist_len
+    st.engaged = engaged
+    g = gnss[i]
+    if row.shape[0] > 0:
+        _fill_gnss(g, row)
+    w = np.empty((5, 3, 3))  # scratch, as gnss_batch's
+    fused = _gnss_one(st, h, c, g, w)
+    x, y, psi, v_est, r_est, reason, quality, age = _pose(st, h, c, t)
+    return longest, fused, x, y, psi, v_est, r_est, reason, quality, age
 
 
 @_jit
@@ -573,5 +595,6 @@ def warm_up(cfg: np.ndarray) -> None:
     odometry_batch(state, hist, cfg, t, t, t)
     gnss_batch(state, hist, cfg, empty_gnss(1), np.zeros(1, dtype=np.bool_))
     gnss_step(state, hist, cfg, empty_gnss(1), 0, np.zeros(0))
+    cycle_step(state, hist, cfg, 0, True, 0.0, 0.0, 0.0, False, empty_gnss(1), np.zeros(0), 0.0)
     pose_one(state, hist, cfg, 0, 0.0)
     pose_batch(state, hist, cfg, t, np.empty((6, 1)), np.empty(1, np.int64), np.empty(1, np.int64))

@@ -311,14 +311,14 @@ class ControlLoop:
         c_start = time.thread_time()
         vals, failures = self._inputs(t)
         imu, ws, status = vals["IMU"], vals["WHEEL_SPEEDS"], vals["STEER_STATUS"]
+        odometry = None
         if imu is not None and ws is not None:
             sig = ws.signals
             v = 0.5 * (sig["RL_MPS"] + sig["RR_MPS"])  # rear wheels: free-rolling on a front-wheel-drive car
-            self.loc.update_odometry(max(imu.rx_time_s, ws.rx_time_s), v, imu.signals["YAW_RATE_RADPS"])
+            odometry = (max(imu.rx_time_s, ws.rx_time_s), v, imu.signals["YAW_RATE_RADPS"])
         sol = self.gnss.latest()
-        self.loc.set_engaged(self.engage.engaged)  # no re-initialisation of the pose under the controller
-        self.loc.update_gnss(sol.fix, sol.heading, sol.accuracy, sol.velocity)
-        pose = self.loc.pose(t)
+        # odometry, engaged (no re-initialisation of the pose under the controller), GNSS, pose: one call
+        pose = self.loc.cycle(t, odometry, self.engage.engaged, sol.fix, sol.heading, sol.accuracy, sol.velocity)
         if not pose.valid:
             failures["pose"] = f"{pose.reason}: {pose.detail}" if pose.detail else pose.reason
         sw_meas = float(status.signals["ANGLE_RAD"]) if status is not None else self._cmd_prev

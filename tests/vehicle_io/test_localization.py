@@ -373,3 +373,37 @@ def test_the_compiled_wrap_equals_nmea_wrap_pi() -> None:
     angles = list(rng.uniform(-60.0, 60.0, 20000)) + [k * math.pi / 2 for k in range(-40, 41)]
     angles += [math.nextafter(a, d) for a in (math.pi, -math.pi, 3 * math.pi) for d in (0.0, 10.0)]
     assert [compiled(float(a)) for a in angles] == [wrap_pi(float(a)) for a in angles]
+
+
+def test_one_call_cycle_equals_the_separate_steps() -> None:
+    """Localization.cycle (the loop's one compiled call) against the separate calls it stands for,
+    update_odometry (when the cycle has odometry), set_engaged, update_gnss, pose, on two filters
+    fed the same records: every pose, the counters and the covariance equal exactly, through
+    start-up, cycles without odometry, repeated records, a jumped fix, an outage and engage edges."""
+    from dataclasses import astuple
+
+    sep, one = Localization(FRAME), Localization(FRAME)
+    rng = np.random.default_rng(5)
+    fix = heading = vel = None
+    for k in range(160):
+        t = 0.05 * k + 0.013
+        odometry = None if k % 7 == 3 else (t - 0.004, V_MPS + rng.normal(0, 0.02), W_RADPS + rng.normal(0, 2e-3))
+        if k % 2 == 0 and not 90 <= k < 115:  # 10 Hz GNSS, an outage of 1.25 s
+            x, y, psi = truth(t - 0.05)
+            if k == 60:
+                x += 3.0  # one jump: rejected
+            lat, lon, h = FRAME.to_geodetic(x + rng.normal(0, 0.01), y + rng.normal(0, 0.01), 0.0)
+            fix = GnssFix(t, utc_at(t - 0.05), "GN", float(lat), float(lon), float(h), 0.0, 4, 18, 0.6, 1.0)
+            heading = GnssHeading(t, "GN", true_heading_from_enu_yaw(psi)) if k % 4 == 0 else heading
+            vel = GnssVelocity(t, None, None, "GN", "RMC", V_MPS, true_heading_from_enu_yaw(psi), True)
+        engaged = 30 <= k < 120
+        if odometry is not None:
+            sep.update_odometry(*odometry)
+        sep.set_engaged(engaged)
+        sep.update_gnss(fix, heading, None, vel)
+        expected = sep.pose(t)
+        got = one.cycle(t, odometry, engaged, fix, heading, None, vel)
+        np.testing.assert_equal(astuple(got), astuple(expected), err_msg=f"cycle {k}")
+    assert one.stats == sep.stats
+    assert sep.stats.fixes_fused > 50 and sep.stats.rejected_jump >= 1  # the cases above were reached
+    np.testing.assert_array_equal(one.covariance, sep.covariance)
