@@ -280,9 +280,8 @@ class LateralStep:
             s, e_y, e_yp, e_psi, kappa, u_ff = (err.s_m, err.e_y_cog_m, err.e_y_preview_m, err.e_psi_rad,
                                                 err.kappa_1pm, obs.u_ff)
         self._s_prev = np.where(valid, s, self._s_prev if self._s_prev is not None else np.nan) if partial else s
-        v_ref, a_ff = self.plan.reference(s, v)
         integral_before = self.speed.integral.copy() if partial else self.speed.integral
-        a_req = self.speed.step(v_ref, a_ff, v, self.dt_s)
+        a_req = self.speed.track(self.plan, s, v, self.dt_s)
         speed_faults: dict[int, str] = {}
         bad = _not_finite(a_req, ops)
         if _any(bad):

@@ -77,4 +77,5 @@ def warm_up() -> None:
         observe(path, default_vehicle(), 1.0, 0.5, 0.0, 5.0, 0.0, 2.0, None, 0.05, ahead, u_applied_prev=0.0)
     limit_command(default_vehicle(), 0.1, 0.0, 5.0, 0.05)
     SpeedController(1).step(5.0, 0.0, 4.0, 0.05)
+    SpeedController(1).track(SpeedPlan(s, np.full_like(s, 5.0)), 1.0, 5.0, 0.05)
     SpeedPlan(s, np.full_like(s, 5.0)).reference(1.0, 5.0)

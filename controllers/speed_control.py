@@ -70,6 +70,13 @@ def _reference_batch(s, v, s_m, speed_mps, accel_mps2, s_stop, closed):
     return v_ref, a_ff
 
 
+@kernel
+def _track_one(s, v, s_m, speed_mps, accel_mps2, s_stop, closed, integral, kp, ki, integral_limit, dt_s):
+    """SpeedPlan.reference then SpeedController.step for one vehicle, in one call: (a_req, integral)."""
+    v_ref, a_ff = _reference_one(s, v, s_m, speed_mps, accel_mps2, s_stop, closed)
+    return _speed_one(v_ref, a_ff, v, integral, kp, ki, integral_limit, dt_s)
+
+
 @dataclass
 class SpeedController:
     """a_req = a_ff + k_p (v_ref - v) + k_i * integral(v_ref - v), integrator clamped (batched)."""
@@ -85,9 +92,22 @@ class SpeedController:
     def reset(self) -> None:
         self.integral[:] = 0.0
 
+    def track(self, plan: SpeedPlan, s_m, v_mps, dt_s: float):
+        """``step`` on ``plan.reference(s_m, v_mps)``: the acceleration request at arc lengths s and
+        speeds v ((n,) arrays, or floats for n = 1: then one compiled call)."""
+        if is_one_pose(s_m, v_mps):
+            a_req, self.integral[0] = _track_one(float(s_m), float(v_mps), *plan.profile(), float(self.integral[0]),
+                                                 *self._gains(dt_s))
+            return a_req
+        v_ref, a_ff = plan.reference(s_m, v_mps)
+        return self.step(v_ref, a_ff, v_mps, dt_s)
+
+    def _gains(self, dt_s: float) -> tuple[float, float, float, float]:
+        return float(self.kp_1ps), float(self.ki_1ps2), float(self.integral_limit_mps2), float(dt_s)
+
     def step(self, v_ref_mps, a_ff_mps2, v_mps, dt_s: float):
         """The acceleration request: (n,) arrays, or floats for a controller of n = 1."""
-        gains = float(self.kp_1ps), float(self.ki_1ps2), float(self.integral_limit_mps2), float(dt_s)
+        gains = self._gains(dt_s)
         if is_one_pose(v_ref_mps, a_ff_mps2, v_mps):
             a_req, self.integral[0] = _speed_one(float(v_ref_mps), float(a_ff_mps2), float(v_mps),
                                                  float(self.integral[0]), *gains)
@@ -123,6 +143,12 @@ class SpeedPlan:
     def length_m(self) -> float:
         return float(self.s_m[-1] - self.s_m[0])
 
+    def profile(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]:
+        """What the reference kernels read: s, speed, acceleration, the arc length the car stops
+        from (never on a closed lap), closed."""
+        s_stop = float(self.s_m[-1]) - self.end_tolerance_m
+        return self.s_m, self.speed_mps, self._accel, s_stop, self.closed
+
     def reference(self, s_m: np.ndarray | float,
                   v_mps: np.ndarray | float) -> tuple[np.ndarray | float, np.ndarray | float]:
         """(v_ref, a_ff) at arc lengths s for speeds v (arrays, or floats).
@@ -131,8 +157,7 @@ class SpeedPlan:
         creep floor until the end; braking feedforward only while faster than the reference, or the
         plan's deceleration into the final stop would park the car short of the end.
         """
-        s_stop = float(self.s_m[-1]) - self.end_tolerance_m  # stop from here on (never on a closed lap)
-        consts = self.s_m, self.speed_mps, self._accel, s_stop, self.closed
+        consts = self.profile()
         if is_one_pose(s_m, v_mps):
             return _reference_one(float(s_m), float(v_mps), *consts)
         (s, v), shape = columns(s_m, v_mps)

@@ -35,6 +35,7 @@ from pathlib import Path
 PARTS = (
     ("inputs+monitors", "", "_inputs"), ("loc.odometry", "loc", "update_odometry"),
     ("gnss.latest", "gnss", "latest"), ("loc.update_gnss", "loc", "update_gnss"), ("loc.pose", "loc", "pose"),
+    ("loc.cycle", "loc", "cycle"),  # since 4362fd3 the three above in one call (a checkout lacking a part skips it)
     ("lateral.observe", "lateral", "observe"), ("lateral.command", "lateral", "command"),
     ("codec.encode", "codec", "encode"), ("gate.check", "gate", "check"), ("send+log_tx", "", "_send"),
     ("log_engage", "", "_log_engage"), ("log_fix", "logger", "log_fix"), ("log_pose", "logger", "log_pose"),
@@ -82,7 +83,7 @@ def sections(controller: str, seconds: float, log_path: Path) -> dict:
     def on_loop(loop) -> None:
         for label, attr, name in PARTS:
             obj = getattr(loop, attr) if attr else loop
-            if obj is not None:
+            if obj is not None and hasattr(obj, name):
                 _wrap(obj, name, label, acc)
         inner = loop.cycle
 
