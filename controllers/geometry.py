@@ -226,7 +226,7 @@ def _frenet_one(e_y, e_psi, kappa, v, vy, r):
 
 
 OBSERVATION_ROWS = 12
-"""Rows of ``observation_batch``'s first result: TrackingErrors' 8 fields, u_ff, v_y, e_y rate, e_psi rate."""
+"""Rows of ``_observation_batch``'s first result: TrackingErrors' 8 fields, u_ff, v_y, e_y rate, e_psi rate."""
 
 
 @kernel

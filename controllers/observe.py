@@ -57,10 +57,10 @@ def observe(
                                     params.wheelbase_m, dt_s, ahead_samples)
     err = TrackingErrors(*rows[:8])
     obs = Observation(
-        e_y_cog_m=rows[1], e_y_preview_m=rows[5], e_psi_rad=rows[2],
+        e_y_cog_m=err.e_y_cog_m, e_y_preview_m=err.e_y_preview_m, e_psi_rad=err.e_psi_rad,
         e_y_rate_mps=rows[10], e_psi_rate_radps=rows[11], v_x_mps=v, v_y_mps=vy,
-        yaw_rate_radps=r, kappa_1pm=rows[3], kappa_preview_1pm=rows[6],
-        kappa_ahead_1pm=rows[3][:, None] if ahead_samples == 1 else ahead,  # samples 1: the projection's kappa at s
+        yaw_rate_radps=r, kappa_1pm=err.kappa_1pm, kappa_preview_1pm=err.kappa_preview_1pm,
+        kappa_ahead_1pm=err.kappa_1pm[:, None] if ahead_samples == 1 else ahead,  # samples 1: the projection's
         u_ff=rows[8], u_applied_prev=np.full(n, u_applied_prev, dtype=float), dt_s=dt_s)
     return obs, err
 
