@@ -185,7 +185,8 @@ def versus_ideal(names: list[str], group: int, variants: int, pairs: int, paper:
     """The realistic plant's campaign throughput against the ideal plant's: ``pairs`` batches of
     each, alternated in this process (the same load, caches and compiled kernels for both: on a
     shared machine the rates of separate runs move by +-15 %), CPU time per batch; per setup each
-    pair's ratio and their median, and the paper campaign's projection from the median CPU times."""
+    pair's ratio and their median, the change from each plant's least CPU time, and the paper
+    campaign's projection from the median CPU times."""
     import statistics
 
     for name in names:
@@ -203,7 +204,9 @@ def versus_ideal(names: list[str], group: int, variants: int, pairs: int, paper:
             medians[ideal].append({"setup": name, "runs_per_s": runs / statistics.median(cpu[ideal])})
         rows.append({"setup": name, "cpu_s_realistic": [round(c, 2) for c in cpu[False]],
                      "cpu_s_ideal": [round(c, 2) for c in cpu[True]], "cpu_ratio": [round(x, 3) for x in ratios],
-                     "throughput_change_pct": round((1 / statistics.median(ratios) - 1) * 100, 1)})
+                     "throughput_change_pct": round((1 / statistics.median(ratios) - 1) * 100, 1),
+                     # another job on the machine only adds CPU time: the least of each is the least disturbed
+                     "throughput_change_pct_of_minima": round((min(cpu[True]) / min(cpu[False]) - 1) * 100, 1)})
     out: dict = {"setups": rows}
     real, ideal = projection(medians[False]), projection(medians[True])
     if real and ideal:
