@@ -540,11 +540,7 @@ def cycle_step(state, hist, cfg, i, has_odometry, t_odo, v, r, engaged, gnss, ro
     st, h, c = state[i], hist[i], cfg[0]
     longest = _odometry(st, h, c, t_odo, v, r) if has_odometry else st.hist_len
     st.engaged = engaged
-    g = gnss[i]
-    if row.shape[0] > 0:
-        _fill_gnss(g, row)
-    w = np.empty((5, 3, 3))  # scratch, as gnss_batch's
-    fused = _gnss_one(st, h, c, g, w)
+    fused = gnss_step(state, hist, cfg, gnss, i, row)
     x, y, psi, v_est, r_est, reason, quality, age = _pose(st, h, c, t)
     return longest, fused, x, y, psi, v_est, r_est, reason, quality, age
 
