@@ -185,6 +185,18 @@ def command_dt(t_s: float, t_prev_s: float | None, period_s: float) -> float:
     return min(max(t_s - t_prev_s, 0.0), 2.0 * period_s)
 
 
+def gate_speed_mps(wheel_speeds: Any | None) -> float:
+    """The speed the safety gate schedules its rate bound on [m/s], taken from CAN whatever the pose:
+    the rear wheels' mean of the latest WHEEL_SPEEDS frame, the odometry's speed. While the pose is
+    valid that is the pose's speed, which the limiter steps on (vehicle_io.localization: the latest
+    odometry speed), so a rate-saturated command passes. An invalid pose has no speed, and 0 is the
+    schedule's most permissive entry; without a frame, NaN: the gate then takes its lowest rate."""
+    if wheel_speeds is None:
+        return math.nan
+    sig = wheel_speeds.signals
+    return 0.5 * (float(sig["RL_MPS"]) + float(sig["RR_MPS"]))
+
+
 def request_realtime(priority: int, cpu: int | None) -> list[str]:
     """SCHED_FIFO and CPU affinity for the calling thread where permitted; returns what was granted."""
     granted = []
@@ -343,7 +355,7 @@ class ControlLoop:
             self._log_engage(self.engage.fail(t, failures))
             engaged = False  # the value is in the reason; u_fb is 0 (a NaN column would void the metrics)
         cmd, a_req = out.sw_angle_cmd_rad, out.accel_req_mps2
-        v_gate = trk.v_mps if trk.valid else 0.0  # the record's v_mps (none without a valid pose)
+        v_gate = gate_speed_mps(ws)
         ctx = GateContext(t, engaged, sw_meas, v_gate)
         gate_violation: str | None = None
         steer: can.Message | None  # None: the gate blocked even the disengaged commands
