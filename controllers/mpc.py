@@ -54,6 +54,7 @@ import scipy.sparse as sp
 from controllers.command_limits import max_rate_radps
 from controllers.elementwise import column
 from controllers.family_params import NLMPCParams
+from controllers.feedback_kernels import warm_up as warm_up_feedback
 from controllers.filters import PreviousFeedback
 from controllers.geometry import feedforward
 from controllers.interface import ControllerBase, Observation, Setup
@@ -150,7 +151,13 @@ class MPCController(ControllerBase):
         self.last_qp: QPData | None = None
         """The QP of the last step (its arrays are reused: valid until the next step)."""
         self._qp = QPData(*qp_buffers(n, hp, hc))
-        warm_up()  # compiled or loaded now, not in the first step of a drive
+        # compiled or loaded now, not in the first step of a drive: this module's kernels and those of
+        # the others that step calls (the u_fb[-1] filter of Eq. 23, Eq. 25 over the horizon, the rate
+        # limit at one speed); tests/vehicle_io/test_no_compile_in_cycles.py finds any left out
+        warm_up()
+        warm_up_feedback()
+        feedforward(np.zeros((1, 2)), vehicle.wheelbase_m, vehicle.steering_ratio, vehicle.max_steering_wheel_angle_rad)
+        max_rate_radps(vehicle, 1.0)
 
     def _new_solver(self) -> osqp.OSQP:
         hc = self.hc
