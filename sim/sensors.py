@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from controllers.elementwise import kernel
+from controllers.elementwise import column, kernel
 from controllers.plant_params import GnssRtk, ImuErrors, PlantParams
 from controllers.sampling import CONTROL_PERIOD_S
 from vehicle_io.localization import LocalizationConfig, fixes_from_enu
@@ -133,10 +133,17 @@ class Measurements:
                               self.gnss_x_m, self.gnss_y_m, self.gnss_std_m, self.gnss_psi_rad)
 
 
-def _gauss_markov(e: np.ndarray, z: np.ndarray, sigma: float, tau_s: float, dt_s: float) -> np.ndarray:
-    """Exact first-order Gauss-Markov step with stationary standard deviation sigma (z: N(0, 1) draws)."""
+def _gauss_markov_coefficients(sigma: float, tau_s: float, dt_s: float) -> tuple[float, float]:
+    """(a, b) of the exact first-order Gauss-Markov step e' = a e + b z with stationary standard
+    deviation sigma, correlation time tau_s and step dt_s (fixed for a sensor: computed once)."""
     a = np.exp(-dt_s / tau_s)
-    return a * e + sigma * np.sqrt(1.0 - a * a) * z
+    return a, sigma * np.sqrt(1.0 - a * a)
+
+
+def _gauss_markov(e: np.ndarray, z: np.ndarray, coefficients: tuple[float, float]) -> np.ndarray:
+    """One Gauss-Markov step of ``e`` with the N(0, 1) draws ``z`` (``_gauss_markov_coefficients``)."""
+    a, b = coefficients
+    return a * e + b * z
 
 
 _INIT_DRAWS = 4
@@ -247,6 +254,33 @@ def bias_walk(walk: np.ndarray, step: float, z: np.ndarray) -> None:
             walk[v] = walk[v] + step * z[k, v, 0]
 
 
+_YAW, _ACCEL_X, _ACCEL_Y, _SPEED, _SW = (_STEP_INDEX[ch] for ch in ("yaw_rate", "accel_x", "accel_y", "speed",
+                                                                     "sw_angle"))
+
+
+@kernel
+def vehicle_sensors(yaw, ax, ay, v, sw, white, gyro_bias, imu_on: bool, gyro_scale, walk, accel_scale, accel_bias,
+                    wheel_scaled: bool, wheel_factor, out: np.ndarray) -> None:
+    """The 10 ms sensors of every vehicle into ``out`` (5, N): yaw rate, accelerations (x, y), wheel
+    speed (floored at 0) and steering-wheel angle, from the true values (N,), the grid point's white
+    noise ``white`` (channels, N), the turn-on gyro bias and, with ``imu_on``, the IMU's scale errors,
+    bias walk and accelerometer bias (``accel_bias`` (2, N)), with ``wheel_scaled`` the wheel-speed
+    factor: the operations of one sample in one call, in the order numpy ran them on the arrays."""
+    for i in range(yaw.shape[0]):
+        y, a, b, s = yaw[i], ax[i], ay[i], v[i]
+        if imu_on:
+            y = gyro_scale[i] * y + walk[i]
+            a, b = accel_scale[i] * a + accel_bias[0, i], accel_scale[i] * b + accel_bias[1, i]
+        if wheel_scaled:
+            s = wheel_factor[i] * s
+        out[0, i] = y + gyro_bias[i] + white[_YAW, i]
+        out[1, i] = a + white[_ACCEL_X, i]
+        out[2, i] = b + white[_ACCEL_Y, i]
+        s = s + white[_SPEED, i]
+        out[3, i] = s if s > 0.0 or s != s else 0.0  # np.maximum(s, 0.0): NaN kept, -0.0 -> 0.0
+        out[4, i] = sw[i] + white[_SW, i]
+
+
 _IMU_DOMAIN = (2,)
 """The IMU errors' spawn-key suffix (the sensors' noise has none, the wind (1,): sim.disturbances)."""
 
@@ -350,11 +384,21 @@ class SensorModel:
         self.gyro_bias = np.zeros(n)
         self._gm_xy = np.zeros((2, n))
         self._gm_psi = np.zeros(n)
+        gnss_dt_s = 1.0 / c.gnss_rate_hz
+        self._gm_xy_coefficients = _gauss_markov_coefficients(c.gnss_position_sigma_m, c.gnss_position_correlation_s,
+                                                              gnss_dt_s)
+        self._gm_psi_coefficients = _gauss_markov_coefficients(c.gnss_heading_sigma_rad, 1.0, gnss_dt_s)
         if self._streams is not None:  # start the Gauss-Markov errors in their stationary distribution
             z0 = self._streams.initial()
             self.gyro_bias = c.imu_yaw_rate_bias_sigma_radps * z0[0]
             self._gm_xy = c.gnss_position_sigma_m * z0[1:3]
             self._gm_psi = c.gnss_heading_sigma_rad * z0[3]
+        # the kernel's per-vehicle (N,) forms of the scale errors and the accelerometer bias
+        self._gyro_scale = column(self._imu.gyro_scale if self._imu is not None else 1.0, n)
+        self._accel_scale = column(self._imu.accel_scale if self._imu is not None else 1.0, n)
+        self._accel_bias = np.ascontiguousarray(self._imu.accel_bias if self._imu is not None else np.zeros((2, n)),
+                                                dtype=np.float64)
+        self._wheel_factors = column(self._wheel_factor, n)
         self._history: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
         self._last_gnss_t = -np.inf
         self._gnss: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -369,7 +413,7 @@ class SensorModel:
         if z is None:
             white = np.zeros((len(_STEP_CHANNELS), self.n))
         else:  # every white noise of the grid point in one product
-            white = self._white_sigma * z
+            white = np.multiply(self._white_sigma, z, order="C")  # the kernel's one (C) layout, also for N > 1
             if self._white_off:
                 white[self._white_off] = 0.0
 
@@ -389,34 +433,28 @@ class SensorModel:
                 (fwd, left), cs, sn = self._arm, np.cos(hpsi), np.sin(hpsi)
                 hx, hy = hx + cs * fwd - sn * left, hy + sn * fwd + cs * left
             if z is not None:
-                dt = 1.0 / c.gnss_rate_hz
-                self._gm_xy = _gauss_markov(self._gm_xy, z[_GM_XY], c.gnss_position_sigma_m,
-                                            c.gnss_position_correlation_s, dt)
-                self._gm_psi = _gauss_markov(self._gm_psi, z[_STEP_INDEX["gm_psi"]], c.gnss_heading_sigma_rad, 1.0,
-                                             dt)
+                self._gm_xy = _gauss_markov(self._gm_xy, z[_GM_XY], self._gm_xy_coefficients)
+                self._gm_psi = _gauss_markov(self._gm_psi, z[_STEP_INDEX["gm_psi"]], self._gm_psi_coefficients)
             self._gnss = (hx + self._gm_xy[0] + white[_STEP_INDEX["jitter_x"]],
                           hy + self._gm_xy[1] + white[_STEP_INDEX["jitter_y"]],
                           hpsi + self._gm_psi + white[_STEP_INDEX["jitter_psi"]])
             self._gnss_t = th
-            utc = (np.round((c.utc_start_s + th) / _GGA_TIME_RESOLUTION_S) * _GGA_TIME_RESOLUTION_S) % 86400.0
+            # round() on a float: half to even, as np.round, without numpy's dispatch for one number
+            utc = (round((c.utc_start_s + th) / _GGA_TIME_RESOLUTION_S) * _GGA_TIME_RESOLUTION_S) % 86400.0
             self._gnss_epoch = (np.full(self.n, float(t_s)), np.full(self.n, utc),
                                 np.full(self.n, int(FixQuality.RTK_FIXED)), np.full(self.n, c.gst_sigma_m))
         assert self._gnss is not None  # the first call always samples a fix (_last_gnss_t = -inf)
         gx, gy, gpsi = self._gnss
         out_s, utc_s, quality, std = self._gnss_epoch
-        yaw, ax, ay, v = np.asarray(yaw_rate_radps), np.asarray(accel_x_mps2), np.asarray(accel_y_mps2), \
-            np.asarray(v_x_mps)
-        if (imu := self._imu) is not None:  # scale, the bias walk beside the turn-on bias (the ARW: white)
-            yaw = imu.gyro_scale * yaw + imu.gyro_walk(t_s)
-            ax, ay = imu.accel_scale * ax + imu.accel_bias[0], imu.accel_scale * ay + imu.accel_bias[1]
-        if self._wheel_scaled:
-            v = self._wheel_factor * v
+        imu = self._imu  # scale, the bias walk beside the turn-on bias (the ARW: white)
+        out = np.empty((5, self.n))
+        vehicle_sensors(column(yaw_rate_radps, self.n), column(accel_x_mps2, self.n), column(accel_y_mps2, self.n),
+                        column(v_x_mps, self.n), column(sw_angle_rad, self.n), white, self.gyro_bias,
+                        imu is not None, self._gyro_scale, imu.gyro_walk(t_s) if imu is not None else self.gyro_bias,
+                        self._accel_scale, self._accel_bias, self._wheel_scaled, self._wheel_factors, out)
+        yaw, ax, ay, v, sw = out
         return Measurements(
             gnss_x_m=gx, gnss_y_m=gy, gnss_psi_rad=gpsi, gnss_age_s=t_s - self._gnss_t, gnss_new=new,
-            yaw_rate_radps=yaw + self.gyro_bias + white[_STEP_INDEX["yaw_rate"]],
-            accel_x_mps2=ax + white[_STEP_INDEX["accel_x"]],
-            accel_y_mps2=ay + white[_STEP_INDEX["accel_y"]],
-            speed_mps=np.maximum(v + white[_STEP_INDEX["speed"]], 0.0),
-            sw_angle_rad=np.asarray(sw_angle_rad) + white[_STEP_INDEX["sw_angle"]],
+            yaw_rate_radps=yaw, accel_x_mps2=ax, accel_y_mps2=ay, speed_mps=v, sw_angle_rad=sw,
             gnss_output_s=out_s, gnss_utc_s=utc_s, gnss_quality=quality, gnss_std_m=std,
         )
