@@ -119,6 +119,10 @@ def sentence_fields(epoch: GnssEpoch, sid: str, high_precision: bool = True,
     raise ValueError(f"unsupported NMEA sentence {sid!r} ({', '.join(SENTENCE_IDS)})")
 
 
+_PLANS = {sid: tuple((attr, kind, kind in _PLAIN) for attr, kind in defs) for sid, defs in _DEFINITIONS.items()}
+"""Each sentence's fields in order: (attribute, type, written as ``str(value)``), decided once."""
+
+
 def _serialize(talker: str, sid: str, fields: dict[str, object], high_precision: bool,
                formatted: dict[tuple[str, object], str] | None = None) -> bytes:
     """``NMEAMessage(talker, sid, GET, hpnmeamode=high_precision, **fields).serialize()``, built from
@@ -126,9 +130,13 @@ def _serialize(talker: str, sid: str, fields: dict[str, object], high_precision:
     formatter's results by (type, value), kept across the sentences of one epoch with one
     ``high_precision`` (its time is in three sentences, its position in two)."""
     val2str = NMEAMessage.val2str
-    body = talker + sid
-    for attr, kind in _DEFINITIONS[sid]:
+    parts = [talker + sid]
+    append = parts.append
+    for attr, kind, plain in _PLANS[sid]:
         val: object
+        if plain:
+            append(str(fields[attr]))
+            continue
         if kind == LAD:  # the hemisphere from the sign, as pynmeagps derives it ("N" for an empty field)
             lat = fields["lat"]
             val = "S" if isinstance(lat, int | float) and lat < 0 else "N"
@@ -137,17 +145,15 @@ def _serialize(talker: str, sid: str, fields: dict[str, object], high_precision:
             val = "W" if isinstance(lon, int | float) and lon < 0 else "E"
         else:
             val = fields[attr]
-            if kind in _PLAIN:
-                body += "," + str(val)
-                continue
         if formatted is None:
-            body += "," + val2str(val, kind, high_precision)
+            append(val2str(val, kind, high_precision))
             continue
         key = (kind, val)
         text = formatted.get(key)
         if text is None:
             text = formatted[key] = val2str(val, kind, high_precision)
-        body += "," + text
+        append(text)
+    body = ",".join(parts)
     return f"${body}*{calc_checksum(body)}\r\n".encode()
 
 
