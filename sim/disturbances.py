@@ -209,7 +209,7 @@ class RoughnessField:
 
 def _grid_points(t0_s: float, n_sub: int, h_s: float, last: int, what: str) -> np.ndarray:
     """The grid points floor(t / 10 ms) of the substeps t0 + j h (never before ``last``, the field's)."""
-    ticks = np.array([math.floor((t0_s + j * h_s) / NOISE_TICK_S + 1e-6) for j in range(n_sub)], dtype=np.int64)
-    if ticks[0] < last:
+    points = [math.floor((t0_s + j * h_s) / NOISE_TICK_S + 1e-6) for j in range(n_sub)]
+    if points[0] < last:  # on the Python ints: numpy's scalars cost more than the list
         raise ValueError(f"{what} asked at t = {t0_s} s, before its last grid point")
-    return ticks
+    return np.array(points, dtype=np.int64)

@@ -214,6 +214,9 @@ class NoiseStreams:
         """The draws of ``count`` consecutive grid points from the one at ``t_s``, (count, N, channels)
         (a batch's several grid points in one call: the vehicle's substeps); times never go back."""
         i = self._index(t_s)
+        j = self._row(i, t_s)
+        if count <= self._block.shape[1] - j:  # within the block (a 10 ms tick's one point): a view
+            return self._block[:, j:j + count].transpose(1, 0, 2)
         parts = []
         while count > 0:
             j = self._row(i, t_s)
