@@ -442,7 +442,9 @@ class SoakStats:
         res.engaged_fraction = res.engaged_cycles / (n - self.first_engaged) if self.first_engaged is not None else 0.0
         res.deadline_misses = drive.deadline_misses
         res.deadline_misses_in_steal, res.cpu_steal_s = drive.deadline_misses_in_steal, drive.cpu_steal_s
-        if res.samples and res.samples[-1].t_s < self.t_last - 1e-9:
+        # Samples keep t to the ms (_sample): compare at that precision, or the last cycle, sampled
+        # already, gets a second sample at the same time.
+        if res.samples and res.samples[-1].t_s < round(self.t_last, 3):
             res.samples.append(_sample(self.t_last, self.wall0, self.stack))
         res.disengagements = drive.disengagements
         cum = np.cumsum(self.hist)

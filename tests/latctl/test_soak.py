@@ -162,3 +162,24 @@ def test_two_process_soak_runs_the_simulator_as_a_child(tmp_path):
     # the log holds every cycle and command; the node's per-message counts are not known here
     assert res.log["complete"] and res.log["counts_match"] and res.log["sensor_frames_sent"] is None, res.log
     assert res.node_late_ticks >= 0 and len(res.samples) >= 3
+
+
+@pytest.mark.parametrize("t_end", [2.0, 2.0 + 4e-10, 2.0 - 4e-10, 2.0004, 1.995])
+def test_the_last_cycle_is_sampled_once(t_end):
+    """A drive whose last cycle falls on a sample time (up to float rounding of the cycle times, which
+    the sample keeps to the ms) ends with that one sample, not a second one at the same time; one
+    that does not (1.995) gets its own."""
+    from types import SimpleNamespace
+
+    from latctl.soak import SoakConfig, SoakResult, SoakStats
+
+    stack = SimpleNamespace(loop=SimpleNamespace(path=SimpleNamespace(length_m=100.0)), logger=None)
+    cfg = SoakConfig(sample_every_s=1.0)
+    res = SoakResult(cfg)
+    stats = SoakStats(stack, cfg, res, 0.0, None, lambda: None)
+    for t in [*np.arange(0.0, 1.99, 0.05), t_end]:
+        stats.append({"t_s": float(t), "compute_ms": 0.5, "jitter_ms": 0.0, "engaged": True})
+    stats.finish(SimpleNamespace(deadline_misses=0, deadline_misses_in_steal=0, cpu_steal_s=0.0, disengagements=0))
+    t = [s.t_s for s in res.samples]
+    assert np.all(np.diff(t) > 0), t
+    assert t[:2] == [0.0, 1.0] and t[-1] == round(t_end, 3) and len(t) == 3
