@@ -8,15 +8,16 @@ raises: a frame that cannot be used comes back with ``reason`` set (see ``REASON
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from itertools import repeat
 from pathlib import Path
-from typing import cast
+from typing import Any
 
 import can
 import cantools
 from cantools.database.can import Database, Message
+from cantools.database.utils import create_encode_decode_formats
 
 from dbc import contract_path
 from vehicle_io.checksum import frame_checksum
@@ -51,6 +52,48 @@ class MessageSpec:
     """Index of the CHECKSUM byte in the payload."""
     counter_modulus: int
     """The COUNTER rolls over at this value (16 for 4 bits)."""
+
+
+@dataclass(frozen=True)
+class _Packing:
+    """One message's bits as cantools packs them, for a message whose every signal is little-endian
+    and that has no multiplexer (every message of the contract): cantools' own compiled bitstruct
+    format of the message (``create_encode_decode_formats``, what ``Message.encode``/``decode`` use)
+    and each signal's cantools conversion. ``Message.encode`` is ``encode_data`` of these plus its
+    generic layers (the container, strict and multiplexer branches, a big-endian pack of nothing,
+    two int conversions); with only little-endian signals the payload is the little-endian pack's
+    bytes reversed (``decode_data`` unpacks the reversed payload the same way)."""
+
+    pack: Callable[[Mapping[str, int | float]], bytes]
+    unpack: Callable[[bytes], dict[str, int | float]]
+    to_raw: tuple[tuple[str, float, float, int | None, Callable[[float], int | float]], ...]
+    """(signal, minimum, maximum, value if absent, ``conversion.numeric_scaled_to_raw``) of every
+    payload signal (all but COUNTER and CHECKSUM, in the DBC's order); minimum/maximum NaN where the
+    DBC has none; absent: 0 for FRESHNESS and MAC, None (not encodable) for the others."""
+    counter_raw: Callable[[float], int | float]
+    checksum_raw: int | float
+    """The raw value of a CHECKSUM of 0 (set over it after the pack)."""
+    to_scaled: tuple[tuple[str, Callable[[float, bool], Any]], ...]
+    """(signal, ``conversion.raw_to_scaled``) of every signal, in the DBC's order (decode_data's);
+    called with decode_choices False: a number (cantools types it with the labels too)."""
+
+
+def _packing(msg: Message) -> _Packing | None:
+    """The message's ``_Packing``, None where cantools' generic path is needed (big-endian signals,
+    multiplexing)."""
+    if any(s.byte_order != "little_endian" or s.is_multiplexer or s.multiplexer_ids for s in msg.signals):
+        return None
+    formats = create_encode_decode_formats(msg.signals, msg.length)
+    conv = {s.name: s.conversion for s in msg.signals}
+    return _Packing(
+        pack=formats.little_endian.pack, unpack=formats.little_endian.unpack,
+        to_raw=tuple((s.name, math.nan if s.minimum is None else float(s.minimum),
+                      math.nan if s.maximum is None else float(s.maximum), 0 if s.name in AUTH_SIGNALS else None,
+                      s.conversion.numeric_scaled_to_raw)
+                     for s in msg.signals if s.name not in (COUNTER_SIGNAL, CHECKSUM_SIGNAL)),
+        counter_raw=conv[COUNTER_SIGNAL].numeric_scaled_to_raw,
+        checksum_raw=conv[CHECKSUM_SIGNAL].numeric_scaled_to_raw(0),
+        to_scaled=tuple((s.name, s.conversion.raw_to_scaled) for s in msg.signals))
 
 
 @dataclass(frozen=True)
@@ -107,14 +150,16 @@ class CanCodec:
         self._ranges: dict[str, list[tuple[str, float, float, float]]] = {}
         self._auth: dict[str, tuple[str, ...]] = {}
         self._signal_set: dict[str, frozenset[str]] = {}
-        # Per message: the (signal, minimum, maximum) ``clip`` clamps (COUNTER and CHECKSUM are set
-        # after it), and whether a clipped frame passes cantools' strict check by construction:
-        # every signal has both bounds, COUNTER's and CHECKSUM's take every value encode writes.
+        # Per message: the (signal, minimum, maximum) ``clip`` clamps (COUNTER and CHECKSUM are set after it).
         self._clipped: dict[str, list[tuple[str, float, float]]] = {}
-        self._clip_proves: dict[str, bool] = {}
         # Per frame id, what decode needs (one lookup a frame): the message, its spec and its range
         # checks as (signal, minimum, maximum, lowest accepted, highest accepted), COUNTER and CHECKSUM aside.
-        self._rx: dict[int, tuple[Message, MessageSpec, tuple[tuple[str, float, float, float, float], ...]]] = {}
+        self._rx: dict[int, tuple[Message, MessageSpec, tuple[tuple[str, float, float, float, float], ...],
+                                  _Packing | None]] = {}
+        # Per message: its _Packing (None: cantools' generic encode and decode), and the signals a caller
+        # may give ``encode`` (all but COUNTER and CHECKSUM).
+        self._packing: dict[str, _Packing | None] = {}
+        self._payload_set: dict[str, frozenset[str]] = {}
         for msg in self.db.messages:
             if msg.is_extended_frame or msg.is_fd or msg.is_container:
                 raise ValueError(f"DBC message {msg.name}: only classical CAN frames with 11-bit ids")
@@ -147,13 +192,17 @@ class CanCodec:
             for n, lo, hi in self._clipped[msg.name]:
                 if not lo <= hi:
                     raise ValueError(f"DBC message {msg.name}: {n} has minimum {lo} above maximum {hi}")
+            # Whether a frame of numbers within their bounds passes cantools' strict check by construction:
+            # every signal has both bounds, COUNTER's and CHECKSUM's take every value encode writes.
+            clip_proves = (all(s.minimum is not None and s.maximum is not None for s in msg.signals)
+                           and (ctr.minimum or 0) <= 0 and (ctr.maximum or 0) >= (1 << ctr.length) - 1
+                           and (csum.minimum or 0) <= 0)
+            packing = _packing(msg)
+            self._packing[msg.name] = packing if clip_proves else None
+            self._payload_set[msg.name] = self._signal_set[msg.name] - {COUNTER_SIGNAL, CHECKSUM_SIGNAL}
             self._rx[msg.frame_id] = (msg, self._specs[msg.name], tuple(
                 (n, lo, hi, lo - tol, hi + tol) for n, lo, hi, tol in self._ranges[msg.name]
-                if n not in (COUNTER_SIGNAL, CHECKSUM_SIGNAL)))  # those two are taken out before the check
-            self._clip_proves[msg.name] = (
-                all(s.minimum is not None and s.maximum is not None for s in msg.signals)
-                and (ctr.minimum or 0) <= 0 and (ctr.maximum or 0) >= (1 << ctr.length) - 1
-                and (csum.minimum or 0) <= 0)
+                if n not in (COUNTER_SIGNAL, CHECKSUM_SIGNAL)), packing)  # those two are taken out before the check
 
     # --- the contract ---------------------------------------------------------------------------
 
@@ -217,37 +266,56 @@ class CanCodec:
         Values outside the DBC range raise ValueError, unless ``clip`` clamps them to the range.
         FRESHNESS and MAC, where the message has them, are 0 unless given (vehicle_io.secoc fills them).
 
-        cantools' strict check (exactly the message's signals, each within its range, labels known)
-        runs on every frame, except a clipped one whose signals are exactly the message's and whose
-        every bounded value ended up a number within its bounds: there the check cannot fail, and it
-        cost a third of the simulator node's CAN transmit time. The bytes are cantools' either way.
+        A frame whose signals are all numbers within the DBC's ranges (after the clamp with ``clip``),
+        none missing and none unknown -- every frame the loop and the simulator node send -- is
+        packed by cantools' compiled format and conversions directly (``_Packing``): cantools'
+        strict check cannot fail on it. Anything else (labels, bools, NaN, a missing or unknown
+        signal, out of range without ``clip``) goes through cantools' ``Message.encode`` with its
+        strict check. The bytes are cantools' either way (tests/vehicle_io/test_can_codec_clip.py).
         """
         spec = self.spec(name)
+        packing = self._packing[name]
+        if packing is not None and signals.keys() <= self._payload_set[name]:
+            raw: dict[str, int | float] = {}
+            for sig, lo, hi, absent, to_raw in packing.to_raw:
+                v = signals.get(sig, absent)
+                if (type(v) is float or type(v) is int) and lo <= v <= hi:
+                    raw[sig] = to_raw(v)  # the common case, unchanged by the clamp (NaN fails)
+                elif clip and isinstance(v, _NUMBER) and not isinstance(v, bool) and math.isfinite(v):
+                    raw[sig] = to_raw(min(max(v, lo), hi))
+                else:  # a label, a bool, not finite, out of range without clip, a missing signal: cantools judges
+                    break
+            else:
+                raw[COUNTER_SIGNAL] = packing.counter_raw(int(counter) % spec.counter_modulus)
+                raw[CHECKSUM_SIGNAL] = packing.checksum_raw
+                try:
+                    data = bytearray(packing.pack(raw)[::-1])
+                except (cantools.database.errors.EncodeError, ValueError, TypeError, KeyError) as exc:
+                    raise ValueError(f"cannot encode CAN message {name}: {exc}") from None
+                data[spec.checksum_byte] = frame_checksum(spec.frame_id, data, spec.checksum_byte)
+                return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data)
+        return self._encode_strict(spec, signals, counter, clip)
+
+    def _encode_strict(self, spec: MessageSpec, signals: Mapping[str, SignalValue | str], counter: int,
+                       clip: bool) -> can.Message:
+        """``encode`` of any other frame: the clamp, then cantools' ``Message.encode`` with its strict check."""
+        name = spec.name
         msg = self._by_id[spec.frame_id]
         values: dict[str, SignalValue | str] = dict(signals)
         for sig in self._auth[name]:
             values.setdefault(sig, 0)
-        proven = clip and self._clip_proves[name]
         if clip:
-            isfinite = math.isfinite
             for sig, lo, hi in self._clipped[name]:
                 v = values.get(sig)
-                tv = type(v)
-                if (tv is float or tv is int) and lo <= cast(float, v) <= hi:
-                    continue  # the common case, unchanged by the clamp (NaN and inf fail the test)
-                if isinstance(v, _NUMBER) and not isinstance(v, bool) and isfinite(v):
+                if isinstance(v, _NUMBER) and not isinstance(v, bool) and math.isfinite(v):
                     values[sig] = min(max(v, lo), hi)
-                else:  # absent, a label, a bool, not finite: cantools judges
-                    proven = False
         values[COUNTER_SIGNAL] = int(counter) % spec.counter_modulus
         values[CHECKSUM_SIGNAL] = 0
-        # Exactly the message's signals, each a finite number within its bounds: strict cannot fail.
-        strict = not (proven and values.keys() == self._signal_set[name])
         try:
-            for sig, v in values.items() if strict else ():
+            for sig, v in values.items():
                 if isinstance(v, float) and not math.isfinite(v):
                     raise ValueError(f"signal {sig!r} is {v}")
-            data = bytearray(msg.encode(values, scaling=True, padding=False, strict=strict))
+            data = bytearray(msg.encode(values, scaling=True, padding=False, strict=True))
             # CHECKSUM fills one whole byte (checked at construction): set it in place, not by a second encode
             data[spec.checksum_byte] = frame_checksum(spec.frame_id, data, spec.checksum_byte)
         except (cantools.database.errors.EncodeError, ValueError, TypeError, KeyError) as exc:
@@ -263,23 +331,27 @@ class CanCodec:
         if rx is None:
             ext = " (extended)" if frame.is_extended_id else ""
             return DecodedFrame(None, fid, {}, False, None, "unknown_id", f"id 0x{fid:X}{ext} not in the DBC")
-        msg, spec, ranges = rx
+        msg, spec, ranges, packing = rx
         data = bytes(frame.data or b"")
         if len(data) != spec.length_bytes:
             return DecodedFrame(
                 msg.name, fid, {}, False, None, "length", f"{len(data)} bytes, expected {spec.length_bytes}"
             )
-        try:
-            raw = msg.decode(data, decode_choices=False, scaling=True)
-        except Exception as exc:  # noqa: BLE001 - a receiver must survive any payload
-            return DecodedFrame(msg.name, fid, {}, False, None, "undecodable", str(exc))
-        if not isinstance(raw, dict):  # a container message decodes to a list; the contract has none
-            return DecodedFrame(msg.name, fid, {}, False, None, "undecodable", "container message")
         signals: dict[str, SignalValue]
-        if all(map(isinstance, raw.values(), repeat(_NUMBER))):  # without choices, all numbers: checked in C
-            signals = dict(raw)  # type: ignore[arg-type]
+        if packing is not None:  # decode_data's unpack and scaling without Message.decode's generic layers
+            unpacked = packing.unpack(data[::-1])  # a payload of the message's length always unpacks
+            signals = {sig: to_scaled(unpacked[sig], False) for sig, to_scaled in packing.to_scaled}
         else:
-            signals = {k: v for k, v in raw.items() if isinstance(v, _NUMBER)}
+            try:
+                raw = msg.decode(data, decode_choices=False, scaling=True)
+            except Exception as exc:  # noqa: BLE001 - a receiver must survive any payload
+                return DecodedFrame(msg.name, fid, {}, False, None, "undecodable", str(exc))
+            if not isinstance(raw, dict):  # a container message decodes to a list; the contract has none
+                return DecodedFrame(msg.name, fid, {}, False, None, "undecodable", "container message")
+            if all(map(isinstance, raw.values(), repeat(_NUMBER))):  # without choices, all numbers: checked in C
+                signals = dict(raw)  # type: ignore[arg-type]
+            else:
+                signals = {k: v for k, v in raw.items() if isinstance(v, _NUMBER)}
         counter = int(signals.pop(COUNTER_SIGNAL))
         received = int(signals.pop(CHECKSUM_SIGNAL))
         expected = frame_checksum(fid, data, spec.checksum_byte)

@@ -114,3 +114,18 @@ def test_in_range_frames_give_cantools_strict_bytes(frame) -> None:
     clipped encode gives cantools' own strict payload."""
     name, values, counter = frame
     assert bytes(CODEC.encode(name, values, counter, clip=True).data) == reference(name, values, counter)
+
+
+@settings(max_examples=200, deadline=None)
+@given(in_range_frames())
+def test_in_range_frames_without_clip_give_cantools_strict_bytes(frame) -> None:
+    """The same frames without ``clip`` (the fault injector's, a port's): the direct pack is taken as
+    well, and it is cantools' strict payload too."""
+    name, values, counter = frame
+    assert bytes(CODEC.encode(name, values, counter).data) == reference(name, values, counter)
+
+
+def test_every_message_of_the_contract_is_packed_directly() -> None:
+    """The direct pack (cantools' compiled format, without Message.encode's generic layers) serves
+    every message, so the hypothesis tests above compare it on every signal of the DBC."""
+    assert all(CODEC._packing[name] is not None for name in CODEC.message_names)

@@ -98,3 +98,17 @@ def test_arbitrary_payloads_under_a_dbc_id_are_accepted_only_with_a_right_crc(ms
         assert checksum_ok(bad)
     else:
         assert store.get(CODEC.decode(bad).name) is None
+
+
+@SETTINGS
+@given(st.sampled_from(NAMES), st.binary(min_size=8, max_size=8))
+def test_decode_gives_cantools_values_for_every_payload(name, data):
+    """Any payload of a message's length: the codec's signals are cantools' own ``Message.decode``
+    (scaled, labels off), value, type and order, every signal of the DBC; COUNTER and CHECKSUM apart."""
+    msg = CODEC.db.get_message_by_name(name)
+    expected = msg.decode(data, decode_choices=False, scaling=True)
+    frame = CODEC.decode(can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=data))
+    assert frame.counter == expected.pop("COUNTER")
+    expected.pop("CHECKSUM")
+    got = frame.signals if frame.reason in (None, "checksum", "range") else {}
+    assert [(k, v, type(v)) for k, v in got.items()] == [(k, v, type(v)) for k, v in expected.items()]
