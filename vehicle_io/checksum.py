@@ -35,14 +35,22 @@ _TABLE = _crc8_table(0x1D)  # SAE J1850
 _TABLE_H2F = _crc8_table(0x2F)  # AUTOSAR 8H2F
 
 
-def _crc8(table: tuple[int, ...], *parts: bytes | bytearray | memoryview | tuple[int, ...]) -> int:
-    """The CRC of the parts' bytes in order, as of their concatenation (not built: every frame sent or
-    received pays this)."""
-    crc = _INIT
+def _crc8_run(table: tuple[int, ...], crc: int, *parts: bytes | bytearray | memoryview | tuple[int, ...]) -> int:
+    """The CRC register after the parts' bytes in order from ``crc``, as of their concatenation (not
+    built: every frame sent or received pays this), before the final XOR."""
     for part in parts:
         for byte in part:
             crc = table[crc ^ byte]
-    return crc ^ _XOR_OUT
+    return crc
+
+
+def _crc8(table: tuple[int, ...], *parts: bytes | bytearray | memoryview | tuple[int, ...]) -> int:
+    """The CRC of the parts' bytes in order, as of their concatenation."""
+    return _crc8_run(table, _INIT, *parts) ^ _XOR_OUT
+
+
+_ID_REGISTER: dict[int, int] = {}
+"""The J1850 register after a frame id's two bytes (at most 65 536 entries: the id's low 16 bits)."""
 
 
 def crc8_sae_j1850(data: bytes | bytearray | memoryview) -> int:
@@ -62,5 +70,8 @@ def frame_checksum(frame_id: int, payload: bytes | bytearray | memoryview, check
     """
     if not 0 <= checksum_byte < len(payload):
         raise ValueError(f"checksum byte {checksum_byte} outside a {len(payload)}-byte payload")
-    return _crc8(_TABLE, (frame_id & 0xFF, (frame_id >> 8) & 0xFF), payload[:checksum_byte],
-                 payload[checksum_byte + 1:])
+    key = frame_id & 0xFFFF
+    crc = _ID_REGISTER.get(key)
+    if crc is None:  # the id's bytes once per id, not per frame: two of the loop's nine steps
+        crc = _ID_REGISTER[key] = _crc8_run(_TABLE, _INIT, (key & 0xFF, key >> 8))
+    return _crc8_run(_TABLE, crc, payload[:checksum_byte], payload[checksum_byte + 1:]) ^ _XOR_OUT
