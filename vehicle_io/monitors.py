@@ -46,6 +46,7 @@ import threading
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from itertools import groupby
 
 from vehicle_io.can_codec import CanCodec
 from vehicle_io.can_store import Latest, RxEvent
@@ -159,6 +160,11 @@ class FrozenSignalMonitor:
             q = abs(float(codec.db.get_message_by_name(codec.spec(s.message).name).get_signal_by_name(s.signal).scale))
             q = max(q, s.resolution)
             self.limits[(s.message, s.signal)] = frozen_samples(q, s.noise_sigma, thresholds.false_alarm_p)
+        # The checks in ``limits``' order, consecutive signals of one message in one group (its frame
+        # looked up once): (message, ((key, signal, limit), ...)).
+        self._groups: tuple[tuple[str, tuple[tuple[tuple[str, str], str, int], ...]], ...] = tuple(
+            (msg, tuple((key, key[1], limit) for key, limit in items))
+            for msg, items in groupby(self.limits.items(), key=lambda item: item[0][0]))
         self._last: dict[tuple[str, str], tuple[float, float, int]] = {}
         """(message, signal) -> (rx time of the last sample seen, its value, fresh samples equal to it since
         it first came); no entry: no sample since the start, the last missing frame or the last stop."""
@@ -170,25 +176,27 @@ class FrozenSignalMonitor:
             last.clear()
             return None
         frozen = []
-        for key, limit in self.limits.items():
-            msg, sig = key
+        for msg, checks in self._groups:
             frame = latest.get(msg)
             if frame is None:
-                last.pop(key, None)
+                for key, _, _ in checks:
+                    last.pop(key, None)
                 continue
-            value = float(frame.signals[sig])
-            prev = last.get(key)
-            if prev is None:
-                n = 0
-            elif frame.rx_time_s == prev[0]:
-                n = prev[2]  # the same frame again: not a new sample
-            elif value == prev[1]:
-                n = prev[2] + 1
-            else:
-                n = 0
-            last[key] = (frame.rx_time_s, value, n)
-            if n >= limit:
-                frozen.append(f"{msg}.{sig} {value:g} for {n + 1} samples")
+            signals, rx = frame.signals, frame.rx_time_s
+            for key, sig, limit in checks:
+                value = float(signals[sig])
+                prev = last.get(key)
+                if prev is None:
+                    n = 0
+                elif rx == prev[0]:
+                    n = prev[2]  # the same frame again: not a new sample
+                elif value == prev[1]:
+                    n = prev[2] + 1
+                else:
+                    n = 0
+                last[key] = (rx, value, n)
+                if n >= limit:
+                    frozen.append(f"{msg}.{sig} {value:g} for {n + 1} samples")
         return ", ".join(frozen) or None
 
 
