@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from itertools import repeat
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 import cantools
@@ -96,9 +96,11 @@ def _packing(msg: Message) -> _Packing | None:
         to_scaled=tuple((s.name, s.conversion.raw_to_scaled) for s in msg.signals))
 
 
-@dataclass(frozen=True)
-class DecodedFrame:
-    """Result of decoding one received frame; ``reason is None`` means usable (apart from the counter)."""
+class DecodedFrame(NamedTuple):
+    """Result of decoding one received frame; ``reason is None`` means usable (apart from the counter).
+
+    Immutable like the frozen dataclass it was, at a third of its construction cost (a tuple, no
+    ``object.__setattr__`` per field): every frame received and every frame the gate checks makes one."""
 
     name: str | None
     """Message name, None for an id the DBC does not define."""

@@ -37,6 +37,7 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import NamedTuple
 
 import can
 
@@ -51,9 +52,8 @@ STATUS_TIMEOUT = "timeout"
 STATUS_ERRORS = "errors"
 
 
-@dataclass(frozen=True)
-class Latest:
-    """The last accepted frame of one message."""
+class Latest(NamedTuple):
+    """The last accepted frame of one message (immutable; a tuple: one is made per accepted frame)."""
 
     name: str
     signals: Mapping[str, SignalValue]
@@ -65,9 +65,9 @@ class Latest:
     """``msg.timestamp`` as the interface reported it (for logs; its epoch depends on the interface)."""
 
 
-@dataclass(frozen=True)
-class RxEvent:
-    """One received frame and what the store made of it (handed to frame callbacks)."""
+class RxEvent(NamedTuple):
+    """One received frame and what the store made of it (handed to frame callbacks; immutable, a tuple:
+    one is made per frame received)."""
 
     msg: can.Message
     frame: DecodedFrame

@@ -280,7 +280,8 @@ class ControlLoop:
             bad = st.invalid_messages(t)
             failures["can"] = ", ".join(f"{k} {v}" for k, v in sorted(bad.items())) or "recovering"
         vals: dict[str, Any] = st.get_many(REQUIRED_MESSAGES)
-        if "can" not in failures and any(latest is None for latest in vals.values()):  # not ``in``: Latest.__eq__
+        # all(): a Latest is always true, None false; ``None in`` would call Latest.__eq__ on each
+        if "can" not in failures and not all(vals.values()):
             failures["can"] = f"{next(name for name, latest in vals.items() if latest is None)} missing"
         steer = vals["STEER_STATUS"]
         if steer is not None:
