@@ -41,6 +41,16 @@ def _socketcan_unavailable(ifname: str = VCAN) -> str | None:
     return None
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """A test on the shared real-time drive carries the ``realtime`` marker: `make test` runs those
+    alone (pyproject.toml); without it the drive would run in the parallel pass, beside another
+    worker's CPU load, and its CAN timeouts fire (seen: 100 ms IMU timeouts in a -n 2 run)."""
+    unmarked = [i.nodeid for i in items if "realtime_t3" in getattr(i, "fixturenames", ())
+                and i.get_closest_marker("realtime") is None]
+    if unmarked:
+        raise pytest.UsageError(f"uses realtime_t3 without @pytest.mark.realtime: {', '.join(unmarked)}")
+
+
 def pytest_runtest_setup(item: pytest.Item) -> None:
     if item.get_closest_marker("socketcan") is not None:
         reason = _socketcan_unavailable()

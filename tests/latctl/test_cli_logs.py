@@ -79,6 +79,7 @@ def test_logger_locks_its_file_and_refuses_an_existing_one(tmp_path):
     assert not path.exists()
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_existing_log_needs_force_and_force_never_takes_a_file_being_written(tmp_path):
     """`simulate --log X` on an existing X: one line, status 2, X untouched; with --force a new log.
@@ -113,7 +114,7 @@ def test_existing_log_needs_force_and_force_never_takes_a_file_being_written(tmp
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
 @pytest.mark.parametrize("command", [
     ["simulate", "-t", "T1"],
-    ["demo", "--max-time", "1", "--speedup", "4", "--no-noise"],
+    pytest.param(["demo", "--max-time", "1", "--speedup", "4", "--no-noise"], marks=pytest.mark.realtime),
 ])
 @pytest.mark.slow
 def test_unwritable_log_keeps_the_summary_and_fails_in_one_line(tmp_path, command):
@@ -141,6 +142,7 @@ def _terminate(proc: subprocess.Popen, log: Path, after_s: float) -> tuple[str, 
             proc.kill()
 
 
+@pytest.mark.realtime
 def test_sigterm_on_demo_stops_with_summary_and_a_complete_log(tmp_path):
     """SIGTERM 2 s into a 30 s demo: the run stops at its next cycle (status 0: a supervisor's stop),
     prints its summary saying so, and the log has its footer and summary with every cycle the
@@ -158,6 +160,7 @@ def test_sigterm_on_demo_stops_with_summary_and_a_complete_log(tmp_path):
     assert read.columns("/control/cycle")["log_time_ns"].size == cycles > 20
 
 
+@pytest.mark.realtime
 def test_sigterm_on_soak_stops_with_summary_and_a_complete_log(tmp_path):
     """The same for `soak` (--json): the result names the signal and its own log check (footer,
     counts equal to the loop's) holds on the shortened run."""

@@ -38,7 +38,7 @@ from tests.support.steer_checks import assert_wheel_ramps_out_bounded
 from vehicle_io.can_store import UNKNOWN_MESSAGE
 from vehicle_io.mcap_read import DriveLog
 
-pytestmark = pytest.mark.slow  # real-time drives with injected faults
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # real-time drives with injected faults
 
 P = default_vehicle()
 """The default (realistic) plant. Its EPS hold once drifted here after a release (a chatter of the

@@ -31,7 +31,7 @@ from reference.trajectories import get_trajectory
 from sim.steering_ecu import SteerMode
 from vehicle_io.safety_gate import HARD_ANGLE_MARGIN_RAD, HARD_MAX_SW_ANGLE_RAD, HARD_MAX_SW_RATE_RADPS
 
-pytestmark = pytest.mark.slow  # real-time drives with injected faults
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # real-time drives with injected faults
 
 WIDE = default_vehicle().with_(max_steering_wheel_angle_rad=12.0, max_steering_wheel_rate_radps=17.0)
 SPEEDUP = 1.0

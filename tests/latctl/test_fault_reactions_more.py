@@ -147,6 +147,7 @@ def test_after_each_disengagement_the_wheel_ramps_out_bounded(drive):
     assert_wheel_ramps_out_bounded(drive[0].truth, len(MONITORED))
 
 
+@pytest.mark.realtime
 def test_a_clean_drive_is_not_flagged(realtime_t3):
     # lqr-1 on the whole of T3 in real time (tests/conftest.py): the fastest steering of the clean demos
     # (command rate up to 2.5 rad/s in lockstep).

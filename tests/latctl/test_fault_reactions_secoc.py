@@ -26,7 +26,7 @@ from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
 
-pytestmark = pytest.mark.slow  # real-time drives with injected faults
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # real-time drives with injected faults
 
 P = default_vehicle()
 KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")

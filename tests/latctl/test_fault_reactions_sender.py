@@ -29,7 +29,7 @@ from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
 from vehicle_io.mcap_read import DriveLog
 
-pytestmark = pytest.mark.slow  # real-time drives with injected faults
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # real-time drives with injected faults
 
 P = default_vehicle()
 CYCLE_S = 0.05

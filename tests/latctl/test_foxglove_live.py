@@ -63,6 +63,7 @@ def live_pair():
     live.stop()
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_a_protocol_client_gets_every_channel_of_the_log_valid_and_engages_through_the_machine(tmp_path):
     """A demo (T1, pid-1, --engage button, 2x speed, 10 s) with a log and a live server with control
@@ -217,6 +218,7 @@ def _demo_with_live(live: FoxgloveLive, seconds: float):
     return run_virtual_demo(get_trajectory("T1"), get_setup("pid-1"), default_vehicle(), t_max_s=seconds, live=live)
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_a_client_that_never_reads_costs_the_loop_nothing():
     """Two 5 s real-time demos in this test, each with a live server: the first with no client,
@@ -265,6 +267,7 @@ def test_a_client_that_never_reads_costs_the_loop_nothing():
     assert alone.slow_client_episodes == 0
 
 
+@pytest.mark.realtime
 def test_a_stalled_clients_drops_are_counted_and_the_others_keep_receiving():
     """In a fresh interpreter (the scenario below): the count comes from the SDK's log records,
     which pass through Python logging, whose state earlier tests of a whole-suite run change (passed
@@ -356,6 +359,7 @@ def test_the_shipped_layout_shows_channels_and_fields_the_live_view_has():
             "compute_ms"} <= cycle
 
 
+@pytest.mark.realtime
 def test_simulate_streams_a_lockstep_run_at_the_playback_rate():
     """``stream_sim_run`` (``latctl simulate --foxglove``) on a 12 s lockstep run of T1 at 24x,
     started once the client has subscribed: the client receives every /control/cycle record of the

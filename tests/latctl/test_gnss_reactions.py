@@ -33,7 +33,8 @@ from sim.faults import parse_fault
 from sim.steering_ecu import SteerMode
 from tests.support.steer_checks import assert_wheel_ramps_out_bounded
 
-pytestmark = pytest.mark.slow  # one real-time drive per GNSS fault case (module fixture per case)
+# one real-time drive per GNSS fault case (module fixture per case)
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 P = default_vehicle()
 """The default (realistic) plant. The post-release wheel check failed here in 3 of 24 real-time cases

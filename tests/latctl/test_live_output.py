@@ -43,6 +43,7 @@ def json_demo():
     return _latctl(*DEMO, "--json")
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_json_stdout_is_one_object_while_stderr_has_the_events(json_demo):
     """stdout: exactly one JSON object (a consumer's json.loads of all of it works); stderr: the
@@ -66,6 +67,7 @@ def test_json_stdout_is_one_object_while_stderr_has_the_events(json_demo):
     assert "\x1b[K" not in err
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_quiet_keeps_warnings_only():
     """-q: the engagement (INFO) is not printed, the disengagement (WARNING) still is."""
@@ -103,6 +105,7 @@ def _run_on_a_terminal(*args: str) -> str:
     return b"".join(chunks).decode("utf-8", "replace")
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_status_line_on_a_terminal_only_and_not_with_q():
     """On a terminal: a redrawn status line (carriage return + erase) at 2 Hz with the state, speed,
@@ -140,6 +143,7 @@ def test_deadline_misses_logged_when_the_count_grows_at_most_once_a_second(caplo
     assert loop.deadline_misses == 3
 
 
+@pytest.mark.realtime
 def test_logging_does_not_wait_for_a_slow_stderr(monkeypatch):
     """The loop's log call only queues the record: with a stderr that takes 0.3 s per write, a warning
     returns in well under a 50 ms cycle, and the record is written later by the writer thread."""

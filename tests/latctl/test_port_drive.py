@@ -105,6 +105,7 @@ def test_t1_through_the_car_port_drives_as_the_latctl_port(name: str) -> None:
     _check_car_frames(port, frames.frames, {m for b in port.inputs.values() for m in b.sources})
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("name", ["vw-mqb", "toyota"])
 def test_demo_log_holds_the_cars_frames(tmp_path: Path, name: str) -> None:
     """A short real-time `latctl demo --port`: the log's received frames are the car's."""
@@ -129,6 +130,7 @@ def test_demo_log_holds_the_cars_frames(tmp_path: Path, name: str) -> None:
     ("toyota", "steer_hijack@2s", "foreign_sender"),  # a second STEERING_LTA sender, seen as STEER_CMD
     ("vw-mqb", "can_corrupt:msg=STEER_STATUS@2s", "can"),  # bad CRC-8H2F on LWI_01 and LH_EPS_03
 ])
+@pytest.mark.realtime
 def test_a_fault_on_the_cars_bus_disengages(name: str, fault: str, reason: str) -> None:
     """The one-sender and CAN checks work on the car's messages: the hijacker's frames arrive as
     the car's STEERING_LTA, the corrupted STEER_STATUS as LWI_01/LH_EPS_03 with bad checksums; each

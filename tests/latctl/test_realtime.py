@@ -16,7 +16,8 @@ from reference.trajectories import get_trajectory
 from sim.closed_loop import simulate
 from vehicle_io.can_codec import CanCodec
 
-pytestmark = pytest.mark.slow  # a real-time drive of T3 (session fixture, ~30 s) and one real-time drive per test
+# a real-time drive of T3 (session fixture, ~30 s) and one real-time drive per test
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 P = default_vehicle()
 SPEEDUP = 1.0  # real time: a faster clock shrinks the 100 ms CAN timeouts below what a loaded machine keeps

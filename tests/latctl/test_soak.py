@@ -55,6 +55,7 @@ def test_the_circuit_closes_and_its_speed_plan_never_stops():
         assert not np.any(s >= plan.s_m[-1] - plan.end_tolerance_m)  # the loop's end check never fires
 
 
+@pytest.mark.realtime
 def test_memory_is_sampled_on_the_sim_clock(soak):
     """Samples at the first cycle, then at the first cycle at or after each k * SAMPLE_S of the sim
     clock (its zero is before the stack's start-up, so the first interval is shorter), and at the
@@ -72,6 +73,7 @@ def test_memory_is_sampled_on_the_sim_clock(soak):
     assert all(math.isnan(s.traced_kb) for s in res.samples)  # tracemalloc off by default
 
 
+@pytest.mark.realtime
 def test_the_bounds_are_evaluated_from_the_samples(soak):
     res, _ = soak
     cfg = res.config
@@ -89,6 +91,7 @@ def test_the_bounds_are_evaluated_from_the_samples(soak):
           f"(chunk indexes {res.log_index_blocks:.0f}), misses {res.deadline_misses}/{res.cycles}")
 
 
+@pytest.mark.realtime
 def test_laps_are_driven(soak):
     res, _ = soak
     assert res.laps >= 1 and res.distance_m > MINI.length_m
@@ -97,6 +100,7 @@ def test_laps_are_driven(soak):
     assert res.mle_m < 3.0  # the success criterion of §5.3
 
 
+@pytest.mark.realtime
 def test_the_log_is_complete_and_its_counts_are_the_loops(soak):
     res, path = soak
     assert res.log["complete"] and res.log["dropped_total"] == 0 and res.log["counts_match"], res.log
@@ -151,6 +155,7 @@ def _udp_multicast_group() -> str:
     return group
 
 
+@pytest.mark.realtime
 def test_two_process_soak_runs_the_simulator_as_a_child(tmp_path):
     log = tmp_path / "soak2.mcap"
     cfg = SoakConfig(duration_s=12.0, rate=1.0, sample_every_s=4.0, warmup_s=4.0, log_path=log,

@@ -53,6 +53,7 @@ def test_the_private_bus_stays_on_this_host_and_in_its_group():
         b.shutdown()
 
 
+@pytest.mark.realtime
 @pytest.mark.slow  # a 6 s real-time drive and a child's start (~2 s)
 def test_a_process_demo_brings_back_what_one_process_has(tmp_path, caplog):
     log = tmp_path / "p.mcap"

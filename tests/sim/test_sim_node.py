@@ -282,6 +282,7 @@ def test_torque_is_the_pd_motor_torque_within_the_dbc_range():
     assert np.all(np.abs(torque) <= 320.0) and inside.sum() > 100
 
 
+@pytest.mark.realtime
 def test_every_sensor_message_at_its_cycle_time_with_valid_counters_and_checksums(rig_factory):
     rig = rig_factory().run(max_duration_s=4.0)
     stats = rig.node.join(10.0)
@@ -310,6 +311,7 @@ def test_every_sensor_message_at_its_cycle_time_with_valid_counters_and_checksum
         assert abs(n - expected) <= 0.1 * expected, (name, n, expected)
 
 
+@pytest.mark.realtime
 def test_sensor_values_follow_the_moving_car(rig_factory):
     rig = rig_factory().run()
     _engage(rig, angle=2.0, accel=1.5)
@@ -354,6 +356,7 @@ def _antenna_truth(rig, tr, t_s):
     return x + np.cos(psi) * fwd - np.sin(psi) * left, y + np.sin(psi) * fwd + np.cos(psi) * left
 
 
+@pytest.mark.realtime
 def test_gnss_sentences_on_the_pty_match_the_truth_within_rtk_noise(rig_factory):
     rig = rig_factory(gnss=True, sensors=SensorConfig())
     cfg = rig.node.plant.sensors.config  # with the vehicle's RTK receiver ([plant.gnss_rtk])
@@ -420,6 +423,7 @@ def test_gnss_sentences_on_the_pty_match_the_truth_within_rtk_noise(rig_factory)
     assert np.max(np.abs(psi_err)) < 5.0 * math.hypot(cfg.gnss_heading_sigma_rad, cfg.gnss_heading_jitter_rad)
 
 
+@pytest.mark.realtime
 def test_gnss_without_noise_is_the_truth_at_its_utc_time(rig_factory):
     rig = rig_factory(gnss=True, sensors=SensorConfig(enabled=False))
     chunks: list = []
@@ -448,6 +452,7 @@ def test_gnss_without_noise_is_the_truth_at_its_utc_time(rig_factory):
 # --- commands ---------------------------------------------------------------------------------------
 
 
+@pytest.mark.realtime
 def test_stack_commands_engage_the_eps_and_the_wheel_follows(rig_factory):
     rig = rig_factory().run()
     rig.stack.enable, rig.stack.angle_rad, rig.stack.sending = False, 0.5, True
@@ -467,6 +472,7 @@ def test_stack_commands_engage_the_eps_and_the_wheel_follows(rig_factory):
     assert SteerMode.READY in modes and modes[-1] == SteerMode.ACTIVE
 
 
+@pytest.mark.realtime
 def test_a_command_with_a_bad_checksum_is_not_used(rig_factory):
     rig = rig_factory().run()
     _engage(rig, angle=0.4)
@@ -482,6 +488,7 @@ def test_a_command_with_a_bad_checksum_is_not_used(rig_factory):
     assert rejected == {"checksum": 1, "counter_skip": 1}
 
 
+@pytest.mark.realtime
 def test_without_commands_the_eps_returns_to_manual_after_200ms(rig_factory):
     rig = rig_factory(command_timeout_s=0.2).run()
     _engage(rig, angle=0.3, accel=1.0)
@@ -504,6 +511,7 @@ def test_without_commands_the_eps_returns_to_manual_after_200ms(rig_factory):
     assert np.all(tr.accel_req_mps2[pt_lost] < 0)
 
 
+@pytest.mark.realtime
 def test_run_ends_after_the_car_stopped_at_the_end(rig_factory):
     path = build_path([Straight(12.0)], 12.0)
     limits = SpeedLimits(5.0, 1.0, 2.0, 2.0)

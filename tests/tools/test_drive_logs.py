@@ -37,6 +37,7 @@ def test_lockstep_log_metrics_equal_the_run(tmp_path):
         assert got[k] == pytest.approx(own[k], abs=1e-9), k
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_realtime_log_metrics_equal_the_loop(realtime_t3):
     """The log of a real-time drive of T3 (tests/conftest.py's realtime_t3)."""

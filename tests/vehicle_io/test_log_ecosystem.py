@@ -86,6 +86,7 @@ def lockstep_log(tmp_path_factory):
 # ---------------------------------------------------------------------- Foxglove schemas
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_every_foxglove_message_validates_against_the_upstream_schemas(drive, lockstep_log):
     """Every JSON message of every ``foxglove.*`` channel of both logs is valid under the JSON
@@ -113,6 +114,7 @@ def test_every_foxglove_message_validates_against_the_upstream_schemas(drive, lo
     assert list(cls(schemas["foxglove.Log"]).iter_errors({**log_line, "level": 7}))
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_events_and_engage_transitions_are_foxglove_log_lines(drive_msgs):
     """One /log line per /events message and per /control/engage transition, at the same log time,
@@ -136,6 +138,7 @@ def test_events_and_engage_transitions_are_foxglove_log_lines(drive_msgs):
     assert ("disengaged", ls.LOG_LEVELS["warning"]) in levels  # the CAN silence, not the driver
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_one_frame_transform_per_pose(drive_msgs):
     """/tf holds map -> vehicle for every /pose at the same log time: translation = the pose's
@@ -155,6 +158,7 @@ def test_one_frame_transform_per_pose(drive_msgs):
 # ---------------------------------------------------------------------- time
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_log_time_runs_on_the_drive_clock(drive_msgs):
     """With --speedup 2 the cycle topic is at 20 Hz in log time (median step = the 50 ms period,
@@ -191,6 +195,7 @@ def test_log_clock_maps_wall_stamps_onto_the_drive_clock():
 # ---------------------------------------------------------------------- /can/raw
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_can_raw_is_in_log_time_order(drive, drive_msgs):
     """Read in file order (as a checker does), /can/raw and every /can/decoded topic never go back
@@ -247,6 +252,7 @@ def test_bus_label_rule():
     assert re.fullmatch(r"vcan-[0-9a-f]{8}", bus_label(CHANNEL)) and bus_label("a b").startswith("vcan-")
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_every_frame_carries_its_bus_name(drive_msgs):
     """All raw and decoded frames of the drive, sent and received, carry one name: the label of
@@ -259,6 +265,7 @@ def test_every_frame_carries_its_bus_name(drive_msgs):
     assert len(label) < 16
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_candump_export_reads_back_with_python_can(drive, tmp_path):
     """The candump .log export read by can.LogReader gives the same frames: count, order, id, id
@@ -290,6 +297,7 @@ def _names(text: str) -> set[str]:
     return {n for n in re.findall(r"`([a-z][a-z0-9_]*)`", text)}
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_documented_fields_match_the_logs(drive_msgs, lockstep_log):
     """docs/mcap_log.md names exactly the schema's /control/cycle and /can/raw fields, and they
@@ -318,6 +326,7 @@ def test_documented_fields_match_the_logs(drive_msgs, lockstep_log):
         assert set(m[4]) == set(ls.ENGAGE_TRANSITION["properties"])
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_plot_drive_draws_the_logged_steering(drive_msgs):
     """Every series plot_drive draws is a field the drive's /control/cycle has (the steering panel

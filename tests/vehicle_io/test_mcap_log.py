@@ -197,6 +197,7 @@ def test_crc_validated_read_with_mcap_library(drive):
     assert n == n_stream == stats.message_count == expected == drive.status.written_messages
 
 
+@pytest.mark.realtime
 def test_chunks_close_about_every_second_of_wall_time(tmp_path):
     path = tmp_path / "chunks.mcap"
     with DriveLogger(path, flush_interval_s=0.2) as lg:
@@ -336,6 +337,7 @@ class _StallingFile(io.BytesIO):
         return super().write(b)
 
 
+@pytest.mark.realtime
 def test_stalled_writer_never_blocks_and_counts_drops(tmp_path):
     f = _StallingFile()
     lg = DriveLogger(f, queue_size=100, flush_interval_s=0.05)
@@ -369,6 +371,7 @@ def test_stalled_writer_never_blocks_and_counts_drops(tmp_path):
     assert cyc.dropped == st.dropped_total
 
 
+@pytest.mark.realtime
 def test_drops_at_the_end_are_reported_from_the_closing_record(tmp_path):
     f = _StallingFile()
     lg = DriveLogger(f, queue_size=1, flush_interval_s=0.05)
@@ -451,6 +454,7 @@ def _start_child(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     return proc, path
 
 
+@pytest.mark.realtime
 def test_sigkill_loses_at_most_about_a_second_and_recovers(tmp_path):
     proc, path = _start_child(tmp_path)
     time.sleep(3.0)
@@ -479,6 +483,7 @@ def test_sigkill_loses_at_most_about_a_second_and_recovers(tmp_path):
     assert not rep.source_complete and rep.messages == log.message_count and rep.dropped_bytes >= 0
 
 
+@pytest.mark.realtime
 def test_sigterm_finishes_the_file_cleanly(tmp_path):
     proc, path = _start_child(tmp_path)
     time.sleep(1.5)
