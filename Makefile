@@ -19,8 +19,19 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/latctl demo --trajectory T1 --controller nlmpc-3
 
+# Two passes (issue #18: the suite's wall time): the tests not marked realtime in TEST_WORKERS processes
+# (pytest-xdist; --dist loadfile keeps each module, so its module fixtures and tests/support's cached drives,
+# in one process), then the realtime ones alone: on the wall clock, beside a second worker's CPU load their
+# 100 ms CAN timeouts fired. Both passes run; the status is the first failing one's.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not socketcan" --durations=25
+	@rc=0; \
+	echo "== make test 1/2: not realtime, $(TEST_WORKERS) processes =="; \
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not socketcan and not realtime" \
+	  --durations=25 || rc=$$?; \
+	echo "== make test 2/2: realtime, alone =="; \
+	$(BIN)/python -m pytest -q -m "realtime and not socketcan" --durations=25 || { s=$$?; [ $$rc -ne 0 ] || rc=$$s; }; \
+	exit $$rc
 
 # Without the long closed-loop and real-time tests (marker `slow`, each > ~5 s): a few minutes.
 test-fast: $(STAMP)
