@@ -395,14 +395,27 @@ def test_a_frame_that_failed_to_send_leaves_no_echo_to_wait_for():
     assert bus.recv(0.0) is not None and bus.echoes_dropped == 0
 
 
+def _private_groups(n: int) -> list[dict]:
+    """``open_bus`` options of n distinct udp_multicast groups on one port, the kind the process demo
+    uses (sim.node_process.private_multicast_bus: a random 239.255 group and port, TTL 0): a fixed
+    group on python-can's default port received another run's STEER_CMD frames in a full-suite run."""
+    from sim.node_process import private_multicast_bus
+
+    first = private_multicast_bus()
+    groups = {first["channel"]}
+    while len(groups) < n:
+        groups.add(private_multicast_bus()["channel"])
+    return [{**first, "channel": g} for g in sorted(groups)]
+
+
 def test_over_udp_multicast_a_second_sender_of_our_id_is_received_and_our_echoes_are_not():
     import can
 
     from vehicle_io.can_bus import open_bus
 
-    group = "239.74.201.3"
+    (group,) = _private_groups(1)
     try:
-        stack, other = open_bus("udp_multicast", group, own_ids=[0x100]), open_bus("udp_multicast", group)
+        stack, other = open_bus(**group, own_ids=[0x100]), open_bus(**group)
     except ValueError as exc:
         pytest.skip(f"udp_multicast unavailable here: {exc}")
     try:
@@ -425,8 +438,9 @@ def test_udp_multicast_buses_on_two_groups_do_not_hear_each_other():
     from vehicle_io.can_bus import open_bus
 
     try:
-        a1, a2 = open_bus("udp_multicast", "239.74.201.1"), open_bus("udp_multicast", "239.74.201.1")
-        b1, b2 = open_bus("udp_multicast", "239.74.201.2"), open_bus("udp_multicast", "239.74.201.2")
+        ga, gb = _private_groups(2)
+        a1, a2 = open_bus(**ga), open_bus(**ga)
+        b1, b2 = open_bus(**gb), open_bus(**gb)
     except ValueError as exc:
         pytest.skip(f"udp_multicast unavailable here: {exc}")
     try:
