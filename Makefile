@@ -19,18 +19,24 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/latctl demo --trajectory T1 --controller nlmpc-3
 
-# Two passes (issue #18: the suite's wall time): the tests not marked realtime in TEST_WORKERS processes
-# (pytest-xdist; --dist loadfile keeps each module, so its module fixtures and tests/support's cached drives,
-# in one process), then the realtime ones alone: on the wall clock, beside a second worker's CPU load their
-# 100 ms CAN timeouts fired. Both passes run; the status is the first failing one's.
+# Two pytest runs at once (issue #18: the suite's wall time). The tests marked realtime (on the wall clock:
+# real-time drives, elapsed-time bounds; mostly waiting) run here at normal priority, one at a time: beside
+# a second worker at the same priority their 100 ms CAN timeouts fired. The others run beside them in
+# TEST_WORKERS processes (pytest-xdist; --dist loadfile keeps each module, so its module fixtures and
+# tests/support's cached drives, in one process) at idle priority (SCHED_IDLE, `nice -n 19` without chrt):
+# they get the CPU the realtime tests leave, and a realtime thread that wakes takes it back at once. Their
+# output is in $(TEST_LOG), printed after the realtime run's; the status is the first failing run's.
 TEST_WORKERS ?= 2
+TEST_LOG := out/test-not-realtime.log
+IDLE := $(shell command -v chrt >/dev/null 2>&1 && echo "chrt --idle 0" || echo "nice -n 19")
 test: $(STAMP)
-	@rc=0; \
-	echo "== make test 1/2: not realtime, $(TEST_WORKERS) processes =="; \
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not socketcan and not realtime" \
-	  --durations=25 || rc=$$?; \
-	echo "== make test 2/2: realtime, alone =="; \
-	$(BIN)/python -m pytest -q -m "realtime and not socketcan" --durations=25 || { s=$$?; [ $$rc -ne 0 ] || rc=$$s; }; \
+	@mkdir -p out; rc=0; \
+	echo "== make test: the realtime tests (the tests not marked realtime run beside them: $(TEST_LOG)) =="; \
+	$(IDLE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not socketcan and not realtime" \
+	  -o cache_dir=.pytest_cache/not-realtime --durations=25 > $(TEST_LOG) 2>&1 & others=$$!; \
+	$(BIN)/python -m pytest -q -m "realtime and not socketcan" --durations=25 || rc=$$?; \
+	wait $$others || { s=$$?; [ $$rc -ne 0 ] || rc=$$s; }; \
+	echo "== make test: the tests not marked realtime ($(TEST_LOG)) =="; cat $(TEST_LOG); \
 	exit $$rc
 
 # Without the long closed-loop and real-time tests (marker `slow`, each > ~5 s): a few minutes.
