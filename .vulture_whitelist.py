@@ -54,6 +54,7 @@ _.n_offsprings  # pymoo's NSGA2 attribute, read by the algorithm (sim.tuning's l
 _._recv_internal  # python-can BusABC hook (vehicle_io.can_bus)
 _.on_error  # python-can Listener hook (vehicle_io.mcap_log.CanLogListener)
 pytest_runtest_setup  # pytest hook (tests/conftest.py)
+pytest_collection_modifyitems  # pytest hook (tests/conftest.py)
 pytestmark  # pytest module marker (tests/vehicle_io/test_can_socketcan.py)
 _heap_frozen_for_module_drives  # autouse pytest fixture (tests/conftest.py): pytest sets it up, no test names it
 _heap_frozen_for_test_drives  # likewise
