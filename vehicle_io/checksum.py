@@ -13,6 +13,8 @@ way for the production cars' schemes (vehicle_io.integrity).
 
 from __future__ import annotations
 
+from functools import cache
+
 from crccheck.crc import Crc8Base
 
 _INIT, _XOR_OUT = 0xFF, 0xFF  # both CRC-8s below
@@ -49,8 +51,11 @@ def _crc8(table: tuple[int, ...], *parts: bytes | bytearray | memoryview | tuple
     return _crc8_run(table, _INIT, *parts) ^ _XOR_OUT
 
 
-_ID_REGISTER: dict[int, int] = {}
-"""The J1850 register after a frame id's two bytes (at most 65 536 entries: the id's low 16 bits)."""
+@cache
+def _id_register(key: int) -> int:
+    """The J1850 register after a frame id's two bytes (``key``: the id's low 16 bits), once per id:
+    two of the byte loop's nine steps a frame."""
+    return _crc8_run(_TABLE, _INIT, (key & 0xFF, key >> 8))
 
 
 def crc8_sae_j1850(data: bytes | bytearray | memoryview) -> int:
@@ -70,8 +75,5 @@ def frame_checksum(frame_id: int, payload: bytes | bytearray | memoryview, check
     """
     if not 0 <= checksum_byte < len(payload):
         raise ValueError(f"checksum byte {checksum_byte} outside a {len(payload)}-byte payload")
-    key = frame_id & 0xFFFF
-    crc = _ID_REGISTER.get(key)
-    if crc is None:  # the id's bytes once per id, not per frame: two of the loop's nine steps
-        crc = _ID_REGISTER[key] = _crc8_run(_TABLE, _INIT, (key & 0xFF, key >> 8))
+    crc = _id_register(frame_id & 0xFFFF)
     return _crc8_run(_TABLE, crc, payload[:checksum_byte], payload[checksum_byte + 1:]) ^ _XOR_OUT

@@ -185,12 +185,12 @@ def command_dt(t_s: float, t_prev_s: float | None, period_s: float) -> float:
     return min(max(t_s - t_prev_s, 0.0), 2.0 * period_s)
 
 
-def gate_speed_mps(wheel_speeds: Any | None) -> float:
-    """The speed the safety gate schedules its rate bound on [m/s], taken from CAN whatever the pose:
-    the rear wheels' mean of the latest WHEEL_SPEEDS frame, the odometry's speed. While the pose is
-    valid that is the pose's speed, which the limiter steps on (vehicle_io.localization: the latest
-    odometry speed), so a rate-saturated command passes. An invalid pose has no speed, and 0 is the
-    schedule's most permissive entry; without a frame, NaN: the gate then takes its lowest rate."""
+def rear_wheel_speed_mps(wheel_speeds: Any | None) -> float:
+    """The car's speed from CAN [m/s]: the rear wheels' mean of the latest WHEEL_SPEEDS frame (free-rolling
+    on a front-wheel-drive car), NaN without one. The odometry's input, so while the pose is valid also
+    the pose's speed, which the limiter steps on; and the safety gate's speed whatever the pose (an
+    invalid pose has none, and 0 is the rate schedule's most permissive entry; NaN: its lowest rate),
+    so a rate-saturated command passes the gate."""
     if wheel_speeds is None:
         return math.nan
     sig = wheel_speeds.signals
@@ -307,7 +307,7 @@ class ControlLoop:
         if (why := monitors.powertrain_failure(pt)) is not None:
             failures["powertrain"] = why
         ws = vals["WHEEL_SPEEDS"]
-        speed = max(0.5 * (ws.signals["RL_MPS"] + ws.signals["RR_MPS"]) if ws is not None else 0.0,
+        speed = max(rear_wheel_speed_mps(ws) if ws is not None else 0.0,
                     abs(pt.signals["SPEED_MPS"]) if pt is not None else 0.0)
         if (frozen := self.frozen.update(speed, vals)) is not None:
             failures["frozen"] = frozen
@@ -324,11 +324,10 @@ class ControlLoop:
         c_start = time.thread_time()
         vals, failures = self._inputs(t)
         imu, ws, status = vals["IMU"], vals["WHEEL_SPEEDS"], vals["STEER_STATUS"]
+        v_rear = rear_wheel_speed_mps(ws)  # the odometry's speed and the safety gate's
         odometry = None
         if imu is not None and ws is not None:
-            sig = ws.signals
-            v = 0.5 * (sig["RL_MPS"] + sig["RR_MPS"])  # rear wheels: free-rolling on a front-wheel-drive car
-            odometry = (max(imu.rx_time_s, ws.rx_time_s), v, imu.signals["YAW_RATE_RADPS"])
+            odometry = (max(imu.rx_time_s, ws.rx_time_s), v_rear, imu.signals["YAW_RATE_RADPS"])
         sol = self.gnss.latest()
         # odometry, engaged (no re-initialisation of the pose under the controller), GNSS, pose: one call
         pose = self.loc.cycle(t, odometry, self.engage.engaged, sol.fix, sol.heading, sol.accuracy, sol.velocity)
@@ -356,8 +355,7 @@ class ControlLoop:
             self._log_engage(self.engage.fail(t, failures))
             engaged = False  # the value is in the reason; u_fb is 0 (a NaN column would void the metrics)
         cmd, a_req = out.sw_angle_cmd_rad, out.accel_req_mps2
-        v_gate = gate_speed_mps(ws)
-        ctx = GateContext(t, engaged, sw_meas, v_gate)
+        ctx = GateContext(t, engaged, sw_meas, v_rear)
         gate_violation: str | None = None
         steer: can.Message | None  # None: the gate blocked even the disengaged commands
         accel: can.Message | None
@@ -373,7 +371,7 @@ class ControlLoop:
             if self.logger is not None:
                 self.logger.log_event("safety_gate", violation, "fault", t_s=t)
             engaged, cmd, a_req = False, sw_meas, 0.0
-            ctx = GateContext(t, False, sw_meas, v_gate)
+            ctx = GateContext(t, False, sw_meas, v_rear)
             steer = self.codec.encode("STEER_CMD", {"ANGLE_REQ_RAD": cmd, "ENABLE": 0}, self._tx_count, clip=True)
             accel = self.codec.encode("ACCEL_CMD", {"ACCEL_REQ_MPS2": 0.0, "ENABLE": 0}, self._tx_count, clip=True)
             if self.gate.check(steer, ctx) is not None or self.gate.check(accel, ctx) is not None:

@@ -114,7 +114,7 @@ class GateContext:
     engaged: bool
     measured_angle_rad: float
     speed_mps: float
-    """From the wheel speeds on CAN, not the pose (vehicle_io.loop.gate_speed_mps); NaN: the lowest rate."""
+    """From the wheel speeds on CAN, not the pose (vehicle_io.loop.rear_wheel_speed_mps); NaN: the lowest rate."""
 
 
 @dataclass

@@ -1,5 +1,5 @@
 """The safety gate's speed comes from the wheel speeds on CAN, never from the pose (vehicle_io.loop
-gate_speed_mps): an invalid pose used to give the gate speed 0, its rate schedule's most permissive
+rear_wheel_speed_mps): an invalid pose used to give the gate speed 0, its rate schedule's most permissive
 entry. Through a virtual-time drive with a GNSS outage (the pose turns invalid and the loop
 disengages), each cycle's GateContext against the node's true speed."""
 
@@ -16,7 +16,7 @@ from controllers.vehicle_params import default_vehicle
 from latctl.virtual_time import run_virtual_time
 from reference.trajectories import get_trajectory
 from sim.faults import parse_fault
-from vehicle_io.loop import gate_speed_mps
+from vehicle_io.loop import rear_wheel_speed_mps
 from vehicle_io.safety_gate import GateLimits, SafetyGate
 
 VEH = default_vehicle()
@@ -24,16 +24,16 @@ VEH = default_vehicle()
 
 def test_the_gate_speed_is_the_rear_wheels_mean_and_nan_without_a_frame():
     frame = SimpleNamespace(signals={"FL_MPS": 30.0, "FR_MPS": 30.0, "RL_MPS": 12.0, "RR_MPS": 13.0})
-    assert gate_speed_mps(frame) == 12.5
-    assert math.isnan(gate_speed_mps(None))
+    assert rear_wheel_speed_mps(frame) == 12.5
+    assert math.isnan(rear_wheel_speed_mps(None))
 
 
 def test_without_a_speed_the_gate_takes_its_lowest_rate():
     from vehicle_io.can_codec import CanCodec
 
     gate = SafetyGate(CanCodec(), GateLimits.for_vehicle(VEH))
-    assert gate.rate_at(gate_speed_mps(None)) == min(gate.rate_at(v) for v in np.linspace(0.0, 60.0, 61))
-    assert gate.rate_at(gate_speed_mps(None)) < gate.rate_at(0.0)
+    assert gate.rate_at(rear_wheel_speed_mps(None)) == min(gate.rate_at(v) for v in np.linspace(0.0, 60.0, 61))
+    assert gate.rate_at(rear_wheel_speed_mps(None)) < gate.rate_at(0.0)
 
 
 @pytest.fixture(scope="module")
